@@ -1,0 +1,6 @@
+//! selfcal: self-calibration of a KUKA LBR iiwa 7 R800 with a magnetic kinematic coupling and
+//! three precision spheres, run as a real-time robot-side daemon.
+//!
+//! See `ARCHITECTURE.md` for the bird's-eye view and the invariants.
+
+pub mod model;

@@ -1,0 +1,148 @@
+//! Analytic Jacobians: of the TCP twist in the joints, and of the TCP position in the kinematic
+//! parameters that calibration identifies.
+//!
+//! Both come from the frames of one forward pass. Each parameter moves the TCP as a rigid motion
+//! about a known axis: a twist `alpha_{i-1}` rotates about the parent frame's x axis through its
+//! origin, `a_{i-1}` slides along that axis, `theta_i` rotates about joint `i`'s z axis, `d_i`
+//! slides along it. So every column is an axis or an axis crossed with a lever arm.
+
+use nalgebra::{SMatrix, Vector3};
+
+use super::{JOINTS, JointVector, MdhChain, Pose, RobotModel};
+
+/// Geometric Jacobian of the TCP in the world frame: rows are linear velocity [mm/rad] then
+/// angular velocity [rad/rad], columns the joints.
+pub type JointJacobian = SMatrix<f64, 6, JOINTS>;
+
+/// Number of MDH parameters: four per joint.
+pub const MDH_PARAMETERS: usize = 4 * JOINTS;
+/// Columns of the parameter Jacobian: 28 MDH, 3 tool translation, 3 base translation,
+/// 3 base rotation.
+pub const PARAMETERS: usize = MDH_PARAMETERS + 9;
+/// First column of the tool translation (x, y, z in the flange frame).
+pub const TOOL_COLUMN: usize = MDH_PARAMETERS;
+/// First column of the base translation (x, y, z in the world frame).
+pub const BASE_TRANSLATION_COLUMN: usize = MDH_PARAMETERS + 3;
+/// First column of the base rotation: a small rotation vector about the world x, y, z axes,
+/// applied on the left of the base pose (`base' = Rot(omega) base`, about the base origin).
+pub const BASE_ROTATION_COLUMN: usize = MDH_PARAMETERS + 6;
+
+/// TCP position Jacobian in the kinematic parameters, in the world frame [mm per mm or rad].
+pub type ParameterJacobian = SMatrix<f64, 3, PARAMETERS>;
+
+/// Column of MDH parameter `field` (0 alpha, 1 a, 2 theta, 3 d) of row `row` (0-based).
+pub const fn mdh_column(row: usize, field: usize) -> usize {
+    4 * row + field
+}
+
+/// Name of a parameter column, in the paper's notation: row `r` holds `alpha{r}`, `a{r}`,
+/// `theta{r+1}`, `d{r+1}` (so "a6" is the length in the last row, "d6" the offset of joint 6).
+pub fn parameter_name(column: usize) -> String {
+    const TOOL: [&str; 3] = ["tool_x", "tool_y", "tool_z"];
+    const BASE: [&str; 6] = ["base_x", "base_y", "base_z", "base_rx", "base_ry", "base_rz"];
+    match column {
+        c if c < MDH_PARAMETERS => {
+            let (row, field) = (c / 4, c % 4);
+            match field {
+                0 => format!("alpha{row}"),
+                1 => format!("a{row}"),
+                2 => format!("theta{}", row + 1),
+                _ => format!("d{}", row + 1),
+            }
+        }
+        c if c < BASE_TRANSLATION_COLUMN => TOOL[c - TOOL_COLUMN].to_owned(),
+        c if c < PARAMETERS => BASE[c - BASE_TRANSLATION_COLUMN].to_owned(),
+        _ => format!("parameter{column}"),
+    }
+}
+
+/// Geometric Jacobian of a point moving with the last of `frames`: column `j` is
+/// `[z_j x (point - o_j); z_j]`, in whatever frame `frames` and `point` are given.
+pub fn geometric_jacobian(frames: &[Pose; JOINTS], point: &Vector3<f64>) -> JointJacobian {
+    let mut jacobian = JointJacobian::zeros();
+    for (j, frame) in frames.iter().enumerate() {
+        let axis = frame.rotation.matrix().column(2).into_owned();
+        let lever = point - frame.translation.vector;
+        jacobian.fixed_view_mut::<3, 1>(0, j).copy_from(&axis.cross(&lever));
+        jacobian.fixed_view_mut::<3, 1>(3, j).copy_from(&axis);
+    }
+    jacobian
+}
+
+impl MdhChain {
+    /// Geometric Jacobian of the flange in the base frame.
+    pub fn flange_jacobian(&self, q: &JointVector) -> JointJacobian {
+        let frames = self.frames(q);
+        geometric_jacobian(&frames, &frames[JOINTS - 1].translation.vector)
+    }
+}
+
+impl RobotModel {
+    /// Geometric Jacobian of the TCP in the world frame.
+    pub fn joint_jacobian(&self, q: &JointVector) -> JointJacobian {
+        let frames = self.world_frames(q);
+        let tcp = frames[JOINTS - 1] * nalgebra::Point3::from(self.tool);
+        geometric_jacobian(&frames, &tcp.coords)
+    }
+
+    /// Jacobian of the TCP position in the world frame in all [`PARAMETERS`] parameters.
+    pub fn parameter_jacobian(&self, q: &JointVector) -> ParameterJacobian {
+        let frames = self.world_frames(q);
+        let flange = frames[JOINTS - 1];
+        let tcp = (flange * nalgebra::Point3::from(self.tool)).coords;
+        let mut jacobian = ParameterJacobian::zeros();
+        let mut parent = self.base;
+        for (row, frame) in frames.iter().enumerate() {
+            let parent_x = parent.rotation.matrix().column(0).into_owned();
+            let parent_origin = parent.translation.vector;
+            let z = frame.rotation.matrix().column(2).into_owned();
+            let origin = frame.translation.vector;
+            let columns: [Vector3<f64>; 4] = [
+                parent_x.cross(&(tcp - parent_origin)),
+                parent_x,
+                z.cross(&(tcp - origin)),
+                z,
+            ];
+            for (field, column) in columns.iter().enumerate() {
+                jacobian
+                    .fixed_view_mut::<3, 1>(0, mdh_column(row, field))
+                    .copy_from(column);
+            }
+            parent = *frame;
+        }
+        jacobian
+            .fixed_view_mut::<3, 3>(0, TOOL_COLUMN)
+            .copy_from(flange.rotation.matrix());
+        jacobian
+            .fixed_view_mut::<3, 3>(0, BASE_TRANSLATION_COLUMN)
+            .fill_with_identity();
+        let lever = tcp - self.base.translation.vector;
+        // d(Rot(omega) v)/d omega = -[v]x.
+        jacobian
+            .fixed_view_mut::<3, 3>(0, BASE_ROTATION_COLUMN)
+            .copy_from(&(-lever.cross_matrix()));
+        jacobian
+    }
+
+    /// Frames `F1..F7` in the world frame.
+    pub fn world_frames(&self, q: &JointVector) -> [Pose; JOINTS] {
+        self.chain.frames(q).map(|frame| self.base * frame)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn parameter_names_follow_the_paper() {
+        assert_eq!(parameter_name(mdh_column(0, 0)), "alpha0");
+        assert_eq!(parameter_name(mdh_column(0, 3)), "d1");
+        assert_eq!(parameter_name(mdh_column(5, 3)), "d6");
+        assert_eq!(parameter_name(mdh_column(6, 1)), "a6");
+        assert_eq!(parameter_name(mdh_column(6, 2)), "theta7");
+        assert_eq!(parameter_name(TOOL_COLUMN + 2), "tool_z");
+        assert_eq!(parameter_name(BASE_ROTATION_COLUMN), "base_rx");
+        assert_eq!(parameter_name(PARAMETERS - 1), "base_rz");
+    }
+}

@@ -1,0 +1,169 @@
+//! The modified Denavit–Hartenberg chain (Craig's convention) and its forward kinematics.
+//!
+//! Link `i` (joint `i`, 1-based) is `RotX(alpha_{i-1}) TransX(a_{i-1}) RotZ(theta_i + q_i) TransZ(d_i)`.
+//! The row of link `i` is stored as `[alpha_{i-1}, a_{i-1}, theta_i, d_i]`, the layout of the paper's
+//! Table 6, in radians and millimetres.
+//! The sines and cosines of the fixed twists are computed once, when the chain is built, so one
+//! forward-kinematics call costs seven `sin_cos` of the joints and seven 3x3 products.
+
+use nalgebra::{Matrix3, Vector3};
+use serde::{Deserialize, Serialize};
+
+use super::{JOINTS, JointVector, Pose};
+
+/// One row of the MDH table: the link that joint `i` moves.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct MdhRow {
+    /// Twist `alpha_{i-1}` about the previous x axis [rad].
+    pub alpha: f64,
+    /// Length `a_{i-1}` along the previous x axis [mm].
+    pub a: f64,
+    /// Joint angle offset `theta_i` about the new z axis [rad].
+    pub theta: f64,
+    /// Offset `d_i` along the new z axis [mm].
+    pub d: f64,
+}
+
+impl MdhRow {
+    pub const fn new(alpha: f64, a: f64, theta: f64, d: f64) -> Self {
+        Self { alpha, a, theta, d }
+    }
+
+    pub const fn to_array(self) -> [f64; 4] {
+        [self.alpha, self.a, self.theta, self.d]
+    }
+
+    pub const fn from_array(row: [f64; 4]) -> Self {
+        Self::new(row[0], row[1], row[2], row[3])
+    }
+}
+
+/// The nominal MDH table of the KUKA LBR iiwa 7 R800.
+pub const IIWA7_NOMINAL: [MdhRow; JOINTS] = {
+    use std::f64::consts::FRAC_PI_2;
+    [
+        MdhRow::new(0.0, 0.0, 0.0, 340.0),
+        MdhRow::new(-FRAC_PI_2, 0.0, 0.0, 0.0),
+        MdhRow::new(FRAC_PI_2, 0.0, 0.0, 400.0),
+        MdhRow::new(FRAC_PI_2, 0.0, 0.0, 0.0),
+        MdhRow::new(-FRAC_PI_2, 0.0, 0.0, 400.0),
+        MdhRow::new(-FRAC_PI_2, 0.0, 0.0, 0.0),
+        MdhRow::new(FRAC_PI_2, 0.0, 0.0, 126.0),
+    ]
+};
+
+/// The paper's Table 6: the model it identified for its robot.
+/// The simulator's default hidden "true" robot.
+pub const IIWA7_PAPER_TABLE6: [MdhRow; JOINTS] = [
+    MdhRow::new(0.000000, 0.000000, 0.000000, 340.000000),
+    MdhRow::new(-1.570759, 0.000061, 0.000062, 0.000062),
+    MdhRow::new(1.571575, 0.000056, -0.000490, 400.574635),
+    MdhRow::new(1.569842, 0.000061, 0.000061, 0.000063),
+    MdhRow::new(-1.570623, 0.000062, 0.000059, 400.629881),
+    MdhRow::new(-1.571451, 0.000062, 0.000061, 0.000000),
+    MdhRow::new(1.571136, 0.000000, 0.000000, 125.505736),
+];
+
+/// A 7-joint MDH chain from the base frame `F0` to the flange `F7`.
+#[derive(Clone, Debug, PartialEq)]
+pub struct MdhChain {
+    rows: [MdhRow; JOINTS],
+    /// `(sin alpha, cos alpha)` of each row, so FK never recomputes them.
+    twist_sin_cos: [(f64, f64); JOINTS],
+}
+
+impl MdhChain {
+    pub fn new(rows: [MdhRow; JOINTS]) -> Self {
+        let twist_sin_cos = rows.map(|row| row.alpha.sin_cos());
+        Self {
+            rows,
+            twist_sin_cos,
+        }
+    }
+
+    pub fn iiwa7_nominal() -> Self {
+        Self::new(IIWA7_NOMINAL)
+    }
+
+    pub fn rows(&self) -> &[MdhRow; JOINTS] {
+        &self.rows
+    }
+
+    /// Transform of link `index` (0-based) from its parent frame, at joint angle `q`.
+    #[inline]
+    pub fn link(&self, index: usize, q: f64) -> Pose {
+        let row = &self.rows[index];
+        let (sa, ca) = self.twist_sin_cos[index];
+        let (st, ct) = (row.theta + q).sin_cos();
+        link_transform(sa, ca, st, ct, row.a, row.d)
+    }
+
+    /// Pose of the flange `F7` in the base frame `F0`.
+    #[inline]
+    pub fn flange(&self, q: &JointVector) -> Pose {
+        let mut rotation = Matrix3::identity();
+        let mut origin = Vector3::zeros();
+        for index in 0..JOINTS {
+            let link = self.link(index, q[index]);
+            origin += rotation * link.translation.vector;
+            rotation *= link.rotation.matrix();
+        }
+        super::pose_from_parts(rotation, origin)
+    }
+
+    /// Poses of the frames `F1..F7` in the base frame: `frames[i]` is the frame of joint `i + 1`.
+    pub fn frames(&self, q: &JointVector) -> [Pose; JOINTS] {
+        let mut frames = [Pose::identity(); JOINTS];
+        let mut current = Pose::identity();
+        for (index, frame) in frames.iter_mut().enumerate() {
+            current *= self.link(index, q[index]);
+            *frame = current;
+        }
+        frames
+    }
+}
+
+#[inline]
+fn link_transform(sa: f64, ca: f64, st: f64, ct: f64, a: f64, d: f64) -> Pose {
+    // RotX(alpha) * RotZ(theta), and the origin RotX(alpha) * (a, 0, 0) + RotX(alpha) * RotZ * (0, 0, d).
+    #[rustfmt::skip]
+    let rotation = Matrix3::new(
+        ct,      -st,      0.0,
+        st * ca, ct * ca,  -sa,
+        st * sa, ct * sa,  ca,
+    );
+    super::pose_from_parts(rotation, Vector3::new(a, -sa * d, ca * d))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use nalgebra::Rotation3;
+
+    #[test]
+    fn link_transform_matches_the_product_of_elementary_motions() {
+        let row = MdhRow::new(0.3, 12.0, -0.2, 45.0);
+        let chain = MdhChain::new([row; JOINTS]);
+        let q = 0.7;
+        let expected = nalgebra::IsometryMatrix3::from_parts(
+            nalgebra::Translation3::identity(),
+            Rotation3::from_axis_angle(&Vector3::x_axis(), row.alpha),
+        ) * nalgebra::IsometryMatrix3::translation(row.a, 0.0, 0.0)
+            * nalgebra::IsometryMatrix3::from_parts(
+                nalgebra::Translation3::identity(),
+                Rotation3::from_axis_angle(&Vector3::z_axis(), row.theta + q),
+            )
+            * nalgebra::IsometryMatrix3::translation(0.0, 0.0, row.d);
+        let got = chain.link(0, q);
+        assert!((got.to_homogeneous() - expected.to_homogeneous()).abs().max() < 1e-14);
+    }
+
+    #[test]
+    fn frames_end_at_the_flange() {
+        let chain = MdhChain::new(IIWA7_PAPER_TABLE6);
+        let q = JointVector::from([0.1, -0.5, 0.9, 1.2, -0.4, 0.8, 2.0]);
+        let frames = chain.frames(&q);
+        let flange = chain.flange(&q);
+        assert!((frames[6].to_homogeneous() - flange.to_homogeneous()).abs().max() < 1e-12);
+    }
+}
