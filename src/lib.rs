@@ -3,4 +3,5 @@
 //!
 //! See `ARCHITECTURE.md` for the bird's-eye view and the invariants.
 
+pub mod config;
 pub mod model;

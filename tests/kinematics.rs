@@ -3,6 +3,9 @@
 //! Golden values are copied from the reference cell file (`reference/iiwa7_cell.toml`,
 //! computed independently with Pybotics): the nominal flange position in the base frame.
 
+// The golden poses keep every digit the 50-digit generator printed.
+#![allow(clippy::excessive_precision)]
+
 use std::cell::Cell;
 use std::f64::consts::PI;
 
@@ -12,7 +15,8 @@ use proptest::test_runner::{Config as ProptestConfig, RngAlgorithm, RngSeed, Tes
 use selfcal::model::ik::{ArmConfig, IkError, SINGULARITY_TOLERANCE, Singularity};
 use selfcal::model::jacobian::{PARAMETERS, mdh_column};
 use selfcal::model::{
-    IIWA7_NOMINAL, IIWA7_PAPER_TABLE6, JOINTS, JointLimits, JointVector, MdhChain, Pose, RobotModel, rotation_vector,
+    IIWA7_NOMINAL, IIWA7_PAPER_TABLE6, JOINTS, JointLimits, JointVector, MdhChain, Pose,
+    RobotModel, rotation_vector,
 };
 
 const GOLDEN_ZERO: [f64; 3] = [0.0, 0.0, 1266.0];
@@ -33,32 +37,64 @@ fn runner(cases: u32, seed: u64) -> TestRunner {
 /// Joint vectors inside the iiwa's limits.
 fn joints_inside_limits() -> impl Strategy<Value = JointVector> {
     let limits = JointLimits::iiwa7().position;
-    limits
-        .map(|l| -l..=l)
-        .prop_map(JointVector::from)
+    limits.map(|l| -l..=l).prop_map(JointVector::from)
 }
-
 
 /// Flange poses of the nominal chain at 50 digits (`scripts/golden_fk.py`, mpmath): rows of
 /// `[R | p]`.
 const GOLDEN_POSES: [([f64; JOINTS], [[f64; 4]; 3]); 2] = [
     (
         [
-            10.0 * PI / 180.0, 20.0 * PI / 180.0, 30.0 * PI / 180.0, 40.0 * PI / 180.0,
-            50.0 * PI / 180.0, 60.0 * PI / 180.0, 70.0 * PI / 180.0,
+            10.0 * PI / 180.0,
+            20.0 * PI / 180.0,
+            30.0 * PI / 180.0,
+            40.0 * PI / 180.0,
+            50.0 * PI / 180.0,
+            60.0 * PI / 180.0,
+            70.0 * PI / 180.0,
         ],
         [
-            [-0.85694498917058001655, -0.50882098423559777364, -0.082137029024381324287, 43.852231450802891088],
-            [0.35471361731578279946, -0.69784724543155774374, 0.62224390051999674277, -42.580811132798086634],
-            [-0.37392985334977854786, 0.50409366991175833617, 0.77850243206345112691, 1178.0638748029707463],
+            [
+                -0.85694498917058001655,
+                -0.50882098423559777364,
+                -0.082137029024381324287,
+                43.852231450802891088,
+            ],
+            [
+                0.35471361731578279946,
+                -0.69784724543155774374,
+                0.62224390051999674277,
+                -42.580811132798086634,
+            ],
+            [
+                -0.37392985334977854786,
+                0.50409366991175833617,
+                0.77850243206345112691,
+                1178.0638748029707463,
+            ],
         ],
     ),
     (
         [0.5, -1.2, 2.1, -1.9, 0.3, 1.7, -2.9],
         [
-            [-0.079969992275099932148, 0.34374310235321148077, 0.9356524354268042159, -320.92780994988317958],
-            [0.90227768492875412548, 0.42392566468003708236, -0.07862575980680034491, 122.68525657221902147],
-            [-0.42367414319867144522, 0.83793061193047383255, -0.34405306273116259887, 216.62640579509134695],
+            [
+                -0.079969992275099932148,
+                0.34374310235321148077,
+                0.9356524354268042159,
+                -320.92780994988317958,
+            ],
+            [
+                0.90227768492875412548,
+                0.42392566468003708236,
+                -0.07862575980680034491,
+                122.68525657221902147,
+            ],
+            [
+                -0.42367414319867144522,
+                0.83793061193047383255,
+                -0.34405306273116259887,
+                216.62640579509134695,
+            ],
         ],
     ),
 ];
@@ -79,7 +115,11 @@ fn golden_flange_positions_from_the_reference_file() {
     };
     check(JointVector::zeros(), GOLDEN_ZERO, 1e-9);
     // The reference prints 8 decimals (7 for z): agreement to half a unit of the last digit.
-    check(JointVector::from(GOLDEN_DEG.map(f64::to_radians)), GOLDEN_DEG_FLANGE, 5e-8);
+    check(
+        JointVector::from(GOLDEN_DEG.map(f64::to_radians)),
+        GOLDEN_DEG_FLANGE,
+        5e-8,
+    );
 }
 
 #[test]
@@ -88,9 +128,15 @@ fn golden_flange_poses_to_1e9_mm() {
     for (q, expected) in GOLDEN_POSES {
         let pose = chain.flange(&JointVector::from(q)).to_homogeneous();
         for r in 0..3 {
-            assert!((pose[(r, 3)] - expected[r][3]).abs() < 1e-9, "position row {r}");
+            assert!(
+                (pose[(r, 3)] - expected[r][3]).abs() < 1e-9,
+                "position row {r}"
+            );
             for c in 0..3 {
-                assert!((pose[(r, c)] - expected[r][c]).abs() < 1e-12, "rotation ({r}, {c})");
+                assert!(
+                    (pose[(r, c)] - expected[r][c]).abs() < 1e-12,
+                    "rotation ({r}, {c})"
+                );
             }
         }
     }
@@ -125,20 +171,21 @@ fn closed_form_round_trip_on_100k_joint_vectors() {
     let arm = &model.arm;
     let singular = Cell::new(0u32);
     let worst = Cell::new(0.0f64);
-    runner(100_000, 0x5e1f_ca1)
+    runner(100_000, 0x05e1_fca1)
         .run(&joints_inside_limits(), |q| {
             let flange = model.chain.flange(&q);
             match arm.arm_angle(&q) {
                 Ok((psi, config)) => {
-                    let solved = arm.solve(&flange, psi, config).map_err(|e| {
-                        TestCaseError::fail(format!("{e} for {q:?}"))
-                    })?;
+                    let solved = arm
+                        .solve(&flange, psi, config)
+                        .map_err(|e| TestCaseError::fail(format!("{e} for {q:?}")))?;
                     let error = max_abs_difference(&solved, &q);
                     worst.set(worst.get().max(error));
                     prop_assert!(error < 1e-9, "joints off by {error} for {q:?}");
                     let all = arm.solve_all(&flange, psi).expect("reachable");
                     prop_assert!(
-                        all.iter().any(|(c, s)| *c == config && max_abs_difference(s, &q) < 1e-9),
+                        all.iter()
+                            .any(|(c, s)| *c == config && max_abs_difference(s, &q) < 1e-9),
                         "solve_all misses the solution"
                     );
                     for (_, other) in &all {
@@ -157,7 +204,10 @@ fn closed_form_round_trip_on_100k_joint_vectors() {
                         Singularity::Wrist => q[5].sin().abs(),
                         Singularity::ReferencePlane => 0.0,
                     };
-                    prop_assert!(sine < SINGULARITY_TOLERANCE, "{singularity:?} flagged for {q:?}");
+                    prop_assert!(
+                        sine < SINGULARITY_TOLERANCE,
+                        "{singularity:?} flagged for {q:?}"
+                    );
                 }
                 Err(other) => return Err(TestCaseError::fail(format!("{other} for {q:?}"))),
             }
@@ -195,7 +245,8 @@ fn refined_ik_reaches_table6_targets_on_100k_joint_vectors() {
             };
             let reached = truth.tcp(&solved);
             let position = (reached.translation.vector - target.translation.vector).norm();
-            let orientation = rotation_vector(&(reached.rotation * target.rotation.inverse())).norm();
+            let orientation =
+                rotation_vector(&(reached.rotation * target.rotation.inverse())).norm();
             let w = worst.get();
             worst.set((w.0.max(position), w.1.max(orientation)));
             prop_assert!(position < 1e-9, "{position} mm for {q:?}");
@@ -204,7 +255,10 @@ fn refined_ik_reaches_table6_targets_on_100k_joint_vectors() {
             prop_assert_eq!(config_solved, config);
             // +pi and -pi are the same arm angle.
             let difference = (psi_solved - psi + PI).rem_euclid(2.0 * PI) - PI;
-            prop_assert!(difference.abs() < 1e-9, "arm angle {psi_solved} against {psi}");
+            prop_assert!(
+                difference.abs() < 1e-9,
+                "arm angle {psi_solved} against {psi}"
+            );
             // Away from the shoulder and wrist singularities the solution is unique; next to
             // them a non-spherical (calibrated) joint group has several, all valid.
             if q[1].sin().abs() > 2.0 * band && q[5].sin().abs() > 2.0 * band {
@@ -219,7 +273,10 @@ fn refined_ik_reaches_table6_targets_on_100k_joint_vectors() {
         "worst refined error {:.3e} mm, {:.3e} rad; {singular} in the singularity band",
         worst.0, worst.1
     );
-    assert!(singular < 2_000, "{singular} singular samples out of 100,000");
+    assert!(
+        singular < 2_000,
+        "{singular} singular samples out of 100,000"
+    );
 }
 
 /// Central-difference check of one Jacobian column: `relative` to the column's size, with an
@@ -337,28 +394,53 @@ fn unreachable_and_singular_targets_are_errors() {
     let arm = &model.arm;
     let config = ArmConfig::ALL[0];
     let far = Pose::translation(2000.0, 0.0, 500.0);
-    assert!(matches!(arm.solve(&far, 0.0, config), Err(IkError::OutOfReach { .. })));
-    let stretched = model.chain.flange(&JointVector::from([0.3, 0.5, 0.0, 0.0, 0.0, 0.5, 0.0]));
+    assert!(matches!(
+        arm.solve(&far, 0.0, config),
+        Err(IkError::OutOfReach { .. })
+    ));
+    let stretched = model
+        .chain
+        .flange(&JointVector::from([0.3, 0.5, 0.0, 0.0, 0.0, 0.5, 0.0]));
     assert!(matches!(
         arm.solve(&stretched, 0.0, config),
-        Err(IkError::NearSingular { singularity: Singularity::Elbow, .. })
+        Err(IkError::NearSingular {
+            singularity: Singularity::Elbow,
+            ..
+        })
     ));
     // Flange pointing up with its wrist centre 600 mm straight above the shoulder.
     let wrist_above_shoulder = Pose::translation(0.0, 0.0, 340.0 + 600.0 + 126.0);
     assert!(matches!(
         arm.solve(&wrist_above_shoulder, 0.0, config),
-        Err(IkError::NearSingular { singularity: Singularity::ReferencePlane, .. })
+        Err(IkError::NearSingular {
+            singularity: Singularity::ReferencePlane,
+            ..
+        })
     ));
     let q = JointVector::from([0.3, 0.5, 0.2, 1.0, 0.4, 1e-9, 0.1]);
     assert!(matches!(
         arm.arm_angle(&q),
-        Err(IkError::NearSingular { singularity: Singularity::Wrist, .. })
+        Err(IkError::NearSingular {
+            singularity: Singularity::Wrist,
+            ..
+        })
     ));
-    let mut nan = model.chain.flange(&JointVector::from([0.3, 0.5, 0.2, 1.0, 0.4, 0.6, 0.1]));
-    assert!(matches!(arm.solve(&nan, f64::NAN, config), Err(IkError::NonFinite)));
+    let mut nan = model
+        .chain
+        .flange(&JointVector::from([0.3, 0.5, 0.2, 1.0, 0.4, 0.6, 0.1]));
+    assert!(matches!(
+        arm.solve(&nan, f64::NAN, config),
+        Err(IkError::NonFinite)
+    ));
     nan.translation.vector.x = f64::NAN;
-    assert!(matches!(arm.solve(&nan, 0.0, config), Err(IkError::NonFinite)));
-    assert!(matches!(arm.arm_angle(&JointVector::repeat(f64::NAN)), Err(IkError::NonFinite)));
+    assert!(matches!(
+        arm.solve(&nan, 0.0, config),
+        Err(IkError::NonFinite)
+    ));
+    assert!(matches!(
+        arm.arm_angle(&JointVector::repeat(f64::NAN)),
+        Err(IkError::NonFinite)
+    ));
     let truth = model.with_chain(MdhChain::new(IIWA7_PAPER_TABLE6));
     assert!(matches!(
         truth.inverse(&Pose::translation(2000.0, 0.0, 500.0), 0.0, config),
@@ -371,7 +453,11 @@ fn unreachable_and_singular_targets_are_errors() {
         .map(|i| -PI + i as f64 * PI / 36.0)
         .filter_map(|psi| truth.inverse(&beyond_limits, psi, ArmConfig::ALL[0]).err())
         .collect::<Vec<_>>();
-    assert!(failures.iter().any(|e| matches!(e, IkError::OutsideLimits { .. })));
+    assert!(
+        failures
+            .iter()
+            .any(|e| matches!(e, IkError::OutsideLimits { .. }))
+    );
 }
 
 fn any_pose() -> impl Strategy<Value = (Pose, f64)> {
@@ -415,7 +501,10 @@ fn arbitrary_targets_give_a_valid_answer_or_an_error_never_nan() {
         })
         .unwrap();
     let solved = solved.get();
-    assert!(solved > 1000, "only {solved} reachable samples: the strategy is off");
+    assert!(
+        solved > 1000,
+        "only {solved} reachable samples: the strategy is off"
+    );
 }
 
 #[test]
@@ -430,23 +519,31 @@ fn arm_angle_intervals_are_exactly_where_the_limits_hold() {
             };
             let flange = model.chain.flange(&q);
             let intervals = arm.arm_angle_intervals(&flange, config).expect("reachable");
-            prop_assert!(intervals.contains(psi), "own arm angle {psi} not in {intervals:?}");
+            prop_assert!(
+                intervals.contains(psi),
+                "own arm angle {psi} not in {intervals:?}"
+            );
             if intervals.measure() < 2.0 * PI - 1e-9 {
                 partial.set(partial.get() + 1);
             }
             for i in 0..2000 {
                 let candidate = -PI + (i as f64 + 0.5) * PI / 1000.0;
-                let near_boundary = intervals
-                    .as_slice()
-                    .iter()
-                    .any(|&(lo, hi)| (candidate - lo).abs() < 1e-7 || (candidate - hi).abs() < 1e-7);
+                let near_boundary = intervals.as_slice().iter().any(|&(lo, hi)| {
+                    (candidate - lo).abs() < 1e-7 || (candidate - hi).abs() < 1e-7
+                });
                 if near_boundary {
                     continue;
                 }
                 match arm.solve(&flange, candidate, config) {
-                    Ok(_) => prop_assert!(intervals.contains(candidate), "{candidate} solvable, not in {intervals:?}"),
+                    Ok(_) => prop_assert!(
+                        intervals.contains(candidate),
+                        "{candidate} solvable, not in {intervals:?}"
+                    ),
                     Err(IkError::OutsideLimits { .. }) => {
-                        prop_assert!(!intervals.contains(candidate), "{candidate} outside limits, in {intervals:?}")
+                        prop_assert!(
+                            !intervals.contains(candidate),
+                            "{candidate} outside limits, in {intervals:?}"
+                        )
                     }
                     Err(IkError::NearSingular { .. }) => {}
                     Err(e) => return Err(TestCaseError::fail(format!("{e}"))),
@@ -456,7 +553,10 @@ fn arm_angle_intervals_are_exactly_where_the_limits_hold() {
         })
         .unwrap();
     let partial = partial.get();
-    assert!(partial > 50, "only {partial} poses with limited arm-angle ranges: the test is weak");
+    assert!(
+        partial > 50,
+        "only {partial} poses with limited arm-angle ranges: the test is weak"
+    );
 }
 
 #[test]

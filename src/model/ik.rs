@@ -30,7 +30,9 @@ pub const SINGULARITY_TOLERANCE: f64 = 1e-6;
 const STRUCTURE_TOLERANCE: f64 = 1e-12;
 
 /// Twist pattern of the iiwa's MDH table.
-pub(crate) const TWISTS: [f64; JOINTS] = [0.0, -FRAC_PI_2, FRAC_PI_2, FRAC_PI_2, -FRAC_PI_2, -FRAC_PI_2, FRAC_PI_2];
+pub(crate) const TWISTS: [f64; JOINTS] = [
+    0.0, -FRAC_PI_2, FRAC_PI_2, FRAC_PI_2, -FRAC_PI_2, -FRAC_PI_2, FRAC_PI_2,
+];
 
 /// Sign of one of the configuration joints.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
@@ -118,7 +120,9 @@ impl std::fmt::Display for Singularity {
 /// Why inverse kinematics has no answer. Every variant says what to change.
 #[derive(Clone, Copy, Debug, PartialEq, thiserror::Error)]
 pub enum IkError {
-    #[error("the target pose or arm angle is not finite (NaN or infinity); check the caller's input")]
+    #[error(
+        "the target pose or arm angle is not finite (NaN or infinity); check the caller's input"
+    )]
     NonFinite,
     #[error(
         "target out of reach: the wrist centre is {distance:.3} mm from the shoulder, the arm reaches {min:.3} to {max:.3} mm; bring the target closer to the robot"
@@ -134,7 +138,11 @@ pub enum IkError {
     #[error(
         "joint {joint} would be at {:.3} deg, outside its limit of +/-{:.3} deg; choose another arm angle or configuration", value.to_degrees(), limit.to_degrees()
     )]
-    OutsideLimits { joint: usize, value: f64, limit: f64 },
+    OutsideLimits {
+        joint: usize,
+        value: f64,
+        limit: f64,
+    },
     #[error("the chain is not an ideal SRS arm ({0}); use the refined inverse kinematics")]
     NotSrs(&'static str),
     #[error(
@@ -204,7 +212,10 @@ impl SrsArm {
                 return Err(IkError::NotSrs("a link length or joint offset is not zero"));
             }
         }
-        if [1, 3, 5].iter().any(|&i| rows[i].d.abs() > STRUCTURE_TOLERANCE) {
+        if [1, 3, 5]
+            .iter()
+            .any(|&i| rows[i].d.abs() > STRUCTURE_TOLERANCE)
+        {
             return Err(IkError::NotSrs("d2, d4 or d6 is not zero"));
         }
         let arm = Self {
@@ -215,7 +226,9 @@ impl SrsArm {
             limits,
         };
         if !(arm.d_se > 0.0 && arm.d_ew > 0.0 && arm.d_bs.is_finite() && arm.d_wf.is_finite()) {
-            return Err(IkError::NotSrs("the upper arm and forearm must have positive length"));
+            return Err(IkError::NotSrs(
+                "the upper arm and forearm must have positive length",
+            ));
         }
         Ok(arm)
     }
@@ -250,7 +263,12 @@ impl SrsArm {
 
     /// Joints that put the flange at `flange` (in the base frame) with arm angle `psi` and
     /// configuration `config`, inside the joint limits.
-    pub fn solve(&self, flange: &Pose, psi: f64, config: ArmConfig) -> Result<JointVector, IkError> {
+    pub fn solve(
+        &self,
+        flange: &Pose,
+        psi: f64,
+        config: ArmConfig,
+    ) -> Result<JointVector, IkError> {
         let q = self.solve_ignoring_limits(flange, psi, config)?;
         match self.limits.position_violation(&q) {
             None => Ok(q),
@@ -334,7 +352,11 @@ impl SrsArm {
         q4: f64,
         shoulder_to_wrist: &Vector3<f64>,
     ) -> Result<Matrix3<f64>, IkError> {
-        let (x, y, z) = (shoulder_to_wrist.x, shoulder_to_wrist.y, shoulder_to_wrist.z);
+        let (x, y, z) = (
+            shoulder_to_wrist.x,
+            shoulder_to_wrist.y,
+            shoulder_to_wrist.z,
+        );
         let horizontal = x.hypot(y);
         let ratio = horizontal / shoulder_to_wrist.norm();
         if ratio < SINGULARITY_TOLERANCE {
@@ -372,7 +394,12 @@ impl SrsArm {
         })
     }
 
-    fn joints_at(&self, form: &ArmAngleForm, psi: f64, config: ArmConfig) -> Result<JointVector, IkError> {
+    fn joints_at(
+        &self,
+        form: &ArmAngleForm,
+        psi: f64,
+        config: ArmConfig,
+    ) -> Result<JointVector, IkError> {
         let (r03, wrist) = form.at(psi);
         let (q1, q2, q3) = zyz_angles(&r03, config.shoulder, Singularity::Shoulder)?;
         let (q5, q6, q7) = zyz_angles(&wrist, config.wrist, Singularity::Wrist)?;
@@ -385,7 +412,11 @@ impl SrsArm {
         if !q.iter().all(|x| x.is_finite()) {
             return Err(IkError::NonFinite);
         }
-        for (joint, singularity) in [(1, Singularity::Shoulder), (3, Singularity::Elbow), (5, Singularity::Wrist)] {
+        for (joint, singularity) in [
+            (1, Singularity::Shoulder),
+            (3, Singularity::Elbow),
+            (5, Singularity::Wrist),
+        ] {
             let measure = q[joint].sin().abs();
             if measure < SINGULARITY_TOLERANCE {
                 return Err(IkError::NearSingular {
@@ -403,7 +434,8 @@ impl SrsArm {
     pub fn arm_angle_of_shoulder(&self, q: &JointVector) -> Result<f64, IkError> {
         let r03 = zyz(q[0], q[1], q[2]);
         let (s4, c4) = q[3].sin_cos();
-        let shoulder_to_wrist = r03 * Vector3::new(-self.d_ew * s4, 0.0, self.d_se + self.d_ew * c4);
+        let shoulder_to_wrist =
+            r03 * Vector3::new(-self.d_ew * s4, 0.0, self.d_se + self.d_ew * c4);
         let reference = self.reference_shoulder_rotation(q[3], &shoulder_to_wrist)?;
         // R03 = Rot(u, psi) R03°: read psi off Rot(u, psi) = R03 R03°^T.
         let rotation = r03 * reference.transpose();
@@ -498,7 +530,9 @@ impl ArmAngleIntervals {
     }
 
     pub fn contains(&self, psi: f64) -> bool {
-        self.intervals.iter().any(|&(lo, hi)| lo <= psi && psi <= hi)
+        self.intervals
+            .iter()
+            .any(|&(lo, hi)| lo <= psi && psi <= hi)
     }
 
     /// Total width of the intervals [rad].
@@ -568,7 +602,11 @@ fn zyz(a: f64, b: f64, c: f64) -> Matrix3<f64> {
 
 /// The ZYZ angles of `m` with the middle angle's sign given.
 #[inline]
-fn zyz_angles(m: &Matrix3<f64>, sign: Sign, singularity: Singularity) -> Result<(f64, f64, f64), IkError> {
+fn zyz_angles(
+    m: &Matrix3<f64>,
+    sign: Sign,
+    singularity: Singularity,
+) -> Result<(f64, f64, f64), IkError> {
     let s = sign.value();
     let sin_b = m[(0, 2)].hypot(m[(1, 2)]);
     if sin_b < SINGULARITY_TOLERANCE {
@@ -593,7 +631,8 @@ mod tests {
 
     #[test]
     fn zyz_angles_invert_zyz() {
-        let (a, b, c) = zyz_angles(&zyz(0.4, -1.1, 2.5), Sign::Negative, Singularity::Shoulder).unwrap();
+        let (a, b, c) =
+            zyz_angles(&zyz(0.4, -1.1, 2.5), Sign::Negative, Singularity::Shoulder).unwrap();
         assert!((a - 0.4).abs() < 1e-14 && (b + 1.1).abs() < 1e-14 && (c - 2.5).abs() < 1e-14);
     }
 
@@ -610,7 +649,10 @@ mod tests {
         let q = JointVector::from([0.3, 0.7, 0.0, -1.2, 0.4, 0.9, -0.2]);
         let (psi, config) = arm().arm_angle(&q).unwrap();
         assert!(psi.abs() < 1e-14, "psi = {psi}");
-        assert_eq!(config, ArmConfig::new(Sign::Positive, Sign::Negative, Sign::Positive));
+        assert_eq!(
+            config,
+            ArmConfig::new(Sign::Positive, Sign::Negative, Sign::Positive)
+        );
     }
 
     #[test]

@@ -73,15 +73,21 @@ pub fn solve(
         }
     }
     let nearest_singularity = |q: &JointVector| {
-        [(1, Singularity::Shoulder), (3, Singularity::Elbow), (5, Singularity::Wrist)]
-            .map(|(joint, singularity)| (q[joint].sin().abs(), singularity))
-            .into_iter()
-            .min_by(|a, b| a.0.total_cmp(&b.0))
-            .unwrap_or((1.0, Singularity::Shoulder))
+        [
+            (1, Singularity::Shoulder),
+            (3, Singularity::Elbow),
+            (5, Singularity::Wrist),
+        ]
+        .map(|(joint, singularity)| (q[joint].sin().abs(), singularity))
+        .into_iter()
+        .min_by(|a, b| a.0.total_cmp(&b.0))
+        .unwrap_or((1.0, Singularity::Shoulder))
     };
     let q = match outcome {
         Ok(q) => q,
-        Err(IkError::NotConverged { .. }) if nearest_singularity(&first).0 < 2.0 * singularity_tolerance => {
+        Err(IkError::NotConverged { .. })
+            if nearest_singularity(&first).0 < 2.0 * singularity_tolerance =>
+        {
             let (measure, singularity) = nearest_singularity(&first);
             return Err(IkError::NearSingular {
                 singularity,
@@ -180,7 +186,10 @@ fn newton(
         let position_error = flange.translation.vector - reached.translation.vector;
         let angle_error = super::rotation_vector(&(flange.rotation * reached.rotation.inverse()));
         let psi_error = wrap_angle(psi - nominal.arm_angle_of_shoulder(&q)?);
-        residual = (position_error.norm(), angle_error.norm().max(psi_error.abs()));
+        residual = (
+            position_error.norm(),
+            angle_error.norm().max(psi_error.abs()),
+        );
         if !(residual.0.is_finite() && residual.1.is_finite()) {
             break;
         }
@@ -192,7 +201,9 @@ fn newton(
             .fixed_view_mut::<6, JOINTS>(0, 0)
             .copy_from(&chain.flange_jacobian(&q));
         let gradient = arm_angle_gradient(nominal, &q)?;
-        system.fixed_view_mut::<1, JOINTS>(6, 0).copy_from(&gradient.transpose());
+        system
+            .fixed_view_mut::<1, JOINTS>(6, 0)
+            .copy_from(&gradient.transpose());
         let mut rhs = SVector::<f64, JOINTS>::zeros();
         rhs.fixed_rows_mut::<3>(0).copy_from(&position_error);
         rhs.fixed_rows_mut::<3>(3).copy_from(&angle_error);
@@ -218,8 +229,9 @@ fn arm_angle_gradient(nominal: &SrsArm, q: &JointVector) -> Result<JointVector, 
         let (mut plus, mut minus) = (*q, *q);
         plus[j] += ARM_ANGLE_STEP;
         minus[j] -= ARM_ANGLE_STEP;
-        let difference =
-            wrap_angle(nominal.arm_angle_of_shoulder(&plus)? - nominal.arm_angle_of_shoulder(&minus)?);
+        let difference = wrap_angle(
+            nominal.arm_angle_of_shoulder(&plus)? - nominal.arm_angle_of_shoulder(&minus)?,
+        );
         gradient[j] = difference / (2.0 * ARM_ANGLE_STEP);
     }
     Ok(gradient)

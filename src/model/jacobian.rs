@@ -39,7 +39,9 @@ pub const fn mdh_column(row: usize, field: usize) -> usize {
 /// `theta{r+1}`, `d{r+1}` (so "a6" is the length in the last row, "d6" the offset of joint 6).
 pub fn parameter_name(column: usize) -> String {
     const TOOL: [&str; 3] = ["tool_x", "tool_y", "tool_z"];
-    const BASE: [&str; 6] = ["base_x", "base_y", "base_z", "base_rx", "base_ry", "base_rz"];
+    const BASE: [&str; 6] = [
+        "base_x", "base_y", "base_z", "base_rx", "base_ry", "base_rz",
+    ];
     match column {
         c if c < MDH_PARAMETERS => {
             let (row, field) = (c / 4, c % 4);
@@ -63,7 +65,9 @@ pub fn geometric_jacobian(frames: &[Pose; JOINTS], point: &Vector3<f64>) -> Join
     for (j, frame) in frames.iter().enumerate() {
         let axis = frame.rotation.matrix().column(2).into_owned();
         let lever = point - frame.translation.vector;
-        jacobian.fixed_view_mut::<3, 1>(0, j).copy_from(&axis.cross(&lever));
+        jacobian
+            .fixed_view_mut::<3, 1>(0, j)
+            .copy_from(&axis.cross(&lever));
         jacobian.fixed_view_mut::<3, 1>(3, j).copy_from(&axis);
     }
     jacobian

@@ -94,21 +94,42 @@ impl MdhChain {
     pub fn link(&self, index: usize, q: f64) -> Pose {
         let row = &self.rows[index];
         let (sa, ca) = self.twist_sin_cos[index];
-        let (st, ct) = (row.theta + q).sin_cos();
+        let (st, ct) = super::trig::sin_cos(row.theta + q);
         link_transform(sa, ca, st, ct, row.a, row.d)
     }
 
     /// Pose of the flange `F7` in the base frame `F0`.
+    ///
+    /// Each link is applied as its two elementary rotations on the columns of the running
+    /// rotation (24 products, not a full 3x3 product), and all joint sines are taken first so
+    /// they overlap with each other instead of with the serial chain of products.
     #[inline]
     pub fn flange(&self, q: &JointVector) -> Pose {
-        let mut rotation = Matrix3::identity();
-        let mut origin = Vector3::zeros();
-        for index in 0..JOINTS {
-            let link = self.link(index, q[index]);
-            origin += rotation * link.translation.vector;
-            rotation *= link.rotation.matrix();
+        let mut joint_sin_cos = [(0.0, 0.0); JOINTS];
+        for (index, sc) in joint_sin_cos.iter_mut().enumerate() {
+            *sc = super::trig::sin_cos(self.rows[index].theta + q[index]);
         }
-        super::pose_from_parts(rotation, origin)
+        let mut x = Vector3::x();
+        let mut y = Vector3::y();
+        let mut z = Vector3::z();
+        let mut origin = Vector3::zeros();
+        for ((row, &(sa, ca)), &(st, ct)) in self
+            .rows
+            .iter()
+            .zip(&self.twist_sin_cos)
+            .zip(&joint_sin_cos)
+        {
+            // RotX(alpha): x stays; TransX(a) moves along it.
+            origin += row.a * x;
+            let y_twisted = ca * y + sa * z;
+            z = ca * z - sa * y;
+            // RotZ(theta + q): z stays; TransZ(d) moves along it.
+            let x_turned = ct * x + st * y_twisted;
+            y = ct * y_twisted - st * x;
+            x = x_turned;
+            origin += row.d * z;
+        }
+        super::pose_from_parts(Matrix3::from_columns(&[x, y, z]), origin)
     }
 
     /// Poses of the frames `F1..F7` in the base frame: `frames[i]` is the frame of joint `i + 1`.
@@ -155,7 +176,12 @@ mod tests {
             )
             * nalgebra::IsometryMatrix3::translation(0.0, 0.0, row.d);
         let got = chain.link(0, q);
-        assert!((got.to_homogeneous() - expected.to_homogeneous()).abs().max() < 1e-14);
+        assert!(
+            (got.to_homogeneous() - expected.to_homogeneous())
+                .abs()
+                .max()
+                < 1e-14
+        );
     }
 
     #[test]
@@ -164,6 +190,11 @@ mod tests {
         let q = JointVector::from([0.1, -0.5, 0.9, 1.2, -0.4, 0.8, 2.0]);
         let frames = chain.frames(&q);
         let flange = chain.flange(&q);
-        assert!((frames[6].to_homogeneous() - flange.to_homogeneous()).abs().max() < 1e-12);
+        assert!(
+            (frames[6].to_homogeneous() - flange.to_homogeneous())
+                .abs()
+                .max()
+                < 1e-12
+        );
     }
 }

@@ -19,6 +19,7 @@ pub mod jacobian;
 pub mod limits;
 pub mod mdh;
 pub mod robot;
+pub mod trig;
 
 use nalgebra::{Matrix3, Rotation3, SVector, Translation3, Vector3};
 
@@ -53,7 +54,12 @@ pub(crate) fn pose_from_parts(rotation: Matrix3<f64>, origin: Vector3<f64>) -> P
 /// antisymmetric part vanishes and nalgebra's eigen-based axis is used instead.
 pub fn rotation_vector(rotation: &Rotation3<f64>) -> Vector3<f64> {
     let m = rotation.matrix();
-    let half_vee = 0.5 * Vector3::new(m[(2, 1)] - m[(1, 2)], m[(0, 2)] - m[(2, 0)], m[(1, 0)] - m[(0, 1)]);
+    let half_vee = 0.5
+        * Vector3::new(
+            m[(2, 1)] - m[(1, 2)],
+            m[(0, 2)] - m[(2, 0)],
+            m[(1, 0)] - m[(0, 1)],
+        );
     let sine = half_vee.norm();
     let cosine = 0.5 * (m.trace() - 1.0);
     if cosine < -0.5 && sine < 1e-6 {

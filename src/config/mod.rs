@@ -1,0 +1,889 @@
+//! The cell described in TOML: robot model, tool, spheres and placement, the process parameters
+//! of Algorithm 2, the backend, and the store.
+//!
+//! Two stages, as in ripgrep: [`raw`] parses the file strictly (unknown keys and wrong types are
+//! errors), then [`Config::from_raw`] validates every value once into a resolved [`Config`] in
+//! the units the code uses (mm, rad, s, N, N/m). The resolved value is passed explicitly from
+//! the edge of the program: no globals, and no default that hides a choice.
+//! Every error names the file, line, column and key, and says what is expected.
+
+pub mod raw;
+
+use std::net::SocketAddr;
+use std::ops::Range;
+use std::path::{Path, PathBuf};
+
+use nalgebra::{Rotation3, Translation3, Vector3};
+use toml::Spanned;
+
+use crate::model::{JOINTS, JointLimits, JointVector, MdhChain, MdhRow, Pose, RobotModel, SrsArm};
+pub use raw::BackendKind;
+use raw::{RawCalibratedModel, RawConfig, RawPlacement};
+
+/// The paper's cell, as shipped in `config/default.toml`.
+pub const DEFAULT_CONFIG_TOML: &str = include_str!("../../config/default.toml");
+/// The name errors give the built-in configuration.
+pub const DEFAULT_CONFIG_NAME: &str = "config/default.toml (built in)";
+
+/// What is wrong with a configuration, and where.
+#[derive(Debug, thiserror::Error)]
+pub enum ConfigError {
+    #[error("{}: cannot read the file: {source}", path.display())]
+    Read {
+        path: PathBuf,
+        source: std::io::Error,
+    },
+    #[error("{}:{line}:{column}: key `{key}`: {message}", file.display())]
+    Invalid {
+        file: PathBuf,
+        line: usize,
+        column: usize,
+        key: String,
+        message: String,
+    },
+}
+
+/// A resolved, validated configuration.
+#[derive(Clone, Debug)]
+pub struct Config {
+    /// The file it came from (or [`DEFAULT_CONFIG_NAME`]).
+    pub source: PathBuf,
+    pub robot: RobotConfig,
+    pub tool: ToolConfig,
+    pub cell: CellConfig,
+    pub process: ProcessConfig,
+    pub backend: BackendConfig,
+    pub store: StoreConfig,
+}
+
+#[derive(Clone, Debug)]
+pub struct RobotConfig {
+    /// The nominal chain; it also defines the arm angle.
+    pub nominal: MdhChain,
+    /// A calibrated model, when the configuration names one.
+    pub calibrated: Option<CalibratedModel>,
+    pub limits: JointLimits,
+}
+
+/// A calibrated model loaded from its own file.
+#[derive(Clone, Debug)]
+pub struct CalibratedModel {
+    pub source: PathBuf,
+    pub chain: MdhChain,
+    /// Identified tool translation [mm], replacing the configured one when present.
+    pub tool: Option<Vector3<f64>>,
+    /// Identified base pose in the world frame, replacing the configured one when present.
+    pub base: Option<Pose>,
+}
+
+#[derive(Clone, Debug)]
+pub struct ToolConfig {
+    /// TCP in the flange frame [mm].
+    pub translation: Vector3<f64>,
+    pub mass_kg: f64,
+}
+
+#[derive(Clone, Debug)]
+pub struct CellConfig {
+    pub sphere_diameter_mm: f64,
+    /// Sphere centres in the world frame [mm].
+    pub sphere_centres: [Vector3<f64>; 3],
+    /// Pull of the coupling's magnet [N].
+    pub magnet_pull_n: f64,
+    /// Pose of the robot base in the world frame.
+    pub base: Pose,
+}
+
+/// Algorithm 2's parameters, in SI-with-millimetres units.
+#[derive(Clone, Debug)]
+pub struct ProcessConfig {
+    /// [rad]
+    pub home_joints: JointVector,
+    /// [mm]
+    pub approach_height_mm: f64,
+    /// Translational stiffness x, y, z during the contact move [N/m].
+    pub contact_stiffness: Vector3<f64>,
+    /// [mm/s]
+    pub contact_velocity_mm_s: f64,
+    /// [N]
+    pub contact_force_trigger_n: f64,
+    /// [mm]
+    pub contact_travel_limit_mm: f64,
+    /// [N/m]
+    pub settle_stiffness: f64,
+    /// [s]
+    pub settle_hold_s: f64,
+    /// [N/m]
+    pub move_stiffness: f64,
+    /// [N/m]
+    pub record_stiffness: f64,
+    /// [s]
+    pub record_hold_s: f64,
+    /// [Hz]
+    pub record_rate_hz: f64,
+    /// [Nm/rad]
+    pub rotational_stiffness: f64,
+    pub damping_ratio: f64,
+    /// [mm/s]
+    pub free_velocity_mm_s: f64,
+    /// [rad/s]
+    pub sweep_angular_velocity: f64,
+    /// [N]
+    pub force_limit_n: f64,
+    /// [mm]
+    pub decouple_distance_mm: f64,
+    pub max_retries: u32,
+    pub sweep: SweepGrid,
+}
+
+/// The sweep grid [rad]: every combination of the four lists is one pose.
+#[derive(Clone, Debug, PartialEq)]
+pub struct SweepGrid {
+    pub rotation_x: Vec<f64>,
+    pub rotation_y: Vec<f64>,
+    pub rotation_z: Vec<f64>,
+    pub arm_angle: Vec<f64>,
+}
+
+impl SweepGrid {
+    /// Poses per sphere.
+    pub fn len(&self) -> usize {
+        self.rotation_x.len() * self.rotation_y.len() * self.rotation_z.len() * self.arm_angle.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+}
+
+#[derive(Clone, Debug, PartialEq)]
+pub enum BackendConfig {
+    Sim(SimConfig),
+    FriUdp(FriUdpConfig),
+}
+
+#[derive(Clone, Debug, PartialEq)]
+pub struct SimConfig {
+    pub seed: u64,
+    /// [s]
+    pub step_s: f64,
+    pub realtime: bool,
+}
+
+#[derive(Clone, Debug, PartialEq)]
+pub struct FriUdpConfig {
+    pub robot_address: SocketAddr,
+    pub local_address: SocketAddr,
+    /// [ms], 1 to 5.
+    pub send_period_ms: u32,
+}
+
+#[derive(Clone, Debug, PartialEq)]
+pub struct StoreConfig {
+    pub path: PathBuf,
+}
+
+/// Stiffness range of the iiwa's Cartesian impedance controller [N/m].
+const TRANSLATIONAL_STIFFNESS_RANGE: (f64, f64) = (0.0, 5000.0);
+/// [Nm/rad]
+const ROTATIONAL_STIFFNESS_RANGE: (f64, f64) = (0.0, 300.0);
+/// Standard gravity, to turn the magnet's rated pull [kg] into a force.
+const STANDARD_GRAVITY: f64 = 9.80665;
+/// Smallest sine of the angle at any corner of the sphere triangle: below it, the three centres
+/// are too close to a line to define the world frame's orientation.
+const MIN_SPHERE_TRIANGLE_SINE: f64 = 0.05;
+
+impl Config {
+    /// Reads, parses and validates the file at `path`.
+    pub fn load(path: &Path) -> Result<Self, ConfigError> {
+        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Read {
+            path: path.to_owned(),
+            source,
+        })?;
+        let base_dir = path.parent().map(Path::to_owned).unwrap_or_default();
+        Self::parse(&text, path, &base_dir)
+    }
+
+    /// The paper's cell (the built-in `config/default.toml`); relative paths are relative to
+    /// the working directory.
+    pub fn paper_default() -> Result<Self, ConfigError> {
+        Self::parse(
+            DEFAULT_CONFIG_TOML,
+            Path::new(DEFAULT_CONFIG_NAME),
+            Path::new(""),
+        )
+    }
+
+    /// Parses and validates `text`, naming it `name` in errors; relative paths resolve
+    /// against `base_dir`.
+    pub fn parse(text: &str, name: &Path, base_dir: &Path) -> Result<Self, ConfigError> {
+        let source = Source::new(name, text);
+        let raw: RawConfig = source.deserialize()?;
+        Self::from_raw(&raw, &source, base_dir)
+    }
+
+    /// The effective configuration as TOML, in the file's own layout.
+    pub fn effective_toml(text: &str, name: &Path) -> Result<String, ConfigError> {
+        let source = Source::new(name, text);
+        let raw: RawConfig = source.deserialize()?;
+        toml::to_string(&raw).map_err(|e| source.invalid_at(0..0, "", e.to_string()))
+    }
+
+    fn from_raw(raw: &RawConfig, source: &Source, base_dir: &Path) -> Result<Self, ConfigError> {
+        let robot = resolve_robot(raw, source, base_dir)?;
+        let tool = ToolConfig {
+            translation: Vector3::from(
+                source.finite_array(&raw.tool.translation_mm, "tool.translation_mm")?,
+            ),
+            mass_kg: source.in_range(
+                &raw.tool.mass_kg,
+                "tool.mass_kg",
+                0.0,
+                14.0,
+                "a payload of 0 to 14 kg (the iiwa 7's rating is 7 kg)",
+            )?,
+        };
+        let cell = resolve_cell(raw, source)?;
+        let process = resolve_process(raw, source, &robot.limits)?;
+        let backend = resolve_backend(raw, source)?;
+        let store_path = &raw.store.path;
+        if store_path.get_ref().trim().is_empty() {
+            return Err(source.invalid(store_path, "store.path", "must name a folder"));
+        }
+        let store = StoreConfig {
+            path: base_dir.join(store_path.get_ref()),
+        };
+        Ok(Self {
+            source: source.name.clone(),
+            robot,
+            tool,
+            cell,
+            process,
+            backend,
+            store,
+        })
+    }
+
+    /// The nominal robot in this cell.
+    pub fn nominal_model(&self) -> RobotModel {
+        let arm = self.nominal_arm();
+        RobotModel::new(
+            self.robot.nominal.clone(),
+            self.cell.base,
+            self.tool.translation,
+            self.robot.limits.clone(),
+            arm,
+        )
+    }
+
+    /// The robot the daemon drives: the calibrated model when one is configured, with its
+    /// identified tool and base where it has them, else the nominal one.
+    pub fn robot_model(&self) -> RobotModel {
+        let nominal = self.nominal_model();
+        match &self.robot.calibrated {
+            None => nominal,
+            Some(calibrated) => {
+                let mut model = nominal.with_chain(calibrated.chain.clone());
+                if let Some(tool) = calibrated.tool {
+                    model.tool = tool;
+                }
+                if let Some(base) = calibrated.base {
+                    model.base = base;
+                }
+                model
+            }
+        }
+    }
+
+    /// The ideal arm that defines the arm angle: the nominal chain's, which validation has
+    /// checked is an SRS arm.
+    fn nominal_arm(&self) -> SrsArm {
+        SrsArm::from_chain(&self.robot.nominal, self.robot.limits.clone())
+            .unwrap_or_else(|_| SrsArm::iiwa7(self.robot.limits.clone()))
+    }
+}
+
+fn resolve_robot(
+    raw: &RawConfig,
+    source: &Source,
+    base_dir: &Path,
+) -> Result<RobotConfig, ConfigError> {
+    let nominal = source.mdh(&raw.robot.mdh, "robot.mdh")?;
+    let limits_raw = &raw.robot.limits;
+    let position = source.each_in_range(
+        &limits_raw.joint_position_deg,
+        "robot.limits.joint_position_deg",
+        0.0,
+        180.0,
+        "a limit above 0 and at most 180 deg",
+    )?;
+    let velocity = source.each_in_range(
+        &limits_raw.joint_velocity_deg_s,
+        "robot.limits.joint_velocity_deg_s",
+        0.0,
+        1000.0,
+        "a velocity above 0 and at most 1000 deg/s",
+    )?;
+    let torque = source.each_in_range(
+        &limits_raw.joint_torque_nm,
+        "robot.limits.joint_torque_nm",
+        0.0,
+        1000.0,
+        "a torque above 0 and at most 1000 Nm",
+    )?;
+    let limits = JointLimits::from_degrees(position, velocity, torque);
+    if let Err(error) = SrsArm::from_chain(&nominal, limits.clone()) {
+        return Err(source.invalid(
+            &raw.robot.mdh,
+            "robot.mdh",
+            format!(
+                "the nominal table must be an ideal iiwa (spherical shoulder and wrist): {error}"
+            ),
+        ));
+    }
+    let calibrated = match &raw.robot.calibrated_model {
+        None => None,
+        Some(path) => Some(load_calibrated(path, source, base_dir)?),
+    };
+    Ok(RobotConfig {
+        nominal,
+        calibrated,
+        limits,
+    })
+}
+
+fn load_calibrated(
+    path: &Spanned<String>,
+    source: &Source,
+    base_dir: &Path,
+) -> Result<CalibratedModel, ConfigError> {
+    let file = base_dir.join(path.get_ref());
+    let text = std::fs::read_to_string(&file).map_err(|error| {
+        source.invalid(
+            path,
+            "robot.calibrated_model",
+            format!(
+                "cannot read the calibrated model {}: {error}",
+                file.display()
+            ),
+        )
+    })?;
+    let model_source = Source::new(&file, &text);
+    let raw: RawCalibratedModel = model_source.deserialize()?;
+    let chain = model_source.mdh(&raw.mdh, "mdh")?;
+    let tool = match &raw.tool_translation_mm {
+        None => None,
+        Some(t) => Some(Vector3::from(
+            model_source.finite_array(t, "tool_translation_mm")?,
+        )),
+    };
+    let base = match &raw.base {
+        None => None,
+        Some(placement) => Some(model_source.placement(placement, "base")?),
+    };
+    Ok(CalibratedModel {
+        source: file,
+        chain,
+        tool,
+        base,
+    })
+}
+
+fn resolve_cell(raw: &RawConfig, source: &Source) -> Result<CellConfig, ConfigError> {
+    let cell = &raw.cell;
+    let diameter = source.in_range(
+        &cell.sphere_diameter_mm,
+        "cell.sphere_diameter_mm",
+        0.0,
+        200.0,
+        "a diameter above 0 and at most 200 mm",
+    )?;
+    let key = "cell.sphere_centres_mm";
+    let centres_raw = cell.sphere_centres_mm.get_ref();
+    if centres_raw.iter().flatten().any(|x| !x.is_finite()) {
+        return Err(source.invalid(
+            &cell.sphere_centres_mm,
+            key,
+            "every coordinate must be a finite number",
+        ));
+    }
+    let centres = centres_raw.map(Vector3::from);
+    for (i, j) in [(0, 1), (1, 2), (0, 2)] {
+        let distance = (centres[i] - centres[j]).norm();
+        if distance <= diameter {
+            return Err(source.invalid(
+                &cell.sphere_centres_mm,
+                key,
+                format!(
+                    "spheres {} and {} are {distance:.3} mm apart, closer than a sphere diameter",
+                    i + 1,
+                    j + 1
+                ),
+            ));
+        }
+    }
+    let smallest_sine = (0..3)
+        .map(|k| {
+            let (a, b) = (
+                centres[(k + 1) % 3] - centres[k],
+                centres[(k + 2) % 3] - centres[k],
+            );
+            a.cross(&b).norm() / (a.norm() * b.norm())
+        })
+        .fold(f64::INFINITY, f64::min);
+    if smallest_sine < MIN_SPHERE_TRIANGLE_SINE {
+        return Err(source.invalid(
+            &cell.sphere_centres_mm,
+            key,
+            format!(
+                "the three sphere centres are (nearly) collinear: the sharpest corner of their triangle is {:.2} deg, at least {:.2} deg is needed to define the world frame",
+                smallest_sine.asin().to_degrees(),
+                MIN_SPHERE_TRIANGLE_SINE.asin().to_degrees()
+            ),
+        ));
+    }
+    let magnet = source.in_range(
+        &cell.magnet_pull_kg,
+        "cell.magnet_pull_kg",
+        0.0,
+        50.0,
+        "a pull above 0 and at most 50 kg",
+    )?;
+    Ok(CellConfig {
+        sphere_diameter_mm: diameter,
+        sphere_centres: centres,
+        magnet_pull_n: magnet * STANDARD_GRAVITY,
+        base: source.placement(&cell.base, "cell.base")?,
+    })
+}
+
+fn resolve_process(
+    raw: &RawConfig,
+    source: &Source,
+    limits: &JointLimits,
+) -> Result<ProcessConfig, ConfigError> {
+    let p = &raw.process;
+    let key = |name: &str| format!("process.{name}");
+    let (k_lo, k_hi) = TRANSLATIONAL_STIFFNESS_RANGE;
+    let stiffness = |value: &Spanned<f64>, name: &str| {
+        source.in_range(
+            value,
+            &key(name),
+            k_lo,
+            k_hi,
+            "a stiffness above 0 and at most 5000 N/m",
+        )
+    };
+    let positive = |value: &Spanned<f64>, name: &str, max: f64, what: &str| {
+        source.in_range(value, &key(name), 0.0, max, what)
+    };
+    let home_deg = source.finite_array(&p.home_joints_deg, "process.home_joints_deg")?;
+    let home_joints = JointVector::from(home_deg.map(f64::to_radians));
+    if let Some(v) = limits.position_violation(&home_joints) {
+        return Err(source.invalid(
+            &p.home_joints_deg,
+            "process.home_joints_deg",
+            format!(
+                "joint {} at {:.3} deg is outside its limit of +/-{:.3} deg",
+                v.joint,
+                v.value.to_degrees(),
+                v.limit.to_degrees()
+            ),
+        ));
+    }
+    let contact_stiffness = source.each_in_range(
+        &p.contact_stiffness_n_per_m,
+        &key("contact_stiffness_n_per_m"),
+        k_lo,
+        k_hi,
+        "a stiffness above 0 and at most 5000 N/m",
+    )?;
+    let (r_lo, r_hi) = ROTATIONAL_STIFFNESS_RANGE;
+    let trigger = positive(
+        &p.contact_force_trigger_n,
+        "contact_force_trigger_n",
+        100.0,
+        "a force above 0 and at most 100 N",
+    )?;
+    let force_limit = positive(
+        &p.force_limit_n,
+        "force_limit_n",
+        200.0,
+        "a force above 0 and at most 200 N",
+    )?;
+    if force_limit <= trigger {
+        return Err(source.invalid(
+            &p.force_limit_n,
+            "process.force_limit_n",
+            format!("must exceed process.contact_force_trigger_n ({trigger} N), or every contact would be a fault"),
+        ));
+    }
+    let damping_ratio = source.in_range(
+        &p.damping_ratio,
+        "process.damping_ratio",
+        0.0,
+        1.0,
+        "a damping ratio above 0 and at most 1",
+    )?;
+    let record_rate = positive(
+        &p.record_rate_hz,
+        "record_rate_hz",
+        1000.0,
+        "a rate above 0 and at most the 1000 Hz cycle",
+    )?;
+    let sweep = &p.sweep;
+    let grid = |value: &Spanned<Vec<f64>>, name: &str| -> Result<Vec<f64>, ConfigError> {
+        let full = format!("process.sweep.{name}");
+        let list = value.get_ref();
+        if list.is_empty() {
+            return Err(source.invalid(value, &full, "needs at least one angle"));
+        }
+        if let Some(bad) = list.iter().find(|x| !(x.is_finite() && x.abs() <= 90.0)) {
+            return Err(source.invalid(
+                value,
+                &full,
+                format!("{bad} deg is not an angle within +/-90 deg"),
+            ));
+        }
+        Ok(list.iter().map(|x| x.to_radians()).collect())
+    };
+    Ok(ProcessConfig {
+        home_joints,
+        approach_height_mm: positive(
+            &p.approach_height_mm,
+            "approach_height_mm",
+            500.0,
+            "a height above 0 and at most 500 mm",
+        )?,
+        contact_stiffness: Vector3::from(contact_stiffness),
+        contact_velocity_mm_s: positive(
+            &p.contact_velocity_mm_s,
+            "contact_velocity_mm_s",
+            250.0,
+            "a velocity above 0 and at most 250 mm/s",
+        )?,
+        contact_force_trigger_n: trigger,
+        contact_travel_limit_mm: positive(
+            &p.contact_travel_limit_mm,
+            "contact_travel_limit_mm",
+            500.0,
+            "a distance above 0 and at most 500 mm",
+        )?,
+        settle_stiffness: stiffness(&p.settle_stiffness_n_per_m, "settle_stiffness_n_per_m")?,
+        settle_hold_s: positive(
+            &p.settle_hold_s,
+            "settle_hold_s",
+            600.0,
+            "a time above 0 and at most 600 s",
+        )?,
+        move_stiffness: stiffness(&p.move_stiffness_n_per_m, "move_stiffness_n_per_m")?,
+        record_stiffness: stiffness(&p.record_stiffness_n_per_m, "record_stiffness_n_per_m")?,
+        record_hold_s: positive(
+            &p.record_hold_s,
+            "record_hold_s",
+            600.0,
+            "a time above 0 and at most 600 s",
+        )?,
+        record_rate_hz: record_rate,
+        rotational_stiffness: source.in_range(
+            &p.rotational_stiffness_nm_per_rad,
+            "process.rotational_stiffness_nm_per_rad",
+            r_lo,
+            r_hi,
+            "a stiffness above 0 and at most 300 Nm/rad",
+        )?,
+        damping_ratio,
+        free_velocity_mm_s: positive(
+            &p.free_velocity_mm_s,
+            "free_velocity_mm_s",
+            1000.0,
+            "a velocity above 0 and at most 1000 mm/s",
+        )?,
+        sweep_angular_velocity: positive(
+            &p.sweep_angular_velocity_deg_s,
+            "sweep_angular_velocity_deg_s",
+            90.0,
+            "an angular velocity above 0 and at most 90 deg/s",
+        )?
+        .to_radians(),
+        force_limit_n: force_limit,
+        decouple_distance_mm: positive(
+            &p.decouple_distance_mm,
+            "decouple_distance_mm",
+            300.0,
+            "a distance above 0 and at most 300 mm",
+        )?,
+        max_retries: *p.max_retries.get_ref(),
+        sweep: SweepGrid {
+            rotation_x: grid(&sweep.rotation_x_deg, "rotation_x_deg")?,
+            rotation_y: grid(&sweep.rotation_y_deg, "rotation_y_deg")?,
+            rotation_z: grid(&sweep.rotation_z_deg, "rotation_z_deg")?,
+            arm_angle: grid(&sweep.arm_angle_deg, "arm_angle_deg")?,
+        },
+    })
+}
+
+fn resolve_backend(raw: &RawConfig, source: &Source) -> Result<BackendConfig, ConfigError> {
+    let backend = &raw.backend;
+    match backend.kind.get_ref() {
+        BackendKind::Sim => {
+            let Some(sim) = &backend.sim else {
+                return Err(source.invalid(
+                    &backend.kind,
+                    "backend.kind",
+                    "is \"sim\" but there is no [backend.sim] table",
+                ));
+            };
+            let sim_ref = sim.get_ref();
+            let step_ms = source.in_range(
+                &sim_ref.step_ms,
+                "backend.sim.step_ms",
+                0.0,
+                100.0,
+                "a step above 0 and at most 100 ms",
+            )?;
+            Ok(BackendConfig::Sim(SimConfig {
+                seed: sim_ref.seed,
+                step_s: step_ms * 1e-3,
+                realtime: sim_ref.realtime,
+            }))
+        }
+        BackendKind::FriUdp => {
+            let Some(fri) = &backend.fri_udp else {
+                return Err(source.invalid(
+                    &backend.kind,
+                    "backend.kind",
+                    "is \"fri-udp\" but there is no [backend.fri_udp] table",
+                ));
+            };
+            let fri = fri.get_ref();
+            let address = |value: &Spanned<String>, key: &str| {
+                value.get_ref().parse::<SocketAddr>().map_err(|e| {
+                    source.invalid(
+                        value,
+                        key,
+                        format!(
+                            "{:?} is not an IP address and port such as \"127.0.0.1:30200\": {e}",
+                            value.get_ref()
+                        ),
+                    )
+                })
+            };
+            let period = *fri.send_period_ms.get_ref();
+            if !(1..=5).contains(&period) {
+                return Err(source.invalid(
+                    &fri.send_period_ms,
+                    "backend.fri_udp.send_period_ms",
+                    format!("{period} ms is outside the FRI send periods of 1 to 5 ms"),
+                ));
+            }
+            Ok(BackendConfig::FriUdp(FriUdpConfig {
+                robot_address: address(&fri.robot_address, "backend.fri_udp.robot_address")?,
+                local_address: address(&fri.local_address, "backend.fri_udp.local_address")?,
+                send_period_ms: period,
+            }))
+        }
+    }
+}
+
+/// A file being parsed: its name and text, to turn byte spans into lines and columns.
+struct Source<'a> {
+    name: PathBuf,
+    text: &'a str,
+}
+
+impl<'a> Source<'a> {
+    fn new(name: &Path, text: &'a str) -> Self {
+        Self {
+            name: name.to_owned(),
+            text,
+        }
+    }
+
+    fn deserialize<T: serde::de::DeserializeOwned>(&self) -> Result<T, ConfigError> {
+        let deserializer = toml::Deserializer::parse(self.text)
+            .map_err(|e| self.invalid_at(e.span().unwrap_or(0..0), "", e.message().to_owned()))?;
+        serde_path_to_error::deserialize(deserializer).map_err(|error| {
+            // `Spanned` adds a private field to the path; the user's key is what precedes it.
+            let key = error
+                .path()
+                .to_string()
+                .split('.')
+                .filter(|segment| !segment.starts_with("$__") && !segment.is_empty())
+                .collect::<Vec<_>>()
+                .join(".");
+            let inner = error.into_inner();
+            self.invalid_at(
+                inner.span().unwrap_or(0..0),
+                &key,
+                inner.message().to_owned(),
+            )
+        })
+    }
+
+    fn invalid_at(&self, span: Range<usize>, key: &str, message: impl Into<String>) -> ConfigError {
+        let (line, column) = line_column(self.text, span.start);
+        ConfigError::Invalid {
+            file: self.name.clone(),
+            line,
+            column,
+            key: if key.is_empty() {
+                "(top level)".to_owned()
+            } else {
+                key.to_owned()
+            },
+            message: message.into(),
+        }
+    }
+
+    fn invalid<T>(&self, value: &Spanned<T>, key: &str, message: impl Into<String>) -> ConfigError {
+        self.invalid_at(value.span(), key, message)
+    }
+
+    /// `lo < value <= hi`.
+    fn in_range(
+        &self,
+        value: &Spanned<f64>,
+        key: &str,
+        lo: f64,
+        hi: f64,
+        expected: &str,
+    ) -> Result<f64, ConfigError> {
+        let x = *value.get_ref();
+        if x > lo && x <= hi {
+            Ok(x)
+        } else {
+            Err(self.invalid(
+                value,
+                key,
+                format!("{x} is out of range: expected {expected}"),
+            ))
+        }
+    }
+
+    fn each_in_range<const N: usize>(
+        &self,
+        value: &Spanned<[f64; N]>,
+        key: &str,
+        lo: f64,
+        hi: f64,
+        expected: &str,
+    ) -> Result<[f64; N], ConfigError> {
+        let values = *value.get_ref();
+        if let Some(i) = values.iter().position(|&x| !(x > lo && x <= hi)) {
+            return Err(self.invalid(
+                value,
+                key,
+                format!(
+                    "element {} ({}) is out of range: expected {expected}",
+                    i + 1,
+                    values[i]
+                ),
+            ));
+        }
+        Ok(values)
+    }
+
+    fn finite_array<const N: usize>(
+        &self,
+        value: &Spanned<[f64; N]>,
+        key: &str,
+    ) -> Result<[f64; N], ConfigError> {
+        let values = *value.get_ref();
+        if let Some(i) = values.iter().position(|x| !x.is_finite()) {
+            return Err(self.invalid(
+                value,
+                key,
+                format!("element {} is not a finite number", i + 1),
+            ));
+        }
+        Ok(values)
+    }
+
+    fn mdh(&self, value: &Spanned<[[f64; 4]; JOINTS]>, key: &str) -> Result<MdhChain, ConfigError> {
+        let rows = *value.get_ref();
+        for (i, row) in rows.iter().enumerate() {
+            if row.iter().any(|x| !x.is_finite()) {
+                return Err(self.invalid(
+                    value,
+                    key,
+                    format!("row {} has a value that is not a finite number", i + 1),
+                ));
+            }
+            if row[0].abs() > std::f64::consts::PI || row[2].abs() > std::f64::consts::PI {
+                return Err(self.invalid(
+                    value,
+                    key,
+                    format!(
+                        "row {}: alpha and theta are in radians and must lie within +/-pi",
+                        i + 1
+                    ),
+                ));
+            }
+            if row[1].abs() > 2000.0 || row[3].abs() > 2000.0 {
+                return Err(self.invalid(
+                    value,
+                    key,
+                    format!(
+                        "row {}: a and d are in millimetres and must lie within +/-2000 mm",
+                        i + 1
+                    ),
+                ));
+            }
+        }
+        Ok(MdhChain::new(rows.map(MdhRow::from_array)))
+    }
+
+    fn placement(&self, raw: &RawPlacement, key: &str) -> Result<Pose, ConfigError> {
+        let t = self.finite_array(&raw.translation_mm, &format!("{key}.translation_mm"))?;
+        let rpy = self.finite_array(&raw.rotation_rpy_deg, &format!("{key}.rotation_rpy_deg"))?;
+        if rpy.iter().any(|x| x.abs() > 360.0) {
+            return Err(self.invalid(
+                &raw.rotation_rpy_deg,
+                &format!("{key}.rotation_rpy_deg"),
+                "angles are in degrees and must lie within +/-360",
+            ));
+        }
+        let [r, p, y] = rpy.map(f64::to_radians);
+        Ok(Pose::from_parts(
+            Translation3::new(t[0], t[1], t[2]),
+            Rotation3::from_euler_angles(r, p, y),
+        ))
+    }
+}
+
+/// 1-based line and column (in characters) of byte `offset`.
+fn line_column(text: &str, offset: usize) -> (usize, usize) {
+    let offset = offset.min(text.len());
+    let before = text.get(..offset).unwrap_or(text);
+    let line = before.matches('\n').count() + 1;
+    let line_start = before.rfind('\n').map_or(0, |i| i + 1);
+    let column = before[line_start..].chars().count() + 1;
+    (line, column)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_built_in_configuration_is_the_papers_cell() {
+        let config = Config::paper_default().unwrap();
+        assert_eq!(config.robot.nominal, MdhChain::iiwa7_nominal());
+        assert_eq!(config.process.sweep.len(), 625);
+        assert_eq!(config.process.contact_force_trigger_n, 7.5);
+        assert_eq!(
+            config.process.contact_stiffness,
+            Vector3::new(50.0, 50.0, 100.0)
+        );
+        assert!((config.cell.magnet_pull_n - 26.478).abs() < 1e-3);
+        assert!(matches!(config.backend, BackendConfig::Sim(_)));
+    }
+
+    #[test]
+    fn line_and_column_count_characters() {
+        assert_eq!(line_column("ab\ncd", 4), (2, 2));
+        assert_eq!(line_column("é = 1", 3), (1, 3));
+        assert_eq!(line_column("x", 99), (1, 2));
+    }
+}

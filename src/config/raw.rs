@@ -1,0 +1,150 @@
+//! The configuration file as written: serde structs that mirror the TOML, strict (unknown keys
+//! are errors), with the source span of every value that validation may have to point at.
+//!
+//! Serialising these structs prints the effective configuration in the same layout.
+
+use serde::{Deserialize, Serialize};
+use toml::Spanned;
+
+pub type Vec3 = [f64; 3];
+
+#[derive(Debug, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct RawConfig {
+    pub robot: RawRobot,
+    pub tool: RawTool,
+    pub cell: RawCell,
+    pub process: RawProcess,
+    pub backend: RawBackend,
+    pub store: RawStore,
+}
+
+#[derive(Debug, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct RawRobot {
+    pub mdh: Spanned<[[f64; 4]; 7]>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub calibrated_model: Option<Spanned<String>>,
+    pub limits: RawLimits,
+}
+
+#[derive(Debug, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct RawLimits {
+    pub joint_position_deg: Spanned<[f64; 7]>,
+    pub joint_velocity_deg_s: Spanned<[f64; 7]>,
+    pub joint_torque_nm: Spanned<[f64; 7]>,
+}
+
+#[derive(Debug, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct RawTool {
+    pub translation_mm: Spanned<Vec3>,
+    pub mass_kg: Spanned<f64>,
+}
+
+#[derive(Debug, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct RawCell {
+    pub sphere_diameter_mm: Spanned<f64>,
+    pub sphere_centres_mm: Spanned<[Vec3; 3]>,
+    pub magnet_pull_kg: Spanned<f64>,
+    pub base: RawPlacement,
+}
+
+/// A pose as written: translation and fixed-axis roll, pitch, yaw.
+#[derive(Debug, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct RawPlacement {
+    pub translation_mm: Spanned<Vec3>,
+    pub rotation_rpy_deg: Spanned<Vec3>,
+}
+
+#[derive(Debug, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct RawProcess {
+    pub home_joints_deg: Spanned<[f64; 7]>,
+    pub approach_height_mm: Spanned<f64>,
+    pub contact_stiffness_n_per_m: Spanned<Vec3>,
+    pub contact_velocity_mm_s: Spanned<f64>,
+    pub contact_force_trigger_n: Spanned<f64>,
+    pub contact_travel_limit_mm: Spanned<f64>,
+    pub settle_stiffness_n_per_m: Spanned<f64>,
+    pub settle_hold_s: Spanned<f64>,
+    pub move_stiffness_n_per_m: Spanned<f64>,
+    pub record_stiffness_n_per_m: Spanned<f64>,
+    pub record_hold_s: Spanned<f64>,
+    pub record_rate_hz: Spanned<f64>,
+    pub rotational_stiffness_nm_per_rad: Spanned<f64>,
+    pub damping_ratio: Spanned<f64>,
+    pub free_velocity_mm_s: Spanned<f64>,
+    pub sweep_angular_velocity_deg_s: Spanned<f64>,
+    pub force_limit_n: Spanned<f64>,
+    pub decouple_distance_mm: Spanned<f64>,
+    pub max_retries: Spanned<u32>,
+    pub sweep: RawSweep,
+}
+
+#[derive(Debug, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct RawSweep {
+    pub rotation_x_deg: Spanned<Vec<f64>>,
+    pub rotation_y_deg: Spanned<Vec<f64>>,
+    pub rotation_z_deg: Spanned<Vec<f64>>,
+    pub arm_angle_deg: Spanned<Vec<f64>>,
+}
+
+#[derive(Debug, Deserialize, Serialize, Clone, Copy, PartialEq, Eq)]
+pub enum BackendKind {
+    #[serde(rename = "sim")]
+    Sim,
+    #[serde(rename = "fri-udp")]
+    FriUdp,
+}
+
+#[derive(Debug, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct RawBackend {
+    pub kind: Spanned<BackendKind>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub sim: Option<Spanned<RawSim>>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub fri_udp: Option<Spanned<RawFriUdp>>,
+}
+
+#[derive(Debug, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct RawSim {
+    pub seed: u64,
+    pub step_ms: Spanned<f64>,
+    pub realtime: bool,
+}
+
+#[derive(Debug, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct RawFriUdp {
+    pub robot_address: Spanned<String>,
+    pub local_address: Spanned<String>,
+    pub send_period_ms: Spanned<u32>,
+}
+
+#[derive(Debug, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct RawStore {
+    pub path: Spanned<String>,
+}
+
+/// A calibrated model file, as `selfcal calibrate` writes it (Table 6's layout).
+#[derive(Debug, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct RawCalibratedModel {
+    pub mdh: Spanned<[[f64; 4]; 7]>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub tool_translation_mm: Option<Spanned<Vec3>>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub base: Option<RawPlacement>,
+    /// Free-form facts about the fit (solver, residuals, standard deviations): read by people,
+    /// not by the daemon.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub report: Option<toml::Table>,
+}

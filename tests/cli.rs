@@ -1,0 +1,100 @@
+//! The binary's own behaviour: exit codes and messages a user sees.
+
+use std::process::Command;
+
+fn selfcal(args: &[&str]) -> std::process::Output {
+    Command::new(env!("CARGO_BIN_EXE_selfcal"))
+        .args(args)
+        .output()
+        .expect("run selfcal")
+}
+
+#[test]
+fn config_check_accepts_the_default_and_prints_the_effective_configuration() {
+    let path = concat!(env!("CARGO_MANIFEST_DIR"), "/config/default.toml");
+    let output = selfcal(&["config", "check", path]);
+    let stdout = String::from_utf8_lossy(&output.stdout);
+    assert!(
+        output.status.success(),
+        "{stdout}\n{}",
+        String::from_utf8_lossy(&output.stderr)
+    );
+    assert!(stdout.contains("is valid"));
+    assert!(stdout.contains("contact_force_trigger_n = 7.5"));
+    assert!(stdout.contains("poses per sphere: 625 (1875 in all)"));
+}
+
+#[test]
+fn config_check_rejects_a_bad_file_with_its_location() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("cell.toml");
+    let text = selfcal::config::DEFAULT_CONFIG_TOML.replacen(
+        "damping_ratio = 0.7",
+        "damping_ratio = 1.7",
+        1,
+    );
+    std::fs::write(&path, &text).unwrap();
+    let output = selfcal(&["config", "check", path.to_str().unwrap()]);
+    let stderr = String::from_utf8_lossy(&output.stderr);
+    assert!(!output.status.success());
+    let line = text[..text.find("damping_ratio = 1.7").unwrap()]
+        .matches('\n')
+        .count()
+        + 1;
+    let expected = format!(
+        "{}:{line}:17: key `process.damping_ratio`: 1.7 is out of range",
+        path.display()
+    );
+    assert!(stderr.contains(&expected), "{stderr}");
+}
+
+#[test]
+fn open_subcommands_say_so_and_fail() {
+    for (args, issue) in [
+        (vec!["dry-run"], 5),
+        (vec!["run", "--config", "x.toml"], 8),
+        (vec!["sim-robot"], 7),
+        (vec!["calibrate", "--store", "x"], 6),
+    ] {
+        let output = selfcal(&args);
+        let stderr = String::from_utf8_lossy(&output.stderr);
+        assert_eq!(output.status.code(), Some(3), "{args:?}: {stderr}");
+        assert!(
+            stderr.contains(&format!("not implemented yet (tracked in issue {issue})")),
+            "{stderr}"
+        );
+    }
+}
+
+#[test]
+fn model_fk_prints_the_golden_flange_position() {
+    let output = selfcal(&["model", "fk", "--joints-deg", "10,20,30,40,50,60,70"]);
+    let stdout = String::from_utf8_lossy(&output.stdout);
+    assert!(output.status.success(), "{stdout}");
+    // The built-in cell places the base at (-350, 130, 150) in the world, unrotated.
+    let expected = format!(
+        "flange (world): x {:.6} y {:.6} z {:.6} mm",
+        43.852231450803 - 350.0,
+        -42.580811132798 + 130.0,
+        1178.063874802971 + 150.0
+    );
+    assert!(stdout.contains(&expected), "{stdout}\nexpected {expected}");
+}
+
+#[test]
+fn model_ik_reaches_sphere_two_and_rejects_bad_input() {
+    let output = selfcal(&[
+        "model",
+        "ik",
+        "--tcp",
+        "300.009,0,0,180,0,0",
+        "--arm-angle-deg",
+        "10",
+    ]);
+    let stdout = String::from_utf8_lossy(&output.stdout);
+    assert!(output.status.success(), "{stdout}");
+    assert!(stdout.contains("q = ["), "{stdout}");
+    let output = selfcal(&["model", "ik", "--tcp", "1,2,3"]);
+    assert!(!output.status.success());
+    assert!(String::from_utf8_lossy(&output.stderr).contains("--tcp needs 6 values"));
+}

@@ -1,0 +1,366 @@
+//! Bad configurations: each kind of mistake gives an error that names the file, the line and
+//! column, and the key, and says what is expected.
+
+use std::path::{Path, PathBuf};
+
+use selfcal::config::{BackendConfig, Config, ConfigError, DEFAULT_CONFIG_TOML};
+
+/// Writes the default configuration with `from` replaced by `to` (which must occur) into a fresh
+/// folder, and loads it.
+fn load_with(
+    from: &str,
+    to: &str,
+) -> (
+    Result<Config, ConfigError>,
+    PathBuf,
+    String,
+    tempfile::TempDir,
+) {
+    assert!(
+        DEFAULT_CONFIG_TOML.contains(from),
+        "the default config has no {from:?}"
+    );
+    let text = DEFAULT_CONFIG_TOML.replacen(from, to, 1);
+    let dir = tempfile::tempdir().expect("temporary folder");
+    let path = dir.path().join("cell.toml");
+    std::fs::write(&path, &text).expect("write the config");
+    (Config::load(&path), path, text, dir)
+}
+
+/// Line and column (1-based) where `needle` starts in `text`.
+fn position_of(text: &str, needle: &str) -> (usize, usize) {
+    let offset = text
+        .find(needle)
+        .unwrap_or_else(|| panic!("{needle:?} not in the text"));
+    let before = &text[..offset];
+    let line = before.matches('\n').count() + 1;
+    let column = offset - before.rfind('\n').map_or(0, |i| i + 1) + 1;
+    (line, column)
+}
+
+/// The error is `Invalid`, at the line and column where `at` is in the file, for `key`; its
+/// message contains `says`; and the printed form names all of them.
+fn check(
+    result: Result<Config, ConfigError>,
+    path: &Path,
+    text: &str,
+    at: &str,
+    key: &str,
+    says: &str,
+) {
+    let error = result.expect_err("the configuration must be rejected");
+    let printed = error.to_string();
+    let ConfigError::Invalid {
+        file,
+        line,
+        column,
+        key: got_key,
+        message,
+    } = error
+    else {
+        panic!("expected an Invalid error, got {printed}");
+    };
+    let (expected_line, expected_column) = position_of(text, at);
+    assert_eq!(file, path, "{printed}");
+    assert_eq!(
+        (line, column),
+        (expected_line, expected_column),
+        "{printed}"
+    );
+    assert_eq!(got_key, key, "{printed}");
+    assert!(message.contains(says), "{printed}");
+    let location = format!("{}:{line}:{column}: key `{key}`", path.display());
+    assert!(
+        printed.starts_with(&location),
+        "{printed} does not start with {location}"
+    );
+}
+
+#[test]
+fn the_default_file_on_disk_loads() {
+    let config = Config::load(Path::new(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/config/default.toml"
+    )))
+    .unwrap();
+    assert_eq!(config.process.sweep.len(), 625);
+    assert!(config.store.path.ends_with("config/campaigns"));
+}
+
+#[test]
+fn unknown_key() {
+    let (result, path, text, _dir) = load_with(
+        "approach_height_mm = 40.0",
+        "approach_height_mm = 40.0\napproach_hieght_mm = 41.0",
+    );
+    check(
+        result,
+        &path,
+        &text,
+        "approach_hieght_mm = 41.0",
+        "process.approach_hieght_mm",
+        "unknown field `approach_hieght_mm`",
+    );
+}
+
+#[test]
+fn unknown_table() {
+    let (result, path, text, _dir) = load_with("[store]", "[stroe]\npath = \"x\"\n\n[store]");
+    check(
+        result,
+        &path,
+        &text,
+        "stroe",
+        "stroe",
+        "unknown field `stroe`",
+    );
+}
+
+#[test]
+fn wrong_type() {
+    let (result, path, text, _dir) = load_with("settle_hold_s = 5.0", "settle_hold_s = \"5 s\"");
+    check(
+        result,
+        &path,
+        &text,
+        "\"5 s\"",
+        "process.settle_hold_s",
+        "invalid type: string",
+    );
+}
+
+#[test]
+fn wrong_array_length() {
+    let (result, path, text, _dir) = load_with(
+        "translation_mm = [35.0, 0.0, 95.0]",
+        "translation_mm = [35.0, 0.0]",
+    );
+    check(
+        result,
+        &path,
+        &text,
+        "[35.0, 0.0]",
+        "tool.translation_mm",
+        "",
+    );
+}
+
+#[test]
+fn missing_key() {
+    let (result, path, text, _dir) = load_with("record_hold_s = 1.0\n", "");
+    check(
+        result,
+        &path,
+        &text,
+        "[process]",
+        "process",
+        "missing field `record_hold_s`",
+    );
+}
+
+#[test]
+fn out_of_range_stiffness() {
+    let (result, path, text, _dir) = load_with(
+        "move_stiffness_n_per_m = 20.0",
+        "move_stiffness_n_per_m = -20.0",
+    );
+    check(
+        result,
+        &path,
+        &text,
+        "-20.0",
+        "process.move_stiffness_n_per_m",
+        "out of range: expected a stiffness above 0",
+    );
+}
+
+#[test]
+fn out_of_range_hold_time() {
+    let (result, path, text, _dir) = load_with("record_hold_s = 1.0", "record_hold_s = 0.0");
+    check(
+        result,
+        &path,
+        &text,
+        "0.0\nrecord_rate_hz",
+        "process.record_hold_s",
+        "out of range: expected a time above 0",
+    );
+}
+
+#[test]
+fn out_of_range_element() {
+    let (result, path, text, _dir) = load_with(
+        "contact_stiffness_n_per_m = [50.0, 50.0, 100.0]",
+        "contact_stiffness_n_per_m = [50.0, 0.0, 100.0]",
+    );
+    check(
+        result,
+        &path,
+        &text,
+        "[50.0, 0.0, 100.0]",
+        "process.contact_stiffness_n_per_m",
+        "element 2 (0) is out of range",
+    );
+}
+
+#[test]
+fn home_outside_the_joint_limits() {
+    let (result, path, text, _dir) = load_with(
+        "home_joints_deg = [0.0, 30.0",
+        "home_joints_deg = [0.0, 130.0",
+    );
+    check(
+        result,
+        &path,
+        &text,
+        "[0.0, 130.0",
+        "process.home_joints_deg",
+        "joint 2 at 130.000 deg is outside",
+    );
+}
+
+#[test]
+fn force_limit_below_the_trigger() {
+    let (result, path, text, _dir) = load_with("force_limit_n = 40.0", "force_limit_n = 5.0");
+    check(
+        result,
+        &path,
+        &text,
+        "5.0\n# Pull-off",
+        "process.force_limit_n",
+        "must exceed process.contact_force_trigger_n",
+    );
+}
+
+#[test]
+fn collinear_spheres() {
+    let (result, path, text, _dir) = load_with("[150.049, 260.051, 0.0]", "[600.0, 0.5, 0.0]");
+    check(
+        result,
+        &path,
+        &text,
+        "[\n  [  0.000",
+        "cell.sphere_centres_mm",
+        "collinear",
+    );
+}
+
+#[test]
+fn unknown_backend() {
+    let (result, path, text, _dir) = load_with("kind = \"sim\"", "kind = \"ethercat\"");
+    check(
+        result,
+        &path,
+        &text,
+        "\"ethercat\"",
+        "backend.kind",
+        "unknown variant `ethercat`",
+    );
+}
+
+#[test]
+fn bad_network_address() {
+    let (result, path, text, _dir) = load_with("kind = \"sim\"", "kind = \"fri-udp\"");
+    assert!(matches!(result.unwrap().backend, BackendConfig::FriUdp(_)));
+    drop((path, text));
+    let (result, path, text, _dir) = load_with(
+        "robot_address = \"127.0.0.1:30200\"",
+        "robot_address = \"robot.local\"",
+    );
+    // The sim backend is chosen, but the fri_udp table is validated only when chosen: switch.
+    let text = text.replacen("kind = \"sim\"", "kind = \"fri-udp\"", 1);
+    std::fs::write(&path, &text).unwrap();
+    drop(result);
+    check(
+        Config::load(&path),
+        &path,
+        &text,
+        "\"robot.local\"",
+        "backend.fri_udp.robot_address",
+        "is not an IP address and port",
+    );
+}
+
+#[test]
+fn nominal_table_that_is_not_an_iiwa() {
+    let (result, path, text, _dir) = load_with(
+        "[ 1.5707963267948966,  0.0, 0.0, 126.0]",
+        "[ 1.5707963267948966,  3.0, 0.0, 126.0]",
+    );
+    check(
+        result,
+        &path,
+        &text,
+        "[\n  [ 0.0,",
+        "robot.mdh",
+        "must be an ideal iiwa",
+    );
+}
+
+#[test]
+fn missing_configuration_file() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("absent.toml");
+    let error = Config::load(&path).unwrap_err();
+    let printed = error.to_string();
+    assert!(matches!(error, ConfigError::Read { .. }));
+    assert!(
+        printed.contains(&path.display().to_string()) && printed.contains("No such file"),
+        "{printed}"
+    );
+}
+
+#[test]
+fn missing_calibrated_model_file() {
+    let (result, path, text, _dir) = load_with(
+        "# calibrated_model = \"calibrated.toml\"",
+        "calibrated_model = \"calibrated.toml\"",
+    );
+    check(
+        result,
+        &path,
+        &text,
+        "\"calibrated.toml\"",
+        "robot.calibrated_model",
+        "cannot read the calibrated model",
+    );
+}
+
+#[test]
+fn calibrated_model_errors_name_the_model_file() {
+    let (_, path, text, dir) = load_with(
+        "# calibrated_model = \"calibrated.toml\"",
+        "calibrated_model = \"calibrated.toml\"",
+    );
+    let model_path = dir.path().join("calibrated.toml");
+    let model_text = "# Table 6\nmdh = [\n  [0.0, 0.0, 0.0, 340.0],\n  [-1.570759, 0.000061, 0.000062, 0.000062],\n  [1.571575, 0.000056, -0.000490, 400.574635],\n  [1.569842, 0.000061, 0.000061, 0.000063],\n  [-1.570623, 0.000062, 0.000059, 400.629881],\n  [-1.571451, 0.000062, 0.000061, 0.0],\n  [1.571136, 0.0, 0.0, 125.505736],\n]\ntool_translation_mm = [35.1, 0.2, 94.9]\n";
+    std::fs::write(&model_path, model_text).unwrap();
+    let config = Config::load(&path).unwrap();
+    let model = config.robot_model();
+    assert_eq!(model.chain.rows()[2].d, 400.574635);
+    assert_eq!(model.tool.x, 35.1);
+    assert_eq!(config.nominal_model().chain.rows()[2].d, 400.0);
+    // A typo in the model file is reported against the model file.
+    let bad = model_text.replace("tool_translation_mm", "tool_translaton_mm");
+    std::fs::write(&model_path, &bad).unwrap();
+    check(
+        Config::load(&path),
+        &model_path,
+        &bad,
+        "tool_translaton_mm",
+        "tool_translaton_mm",
+        "unknown field",
+    );
+    drop(text);
+}
+
+#[test]
+fn invalid_toml_syntax() {
+    let (result, path, text, _dir) = load_with("seed = 1", "seed = = 1");
+    let error = result.unwrap_err();
+    let ConfigError::Invalid { file, line, .. } = &error else {
+        panic!("{error}")
+    };
+    assert_eq!(file, &path);
+    assert_eq!(*line, position_of(&text, "seed = = 1").0, "{error}");
+}
