@@ -11,7 +11,7 @@ use std::f64::consts::PI;
 
 use nalgebra::{Rotation3, Translation3, Vector3};
 use proptest::prelude::*;
-use proptest::test_runner::{Config as ProptestConfig, RngAlgorithm, RngSeed, TestRng, TestRunner};
+use proptest::test_runner::{Config as ProptestConfig, RngAlgorithm, TestRng, TestRunner};
 use selfcal::model::ik::{ArmConfig, IkError, SINGULARITY_TOLERANCE, Singularity};
 use selfcal::model::jacobian::{PARAMETERS, mdh_column};
 use selfcal::model::{
@@ -27,11 +27,12 @@ fn runner(cases: u32, seed: u64) -> TestRunner {
     let config = ProptestConfig {
         cases,
         rng_algorithm: RngAlgorithm::ChaCha,
-        rng_seed: RngSeed::Fixed(seed),
         failure_persistence: None,
         ..ProptestConfig::default()
     };
-    TestRunner::new_with_rng(config, TestRng::deterministic_rng(RngAlgorithm::ChaCha))
+    let mut key = [0u8; 32];
+    key[..8].copy_from_slice(&seed.to_le_bytes());
+    TestRunner::new_with_rng(config, TestRng::from_seed(RngAlgorithm::ChaCha, &key))
 }
 
 /// Joint vectors inside the iiwa's limits.
@@ -167,11 +168,23 @@ fn max_abs_difference(a: &JointVector, b: &JointVector) -> f64 {
 
 #[test]
 fn closed_form_round_trip_on_100k_joint_vectors() {
+    closed_form_round_trip(100_000, 0x05e1_fca1);
+}
+
+/// The long run: `cargo test --release --test kinematics -- --ignored`.
+#[test]
+#[ignore = "5,000,000 samples: run by hand, figures in the issue notes"]
+fn closed_form_round_trip_on_5m_joint_vectors() {
+    closed_form_round_trip(5_000_000, 0x0bad_5eed);
+}
+
+fn closed_form_round_trip(cases: u32, seed: u64) {
     let model = RobotModel::iiwa7_nominal();
     let arm = &model.arm;
     let singular = Cell::new(0u32);
+    let ill_conditioned = Cell::new(0u32);
     let worst = Cell::new(0.0f64);
-    runner(100_000, 0x05e1_fca1)
+    runner(cases, seed)
         .run(&joints_inside_limits(), |q| {
             let flange = model.chain.flange(&q);
             match arm.arm_angle(&q) {
@@ -180,12 +193,31 @@ fn closed_form_round_trip_on_100k_joint_vectors() {
                         .solve(&flange, psi, config)
                         .map_err(|e| TestCaseError::fail(format!("{e} for {q:?}")))?;
                     let error = max_abs_difference(&solved, &q);
-                    worst.set(worst.get().max(error));
-                    prop_assert!(error < 1e-9, "joints off by {error} for {q:?}");
+                    // Within 1e-4 of a singularity the joints are determined by the pose only
+                    // to about 1e-16 over the product of the small sines (two near
+                    // singularities compound); there the pose itself must be reproduced.
+                    let smallest_sine = [1, 3, 5]
+                        .map(|j| q[j].sin().abs())
+                        .into_iter()
+                        .fold(1.0, f64::min);
+                    if smallest_sine > 1e-4 {
+                        worst.set(worst.get().max(error));
+                        prop_assert!(error < 1e-9, "joints off by {error} for {q:?}");
+                    } else {
+                        ill_conditioned.set(ill_conditioned.get() + 1);
+                        let reached = model.chain.flange(&solved);
+                        prop_assert!(
+                            (reached.translation.vector - flange.translation.vector).norm() < 1e-9
+                        );
+                        prop_assert!(
+                            rotation_vector(&(reached.rotation * flange.rotation.inverse())).norm()
+                                < 1e-9
+                        );
+                    }
                     let all = arm.solve_all(&flange, psi).expect("reachable");
                     prop_assert!(
                         all.iter()
-                            .any(|(c, s)| *c == config && max_abs_difference(s, &q) < 1e-9),
+                            .any(|(c, s)| *c == config && max_abs_difference(s, &solved) < 1e-12),
                         "solve_all misses the solution"
                     );
                     for (_, other) in &all {
@@ -214,18 +246,37 @@ fn closed_form_round_trip_on_100k_joint_vectors() {
             Ok(())
         })
         .unwrap();
-    let (worst, singular) = (worst.get(), singular.get());
-    println!("worst joint error {worst:.3e} rad, {singular} singular samples");
-    assert!(singular < 10, "{singular} singular samples out of 100,000");
+    let (worst, singular, ill_conditioned) = (worst.get(), singular.get(), ill_conditioned.get());
+    println!(
+        "worst joint error {worst:.3e} rad; {singular} singular, {ill_conditioned} within 1e-4 of a singularity"
+    );
+    assert!(
+        ill_conditioned <= cases / 500,
+        "{ill_conditioned} samples near singularities: the test is weak"
+    );
+    assert!(
+        singular <= cases / 10_000,
+        "{singular} singular samples out of {cases}"
+    );
 }
 
 #[test]
 fn refined_ik_reaches_table6_targets_on_100k_joint_vectors() {
+    refined_round_trip(100_000, 0x7ab1e6);
+}
+
+#[test]
+#[ignore = "5,000,000 samples: run by hand, figures in the issue notes"]
+fn refined_ik_reaches_table6_targets_on_5m_joint_vectors() {
+    refined_round_trip(5_000_000, 0x0dd_ba11);
+}
+
+fn refined_round_trip(cases: u32, seed: u64) {
     let nominal = RobotModel::iiwa7_nominal();
     let truth = nominal.with_chain(MdhChain::new(IIWA7_PAPER_TABLE6));
     let worst = Cell::new((0.0f64, 0.0f64));
     let singular = Cell::new(0u32);
-    runner(100_000, 0x7ab1e6)
+    runner(cases, seed)
         .run(&joints_inside_limits(), |q| {
             let Ok((psi, config)) = truth.arm_angle(&q) else {
                 return Ok(());
@@ -273,9 +324,10 @@ fn refined_ik_reaches_table6_targets_on_100k_joint_vectors() {
         "worst refined error {:.3e} mm, {:.3e} rad; {singular} in the singularity band",
         worst.0, worst.1
     );
+    // The band is 0.11 deg around three singularities of joints spanning 240 deg: about 0.3%.
     assert!(
-        singular < 2_000,
-        "{singular} singular samples out of 100,000"
+        singular <= cases / 200,
+        "{singular} singular samples out of {cases}"
     );
 }
 

@@ -569,6 +569,12 @@ fn push_wrapped(breaks: &mut ArrayVec<f64, 40>, psi: f64) {
     let _ = breaks.try_push(wrapped);
 }
 
+/// `angle` in `[-pi, pi)`.
+#[inline]
+pub(crate) fn wrap_angle(angle: f64) -> f64 {
+    (angle + PI).rem_euclid(2.0 * PI) - PI
+}
+
 #[inline]
 fn rot_z(angle: f64) -> Matrix3<f64> {
     *Rotation3::from_axis_angle(&Vector3::z_axis(), angle).matrix()
@@ -617,7 +623,17 @@ fn zyz_angles(
     }
     let b = (s * sin_b).atan2(m[(2, 2)]);
     let a = (s * m[(1, 2)]).atan2(s * m[(0, 2)]);
-    let c = (s * m[(2, 1)]).atan2(-s * m[(2, 0)]);
+    // Near b = 0, a and c are each ill-conditioned (their elements are of size sin b), but
+    // their sum is not: R00 + R11 = cos(a + c)(1 + cos b), R10 - R01 = sin(a + c)(1 + cos b),
+    // which is well conditioned away from b = pi (the iiwa's +/-120 deg keeps 1 + cos b >= 1/2).
+    // Taking c from the sum makes the errors of a and c cancel, so the rotation (and the pose)
+    // stays exact to rounding.
+    let c = if 1.0 + m[(2, 2)] > 0.25 {
+        let sum = (m[(1, 0)] - m[(0, 1)]).atan2(m[(0, 0)] + m[(1, 1)]);
+        wrap_angle(sum - a)
+    } else {
+        (s * m[(2, 1)]).atan2(-s * m[(2, 0)])
+    };
     Ok((a, b, c))
 }
 

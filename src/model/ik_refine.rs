@@ -17,7 +17,7 @@
 
 use nalgebra::{SMatrix, SVector};
 
-use super::ik::{ArmConfig, IkError, SINGULARITY_TOLERANCE, Singularity, SrsArm};
+use super::ik::{ArmConfig, IkError, SINGULARITY_TOLERANCE, Singularity, SrsArm, wrap_angle};
 use super::{JOINTS, JointVector, MdhChain, Pose};
 
 /// Position tolerance of the refinement [mm]; FK itself is exact to about 1e-13 mm.
@@ -116,10 +116,12 @@ pub fn solve(
     }
 }
 
-/// The singularity band of `chain`: ten times its largest angular deviation from the ideal arm
+/// The singularity band of `chain`: twice its largest angular deviation from the ideal arm
 /// (twist errors, joint offsets, and link offsets over the arm's length), and never less than
-/// the closed form's own tolerance. For the paper's Table 6 this is about 0.01, 0.6 deg around
-/// each singularity.
+/// the closed form's own tolerance. Inside the band a non-spherical joint group folds and the
+/// solution of a configuration is no longer unique. For the paper's Table 6 the deviation is
+/// 9.5e-4 rad (the twist of row 4), so the band is 0.11 deg around each singularity; 100,000
+/// random joint vectors converge everywhere outside it (`tests/kinematics.rs`).
 pub fn singularity_tolerance(chain: &MdhChain, arm: &SrsArm) -> f64 {
     let length = arm.d_se.min(arm.d_ew);
     let rows = chain.rows();
@@ -133,7 +135,7 @@ pub fn singularity_tolerance(chain: &MdhChain, arm: &SrsArm) -> f64 {
             deviation = deviation.max(row.d.abs() / length);
         }
     }
-    (10.0 * deviation).max(SINGULARITY_TOLERANCE)
+    (2.0 * deviation).max(SINGULARITY_TOLERANCE)
 }
 
 /// Start of Newton's method: a few steps of the chord iteration that corrects the seed's
@@ -237,7 +239,20 @@ fn arm_angle_gradient(nominal: &SrsArm, q: &JointVector) -> Result<JointVector, 
     Ok(gradient)
 }
 
-fn wrap_angle(angle: f64) -> f64 {
-    use std::f64::consts::PI;
-    (angle + PI).rem_euclid(2.0 * PI) - PI
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::model::{IIWA7_PAPER_TABLE6, JointLimits};
+
+    #[test]
+    fn the_singularity_band_of_table6_is_twice_its_largest_twist_error() {
+        let arm = SrsArm::iiwa7(JointLimits::iiwa7());
+        let band = singularity_tolerance(&MdhChain::new(IIWA7_PAPER_TABLE6), &arm);
+        let row4_twist_error = (1.569842 - std::f64::consts::FRAC_PI_2).abs();
+        assert!((band - 2.0 * row4_twist_error).abs() < 1e-12, "{band}");
+        assert_eq!(
+            singularity_tolerance(&MdhChain::iiwa7_nominal(), &arm),
+            SINGULARITY_TOLERANCE
+        );
+    }
 }
