@@ -19,6 +19,7 @@ use std::f64::consts::{FRAC_PI_2, PI};
 use arrayvec::ArrayVec;
 use nalgebra::{Matrix3, Rotation3, Vector3};
 
+use super::limits::LimitViolation;
 use super::{JOINTS, JointLimits, JointVector, MdhChain, Pose};
 
 /// Below this sine of `q2`, `q4` or `q6` (or ratio of the wrist's horizontal offset to its
@@ -155,6 +156,16 @@ pub enum IkError {
     },
 }
 
+impl From<LimitViolation> for IkError {
+    fn from(v: LimitViolation) -> Self {
+        IkError::OutsideLimits {
+            joint: v.joint,
+            value: v.value,
+            limit: v.limit,
+        }
+    }
+}
+
 /// The ideal SRS arm: link lengths of the iiwa and its joint limits.
 #[derive(Clone, Debug, PartialEq)]
 pub struct SrsArm {
@@ -270,14 +281,9 @@ impl SrsArm {
         config: ArmConfig,
     ) -> Result<JointVector, IkError> {
         let q = self.solve_ignoring_limits(flange, psi, config)?;
-        match self.limits.position_violation(&q) {
-            None => Ok(q),
-            Some(v) => Err(IkError::OutsideLimits {
-                joint: v.joint,
-                value: v.value,
-                limit: v.limit,
-            }),
-        }
+        self.limits
+            .position_violation(&q)
+            .map_or(Ok(q), |v| Err(v.into()))
     }
 
     /// Every solution of `flange` at arm angle `psi` inside the joint limits, with its

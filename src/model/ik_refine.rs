@@ -106,14 +106,10 @@ pub fn solve(
             measure,
         });
     }
-    match nominal.limits.position_violation(&q) {
-        None => Ok(q),
-        Some(v) => Err(IkError::OutsideLimits {
-            joint: v.joint,
-            value: v.value,
-            limit: v.limit,
-        }),
-    }
+    nominal
+        .limits
+        .position_violation(&q)
+        .map_or(Ok(q), |v| Err(v.into()))
 }
 
 /// The singularity band of `chain`: twice its largest angular deviation from the ideal arm
