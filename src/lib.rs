@@ -5,3 +5,4 @@
 
 pub mod config;
 pub mod model;
+pub mod planner;

@@ -1,0 +1,214 @@
+//! Our own jerk-limited, time-optimal, multi-DoF online trajectory generator: the role Ruckig
+//! plays in other robot stacks.
+//!
+//! The planner knows nothing of robots: a DoF is a number with limits. `control` uses it for
+//! joint-space and task-space motions. Everything is fixed-size (`N` is a const generic, a
+//! profile has at most nine phases), so planning and sampling allocate nothing and are
+//! deterministic; bad input is an error value, never a panic.
+//!
+//! - [`profile`]: a DoF's trajectory as constant-jerk phases, sampled exactly at any time.
+//! - [`velocity`]: the velocity interface of one DoF (reach a velocity and acceleration).
+//!
+//! Status (issue 3): the velocity interface (time-optimal per DoF, time-synchronised, brake
+//! for an acceleration outside the limits) is here; the position interface, phase
+//! synchronisation and the comparison with Ruckig are still to come.
+
+pub mod profile;
+pub mod velocity;
+
+pub use profile::{DofState, Profile};
+pub use velocity::AccelerationLimits;
+
+/// How the DoFs of one motion share their timing.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Synchronization {
+    /// Every DoF ends at the same time, the earliest at which all can.
+    Time,
+    /// Each DoF ends as early as it can.
+    None,
+}
+
+/// A velocity-interface motion of `N` DoFs.
+#[derive(Clone, Debug, PartialEq)]
+pub struct VelocityInput<const N: usize> {
+    pub current: [DofState; N],
+    pub target_velocity: [f64; N],
+    pub target_acceleration: [f64; N],
+    pub limits: [AccelerationLimits; N],
+    pub synchronization: Synchronization,
+}
+
+/// Why a motion could not be planned. Set-up errors name the DoF, the quantity and the value.
+#[derive(Clone, Copy, Debug, PartialEq, thiserror::Error)]
+pub enum PlanError {
+    #[error("DoF {dof}: {quantity} is not a finite number")]
+    NonFinite { dof: usize, quantity: &'static str },
+    #[error("DoF {dof}: {quantity} is {value}, it must be {requirement}")]
+    InvalidLimit {
+        dof: usize,
+        quantity: &'static str,
+        value: f64,
+        requirement: &'static str,
+    },
+    #[error("DoF {dof}: the target acceleration {value} lies outside the limits [{min}, {max}]")]
+    TargetOutsideLimits {
+        dof: usize,
+        value: f64,
+        min: f64,
+        max: f64,
+    },
+    #[error(
+        "DoF {dof}: no profile reaches the target in {duration} s (a planner bug: report the input)"
+    )]
+    NoProfile { dof: usize, duration: f64 },
+}
+
+/// A planned motion: one profile per DoF, sampled at any time.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Trajectory<const N: usize> {
+    pub profiles: [Profile; N],
+    /// When the last DoF reaches its target [s].
+    pub duration: f64,
+}
+
+impl<const N: usize> Trajectory<N> {
+    /// State and jerk of every DoF at time `t` from the start.
+    pub fn at(&self, t: f64) -> [(DofState, f64); N] {
+        std::array::from_fn(|i| self.profiles[i].at(t))
+    }
+}
+
+fn check_input<const N: usize>(input: &VelocityInput<N>) -> Result<(), PlanError> {
+    for dof in 0..N {
+        let state = &input.current[dof];
+        let limits = &input.limits[dof];
+        let finite = [
+            (state.position, "current position"),
+            (state.velocity, "current velocity"),
+            (state.acceleration, "current acceleration"),
+            (input.target_velocity[dof], "target velocity"),
+            (input.target_acceleration[dof], "target acceleration"),
+            (limits.max, "maximum acceleration"),
+            (limits.min, "minimum acceleration"),
+            (limits.jerk, "maximum jerk"),
+        ];
+        if let Some((_, quantity)) = finite.iter().find(|(x, _)| !x.is_finite()) {
+            return Err(PlanError::NonFinite { dof, quantity });
+        }
+        let checks = [
+            (
+                limits.max,
+                "maximum acceleration",
+                limits.max > 0.0,
+                "positive",
+            ),
+            (
+                limits.min,
+                "minimum acceleration",
+                limits.min < 0.0,
+                "negative",
+            ),
+            (limits.jerk, "maximum jerk", limits.jerk > 0.0, "positive"),
+        ];
+        if let Some(&(value, quantity, _, requirement)) = checks.iter().find(|c| !c.2) {
+            return Err(PlanError::InvalidLimit {
+                dof,
+                quantity,
+                value,
+                requirement,
+            });
+        }
+        let target = input.target_acceleration[dof];
+        if target > limits.max || target < limits.min {
+            return Err(PlanError::TargetOutsideLimits {
+                dof,
+                value: target,
+                min: limits.min,
+                max: limits.max,
+            });
+        }
+    }
+    Ok(())
+}
+
+/// Fills `profiles` with a profile of exactly `duration` for every DoF; false if one cannot.
+fn synchronise<const N: usize>(
+    input: &VelocityInput<N>,
+    duration: f64,
+    profiles: &mut [Profile; N],
+) -> bool {
+    for (dof, slot) in profiles.iter_mut().enumerate() {
+        match velocity::step_with_duration(
+            &input.current[dof],
+            input.target_velocity[dof],
+            input.target_acceleration[dof],
+            &input.limits[dof],
+            duration,
+        ) {
+            Some(profile) => *slot = profile,
+            None => return false,
+        }
+    }
+    true
+}
+
+/// Plans a velocity-interface motion: each DoF reaches its target velocity and acceleration,
+/// time-optimally (unsynchronised) or all at the earliest common time.
+pub fn plan_velocity<const N: usize>(input: &VelocityInput<N>) -> Result<Trajectory<N>, PlanError> {
+    check_input(input)?;
+    let mut fastest: [Option<Profile>; N] = std::array::from_fn(|_| None);
+    for (dof, slot) in fastest.iter_mut().enumerate() {
+        let profile = velocity::step_time_optimal(
+            &input.current[dof],
+            input.target_velocity[dof],
+            input.target_acceleration[dof],
+            &input.limits[dof],
+        )
+        .ok_or(PlanError::NoProfile {
+            dof,
+            duration: f64::NAN,
+        })?;
+        *slot = Some(profile);
+    }
+    let duration = fastest
+        .iter()
+        .flatten()
+        .map(Profile::duration)
+        .fold(0.0, f64::max);
+    let mut profiles: [Profile; N] =
+        std::array::from_fn(|_| Profile::new(DofState::default(), &[]));
+    if input.synchronization == Synchronization::None {
+        for (slot, fastest) in profiles.iter_mut().zip(fastest) {
+            *slot = fastest.unwrap_or_else(|| Profile::new(DofState::default(), &[]));
+        }
+        return Ok(Trajectory { profiles, duration });
+    }
+    // Time sync: the slowest minimum, unless a DoF cannot meet it (a blocked interval); then
+    // the earliest later duration where some DoF's feasible set begins and all can meet it.
+    let mut duration = duration;
+    if !synchronise(input, duration, &mut profiles) {
+        let mut candidates: arrayvec::ArrayVec<f64, { 48 * 8 }> = arrayvec::ArrayVec::new();
+        for dof in 0..N {
+            let dof_candidates = velocity::duration_candidates(
+                &input.current[dof],
+                input.target_velocity[dof],
+                input.target_acceleration[dof],
+                &input.limits[dof],
+            );
+            for candidate in dof_candidates {
+                if candidate > duration {
+                    let _ = candidates.try_push(candidate);
+                }
+            }
+        }
+        candidates.sort_unstable_by(f64::total_cmp);
+        let found = candidates
+            .iter()
+            .find(|&&candidate| synchronise(input, candidate, &mut profiles));
+        match found {
+            Some(&candidate) => duration = candidate,
+            None => return Err(PlanError::NoProfile { dof: 0, duration }),
+        }
+    }
+    Ok(Trajectory { profiles, duration })
+}

@@ -1,0 +1,155 @@
+//! One DoF's trajectory: a sequence of constant-jerk phases from a start state.
+//!
+//! Every profile the planner builds, whatever its shape, is stored this way, so sampling,
+//! stepping and checking are written once. A state is integrated exactly (cubic in time) from
+//! the start of its phase, never accumulated cycle by cycle, so sampling at any time is as
+//! accurate as sampling at the phase boundaries.
+
+use arrayvec::ArrayVec;
+
+/// Position, velocity and acceleration of one DoF.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct DofState {
+    pub position: f64,
+    pub velocity: f64,
+    pub acceleration: f64,
+}
+
+impl DofState {
+    pub const fn new(position: f64, velocity: f64, acceleration: f64) -> Self {
+        Self {
+            position,
+            velocity,
+            acceleration,
+        }
+    }
+
+    /// The state after `duration` at constant `jerk`.
+    #[inline]
+    pub fn after(&self, jerk: f64, duration: f64) -> Self {
+        let t = duration;
+        Self {
+            position: self.position
+                + t * (self.velocity + t * (self.acceleration / 2.0 + t * jerk / 6.0)),
+            velocity: self.velocity + t * (self.acceleration + t * jerk / 2.0),
+            acceleration: self.acceleration + t * jerk,
+        }
+    }
+}
+
+/// One constant-jerk phase.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Phase {
+    pub duration: f64,
+    pub jerk: f64,
+    /// State at the start of the phase.
+    pub start: DofState,
+}
+
+/// Most phases a profile can have: seven for the jerk-limited shapes, two for a brake before
+/// them.
+pub const MAX_PHASES: usize = 9;
+
+/// A DoF's trajectory: its phases in order; after the last one the DoF keeps its final
+/// acceleration (zero jerk), as a robot does when its target is reached.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Profile {
+    phases: ArrayVec<Phase, MAX_PHASES>,
+    end: DofState,
+    duration: f64,
+}
+
+impl Profile {
+    /// A profile starting at `start` with the `(jerk, duration)` phases given; phases of zero
+    /// duration are dropped.
+    pub fn new(start: DofState, phases: &[(f64, f64)]) -> Self {
+        let mut profile = Self {
+            phases: ArrayVec::new(),
+            end: start,
+            duration: 0.0,
+        };
+        for &(jerk, duration) in phases {
+            profile.push(jerk, duration);
+        }
+        profile
+    }
+
+    /// Appends a phase (ignored if it has no duration or the profile is full).
+    pub fn push(&mut self, jerk: f64, duration: f64) {
+        if duration <= 0.0 {
+            return;
+        }
+        let phase = Phase {
+            duration,
+            jerk,
+            start: self.end,
+        };
+        if self.phases.try_push(phase).is_ok() {
+            self.end = self.end.after(jerk, duration);
+            self.duration += duration;
+        }
+    }
+
+    pub fn phases(&self) -> &[Phase] {
+        &self.phases
+    }
+
+    pub fn duration(&self) -> f64 {
+        self.duration
+    }
+
+    pub fn end(&self) -> DofState {
+        self.end
+    }
+
+    pub fn start(&self) -> DofState {
+        self.phases.first().map_or(self.end, |phase| phase.start)
+    }
+
+    /// State and jerk at time `t` (clamped below at 0; past the end, the end state continues
+    /// with its acceleration and zero jerk).
+    pub fn at(&self, t: f64) -> (DofState, f64) {
+        let mut elapsed = 0.0;
+        for phase in &self.phases {
+            if t < elapsed + phase.duration {
+                let local = (t - elapsed).max(0.0);
+                return (phase.start.after(phase.jerk, local), phase.jerk);
+            }
+            elapsed += phase.duration;
+        }
+        (self.end.after(0.0, (t - self.duration).max(0.0)), 0.0)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn integration_is_exact_for_a_cubic() {
+        let start = DofState::new(1.0, 2.0, 3.0);
+        let end = start.after(4.0, 0.5);
+        assert!((end.acceleration - 5.0).abs() < 1e-15);
+        assert!((end.velocity - (2.0 + 1.5 + 0.5)).abs() < 1e-15);
+        assert!((end.position - (1.0 + 1.0 + 0.375 + 4.0 * 0.125 / 6.0)).abs() < 1e-15);
+    }
+
+    #[test]
+    fn sampling_agrees_with_the_phase_boundaries_and_continues_past_the_end() {
+        let profile = Profile::new(
+            DofState::new(0.0, 0.0, 0.0),
+            &[(2.0, 1.0), (0.0, 0.5), (-2.0, 1.0)],
+        );
+        assert_eq!(profile.phases().len(), 3);
+        assert!((profile.duration() - 2.5).abs() < 1e-15);
+        let (state, jerk) = profile.at(1.0);
+        assert_eq!(jerk, 0.0);
+        assert_eq!(state, profile.phases()[1].start);
+        let end = profile.end();
+        assert!(end.acceleration.abs() < 1e-15);
+        let (later, jerk) = profile.at(3.5);
+        assert_eq!(jerk, 0.0);
+        assert!((later.position - (end.position + end.velocity)).abs() < 1e-12);
+        assert_eq!(profile.at(-1.0).0, profile.start());
+    }
+}
