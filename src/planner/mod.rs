@@ -131,84 +131,98 @@ fn check_input<const N: usize>(input: &VelocityInput<N>) -> Result<(), PlanError
     Ok(())
 }
 
-/// Fills `profiles` with a profile of exactly `duration` for every DoF; false if one cannot.
+/// Writes a profile of exactly `duration` for every DoF into `profiles`; false if one cannot.
+/// A DoF whose minimum is `duration` gets its time-optimal profile: at its own minimum the
+/// plateau's quadratic has a double root, which rounding can push out of reach.
 fn synchronise<const N: usize>(
     input: &VelocityInput<N>,
+    minimum: &[f64; N],
     duration: f64,
     profiles: &mut [Profile; N],
 ) -> bool {
-    for (dof, slot) in profiles.iter_mut().enumerate() {
-        match velocity::step_with_duration(
+    profiles.iter_mut().enumerate().all(|(dof, profile)| {
+        let (start, velocity, acceleration, limits) = (
             &input.current[dof],
             input.target_velocity[dof],
             input.target_acceleration[dof],
             &input.limits[dof],
-            duration,
-        ) {
-            Some(profile) => *slot = profile,
-            None => return false,
+        );
+        if (minimum[dof] - duration).abs() <= 1e-12 * duration.max(1.0) {
+            velocity::time_optimal_into(start, velocity, acceleration, limits, profile)
+        } else {
+            velocity::with_duration_into(start, velocity, acceleration, limits, duration, profile)
         }
-    }
-    true
+    })
 }
 
 /// Plans a velocity-interface motion: each DoF reaches its target velocity and acceleration,
 /// time-optimally (unsynchronised) or all at the earliest common time.
 pub fn plan_velocity<const N: usize>(input: &VelocityInput<N>) -> Result<Trajectory<N>, PlanError> {
+    let mut trajectory = Trajectory {
+        profiles: std::array::from_fn(|_| Profile::new(DofState::default(), &[])),
+        duration: 0.0,
+    };
+    plan_velocity_into(input, &mut trajectory)?;
+    Ok(trajectory)
+}
+
+/// [`plan_velocity`] into a trajectory the caller owns, in place: the form for the control
+/// cycle, where a trajectory of `N` profiles is too large to move around on every plan.
+pub fn plan_velocity_into<const N: usize>(
+    input: &VelocityInput<N>,
+    trajectory: &mut Trajectory<N>,
+) -> Result<(), PlanError> {
     check_input(input)?;
-    let mut fastest: [Option<Profile>; N] = std::array::from_fn(|_| None);
-    for (dof, slot) in fastest.iter_mut().enumerate() {
-        let profile = velocity::step_time_optimal(
+    let mut minimum = [0.0; N];
+    for (dof, profile) in trajectory.profiles.iter_mut().enumerate() {
+        let found = velocity::time_optimal_into(
             &input.current[dof],
             input.target_velocity[dof],
             input.target_acceleration[dof],
             &input.limits[dof],
-        )
-        .ok_or(PlanError::NoProfile {
-            dof,
-            duration: f64::NAN,
-        })?;
-        *slot = Some(profile);
-    }
-    let duration = fastest
-        .iter()
-        .flatten()
-        .map(Profile::duration)
-        .fold(0.0, f64::max);
-    let mut profiles: [Profile; N] =
-        std::array::from_fn(|_| Profile::new(DofState::default(), &[]));
-    if input.synchronization == Synchronization::None {
-        for (slot, fastest) in profiles.iter_mut().zip(fastest) {
-            *slot = fastest.unwrap_or_else(|| Profile::new(DofState::default(), &[]));
+            profile,
+        );
+        if !found {
+            return Err(PlanError::NoProfile {
+                dof,
+                duration: f64::NAN,
+            });
         }
-        return Ok(Trajectory { profiles, duration });
+        minimum[dof] = profile.duration();
+    }
+    let slowest_minimum = minimum.iter().copied().fold(0.0, f64::max);
+    trajectory.duration = slowest_minimum;
+    if input.synchronization == Synchronization::None {
+        return Ok(());
     }
     // Time sync: the slowest minimum, unless a DoF cannot meet it (a blocked interval); then
     // the earliest later duration where some DoF's feasible set begins and all can meet it.
-    let mut duration = duration;
-    if !synchronise(input, duration, &mut profiles) {
-        let mut candidates: arrayvec::ArrayVec<f64, { 48 * 8 }> = arrayvec::ArrayVec::new();
-        for dof in 0..N {
-            let dof_candidates = velocity::duration_candidates(
-                &input.current[dof],
-                input.target_velocity[dof],
-                input.target_acceleration[dof],
-                &input.limits[dof],
-            );
-            for candidate in dof_candidates {
-                if candidate > duration {
-                    let _ = candidates.try_push(candidate);
-                }
+    if synchronise(input, &minimum, slowest_minimum, &mut trajectory.profiles) {
+        return Ok(());
+    }
+    let mut candidates: arrayvec::ArrayVec<f64, { 48 * 8 }> = arrayvec::ArrayVec::new();
+    for dof in 0..N {
+        let dof_candidates = velocity::duration_candidates(
+            &input.current[dof],
+            input.target_velocity[dof],
+            input.target_acceleration[dof],
+            &input.limits[dof],
+        );
+        for candidate in dof_candidates {
+            if candidate > slowest_minimum {
+                let _ = candidates.try_push(candidate);
             }
         }
-        candidates.sort_unstable_by(f64::total_cmp);
-        let found = candidates
-            .iter()
-            .find(|&&candidate| synchronise(input, candidate, &mut profiles));
-        match found {
-            Some(&candidate) => duration = candidate,
-            None => return Err(PlanError::NoProfile { dof: 0, duration }),
+    }
+    candidates.sort_unstable_by(f64::total_cmp);
+    for &candidate in &candidates {
+        if synchronise(input, &minimum, candidate, &mut trajectory.profiles) {
+            trajectory.duration = candidate;
+            return Ok(());
         }
     }
-    Ok(Trajectory { profiles, duration })
+    Err(PlanError::NoProfile {
+        dof: 0,
+        duration: slowest_minimum,
+    })
 }

@@ -74,6 +74,13 @@ impl Profile {
         profile
     }
 
+    /// Empties the profile and starts it again at `start`, in place (no copy of the phases).
+    pub fn reset(&mut self, start: DofState) {
+        self.phases.clear();
+        self.end = start;
+        self.duration = 0.0;
+    }
+
     /// Appends a phase (ignored if it has no duration or the profile is full).
     pub fn push(&mut self, jerk: f64, duration: f64) {
         if duration <= 0.0 {

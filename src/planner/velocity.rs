@@ -60,7 +60,26 @@ pub fn step_time_optimal(
     target_acceleration: f64,
     limits: &AccelerationLimits,
 ) -> Option<Profile> {
-    let (mut profile, inside) = start_with_brake(start, limits);
+    let mut profile = Profile::new(*start, &[]);
+    time_optimal_into(
+        start,
+        target_velocity,
+        target_acceleration,
+        limits,
+        &mut profile,
+    )
+    .then_some(profile)
+}
+
+/// [`step_time_optimal`] written into `profile` in place; false if no shape fits.
+pub fn time_optimal_into(
+    start: &DofState,
+    target_velocity: f64,
+    target_acceleration: f64,
+    limits: &AccelerationLimits,
+    profile: &mut Profile,
+) -> bool {
+    let inside = start_with_brake(start, limits, profile);
     let (v0, a0) = (inside.velocity, inside.acceleration);
     let dv = target_velocity - v0;
     let af = target_acceleration;
@@ -110,11 +129,13 @@ pub fn step_time_optimal(
             limits,
         ));
     }
-    let (_, phases) = best?;
+    let Some((_, phases)) = best else {
+        return false;
+    };
     for (jerk, duration) in phases {
         profile.push(jerk, duration);
     }
-    Some(profile)
+    true
 }
 
 /// A profile from `start` to the target that lasts exactly `duration` (which must be at least
@@ -126,7 +147,28 @@ pub fn step_with_duration(
     limits: &AccelerationLimits,
     duration: f64,
 ) -> Option<Profile> {
-    let (mut profile, inside) = start_with_brake(start, limits);
+    let mut profile = Profile::new(*start, &[]);
+    with_duration_into(
+        start,
+        target_velocity,
+        target_acceleration,
+        limits,
+        duration,
+        &mut profile,
+    )
+    .then_some(profile)
+}
+
+/// [`step_with_duration`] written into `profile` in place; false if no shape fits.
+pub fn with_duration_into(
+    start: &DofState,
+    target_velocity: f64,
+    target_acceleration: f64,
+    limits: &AccelerationLimits,
+    duration: f64,
+    profile: &mut Profile,
+) -> bool {
+    let inside = start_with_brake(start, limits, profile);
     let remaining = duration - profile.duration();
     let (v0, a0) = (inside.velocity, inside.acceleration);
     let dv = target_velocity - v0;
@@ -143,11 +185,11 @@ pub fn step_with_duration(
                 for (jerk, duration) in phases {
                     profile.push(jerk, duration);
                 }
-                return Some(profile);
+                return true;
             }
         }
     }
-    None
+    false
 }
 
 /// Durations at which the set of durations this DoF can meet (with [`step_with_duration`])
@@ -164,7 +206,8 @@ pub fn duration_candidates(
     target_acceleration: f64,
     limits: &AccelerationLimits,
 ) -> ArrayVec<f64, 48> {
-    let (braking, inside) = start_with_brake(start, limits);
+    let mut braking = Profile::new(*start, &[]);
+    let inside = start_with_brake(start, limits, &mut braking);
     let offset = braking.duration();
     let (v0, a0) = (inside.velocity, inside.acceleration);
     let dv = target_velocity - v0;
@@ -200,16 +243,20 @@ pub fn duration_candidates(
     candidates
 }
 
-/// The brake phase (if any) and the state after it.
-fn start_with_brake(start: &DofState, limits: &AccelerationLimits) -> (Profile, DofState) {
-    let mut profile = Profile::new(*start, &[]);
+/// Restarts `profile` at `start` with the brake phase (if any); returns the state after it.
+fn start_with_brake(
+    start: &DofState,
+    limits: &AccelerationLimits,
+    profile: &mut Profile,
+) -> DofState {
+    profile.reset(*start);
     if let Some((jerk, duration)) = brake(start, limits) {
         profile.push(jerk, duration);
     }
     let mut inside = profile.end();
     // The brake ends exactly at the limit.
     inside.acceleration = inside.acceleration.clamp(limits.min, limits.max);
-    (profile, inside)
+    inside
 }
 
 /// The phases of the shape with jerks `j1`, `j3` and plateau `peak`, if they are valid: no

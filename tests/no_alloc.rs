@@ -1,29 +1,32 @@
-//! The kinematics the control cycle calls allocate nothing: FK, the Jacobians, the arm angle,
-//! the closed-form and the refined IK, also when they fail.
+//! What the control cycle calls allocates nothing: the kinematics (FK, the Jacobians, the arm
+//! angle, the closed-form and the refined IK, also when they fail) and the planner (planning
+//! into a trajectory the caller owns, and sampling it).
 //!
 //! A counting global allocator (this test binary's alone) counts allocations made on the
 //! measuring thread while the flag is up.
 
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::cell::Cell;
-use std::sync::atomic::{AtomicUsize, Ordering};
 
 use selfcal::model::{
     ArmConfig, IIWA7_PAPER_TABLE6, JOINTS, JointVector, MdhChain, Pose, RobotModel,
 };
+use selfcal::planner::{
+    AccelerationLimits, DofState, Synchronization, VelocityInput, plan_velocity, plan_velocity_into,
+};
 
 struct Counting;
 
-static ALLOCATIONS: AtomicUsize = AtomicUsize::new(0);
-
 thread_local! {
+    // Per thread, so tests measuring in parallel do not see each other's allocations.
     static MEASURING: Cell<bool> = const { Cell::new(false) };
+    static ALLOCATIONS: Cell<usize> = const { Cell::new(0) };
 }
 
 unsafe impl GlobalAlloc for Counting {
     unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
         if MEASURING.with(Cell::get) {
-            ALLOCATIONS.fetch_add(1, Ordering::Relaxed);
+            ALLOCATIONS.with(|count| count.set(count.get() + 1));
         }
         // SAFETY: forwarded unchanged to the system allocator.
         unsafe { System.alloc(layout) }
@@ -39,11 +42,11 @@ unsafe impl GlobalAlloc for Counting {
 static ALLOCATOR: Counting = Counting;
 
 fn count_allocations(work: impl FnOnce()) -> usize {
-    let before = ALLOCATIONS.load(Ordering::Relaxed);
+    let before = ALLOCATIONS.with(Cell::get);
     MEASURING.with(|m| m.set(true));
     work();
     MEASURING.with(|m| m.set(false));
-    ALLOCATIONS.load(Ordering::Relaxed) - before
+    ALLOCATIONS.with(Cell::get) - before
 }
 
 #[test]
@@ -97,5 +100,50 @@ fn kinematics_allocate_nothing() {
     assert_eq!(
         allocations, 0,
         "{allocations} allocations in the kinematics"
+    );
+}
+
+#[test]
+fn planning_and_sampling_allocate_nothing() {
+    let limits = [AccelerationLimits {
+        max: 1.0,
+        min: -0.8,
+        jerk: 4.0,
+    }; 7];
+    let problems: Vec<VelocityInput<7>> = (0..500)
+        .map(|n| {
+            let x = |k: usize| (((n * (2 * k + 5)) % 97) as f64 / 48.0) - 1.0;
+            VelocityInput {
+                current: std::array::from_fn(|k| DofState::new(x(k), x(k + 7), 1.5 * x(k + 14))),
+                target_velocity: std::array::from_fn(|k| x(k + 21)),
+                target_acceleration: std::array::from_fn(|k| 0.8 * x(k + 28)),
+                limits,
+                synchronization: if n % 2 == 0 {
+                    Synchronization::Time
+                } else {
+                    Synchronization::None
+                },
+            }
+        })
+        .collect();
+    let mut trajectory = plan_velocity(&problems[0]).expect("a valid problem");
+    let mut planned = 0;
+    let mut checksum = 0.0;
+    let allocations = count_allocations(|| {
+        for problem in &problems {
+            if plan_velocity_into(problem, &mut trajectory).is_ok() {
+                planned += 1;
+                for step in 0..50 {
+                    let states = trajectory.at(step as f64 * 0.02 * trajectory.duration);
+                    checksum += states[3].0.velocity;
+                }
+            }
+        }
+    });
+    assert!(checksum.is_finite());
+    assert_eq!(planned, problems.len());
+    assert_eq!(
+        allocations, 0,
+        "{allocations} allocations in planning and sampling"
     );
 }

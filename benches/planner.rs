@@ -1,0 +1,105 @@
+//! The planner against Ruckig in the same run: one 7-DoF velocity-interface plan, on seeded
+//! random problems. Run: `cargo bench --bench planner`.
+//!
+//! Ruckig's time includes its Rust wrapper copying the input into C++ on every call (a few
+//! small vectors); the calculation itself is the larger part.
+
+use std::hint::black_box;
+
+use criterion::{Criterion, criterion_group, criterion_main};
+use ruckig::{ControlInterface, InputParameter, Ruckig, Trajectory as RuckigTrajectory};
+use selfcal::planner::{
+    AccelerationLimits, DofState, Synchronization, VelocityInput, plan_velocity, plan_velocity_into,
+};
+
+const N: usize = 7;
+const PROBLEMS: usize = 256;
+
+fn problems() -> Vec<VelocityInput<N>> {
+    let mut state = 0x9e37_79b9_7f4a_7c15u64;
+    let mut uniform = move |lo: f64, hi: f64| {
+        state ^= state << 13;
+        state ^= state >> 7;
+        state ^= state << 17;
+        lo + (hi - lo) * ((state >> 11) as f64 / (1u64 << 53) as f64)
+    };
+    (0..PROBLEMS)
+        .map(|_| {
+            let limits: [AccelerationLimits; N] = std::array::from_fn(|_| {
+                let max = uniform(0.1, 2.0);
+                AccelerationLimits {
+                    max,
+                    min: -max,
+                    jerk: uniform(0.5, 10.0),
+                }
+            });
+            VelocityInput {
+                current: std::array::from_fn(|i| {
+                    DofState::new(
+                        uniform(-1.0, 1.0),
+                        uniform(-1.0, 1.0),
+                        uniform(-1.0, 1.0) * limits[i].max,
+                    )
+                }),
+                target_velocity: std::array::from_fn(|_| uniform(-1.0, 1.0)),
+                target_acceleration: std::array::from_fn(|i| uniform(-1.0, 1.0) * limits[i].max),
+                limits,
+                synchronization: Synchronization::Time,
+            }
+        })
+        .collect()
+}
+
+fn ruckig_input(problem: &VelocityInput<N>) -> InputParameter {
+    let mut input = InputParameter::new(N);
+    input.control_interface = ControlInterface::Velocity;
+    input.current_position = problem.current.iter().map(|s| s.position).collect();
+    input.current_velocity = problem.current.iter().map(|s| s.velocity).collect();
+    input.current_acceleration = problem.current.iter().map(|s| s.acceleration).collect();
+    input.target_velocity = problem.target_velocity.to_vec();
+    input.target_acceleration = problem.target_acceleration.to_vec();
+    input.max_velocity = vec![1e3; N];
+    input.max_acceleration = problem.limits.iter().map(|l| l.max).collect();
+    input.max_jerk = problem.limits.iter().map(|l| l.jerk).collect();
+    input
+}
+
+fn planner(c: &mut Criterion) {
+    let problems = problems();
+    let mut i = 0;
+    // Like Ruckig's `calculate`, ours writes into a trajectory the caller owns.
+    let mut ours = plan_velocity(&problems[0]).expect("a valid problem");
+    c.bench_function("velocity_7dof_ours", |b| {
+        b.iter(|| {
+            i = (i + 1) & (PROBLEMS - 1);
+            black_box(plan_velocity_into(black_box(&problems[i]), &mut ours)).ok();
+        })
+    });
+    let mut inputs: Vec<InputParameter> = problems.iter().map(ruckig_input).collect();
+    let mut ruckig = Ruckig::new_offline(N, 0);
+    let mut trajectory = RuckigTrajectory::new(N, 0);
+    c.bench_function("velocity_7dof_ruckig", |b| {
+        b.iter(|| {
+            i = (i + 1) & (PROBLEMS - 1);
+            black_box(ruckig.calculate(black_box(&mut inputs[i]), &mut trajectory))
+        })
+    });
+    let trajectories: Vec<_> = problems
+        .iter()
+        .filter_map(|p| plan_velocity(p).ok())
+        .collect();
+    let mut t = 0.0;
+    c.bench_function("velocity_7dof_sample_ours", |b| {
+        b.iter(|| {
+            i = (i + 1) & (PROBLEMS - 1);
+            t += 1e-3;
+            if t > 1.0 {
+                t = 0.0;
+            }
+            black_box(trajectories[i % trajectories.len()].at(black_box(t)))
+        })
+    });
+}
+
+criterion_group!(benches, planner);
+criterion_main!(benches);

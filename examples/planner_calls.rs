@@ -1,0 +1,56 @@
+//! Plans N seeded 7-DoF velocity-interface motions, for counting instructions with callgrind:
+//! `valgrind --tool=callgrind target/release/examples/planner_calls 10000`.
+
+use std::hint::black_box;
+
+use selfcal::planner::{
+    AccelerationLimits, DofState, Synchronization, VelocityInput, plan_velocity, plan_velocity_into,
+};
+
+fn main() {
+    let calls: usize = std::env::args()
+        .nth(1)
+        .and_then(|n| n.parse().ok())
+        .unwrap_or(10_000);
+    let mut state = 0x9e37_79b9_7f4a_7c15u64;
+    let mut uniform = move |lo: f64, hi: f64| {
+        state ^= state << 13;
+        state ^= state >> 7;
+        state ^= state << 17;
+        lo + (hi - lo) * ((state >> 11) as f64 / (1u64 << 53) as f64)
+    };
+    let problems: Vec<VelocityInput<7>> = (0..256)
+        .map(|_| {
+            let limits: [AccelerationLimits; 7] = std::array::from_fn(|_| {
+                let max = uniform(0.1, 2.0);
+                AccelerationLimits {
+                    max,
+                    min: -max,
+                    jerk: uniform(0.5, 10.0),
+                }
+            });
+            VelocityInput {
+                current: std::array::from_fn(|i| {
+                    DofState::new(0.0, uniform(-1.0, 1.0), uniform(-1.0, 1.0) * limits[i].max)
+                }),
+                target_velocity: std::array::from_fn(|_| uniform(-1.0, 1.0)),
+                target_acceleration: std::array::from_fn(|i| uniform(-1.0, 1.0) * limits[i].max),
+                limits,
+                synchronization: Synchronization::Time,
+            }
+        })
+        .collect();
+    let mut total = 0.0;
+    let mut trajectory = plan_velocity(&problems[0]).expect("a valid problem");
+    for i in 0..calls {
+        if black_box(plan_velocity_into(
+            black_box(&problems[i & 255]),
+            &mut trajectory,
+        ))
+        .is_ok()
+        {
+            total += trajectory.duration;
+        }
+    }
+    println!("{calls} plans, total duration {total}");
+}

@@ -1,0 +1,148 @@
+//! Side by side with Ruckig (the `ruckig` crate 0.19.4, the official C++ library; a
+//! dev-dependency only) on the same seeded problems: durations must agree within 1e-9
+//! relative on every problem both solve, and failures on either side are counted.
+//!
+//! Ruckig's Rust wrapper has symmetric acceleration limits only, so the problems here do too.
+
+use proptest::prelude::*;
+use proptest::test_runner::{Config as ProptestConfig, RngAlgorithm, TestRng, TestRunner};
+use ruckig::{ControlInterface, InputParameter, Ruckig, Trajectory as RuckigTrajectory};
+use selfcal::planner::{
+    AccelerationLimits, DofState, Synchronization, VelocityInput, plan_velocity,
+};
+
+const N: usize = 7;
+
+fn runner(cases: u32, seed: u64) -> TestRunner {
+    let config = ProptestConfig {
+        cases,
+        failure_persistence: None,
+        ..ProptestConfig::default()
+    };
+    let mut key = [0u8; 32];
+    key[..8].copy_from_slice(&seed.to_le_bytes());
+    TestRunner::new_with_rng(config, TestRng::from_seed(RngAlgorithm::ChaCha, &key))
+}
+
+/// Velocity-interface problems; `a0_scale` above 1 puts some current accelerations outside the
+/// limits (a brake first).
+fn velocity_problem(a0_scale: f64) -> impl Strategy<Value = VelocityInput<N>> {
+    proptest::array::uniform7((
+        -1.0..1.0f64,
+        -1.0..1.0f64,
+        -1.0..1.0f64,
+        -1.0..1.0f64,
+        0.1..2.0f64,
+        0.5..10.0f64,
+        -1.0..1.0f64,
+    ))
+    .prop_map(move |dofs| {
+        let limits = dofs.map(|d| AccelerationLimits {
+            max: d.4,
+            min: -d.4,
+            jerk: d.5,
+        });
+        VelocityInput {
+            current: std::array::from_fn(|i| {
+                DofState::new(dofs[i].0, dofs[i].1, a0_scale * dofs[i].2 * limits[i].max)
+            }),
+            target_velocity: dofs.map(|d| d.3),
+            target_acceleration: std::array::from_fn(|i| dofs[i].6 * limits[i].max),
+            limits,
+            synchronization: Synchronization::Time,
+        }
+    })
+}
+
+fn ruckig_velocity_duration(problem: &VelocityInput<N>) -> Option<f64> {
+    let mut ruckig = Ruckig::new_offline(N, 0);
+    let mut input = InputParameter::new(N);
+    input.control_interface = ControlInterface::Velocity;
+    input.current_position = problem.current.iter().map(|s| s.position).collect();
+    input.current_velocity = problem.current.iter().map(|s| s.velocity).collect();
+    input.current_acceleration = problem.current.iter().map(|s| s.acceleration).collect();
+    input.target_velocity = problem.target_velocity.to_vec();
+    input.target_acceleration = problem.target_acceleration.to_vec();
+    input.max_velocity = vec![1e3; N];
+    input.max_acceleration = problem.limits.iter().map(|l| l.max).collect();
+    input.max_jerk = problem.limits.iter().map(|l| l.jerk).collect();
+    let mut trajectory = RuckigTrajectory::new(N, 0);
+    match ruckig.calculate(&mut input, &mut trajectory) {
+        ruckig::Result::Working | ruckig::Result::Finished => Some(trajectory.get_duration()),
+        _ => None,
+    }
+}
+
+struct Tally {
+    both: u32,
+    only_ours: u32,
+    only_ruckig: u32,
+    worst_relative: f64,
+}
+
+fn compare(cases: u32, seed: u64, a0_scale: f64) -> Tally {
+    let tally = std::cell::RefCell::new(Tally {
+        both: 0,
+        only_ours: 0,
+        only_ruckig: 0,
+        worst_relative: 0.0,
+    });
+    runner(cases, seed)
+        .run(&velocity_problem(a0_scale), |problem| {
+            let ours = plan_velocity(&problem).ok().map(|t| t.duration);
+            let theirs = ruckig_velocity_duration(&problem);
+            let mut tally = tally.borrow_mut();
+            match (ours, theirs) {
+                (Some(ours), Some(theirs)) => {
+                    tally.both += 1;
+                    let relative = (ours - theirs).abs() / theirs.max(1e-12);
+                    tally.worst_relative = tally.worst_relative.max(relative);
+                    prop_assert!(
+                        relative < 1e-9,
+                        "ours {ours} s, Ruckig {theirs} s for {problem:?}"
+                    );
+                }
+                (Some(_), None) => tally.only_ours += 1,
+                (None, Some(_)) => tally.only_ruckig += 1,
+                (None, None) => {}
+            }
+            Ok(())
+        })
+        .unwrap();
+    tally.into_inner()
+}
+
+#[test]
+fn velocity_interface_durations_match_ruckig() {
+    let tally = compare(20_000, 41, 1.0);
+    println!(
+        "velocity interface, inside the limits: {} solved by both, worst relative difference {:.2e}; only ours {}, only Ruckig {}",
+        tally.both, tally.worst_relative, tally.only_ours, tally.only_ruckig
+    );
+    assert_eq!(tally.only_ruckig, 0, "problems Ruckig solves and we do not");
+    assert!(tally.both > 19_000);
+}
+
+#[test]
+fn velocity_interface_with_a_brake_matches_ruckig() {
+    let tally = compare(10_000, 42, 1.5);
+    println!(
+        "velocity interface, some accelerations outside the limits: {} solved by both, worst relative difference {:.2e}; only ours {}, only Ruckig {}",
+        tally.both, tally.worst_relative, tally.only_ours, tally.only_ruckig
+    );
+    assert_eq!(tally.only_ruckig, 0, "problems Ruckig solves and we do not");
+}
+
+/// The long run: `cargo test --release --test planner_vs_ruckig -- --ignored --nocapture`.
+#[test]
+#[ignore = "1,000,000 problems each: run by hand, figures in the issue notes"]
+fn velocity_interface_matches_ruckig_on_a_million_problems() {
+    for (seed, a0_scale) in [(43, 1.0), (44, 1.5)] {
+        let tally = compare(1_000_000, seed, a0_scale);
+        println!(
+            "a0 scale {a0_scale}: {} solved by both, worst relative difference {:.2e}; only ours {}, only Ruckig {}",
+            tally.both, tally.worst_relative, tally.only_ours, tally.only_ruckig
+        );
+        assert_eq!(tally.only_ruckig, 0);
+    }
+}
