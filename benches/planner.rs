@@ -45,6 +45,7 @@ fn problems() -> Vec<VelocityInput<N>> {
                 target_acceleration: std::array::from_fn(|i| uniform(-1.0, 1.0) * limits[i].max),
                 limits,
                 synchronization: Synchronization::Time,
+                cycle_time: None,
             }
         })
         .collect()

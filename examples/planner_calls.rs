@@ -37,6 +37,7 @@ fn main() {
                 target_acceleration: std::array::from_fn(|i| uniform(-1.0, 1.0) * limits[i].max),
                 limits,
                 synchronization: Synchronization::Time,
+                cycle_time: None,
             }
         })
         .collect();

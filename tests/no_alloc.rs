@@ -123,6 +123,7 @@ fn planning_and_sampling_allocate_nothing() {
                 } else {
                     Synchronization::None
                 },
+                cycle_time: (n % 3 == 0).then_some(1e-3),
             }
         })
         .collect();

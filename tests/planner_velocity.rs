@@ -50,6 +50,7 @@ fn problem(synchronization: Synchronization) -> impl Strategy<Value = VelocityIn
         target_acceleration: dofs.map(|d| d.2),
         limits: dofs.map(|d| d.3),
         synchronization,
+        cycle_time: None,
     })
 }
 
@@ -148,6 +149,7 @@ fn the_textbook_case() {
         target_acceleration: [0.0],
         limits: [limits],
         synchronization: Synchronization::Time,
+        cycle_time: None,
     };
     let trajectory = plan_velocity(&input).unwrap();
     assert!(
@@ -184,6 +186,7 @@ fn bad_input_is_an_error_naming_the_dof() {
         target_acceleration: [0.0, 0.0],
         limits: [limits; 2],
         synchronization: Synchronization::Time,
+        cycle_time: None,
     };
     assert!(plan_velocity(&good).is_ok());
     let mut nan = good.clone();
@@ -240,6 +243,7 @@ fn synchronisation_skips_a_blocked_interval() {
         target_acceleration: [2.4108645760654186, -0.2],
         limits: [fast, slow],
         synchronization: Synchronization::Time,
+        cycle_time: None,
     };
     let unsynchronised = plan_velocity(&VelocityInput {
         synchronization: Synchronization::None,
@@ -283,4 +287,78 @@ fn synchronisation_skips_a_blocked_interval() {
         )
         .is_none()
     );
+}
+
+/// With a cycle time, the synchronised duration is the first multiple of it at which every DoF
+/// can end, and the targets are still met exactly.
+#[test]
+fn durations_rounded_up_to_the_cycle_still_reach_the_targets() {
+    runner(20_000, 33)
+        .run(
+            &(
+                problem(Synchronization::Time),
+                prop_oneof![Just(1e-3), Just(4e-3)],
+            ),
+            |(input, cycle)| {
+                let exact =
+                    plan_velocity(&input).map_err(|e| TestCaseError::fail(format!("{e}")))?;
+                let rounded_input = VelocityInput {
+                    cycle_time: Some(cycle),
+                    ..input.clone()
+                };
+                let rounded = plan_velocity(&rounded_input)
+                    .map_err(|e| TestCaseError::fail(format!("{e} for {rounded_input:?}")))?;
+                check(&rounded_input, &rounded)?;
+                let cycles = rounded.duration / cycle;
+                prop_assert!(
+                    (cycles - cycles.round()).abs() < 1e-6,
+                    "{} s is not a multiple of {cycle}",
+                    rounded.duration
+                );
+                prop_assert!(rounded.duration >= exact.duration - 1e-9 * exact.duration.max(1.0));
+                // The cycle before is too early: before the exact duration, or blocked for a DoF.
+                let earlier = rounded.duration - cycle;
+                if earlier > exact.duration + 1e-9 {
+                    let blocked = (0..N).any(|dof| {
+                        selfcal::planner::velocity::step_with_duration(
+                            &input.current[dof],
+                            input.target_velocity[dof],
+                            input.target_acceleration[dof],
+                            &input.limits[dof],
+                            earlier,
+                        )
+                        .is_none()
+                    });
+                    prop_assert!(blocked, "{earlier} s would have done for {rounded_input:?}");
+                }
+                Ok(())
+            },
+        )
+        .unwrap();
+}
+
+#[test]
+fn a_bad_cycle_time_is_an_error() {
+    let limits = AccelerationLimits {
+        max: 1.0,
+        min: -1.0,
+        jerk: 1.0,
+    };
+    for cycle in [0.0, -1e-3, f64::NAN] {
+        let input = VelocityInput::<1> {
+            current: [DofState::default()],
+            target_velocity: [1.0],
+            target_acceleration: [0.0],
+            limits: [limits],
+            synchronization: Synchronization::Time,
+            cycle_time: Some(cycle),
+        };
+        assert!(matches!(
+            plan_velocity(&input),
+            Err(PlanError::InvalidLimit {
+                quantity: "cycle time",
+                ..
+            })
+        ));
+    }
 }

@@ -50,6 +50,7 @@ fn velocity_problem(a0_scale: f64) -> impl Strategy<Value = VelocityInput<N>> {
             target_acceleration: std::array::from_fn(|i| dofs[i].6 * limits[i].max),
             limits,
             synchronization: Synchronization::Time,
+            cycle_time: None,
         }
     })
 }

@@ -9,9 +9,13 @@
 //! - [`profile`]: a DoF's trajectory as constant-jerk phases, sampled exactly at any time.
 //! - [`velocity`]: the velocity interface of one DoF (reach a velocity and acceleration).
 //!
-//! Status (issue 3): the velocity interface (time-optimal per DoF, time-synchronised, brake
-//! for an acceleration outside the limits) is here; the position interface, phase
-//! synchronisation and the comparison with Ruckig are still to come.
+//! Online use: plan once, sample at any time with [`Trajectory::at`] (every cycle, without
+//! re-planning), and re-plan from the sampled state whenever the target changes.
+//!
+//! Status (issue 3): the velocity interface (time-optimal per DoF, time-synchronised across
+//! blocked intervals, durations rounded up to the cycle, the brake for an acceleration outside
+//! the limits; durations equal to Ruckig's) is here; the position interface and phase
+//! synchronisation are still to come.
 
 pub mod profile;
 pub mod velocity;
@@ -36,6 +40,9 @@ pub struct VelocityInput<const N: usize> {
     pub target_acceleration: [f64; N],
     pub limits: [AccelerationLimits; N],
     pub synchronization: Synchronization,
+    /// With time synchronisation: round the duration up to a multiple of this cycle time [s],
+    /// so the motion ends exactly on a control cycle, still reaching the targets exactly.
+    pub cycle_time: Option<f64>,
 }
 
 /// Why a motion could not be planned. Set-up errors name the DoF, the quantity and the value.
@@ -79,6 +86,16 @@ impl<const N: usize> Trajectory<N> {
 }
 
 fn check_input<const N: usize>(input: &VelocityInput<N>) -> Result<(), PlanError> {
+    if let Some(cycle) = input.cycle_time
+        && !(cycle.is_finite() && cycle > 0.0)
+    {
+        return Err(PlanError::InvalidLimit {
+            dof: 0,
+            quantity: "cycle time",
+            value: cycle,
+            requirement: "positive and finite",
+        });
+    }
     for dof in 0..N {
         let state = &input.current[dof];
         let limits = &input.limits[dof];
@@ -195,9 +212,17 @@ pub fn plan_velocity_into<const N: usize>(
     if input.synchronization == Synchronization::None {
         return Ok(());
     }
-    // Time sync: the slowest minimum, unless a DoF cannot meet it (a blocked interval); then
-    // the earliest later duration where some DoF's feasible set begins and all can meet it.
-    if synchronise(input, &minimum, slowest_minimum, &mut trajectory.profiles) {
+    // Time sync: the slowest minimum (rounded up to the cycle), unless a DoF cannot meet it
+    // (a blocked interval); then the earliest later duration where some DoF's feasible set
+    // begins (rounded up likewise) and all can meet it.
+    let round = |duration: f64| match input.cycle_time {
+        // A duration within rounding of a multiple is that multiple.
+        Some(cycle) => (duration / cycle - 1e-9).ceil().max(0.0) * cycle,
+        None => duration,
+    };
+    let first = round(slowest_minimum);
+    if synchronise(input, &minimum, first, &mut trajectory.profiles) {
+        trajectory.duration = first;
         return Ok(());
     }
     let mut candidates: arrayvec::ArrayVec<f64, { 48 * 8 }> = arrayvec::ArrayVec::new();
@@ -209,7 +234,8 @@ pub fn plan_velocity_into<const N: usize>(
             &input.limits[dof],
         );
         for candidate in dof_candidates {
-            if candidate > slowest_minimum {
+            let candidate = round(candidate);
+            if candidate > first {
                 let _ = candidates.try_push(candidate);
             }
         }
