@@ -147,3 +147,122 @@ fn velocity_interface_matches_ruckig_on_a_million_problems() {
         assert_eq!(tally.only_ruckig, 0);
     }
 }
+
+/// A single-DoF position problem whose states can stay within their limits (no brake
+/// needed): |v| within 70% of the limit and the velocity after bringing the acceleration to
+/// zero at full jerk still inside, at the start and (backwards) at the target. `target_scale`
+/// sets how far the target velocity and acceleration reach (0: a target at rest).
+fn position_problem(
+    target_velocity_scale: f64,
+    target_acceleration_scale: f64,
+) -> impl Strategy<
+    Value = (
+        DofState,
+        DofState,
+        selfcal::planner::position::PositionLimits,
+    ),
+> {
+    (
+        (0.5..3.0f64, 0.5..3.0f64, 1.0..10.0f64),
+        (-2.0..2.0f64, -1.0..1.0f64, -1.0..1.0f64),
+        (-2.0..2.0f64, -1.0..1.0f64, -1.0..1.0f64),
+    )
+        .prop_map(move |((v_max, a_max, jerk), (p0, v0, a0), (pf, vf, af))| {
+            let limits = selfcal::planner::position::PositionLimits {
+                max_velocity: v_max,
+                min_velocity: -v_max,
+                acceleration: AccelerationLimits {
+                    max: a_max,
+                    min: -a_max,
+                    jerk,
+                },
+            };
+            let start = DofState::new(p0, 0.7 * v0 * v_max, 0.7 * a0 * a_max);
+            let target = DofState::new(
+                pf,
+                target_velocity_scale * 0.7 * vf * v_max,
+                target_acceleration_scale * 0.7 * af * a_max,
+            );
+            (start, target, limits)
+        })
+        .prop_filter(
+            "a state that must leave its velocity limits needs a brake",
+            |(start, target, limits)| {
+                let jerk = limits.acceleration.jerk;
+                let coast =
+                    start.velocity + start.acceleration * start.acceleration.abs() / (2.0 * jerk);
+                let arrive = target.velocity
+                    - target.acceleration * target.acceleration.abs() / (2.0 * jerk);
+                coast.abs() < limits.max_velocity && arrive.abs() < limits.max_velocity
+            },
+        )
+}
+
+fn ruckig_position_duration(
+    start: &DofState,
+    target: &DofState,
+    limits: &selfcal::planner::position::PositionLimits,
+) -> Option<f64> {
+    let mut ruckig = Ruckig::new_offline(1, 0);
+    let mut input = InputParameter::new(1);
+    input.current_position = vec![start.position];
+    input.current_velocity = vec![start.velocity];
+    input.current_acceleration = vec![start.acceleration];
+    input.target_position = vec![target.position];
+    input.target_velocity = vec![target.velocity];
+    input.target_acceleration = vec![target.acceleration];
+    input.max_velocity = vec![limits.max_velocity];
+    input.max_acceleration = vec![limits.acceleration.max];
+    input.max_jerk = vec![limits.acceleration.jerk];
+    let mut trajectory = RuckigTrajectory::new(1, 0);
+    match ruckig.calculate(&mut input, &mut trajectory) {
+        ruckig::Result::Working | ruckig::Result::Finished => Some(trajectory.get_duration()),
+        _ => None,
+    }
+}
+
+/// Work in progress for the position interface: the time-optimal profile of one DoF, against
+/// Ruckig's, where no brake is needed.
+fn compare_position(cases: u32, seed: u64, velocity_scale: f64, acceleration_scale: f64) -> f64 {
+    let worst = std::cell::Cell::new(0.0f64);
+    runner(cases, seed)
+        .run(
+            &position_problem(velocity_scale, acceleration_scale),
+            |(start, target, limits)| {
+                let ours = selfcal::planner::position::step_time_optimal(&start, &target, &limits)
+                    .ok_or_else(|| {
+                        TestCaseError::fail(format!(
+                            "no profile for {start:?} -> {target:?}, {limits:?}"
+                        ))
+                    })?;
+                let end = ours.end();
+                prop_assert!((end.position - target.position).abs() < 1e-8);
+                prop_assert!((end.velocity - target.velocity).abs() < 1e-8);
+                prop_assert!((end.acceleration - target.acceleration).abs() < 1e-10);
+                let theirs = ruckig_position_duration(&start, &target, &limits)
+                    .ok_or_else(|| TestCaseError::fail("Ruckig found no profile".to_owned()))?;
+                let relative = (ours.duration() - theirs).abs() / theirs.max(1e-12);
+                worst.set(worst.get().max(relative));
+                prop_assert!(
+                    relative < 1e-9,
+                    "ours {} s, Ruckig {theirs} s for {start:?} -> {target:?}, {limits:?}",
+                    ours.duration()
+                );
+                Ok(())
+            },
+        )
+        .unwrap();
+    worst.get()
+}
+
+#[test]
+fn position_interface_time_optimal_matches_ruckig() {
+    for (label, velocity_scale, acceleration_scale, seed) in [
+        ("target at rest", 0.0, 0.0, 45),
+        ("non-zero target velocity", 1.0, 0.0, 46),
+        ("non-zero target velocity and acceleration", 1.0, 1.0, 47),
+    ] {
+        let worst = compare_position(3_000, seed, velocity_scale, acceleration_scale);
+        println!("position interface, {label}: worst relative difference {worst:.2e}");
+    }
+}

@@ -8,15 +8,19 @@
 //!
 //! - [`profile`]: a DoF's trajectory as constant-jerk phases, sampled exactly at any time.
 //! - [`velocity`]: the velocity interface of one DoF (reach a velocity and acceleration).
+//! - [`position`]: the position interface of one DoF (reach a full state), in progress.
 //!
 //! Online use: plan once, sample at any time with [`Trajectory::at`] (every cycle, without
 //! re-planning), and re-plan from the sampled state whenever the target changes.
 //!
 //! Status (issue 3): the velocity interface (time-optimal per DoF, time-synchronised across
 //! blocked intervals, durations rounded up to the cycle, the brake for an acceleration outside
-//! the limits; durations equal to Ruckig's) is here; the position interface and phase
-//! synchronisation are still to come.
+//! the limits; durations equal to Ruckig's) is complete. Of the position interface, the
+//! time-optimal profile of one DoF is here ([`position`], durations equal to Ruckig's where no
+//! brake is needed); its brake, prescribed durations, synchronisation and speed, and phase
+//! synchronisation, are still to come.
 
+pub mod position;
 pub mod profile;
 pub mod velocity;
 
