@@ -266,3 +266,84 @@ fn position_interface_time_optimal_matches_ruckig() {
         println!("position interface, {label}: worst relative difference {worst:.2e}");
     }
 }
+
+/// Work in progress: starts that need a brake (a velocity or acceleration outside its limits,
+/// or a velocity that cannot avoid leaving them). Where we plan a profile it reaches the target
+/// exactly and keeps the velocity limits from the first moment back inside; how often we fail
+/// and how often Ruckig's brake differs are reported, and may not grow.
+#[test]
+fn position_interface_after_a_brake() {
+    use selfcal::planner::position::{PositionLimits, step_time_optimal};
+    let tally = std::cell::RefCell::new((0u32, 0u32, 0u32, 0u32));
+    let problem = (
+        (0.5..3.0f64, 0.5..3.0f64, 1.0..10.0f64),
+        (-2.0..2.0f64, -1.3..1.3f64, -1.3..1.3f64),
+        -2.0..2.0f64,
+    )
+        .prop_map(|((v_max, a_max, jerk), (p0, v0, a0), pf)| {
+            let limits = PositionLimits {
+                max_velocity: v_max,
+                min_velocity: -v_max,
+                acceleration: AccelerationLimits {
+                    max: a_max,
+                    min: -a_max,
+                    jerk,
+                },
+            };
+            (
+                DofState::new(p0, v0 * v_max, a0 * a_max),
+                DofState::new(pf, 0.0, 0.0),
+                limits,
+            )
+        })
+        .prop_filter("only starts that need a brake", |(start, _, limits)| {
+            let coast = start.velocity
+                + start.acceleration * start.acceleration.abs() / (2.0 * limits.acceleration.jerk);
+            coast.abs() >= limits.max_velocity
+                || start.velocity.abs() > limits.max_velocity
+                || start.acceleration.abs() > limits.acceleration.max
+        });
+    runner(5_000, 48)
+        .run(&problem, |(start, target, limits)| {
+            let mut tally = tally.borrow_mut();
+            tally.0 += 1;
+            let Some(ours) = step_time_optimal(&start, &target, &limits) else {
+                tally.1 += 1;
+                return Ok(());
+            };
+            let end = ours.end();
+            prop_assert!((end.position - target.position).abs() < 1e-8);
+            prop_assert!(end.velocity.abs() < 1e-8 && end.acceleration.abs() < 1e-10);
+            // From the first phase boundary at which the whole state is inside, it stays inside.
+            let tolerance = 1e-9 * limits.max_velocity;
+            let within = |state: &DofState| {
+                state.velocity.abs() <= limits.max_velocity + tolerance
+                    && state.acceleration.abs() <= limits.acceleration.max + 1e-12
+            };
+            let mut inside = false;
+            for phase in ours.phases() {
+                inside = inside || within(&phase.start);
+                if inside {
+                    prop_assert!(within(&phase.start), "left the limits at {:?}", phase.start);
+                }
+            }
+            if let Some(theirs) = ruckig_position_duration(&start, &target, &limits) {
+                if (ours.duration() - theirs).abs() > 1e-9 * theirs {
+                    tally.2 += 1;
+                }
+            } else {
+                tally.3 += 1;
+            }
+            Ok(())
+        })
+        .unwrap();
+    let (tried, unsolved, differ, ruckig_unsolved) = tally.into_inner();
+    println!(
+        "position interface after a brake: {tried} problems, {unsolved} unsolved by us, {differ} durations differ from Ruckig's, {ruckig_unsolved} unsolved by Ruckig"
+    );
+    assert!(unsolved * 50 <= tried, "{unsolved} of {tried} unsolved");
+    assert!(
+        differ * 50 <= tried,
+        "{differ} of {tried} differ from Ruckig"
+    );
+}

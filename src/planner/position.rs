@@ -18,9 +18,14 @@
 //! random single-DoF problems (targets at rest, with velocity, with velocity and acceleration)
 //! the durations equal Ruckig's to 1e-12 relative (`tests/planner_vs_ruckig.rs`).
 //!
-//! Not here yet: the brake for a state that cannot avoid leaving the velocity limits, a
-//! prescribed duration (step 2) with its blocked intervals, the multi-DoF synchronisation, and
-//! speed: the grid search costs tens of microseconds a DoF where Ruckig's closed forms cost one.
+//! A start outside the limits, or one that cannot avoid leaving them, gets a [`brake`] first.
+//! On 5,000 such starts this still leaves 0.8% unsolved (a brake that ends at the velocity
+//! limit with a large deceleration can leave a state whose coast velocity is past the other
+//! limit), and one duration differs from Ruckig's (`position_interface_after_a_brake`).
+//!
+//! Not here yet: a prescribed duration (step 2) with its blocked intervals, the multi-DoF
+//! synchronisation, and speed: the grid search costs tens of microseconds a DoF where Ruckig's
+//! closed forms cost about one.
 
 use super::profile::{DofState, Profile};
 use super::velocity::{self, AccelerationLimits};
@@ -75,9 +80,84 @@ fn through_peak(
     Some(profile.duration())
 }
 
-/// The time-optimal profile from `start` to `target` within `limits`, or `None` if this family
-/// has none (see the module's notes on what is not covered yet).
+/// The brake before the profile, as `(jerk, duration)` phases, for a start outside the limits
+/// or one that cannot avoid leaving them; empty otherwise. From its end the limits hold.
+///
+/// An acceleration outside its limits comes back at full jerk. A velocity above the maximum, or
+/// one that will rise above it (its coast velocity, once the acceleration is jerked to zero, is
+/// above), comes down at full jerk towards the minimum acceleration, then at that acceleration,
+/// until it is back at the maximum. The low side is the mirror image.
+pub fn brake(start: &DofState, limits: &PositionLimits) -> arrayvec::ArrayVec<(f64, f64), 3> {
+    let acceleration = &limits.acceleration;
+    let jerk = acceleration.jerk;
+    let mut phases = arrayvec::ArrayVec::new();
+    let mut state = *start;
+    if let Some((j, t)) = velocity::brake(&state, acceleration) {
+        let _ = phases.try_push((j, t));
+        state = state.after(j, t);
+        state.acceleration = state.acceleration.clamp(acceleration.min, acceleration.max);
+    }
+    let sides = [
+        (1.0, limits.max_velocity, acceleration.min),
+        (-1.0, limits.min_velocity, acceleration.max),
+    ];
+    for (sign, bound, floor) in sides {
+        // In the frame where the violation is on the high side.
+        let (v, a, v_limit, a_floor) = (
+            sign * state.velocity,
+            sign * state.acceleration,
+            sign * bound,
+            sign * floor,
+        );
+        let coast = v + a * a.abs() / (2.0 * jerk);
+        if v <= v_limit && coast <= v_limit {
+            continue;
+        }
+        // At jerk -J the velocity is back at the limit at the later root of
+        // v + a t - J t^2 / 2 = v_limit, if the acceleration has not reached its floor first.
+        let to_floor = (a - a_floor) / jerk;
+        let discriminant = a * a + 2.0 * jerk * (v - v_limit);
+        let to_limit = (a + discriminant.max(0.0).sqrt()) / jerk;
+        if to_limit <= to_floor {
+            let _ = phases.try_push((-sign * jerk, to_limit.max(0.0)));
+        } else {
+            let at_floor = DofState::new(0.0, v, a).after(-jerk, to_floor);
+            let _ = phases.try_push((-sign * jerk, to_floor.max(0.0)));
+            let _ = phases.try_push((0.0, ((at_floor.velocity - v_limit) / -a_floor).max(0.0)));
+        }
+        break;
+    }
+    phases
+}
+
+/// The time-optimal profile from `start` to `target` within `limits` (after a [`brake`] where
+/// the start needs one), or `None` if no candidate fits.
 pub fn step_time_optimal(
+    start: &DofState,
+    target: &DofState,
+    limits: &PositionLimits,
+) -> Option<Profile> {
+    let braking = brake(start, limits);
+    if braking.is_empty() {
+        return step_from_inside(start, target, limits);
+    }
+    let mut braked = *start;
+    for &(jerk, duration) in &braking {
+        braked = braked.after(jerk, duration);
+    }
+    let main = step_from_inside(&braked, target, limits)?;
+    let mut profile = Profile::new(*start, &[]);
+    for &(jerk, duration) in &braking {
+        profile.push(jerk, duration);
+    }
+    for phase in main.phases() {
+        profile.push(phase.jerk, phase.duration);
+    }
+    Some(profile)
+}
+
+/// [`step_time_optimal`] from a state that can keep its limits.
+fn step_from_inside(
     start: &DofState,
     target: &DofState,
     limits: &PositionLimits,

@@ -46,9 +46,9 @@ pub struct Phase {
     pub start: DofState,
 }
 
-/// Most phases a profile can have: seven for the jerk-limited shapes, two for a brake before
-/// them.
-pub const MAX_PHASES: usize = 9;
+/// Most phases a profile can have: up to three for a brake, then up to seven for the
+/// jerk-limited shapes, with room to spare.
+pub const MAX_PHASES: usize = 12;
 
 /// A DoF's trajectory: its phases in order; after the last one the DoF keeps its final
 /// acceleration (zero jerk), as a robot does when its target is reached.
@@ -91,6 +91,9 @@ impl Profile {
             jerk,
             start: self.end,
         };
+        // Every shape the planner builds fits (see MAX_PHASES); a full profile is a planner bug,
+        // and the end state, which every caller checks, would show it.
+        debug_assert!(!self.phases.is_full(), "profile overflow");
         if self.phases.try_push(phase).is_ok() {
             self.end = self.end.after(jerk, duration);
             self.duration += duration;
