@@ -347,3 +347,99 @@ fn position_interface_after_a_brake() {
         "{differ} of {tried} differ from Ruckig"
     );
 }
+
+fn ruckig_position_duration_n<const M: usize>(
+    input: &selfcal::planner::PositionInput<M>,
+) -> Option<f64> {
+    let mut ruckig = Ruckig::new_offline(M, 0);
+    let mut parameters = InputParameter::new(M);
+    parameters.current_position = input.current.iter().map(|s| s.position).collect();
+    parameters.current_velocity = input.current.iter().map(|s| s.velocity).collect();
+    parameters.current_acceleration = input.current.iter().map(|s| s.acceleration).collect();
+    parameters.target_position = input.target.iter().map(|s| s.position).collect();
+    parameters.target_velocity = input.target.iter().map(|s| s.velocity).collect();
+    parameters.target_acceleration = input.target.iter().map(|s| s.acceleration).collect();
+    parameters.max_velocity = input.limits.iter().map(|l| l.max_velocity).collect();
+    parameters.max_acceleration = input.limits.iter().map(|l| l.acceleration.max).collect();
+    parameters.max_jerk = input.limits.iter().map(|l| l.acceleration.jerk).collect();
+    let mut trajectory = RuckigTrajectory::new(M, 0);
+    match ruckig.calculate(&mut parameters, &mut trajectory) {
+        ruckig::Result::Working | ruckig::Result::Finished => Some(trajectory.get_duration()),
+        _ => None,
+    }
+}
+
+/// Work in progress: time-synchronised 7-DoF position motions (no brakes). Every problem is
+/// planned, every DoF reaches its target exactly at the common duration, which is never
+/// shorter than Ruckig's (the time-optimal one); how often it is longer (a duration our
+/// prescribed-duration families miss) is reported and may not grow.
+#[test]
+fn time_synchronised_position_motions_against_ruckig() {
+    use selfcal::planner::{PositionInput, plan_position};
+    for (label, velocity_scale, acceleration_scale, seed, allowed_longer) in [
+        ("targets at rest", 0.0, 0.0, 51, 3),
+        ("non-zero target velocity", 1.0, 0.0, 52, 12),
+        (
+            "non-zero target velocity and acceleration",
+            1.0,
+            1.0,
+            53,
+            12,
+        ),
+    ] {
+        let longer = std::cell::Cell::new(0u32);
+        let problem =
+            proptest::array::uniform7(position_problem(velocity_scale, acceleration_scale))
+                .prop_map(|dofs| PositionInput::<N> {
+                    current: dofs.map(|d| d.0),
+                    target: dofs.map(|d| d.1),
+                    limits: dofs.map(|d| d.2),
+                    synchronization: Synchronization::Time,
+                });
+        runner(200, seed)
+            .run(&problem, |input| {
+                let ours = plan_position(&input)
+                    .map_err(|e| TestCaseError::fail(format!("{e} for {input:?}")))?;
+                for (dof, profile) in ours.profiles.iter().enumerate() {
+                    let end = profile.end();
+                    prop_assert!(
+                        (end.position - input.target[dof].position).abs() < 1e-8,
+                        "DoF {dof}"
+                    );
+                    prop_assert!(
+                        (end.velocity - input.target[dof].velocity).abs() < 1e-8,
+                        "DoF {dof}"
+                    );
+                    prop_assert!(
+                        (end.acceleration - input.target[dof].acceleration).abs() < 1e-10,
+                        "DoF {dof}"
+                    );
+                    prop_assert!(
+                        (profile.duration() - ours.duration).abs() <= 1e-9 * ours.duration.max(1.0),
+                        "DoF {dof}"
+                    );
+                }
+                let theirs = ruckig_position_duration_n(&input)
+                    .ok_or_else(|| TestCaseError::fail("Ruckig failed".to_owned()))?;
+                prop_assert!(
+                    ours.duration >= theirs * (1.0 - 1e-9),
+                    "ours {} shorter than Ruckig's {theirs}",
+                    ours.duration
+                );
+                if ours.duration > theirs * (1.0 + 1e-9) {
+                    longer.set(longer.get() + 1);
+                }
+                Ok(())
+            })
+            .unwrap();
+        println!(
+            "time-synchronised position motions, {label}: {} of 200 longer than Ruckig's",
+            longer.get()
+        );
+        assert!(
+            longer.get() <= allowed_longer,
+            "{label}: {} of 200 longer",
+            longer.get()
+        );
+    }
+}

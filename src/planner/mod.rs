@@ -15,10 +15,11 @@
 //!
 //! Status (issue 3): the velocity interface (time-optimal per DoF, time-synchronised across
 //! blocked intervals, durations rounded up to the cycle, the brake for an acceleration outside
-//! the limits; durations equal to Ruckig's) is complete. Of the position interface, the
-//! time-optimal profile of one DoF is here ([`position`], durations equal to Ruckig's where no
-//! brake is needed); its brake, prescribed durations, synchronisation and speed, and phase
-//! synchronisation, are still to come.
+//! the limits; durations equal to Ruckig's) is complete. The position interface
+//! ([`position`], [`plan_position`]) is in progress: the time-optimal profile of one DoF equals
+//! Ruckig's where no brake is needed, the brake and the time synchronisation work on most
+//! problems but not yet all, and it is far slower than Ruckig; phase synchronisation is still
+//! to come.
 
 pub mod position;
 pub mod profile;
@@ -254,5 +255,143 @@ pub fn plan_velocity_into<const N: usize>(
     Err(PlanError::NoProfile {
         dof: 0,
         duration: slowest_minimum,
+    })
+}
+
+/// A position-interface motion of `N` DoFs (work in progress: see [`position`]).
+#[derive(Clone, Debug, PartialEq)]
+pub struct PositionInput<const N: usize> {
+    pub current: [DofState; N],
+    pub target: [DofState; N],
+    pub limits: [position::PositionLimits; N],
+    pub synchronization: Synchronization,
+}
+
+/// Relative resolution of the search for the end of a blocked interval.
+const BLOCKED_RESOLUTION: f64 = 1e-13;
+
+/// Plans a position-interface motion (work in progress): each DoF time-optimally, then, with
+/// time synchronisation, every DoF at the earliest duration all can meet. A DoF that cannot
+/// meet the slowest minimum (a blocked interval) moves the common duration to where the
+/// durations all DoFs meet begin, found by a geometric scan and bisection.
+pub fn plan_position<const N: usize>(input: &PositionInput<N>) -> Result<Trajectory<N>, PlanError> {
+    for dof in 0..N {
+        let values = [
+            input.current[dof].position,
+            input.current[dof].velocity,
+            input.current[dof].acceleration,
+            input.target[dof].position,
+            input.target[dof].velocity,
+            input.target[dof].acceleration,
+            input.limits[dof].max_velocity,
+            input.limits[dof].min_velocity,
+        ];
+        if values.iter().any(|x| !x.is_finite()) {
+            return Err(PlanError::NonFinite {
+                dof,
+                quantity: "state or velocity limit",
+            });
+        }
+        if !(input.limits[dof].max_velocity > 0.0 && input.limits[dof].min_velocity < 0.0) {
+            return Err(PlanError::InvalidLimit {
+                dof,
+                quantity: "velocity limits",
+                value: input.limits[dof].max_velocity,
+                requirement: "a positive maximum and a negative minimum",
+            });
+        }
+    }
+    let velocity_check = VelocityInput {
+        current: input.current,
+        target_velocity: input.target.map(|t| t.velocity),
+        target_acceleration: input.target.map(|t| t.acceleration),
+        limits: input.limits.map(|l| l.acceleration),
+        synchronization: input.synchronization,
+        cycle_time: None,
+    };
+    check_input(&velocity_check)?;
+    let mut profiles: [Profile; N] =
+        std::array::from_fn(|_| Profile::new(DofState::default(), &[]));
+    let mut minimum = [0.0; N];
+    for dof in 0..N {
+        profiles[dof] = position::step_time_optimal(
+            &input.current[dof],
+            &input.target[dof],
+            &input.limits[dof],
+        )
+        .ok_or(PlanError::NoProfile {
+            dof,
+            duration: f64::NAN,
+        })?;
+        minimum[dof] = profiles[dof].duration();
+    }
+    let slowest = minimum.iter().copied().fold(0.0, f64::max);
+    if input.synchronization == Synchronization::None {
+        return Ok(Trajectory {
+            profiles,
+            duration: slowest,
+        });
+    }
+    let meets = |duration: f64, profiles: &mut [Profile; N]| {
+        (0..N).all(|dof| {
+            if (minimum[dof] - duration).abs() <= 1e-12 * duration.max(1.0) {
+                return true;
+            }
+            match position::step_with_duration(
+                &input.current[dof],
+                &input.target[dof],
+                &input.limits[dof],
+                duration,
+            ) {
+                Some(profile) => {
+                    profiles[dof] = profile;
+                    true
+                }
+                None => false,
+            }
+        })
+    };
+    let fastest = profiles.clone();
+    if meets(slowest, &mut profiles) {
+        return Ok(Trajectory {
+            profiles,
+            duration: slowest,
+        });
+    }
+    // Scan up to 50 times the slowest minimum, then bisect the first feasible step's edge.
+    let mut failing = slowest;
+    let mut step = 1e-6 * slowest.max(1e-3);
+    while failing < 50.0 * slowest.max(1e-3) {
+        let candidate = failing + step;
+        let mut trial = fastest.clone();
+        if meets(candidate, &mut trial) {
+            let (mut lo, mut hi) = (failing, candidate);
+            while hi - lo > BLOCKED_RESOLUTION * hi {
+                let mid = 0.5 * (lo + hi);
+                let mut probe = fastest.clone();
+                if meets(mid, &mut probe) {
+                    hi = mid;
+                } else {
+                    lo = mid;
+                }
+            }
+            let mut last = fastest.clone();
+            if meets(hi, &mut last) {
+                return Ok(Trajectory {
+                    profiles: last,
+                    duration: hi,
+                });
+            }
+            return Ok(Trajectory {
+                profiles: trial,
+                duration: candidate,
+            });
+        }
+        failing = candidate;
+        step *= 1.5;
+    }
+    Err(PlanError::NoProfile {
+        dof: 0,
+        duration: slowest,
     })
 }

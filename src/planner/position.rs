@@ -23,9 +23,16 @@
 //! limit with a large deceleration can leave a state whose coast velocity is past the other
 //! limit), and one duration differs from Ruckig's (`position_interface_after_a_brake`).
 //!
-//! Not here yet: a prescribed duration (step 2) with its blocked intervals, the multi-DoF
-//! synchronisation, and speed: the grid search costs tens of microseconds a DoF where Ruckig's
-//! closed forms cost about one.
+//! A prescribed duration ([`step_with_duration`], for synchronisation) uses two more families
+//! with the peak velocity as the unknown: a cruise that takes up the spare time, and two
+//! velocity-interface motions of prescribed durations split at a few fractions. They miss some
+//! durations a DoF can meet: on time-synchronised 7-DoF problems the common duration is longer
+//! than Ruckig's on about 0.7% of problems with targets at rest and 3.5% with non-zero target
+//! velocity (`time_synchronised_position_motions_against_ruckig`), never shorter.
+//!
+//! Still to come: the families that close that gap, phase synchronisation, and speed: the grid
+//! searches cost tens of microseconds a DoF for the time-optimal profile and about a
+//! millisecond for a synchronised 7-DoF plan, where Ruckig's closed forms cost microseconds.
 
 use super::profile::{DofState, Profile};
 use super::velocity::{self, AccelerationLimits};
@@ -162,192 +169,272 @@ fn step_from_inside(
     target: &DofState,
     limits: &PositionLimits,
 ) -> Option<Profile> {
-    let dp = target.position - start.position;
+    let acceleration = &limits.acceleration;
     let mut best: Option<Profile> = None;
-    let mut scratch = Profile::new(*start, &[]);
-    let keep = |candidate: &Profile, best: &mut Option<Profile>| {
-        let end = candidate.end();
-        let reaches = (end.position - target.position).abs() <= 1e-8 * (1.0 + dp.abs());
-        if reaches
-            && best
-                .as_ref()
-                .is_none_or(|b| candidate.duration() < b.duration())
+    let mut keep = |candidate: &Profile| {
+        if best
+            .as_ref()
+            .is_none_or(|b| candidate.duration() < b.duration())
         {
-            *best = Some(candidate.clone());
+            best = Some(candidate.clone());
         }
     };
-    // With a cruise at a velocity limit.
+    let mut scratch = Profile::new(*start, &[]);
+    // With a cruise at a velocity limit, its length from the displacement.
     for peak in [limits.max_velocity, limits.min_velocity] {
         if through_peak(start, target, peak, None, limits, &mut scratch).is_some() {
             let cruise = (target.position - scratch.end().position) / peak;
             if cruise >= 0.0
                 && through_peak(start, target, peak, Some(cruise), limits, &mut scratch).is_some()
             {
-                keep(&scratch, &mut best);
+                keep(&scratch);
             }
         }
     }
-    // Without a cruise: the roots of P(vp) = dp.
-    let displacement = |peak: f64, scratch: &mut Profile| {
-        through_peak(start, target, peak, None, limits, scratch)
-            .map(|_| scratch.end().position - target.position)
+    // Without a cruise: the peak velocity is the unknown.
+    let through = |peak: f64, out: &mut Profile| {
+        through_peak(start, target, peak, None, limits, out).is_some()
     };
-    let (lo, hi) = (limits.min_velocity, limits.max_velocity);
-    let at = |i: usize| lo + (hi - lo) * i as f64 / GRID as f64;
-    let mut previous: Option<(f64, f64)> = None;
-    for i in 0..=GRID {
-        let peak = at(i);
-        let value = displacement(peak, &mut scratch);
-        if let (Some((p0, f0)), Some(f1)) = (previous, value) {
-            if f0 == 0.0 || f0.signum() != f1.signum() {
-                let (mut a, mut b, mut fa) = (p0, peak, f0);
-                for _ in 0..200 {
-                    let m = 0.5 * (a + b);
-                    if m <= a || m >= b {
-                        break;
-                    }
-                    match displacement(m, &mut scratch) {
-                        Some(fm) if fm.signum() == fa.signum() && fm != 0.0 => {
-                            a = m;
-                            fa = fm;
-                        }
-                        Some(_) => b = m,
-                        None => break,
-                    }
-                }
-                for root in [a, b] {
-                    if through_peak(start, target, root, None, limits, &mut scratch).is_some() {
-                        keep(&scratch, &mut best);
-                    }
-                }
-            }
-        }
-        previous = value.map(|f| (peak, f));
-    }
-    // A first jerk arc, then a velocity-interface motion to the target velocity and
-    // acceleration: the profiles whose velocity is monotonic while the acceleration dips (or
-    // peaks) without reaching zero. The arc's length solves the displacement.
-    let acceleration = &limits.acceleration;
+    solve_family(
+        limits.min_velocity,
+        limits.max_velocity,
+        target,
+        limits,
+        &through,
+        &mut keep,
+    );
     for jerk in [acceleration.jerk, -acceleration.jerk] {
+        // A first jerk arc, then a velocity-interface motion: the arc's length is the unknown.
         let room = if jerk > 0.0 {
             acceleration.max - start.acceleration
         } else {
             start.acceleration - acceleration.min
         };
-        if room <= 0.0 {
-            continue;
-        }
-        let longest = room / acceleration.jerk;
-        let after_arc = |t: f64, scratch: &mut Profile| -> Option<f64> {
-            let middle = start.after(jerk, t);
-            let mut rest = Profile::new(middle, &[]);
-            if !velocity::time_optimal_into(
-                &middle,
-                target.velocity,
-                target.acceleration,
-                acceleration,
-                &mut rest,
-            ) {
-                return None;
-            }
-            scratch.reset(*start);
-            scratch.push(jerk, t);
-            for phase in rest.phases() {
-                scratch.push(phase.jerk, phase.duration);
-            }
-            within_velocity_limits(scratch, limits)
-                .then(|| scratch.end().position - target.position)
-        };
-        let mut previous: Option<(f64, f64)> = None;
-        for i in 0..=GRID {
-            let t = longest * i as f64 / GRID as f64;
-            let value = after_arc(t, &mut scratch);
-            if let (Some((t0, f0)), Some(f1)) = (previous, value)
-                && (f0 == 0.0 || f0.signum() != f1.signum())
-            {
-                let (mut a, mut b, mut fa) = (t0, t, f0);
-                for _ in 0..200 {
-                    let m = 0.5 * (a + b);
-                    if m <= a || m >= b {
-                        break;
-                    }
-                    match after_arc(m, &mut scratch) {
-                        Some(fm) if fm.signum() == fa.signum() && fm != 0.0 => {
-                            a = m;
-                            fa = fm;
-                        }
-                        Some(_) => b = m,
-                        None => break,
-                    }
+        if room > 0.0 {
+            let after_arc = |t: f64, out: &mut Profile| {
+                let middle = start.after(jerk, t);
+                let mut rest = Profile::new(middle, &[]);
+                if !velocity::time_optimal_into(
+                    &middle,
+                    target.velocity,
+                    target.acceleration,
+                    acceleration,
+                    &mut rest,
+                ) {
+                    return false;
                 }
-                for root in [a, b] {
-                    if after_arc(root, &mut scratch).is_some() {
-                        keep(&scratch, &mut best);
-                    }
-                }
-            }
-            previous = value.map(|f| (t, f));
+                out.reset(*start);
+                out.push(jerk, t);
+                append(out, &rest);
+                true
+            };
+            solve_family(
+                0.0,
+                room / acceleration.jerk,
+                target,
+                limits,
+                &after_arc,
+                &mut keep,
+            );
         }
-    }
-    // The mirror image: a velocity-interface motion to the state a last jerk arc starts from,
-    // then that arc into the target (integrated backwards from the target).
-    for jerk in [acceleration.jerk, -acceleration.jerk] {
+        // The mirror image: a velocity-interface motion, then a last arc into the target.
         let room = if jerk > 0.0 {
             target.acceleration - acceleration.min
         } else {
             acceleration.max - target.acceleration
         };
-        if room <= 0.0 {
-            continue;
-        }
-        let longest = room / acceleration.jerk;
-        let before_arc = |t: f64, scratch: &mut Profile| -> Option<f64> {
-            let arc_start = target.after(jerk, -t);
-            if !velocity::time_optimal_into(
-                start,
-                arc_start.velocity,
-                arc_start.acceleration,
-                acceleration,
-                scratch,
-            ) {
-                return None;
-            }
-            scratch.push(jerk, t);
-            within_velocity_limits(scratch, limits)
-                .then(|| scratch.end().position - target.position)
-        };
-        let mut previous: Option<(f64, f64)> = None;
-        for i in 0..=GRID {
-            let t = longest * i as f64 / GRID as f64;
-            let value = before_arc(t, &mut scratch);
-            if let (Some((t0, f0)), Some(f1)) = (previous, value)
-                && (f0 == 0.0 || f0.signum() != f1.signum())
-            {
-                let (mut a, mut b, mut fa) = (t0, t, f0);
-                for _ in 0..200 {
-                    let m = 0.5 * (a + b);
-                    if m <= a || m >= b {
-                        break;
-                    }
-                    match before_arc(m, &mut scratch) {
-                        Some(fm) if fm.signum() == fa.signum() && fm != 0.0 => {
-                            a = m;
-                            fa = fm;
-                        }
-                        Some(_) => b = m,
-                        None => break,
-                    }
+        if room > 0.0 {
+            let before_arc = |t: f64, out: &mut Profile| {
+                let arc_start = target.after(jerk, -t);
+                if !velocity::time_optimal_into(
+                    start,
+                    arc_start.velocity,
+                    arc_start.acceleration,
+                    acceleration,
+                    out,
+                ) {
+                    return false;
                 }
-                for root in [a, b] {
-                    if before_arc(root, &mut scratch).is_some() {
-                        keep(&scratch, &mut best);
-                    }
-                }
-            }
-            previous = value.map(|f| (t, f));
+                out.push(jerk, t);
+                true
+            };
+            solve_family(
+                0.0,
+                room / acceleration.jerk,
+                target,
+                limits,
+                &before_arc,
+                &mut keep,
+            );
         }
     }
     best
+}
+
+/// A profile from `start` to `target` that lasts exactly `duration`, or `None` if none of the
+/// families below has one (then `duration` lies in a blocked interval, or below the minimum).
+///
+/// Two families, each with the peak velocity `vp` (where the acceleration is zero) as the
+/// unknown: a time-optimal velocity-interface motion to `(vp, 0)`, a cruise at `vp` that takes up
+/// the spare time, and one to the target; or two velocity-interface motions of prescribed
+/// durations, split at a few fractions of the total.
+pub fn step_with_duration(
+    original_start: &DofState,
+    target: &DofState,
+    limits: &PositionLimits,
+    duration: f64,
+) -> Option<Profile> {
+    let braking = brake(original_start, limits);
+    let mut braked = *original_start;
+    let mut brake_duration = 0.0;
+    for &(jerk, t) in &braking {
+        braked = braked.after(jerk, t);
+        brake_duration += t;
+    }
+    let remaining = duration - brake_duration;
+    if remaining < -1e-12 {
+        return None;
+    }
+    let remaining = remaining.max(0.0);
+    let acceleration = &limits.acceleration;
+    let found: std::cell::RefCell<Option<Profile>> = std::cell::RefCell::new(None);
+    let mut keep = |candidate: &Profile| {
+        let mut found = found.borrow_mut();
+        if found.is_none() && (candidate.duration() - remaining).abs() <= 1e-9 * remaining.max(1.0)
+        {
+            *found = Some(candidate.clone());
+        }
+    };
+    let start = &braked;
+    let cruising = |peak: f64, out: &mut Profile| {
+        let mut second = Profile::new(DofState::default(), &[]);
+        if !velocity::time_optimal_into(start, peak, 0.0, acceleration, out) {
+            return false;
+        }
+        let middle = DofState::new(out.end().position, peak, 0.0);
+        if !velocity::time_optimal_into(
+            &middle,
+            target.velocity,
+            target.acceleration,
+            acceleration,
+            &mut second,
+        ) {
+            return false;
+        }
+        let cruise = remaining - out.duration() - second.duration();
+        if cruise < -1e-12 {
+            return false;
+        }
+        out.push(0.0, cruise.max(0.0));
+        append(out, &second);
+        true
+    };
+    solve_family(
+        limits.min_velocity,
+        limits.max_velocity,
+        target,
+        limits,
+        &cruising,
+        &mut keep,
+    );
+    for fraction in [0.5, 0.25, 0.75, 0.1, 0.9, 0.02, 0.98] {
+        if found.borrow().is_some() {
+            break;
+        }
+        let first = fraction * remaining;
+        let split = |peak: f64, out: &mut Profile| {
+            let mut second = Profile::new(DofState::default(), &[]);
+            if !velocity::with_duration_into(start, peak, 0.0, acceleration, first, out) {
+                return false;
+            }
+            let middle = DofState::new(out.end().position, peak, 0.0);
+            let rest = remaining - first;
+            if !velocity::with_duration_into(
+                &middle,
+                target.velocity,
+                target.acceleration,
+                acceleration,
+                rest,
+                &mut second,
+            ) {
+                return false;
+            }
+            append(out, &second);
+            true
+        };
+        solve_family(
+            limits.min_velocity,
+            limits.max_velocity,
+            target,
+            limits,
+            &split,
+            &mut keep,
+        );
+    }
+    let main = found.into_inner()?;
+    let mut profile = Profile::new(*original_start, &[]);
+    for &(jerk, t) in &braking {
+        profile.push(jerk, t);
+    }
+    append(&mut profile, &main);
+    Some(profile)
+}
+
+/// Appends `other`'s phases to `profile`.
+fn append(profile: &mut Profile, other: &Profile) {
+    for phase in other.phases() {
+        profile.push(phase.jerk, phase.duration);
+    }
+}
+
+/// The profiles of a one-parameter family `build(x, out)` (for `x` in `[lo, hi]`) that end at
+/// the target's position and keep the velocity limits: the sign changes of the position error
+/// are bracketed on a grid and bisected to the float resolution, and each root's profile is
+/// offered to `keep`.
+fn solve_family(
+    lo: f64,
+    hi: f64,
+    target: &DofState,
+    limits: &PositionLimits,
+    build: &dyn Fn(f64, &mut Profile) -> bool,
+    keep: &mut dyn FnMut(&Profile),
+) {
+    let mut scratch = Profile::new(*target, &[]);
+    let error = |x: f64, out: &mut Profile| {
+        (build(x, out) && within_velocity_limits(out, limits))
+            .then(|| out.end().position - target.position)
+    };
+    let tolerance = 1e-8 * (1.0 + target.position.abs());
+    let mut previous: Option<(f64, f64)> = None;
+    for i in 0..=GRID {
+        let x = lo + (hi - lo) * i as f64 / GRID as f64;
+        let value = error(x, &mut scratch);
+        if let (Some((x0, f0)), Some(f1)) = (previous, value)
+            && (f0 == 0.0 || f0.signum() != f1.signum())
+        {
+            let (mut a, mut b, mut fa) = (x0, x, f0);
+            for _ in 0..200 {
+                let m = 0.5 * (a + b);
+                if m <= a || m >= b {
+                    break;
+                }
+                match error(m, &mut scratch) {
+                    Some(fm) if fm.signum() == fa.signum() && fm != 0.0 => {
+                        a = m;
+                        fa = fm;
+                    }
+                    Some(_) => b = m,
+                    None => break,
+                }
+            }
+            for root in [a, b] {
+                if error(root, &mut scratch).is_some_and(|f| f.abs() <= tolerance) {
+                    keep(&scratch);
+                }
+            }
+        }
+        previous = value.map(|f| (x, f));
+    }
 }
 
 /// Whether the velocity stays within its limits over the whole profile: its extrema lie at
