@@ -375,71 +375,89 @@ fn ruckig_position_duration_n<const M: usize>(
 /// prescribed-duration families miss) is reported and may not grow.
 #[test]
 fn time_synchronised_position_motions_against_ruckig() {
-    use selfcal::planner::{PositionInput, plan_position};
-    for (label, velocity_scale, acceleration_scale, seed, allowed_longer) in [
-        ("targets at rest", 0.0, 0.0, 51, 3),
-        ("non-zero target velocity", 1.0, 0.0, 52, 12),
-        (
-            "non-zero target velocity and acceleration",
-            1.0,
-            1.0,
-            53,
-            12,
-        ),
+    for (label, velocity_scale, acceleration_scale, seed) in [
+        ("targets at rest", 0.0, 0.0, 51),
+        ("non-zero target velocity", 1.0, 0.0, 52),
+        ("non-zero target velocity and acceleration", 1.0, 1.0, 53),
     ] {
-        let longer = std::cell::Cell::new(0u32);
-        let problem =
-            proptest::array::uniform7(position_problem(velocity_scale, acceleration_scale))
-                .prop_map(|dofs| PositionInput::<N> {
-                    current: dofs.map(|d| d.0),
-                    target: dofs.map(|d| d.1),
-                    limits: dofs.map(|d| d.2),
-                    synchronization: Synchronization::Time,
-                });
-        runner(200, seed)
-            .run(&problem, |input| {
-                let ours = plan_position(&input)
-                    .map_err(|e| TestCaseError::fail(format!("{e} for {input:?}")))?;
-                for (dof, profile) in ours.profiles.iter().enumerate() {
-                    let end = profile.end();
-                    prop_assert!(
-                        (end.position - input.target[dof].position).abs() < 1e-8,
-                        "DoF {dof}"
-                    );
-                    prop_assert!(
-                        (end.velocity - input.target[dof].velocity).abs() < 1e-8,
-                        "DoF {dof}"
-                    );
-                    prop_assert!(
-                        (end.acceleration - input.target[dof].acceleration).abs() < 1e-10,
-                        "DoF {dof}"
-                    );
-                    prop_assert!(
-                        (profile.duration() - ours.duration).abs() <= 1e-9 * ours.duration.max(1.0),
-                        "DoF {dof}"
-                    );
-                }
-                let theirs = ruckig_position_duration_n(&input)
-                    .ok_or_else(|| TestCaseError::fail("Ruckig failed".to_owned()))?;
-                prop_assert!(
-                    ours.duration >= theirs * (1.0 - 1e-9),
-                    "ours {} shorter than Ruckig's {theirs}",
-                    ours.duration
-                );
-                if ours.duration > theirs * (1.0 + 1e-9) {
-                    longer.set(longer.get() + 1);
-                }
-                Ok(())
-            })
-            .unwrap();
+        let longer = synchronised_against_ruckig(200, seed, velocity_scale, acceleration_scale);
         println!(
-            "time-synchronised position motions, {label}: {} of 200 longer than Ruckig's",
-            longer.get()
+            "time-synchronised position motions, {label}: {longer} of 200 longer than Ruckig's"
         );
-        assert!(
-            longer.get() <= allowed_longer,
-            "{label}: {} of 200 longer",
-            longer.get()
+        assert!(longer <= 2, "{label}: {longer} of 200 longer");
+    }
+}
+
+/// The long run: `cargo test --release --test planner_vs_ruckig -- --ignored --nocapture`.
+#[test]
+#[ignore = "6,000 synchronised 7-DoF plans at about a millisecond each: run by hand"]
+fn time_synchronised_position_motions_against_ruckig_long() {
+    for (label, velocity_scale, acceleration_scale, seed) in [
+        ("targets at rest", 0.0, 0.0, 61),
+        ("non-zero target velocity", 1.0, 0.0, 62),
+        ("non-zero target velocity and acceleration", 1.0, 1.0, 63),
+    ] {
+        let longer = synchronised_against_ruckig(2_000, seed, velocity_scale, acceleration_scale);
+        println!(
+            "time-synchronised position motions, {label}: {longer} of 2000 longer than Ruckig's"
         );
     }
+}
+
+/// Work in progress: time-synchronised 7-DoF position motions (no brakes). Every problem is
+/// planned, every DoF reaches its target exactly at the common duration, which is never
+/// shorter than Ruckig's (the time-optimal one); returns how often it is longer (a duration
+/// our prescribed-duration families miss).
+fn synchronised_against_ruckig(
+    cases: u32,
+    seed: u64,
+    velocity_scale: f64,
+    acceleration_scale: f64,
+) -> u32 {
+    use selfcal::planner::{PositionInput, plan_position};
+    let longer = std::cell::Cell::new(0u32);
+    let problem = proptest::array::uniform7(position_problem(velocity_scale, acceleration_scale))
+        .prop_map(|dofs| PositionInput::<N> {
+            current: dofs.map(|d| d.0),
+            target: dofs.map(|d| d.1),
+            limits: dofs.map(|d| d.2),
+            synchronization: Synchronization::Time,
+        });
+    runner(cases, seed)
+        .run(&problem, |input| {
+            let ours = plan_position(&input)
+                .map_err(|e| TestCaseError::fail(format!("{e} for {input:?}")))?;
+            for (dof, profile) in ours.profiles.iter().enumerate() {
+                let end = profile.end();
+                prop_assert!(
+                    (end.position - input.target[dof].position).abs() < 1e-8,
+                    "DoF {dof}"
+                );
+                prop_assert!(
+                    (end.velocity - input.target[dof].velocity).abs() < 1e-8,
+                    "DoF {dof}"
+                );
+                prop_assert!(
+                    (end.acceleration - input.target[dof].acceleration).abs() < 1e-10,
+                    "DoF {dof}"
+                );
+                prop_assert!(
+                    (profile.duration() - ours.duration).abs() <= 1e-9 * ours.duration.max(1.0),
+                    "DoF {dof}"
+                );
+            }
+            let theirs = ruckig_position_duration_n(&input)
+                .ok_or_else(|| TestCaseError::fail("Ruckig failed".to_owned()))?;
+            prop_assert!(
+                ours.duration >= theirs * (1.0 - 1e-9),
+                "ours {} shorter than Ruckig's {theirs}",
+                ours.duration
+            );
+            if ours.duration > theirs * (1.0 + 1e-9) {
+                longer.set(longer.get() + 1);
+            }
+            Ok(())
+        })
+        .unwrap();
+    longer.get()
 }

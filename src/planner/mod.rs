@@ -17,9 +17,9 @@
 //! blocked intervals, durations rounded up to the cycle, the brake for an acceleration outside
 //! the limits; durations equal to Ruckig's) is complete. The position interface
 //! ([`position`], [`plan_position`]) is in progress: the time-optimal profile of one DoF equals
-//! Ruckig's where no brake is needed, the brake and the time synchronisation work on most
-//! problems but not yet all, and it is far slower than Ruckig; phase synchronisation is still
-//! to come.
+//! Ruckig's where no brake is needed; the brake leaves 0.8% of braking starts unsolved; the
+//! time-synchronised duration is longer than Ruckig's on 0.25% of problems; it is far slower
+//! than Ruckig; phase synchronisation is still to come.
 
 pub mod position;
 pub mod profile;
@@ -272,8 +272,9 @@ const BLOCKED_RESOLUTION: f64 = 1e-13;
 
 /// Plans a position-interface motion (work in progress): each DoF time-optimally, then, with
 /// time synchronisation, every DoF at the earliest duration all can meet. A DoF that cannot
-/// meet the slowest minimum (a blocked interval) moves the common duration to where the
-/// durations all DoFs meet begin, found by a geometric scan and bisection.
+/// meet the slowest minimum (a blocked interval) moves the common duration to where some DoF's
+/// feasible durations begin again: one of its candidates' durations, or else the edge found by
+/// a geometric scan and bisection.
 pub fn plan_position<const N: usize>(input: &PositionInput<N>) -> Result<Trajectory<N>, PlanError> {
     for dof in 0..N {
         let values = [
@@ -310,31 +311,39 @@ pub fn plan_position<const N: usize>(input: &PositionInput<N>) -> Result<Traject
         cycle_time: None,
     };
     check_input(&velocity_check)?;
+    let candidates: [arrayvec::ArrayVec<Profile, { position::MAX_CANDIDATES }>; N] =
+        std::array::from_fn(|dof| {
+            position::candidates(&input.current[dof], &input.target[dof], &input.limits[dof])
+        });
     let mut profiles: [Profile; N] =
         std::array::from_fn(|_| Profile::new(DofState::default(), &[]));
-    let mut minimum = [0.0; N];
     for dof in 0..N {
-        profiles[dof] = position::step_time_optimal(
-            &input.current[dof],
-            &input.target[dof],
-            &input.limits[dof],
-        )
-        .ok_or(PlanError::NoProfile {
-            dof,
-            duration: f64::NAN,
-        })?;
-        minimum[dof] = profiles[dof].duration();
+        profiles[dof] = candidates[dof]
+            .iter()
+            .min_by(|a, b| a.duration().total_cmp(&b.duration()))
+            .cloned()
+            .ok_or(PlanError::NoProfile {
+                dof,
+                duration: f64::NAN,
+            })?;
     }
-    let slowest = minimum.iter().copied().fold(0.0, f64::max);
+    let slowest = profiles.iter().map(Profile::duration).fold(0.0, f64::max);
     if input.synchronization == Synchronization::None {
         return Ok(Trajectory {
             profiles,
             duration: slowest,
         });
     }
+    // A DoF meets a duration with one of its own candidates (exactly at the start of one of its
+    // feasible intervals, where the prescribed-duration families can miss by rounding) or with
+    // a prescribed-duration profile.
     let meets = |duration: f64, profiles: &mut [Profile; N]| {
         (0..N).all(|dof| {
-            if (minimum[dof] - duration).abs() <= 1e-12 * duration.max(1.0) {
+            let own = candidates[dof]
+                .iter()
+                .find(|c| (c.duration() - duration).abs() <= 1e-12 * duration.max(1.0));
+            if let Some(own) = own {
+                profiles[dof] = own.clone();
                 return true;
             }
             match position::step_with_duration(
@@ -358,7 +367,25 @@ pub fn plan_position<const N: usize>(input: &PositionInput<N>) -> Result<Traject
             duration: slowest,
         });
     }
-    // Scan up to 50 times the slowest minimum, then bisect the first feasible step's edge.
+    // Where some DoF's feasible durations begin again: first the durations of its other
+    // candidates, then a geometric scan up to 50 times the slowest minimum, bisected.
+    let mut starts: arrayvec::ArrayVec<f64, { position::MAX_CANDIDATES * 8 }> =
+        arrayvec::ArrayVec::new();
+    for candidate in candidates.iter().flatten() {
+        if candidate.duration() > slowest {
+            let _ = starts.try_push(candidate.duration());
+        }
+    }
+    starts.sort_unstable_by(f64::total_cmp);
+    for &start in &starts {
+        let mut trial = fastest.clone();
+        if meets(start, &mut trial) {
+            return Ok(Trajectory {
+                profiles: trial,
+                duration: start,
+            });
+        }
+    }
     let mut failing = slowest;
     let mut step = 1e-6 * slowest.max(1e-3);
     while failing < 50.0 * slowest.max(1e-3) {

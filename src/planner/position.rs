@@ -23,12 +23,14 @@
 //! limit with a large deceleration can leave a state whose coast velocity is past the other
 //! limit), and one duration differs from Ruckig's (`position_interface_after_a_brake`).
 //!
-//! A prescribed duration ([`step_with_duration`], for synchronisation) uses two more families
-//! with the peak velocity as the unknown: a cruise that takes up the spare time, and two
-//! velocity-interface motions of prescribed durations split at a few fractions. They miss some
-//! durations a DoF can meet: on time-synchronised 7-DoF problems the common duration is longer
-//! than Ruckig's on about 0.7% of problems with targets at rest and 3.5% with non-zero target
-//! velocity (`time_synchronised_position_motions_against_ruckig`), never shorter.
+//! A prescribed duration ([`step_with_duration`], for synchronisation) uses more families with
+//! one unknown: a cruise at the peak velocity that takes up the spare time; a first or last
+//! jerk arc and a velocity-interface motion of the remaining duration; two velocity-interface
+//! motions of prescribed durations split at a few fractions. [`candidates`] also returns every
+//! time-optimal-family profile, whose durations are where a DoF's feasible durations begin
+//! again after a blocked interval. On 6,000 time-synchronised 7-DoF problems (no brakes) the
+//! common duration is never shorter than Ruckig's and longer on 0.25% of them, where the grid
+//! misses a narrow family (`time_synchronised_position_motions_against_ruckig_long`).
 //!
 //! Still to come: the families that close that gap, phase synchronisation, and speed: the grid
 //! searches cost tens of microseconds a DoF for the time-optimal profile and about a
@@ -137,6 +139,34 @@ pub fn brake(start: &DofState, limits: &PositionLimits) -> arrayvec::ArrayVec<(f
     phases
 }
 
+/// Most candidate profiles kept for one DoF.
+pub const MAX_CANDIDATES: usize = 16;
+
+/// Every profile the families find from `start` to `target` (after a [`brake`] where the start
+/// needs one): the fastest is the time-optimal one, and the durations of the others are where
+/// the DoF's set of feasible durations may begin again after a blocked interval.
+pub fn candidates(
+    start: &DofState,
+    target: &DofState,
+    limits: &PositionLimits,
+) -> arrayvec::ArrayVec<Profile, MAX_CANDIDATES> {
+    let braking = brake(start, limits);
+    let mut braked = *start;
+    for &(jerk, duration) in &braking {
+        braked = braked.after(jerk, duration);
+    }
+    let mut found = arrayvec::ArrayVec::new();
+    candidates_from_inside(&braked, target, limits, &mut |candidate: &Profile| {
+        let mut profile = Profile::new(*start, &[]);
+        for &(jerk, duration) in &braking {
+            profile.push(jerk, duration);
+        }
+        append(&mut profile, candidate);
+        let _ = found.try_push(profile);
+    });
+    found
+}
+
 /// The time-optimal profile from `start` to `target` within `limits` (after a [`brake`] where
 /// the start needs one), or `None` if no candidate fits.
 pub fn step_time_optimal(
@@ -144,41 +174,19 @@ pub fn step_time_optimal(
     target: &DofState,
     limits: &PositionLimits,
 ) -> Option<Profile> {
-    let braking = brake(start, limits);
-    if braking.is_empty() {
-        return step_from_inside(start, target, limits);
-    }
-    let mut braked = *start;
-    for &(jerk, duration) in &braking {
-        braked = braked.after(jerk, duration);
-    }
-    let main = step_from_inside(&braked, target, limits)?;
-    let mut profile = Profile::new(*start, &[]);
-    for &(jerk, duration) in &braking {
-        profile.push(jerk, duration);
-    }
-    for phase in main.phases() {
-        profile.push(phase.jerk, phase.duration);
-    }
-    Some(profile)
+    candidates(start, target, limits)
+        .into_iter()
+        .min_by(|a, b| a.duration().total_cmp(&b.duration()))
 }
 
-/// [`step_time_optimal`] from a state that can keep its limits.
-fn step_from_inside(
+/// Offers every candidate from a state that can keep its limits to `keep`.
+fn candidates_from_inside(
     start: &DofState,
     target: &DofState,
     limits: &PositionLimits,
-) -> Option<Profile> {
+    keep: &mut dyn FnMut(&Profile),
+) {
     let acceleration = &limits.acceleration;
-    let mut best: Option<Profile> = None;
-    let mut keep = |candidate: &Profile| {
-        if best
-            .as_ref()
-            .is_none_or(|b| candidate.duration() < b.duration())
-        {
-            best = Some(candidate.clone());
-        }
-    };
     let mut scratch = Profile::new(*start, &[]);
     // With a cruise at a velocity limit, its length from the displacement.
     for peak in [limits.max_velocity, limits.min_velocity] {
@@ -201,7 +209,7 @@ fn step_from_inside(
         target,
         limits,
         &through,
-        &mut keep,
+        keep,
     );
     for jerk in [acceleration.jerk, -acceleration.jerk] {
         // A first jerk arc, then a velocity-interface motion: the arc's length is the unknown.
@@ -234,7 +242,7 @@ fn step_from_inside(
                 target,
                 limits,
                 &after_arc,
-                &mut keep,
+                keep,
             );
         }
         // The mirror image: a velocity-interface motion, then a last arc into the target.
@@ -264,11 +272,10 @@ fn step_from_inside(
                 target,
                 limits,
                 &before_arc,
-                &mut keep,
+                keep,
             );
         }
     }
-    best
 }
 
 /// A profile from `start` to `target` that lasts exactly `duration`, or `None` if none of the
@@ -337,6 +344,71 @@ pub fn step_with_duration(
         &cruising,
         &mut keep,
     );
+    // A first (or last) jerk arc and a velocity-interface motion of the remaining duration.
+    for jerk in [acceleration.jerk, -acceleration.jerk] {
+        if found.borrow().is_some() {
+            break;
+        }
+        let room = if jerk > 0.0 {
+            acceleration.max - start.acceleration
+        } else {
+            start.acceleration - acceleration.min
+        };
+        if room > 0.0 {
+            let after_arc = |t: f64, out: &mut Profile| {
+                let middle = start.after(jerk, t);
+                let mut rest = Profile::new(middle, &[]);
+                let ok = velocity::with_duration_into(
+                    &middle,
+                    target.velocity,
+                    target.acceleration,
+                    acceleration,
+                    remaining - t,
+                    &mut rest,
+                );
+                out.reset(*start);
+                out.push(jerk, t);
+                append(out, &rest);
+                ok
+            };
+            solve_family(
+                0.0,
+                (room / acceleration.jerk).min(remaining),
+                target,
+                limits,
+                &after_arc,
+                &mut keep,
+            );
+        }
+        let room = if jerk > 0.0 {
+            target.acceleration - acceleration.min
+        } else {
+            acceleration.max - target.acceleration
+        };
+        if room > 0.0 {
+            let before_arc = |t: f64, out: &mut Profile| {
+                let arc_start = target.after(jerk, -t);
+                let ok = velocity::with_duration_into(
+                    start,
+                    arc_start.velocity,
+                    arc_start.acceleration,
+                    acceleration,
+                    remaining - t,
+                    out,
+                );
+                out.push(jerk, t);
+                ok
+            };
+            solve_family(
+                0.0,
+                (room / acceleration.jerk).min(remaining),
+                target,
+                limits,
+                &before_arc,
+                &mut keep,
+            );
+        }
+    }
     for fraction in [0.5, 0.25, 0.75, 0.1, 0.9, 0.02, 0.98] {
         if found.borrow().is_some() {
             break;
