@@ -148,3 +148,44 @@ fn planning_and_sampling_allocate_nothing() {
         "{allocations} allocations in planning and sampling"
     );
 }
+
+#[test]
+fn position_planning_allocates_nothing() {
+    use selfcal::planner::position::PositionLimits;
+    use selfcal::planner::{PositionInput, plan_position};
+    let limits = PositionLimits {
+        max_velocity: 1.0,
+        min_velocity: -1.0,
+        acceleration: AccelerationLimits {
+            max: 1.0,
+            min: -1.0,
+            jerk: 4.0,
+        },
+    };
+    let problems: Vec<PositionInput<7>> = (0..40)
+        .map(|n| {
+            let x = |k: usize| (((n * (2 * k + 5)) % 97) as f64 / 48.0) - 1.0;
+            PositionInput {
+                current: std::array::from_fn(|k| {
+                    DofState::new(x(k), 0.5 * x(k + 7), 0.5 * x(k + 14))
+                }),
+                target: std::array::from_fn(|k| DofState::new(x(k + 21), 0.3 * x(k + 28), 0.0)),
+                limits: [limits; 7],
+                synchronization: Synchronization::Time,
+            }
+        })
+        .collect();
+    let mut planned = 0;
+    let allocations = count_allocations(|| {
+        for problem in &problems {
+            if plan_position(problem).is_ok() {
+                planned += 1;
+            }
+        }
+    });
+    assert!(planned > 30, "only {planned} planned");
+    assert_eq!(
+        allocations, 0,
+        "{allocations} allocations in position planning"
+    );
+}
