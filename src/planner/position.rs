@@ -186,7 +186,6 @@ fn candidates_from_inside(
     limits: &PositionLimits,
     keep: &mut dyn FnMut(&Profile),
 ) {
-    let acceleration = &limits.acceleration;
     let mut scratch = Profile::new(*start, &[]);
     // With a cruise at a velocity limit, its length from the displacement.
     for peak in [limits.max_velocity, limits.min_velocity] {
@@ -211,71 +210,7 @@ fn candidates_from_inside(
         &through,
         keep,
     );
-    for jerk in [acceleration.jerk, -acceleration.jerk] {
-        // A first jerk arc, then a velocity-interface motion: the arc's length is the unknown.
-        let room = if jerk > 0.0 {
-            acceleration.max - start.acceleration
-        } else {
-            start.acceleration - acceleration.min
-        };
-        if room > 0.0 {
-            let after_arc = |t: f64, out: &mut Profile| {
-                let middle = start.after(jerk, t);
-                let mut rest = Profile::new(middle, &[]);
-                if !velocity::time_optimal_into(
-                    &middle,
-                    target.velocity,
-                    target.acceleration,
-                    acceleration,
-                    &mut rest,
-                ) {
-                    return false;
-                }
-                out.reset(*start);
-                out.push(jerk, t);
-                append(out, &rest);
-                true
-            };
-            solve_family(
-                0.0,
-                room / acceleration.jerk,
-                target,
-                limits,
-                &after_arc,
-                keep,
-            );
-        }
-        // The mirror image: a velocity-interface motion, then a last arc into the target.
-        let room = if jerk > 0.0 {
-            target.acceleration - acceleration.min
-        } else {
-            acceleration.max - target.acceleration
-        };
-        if room > 0.0 {
-            let before_arc = |t: f64, out: &mut Profile| {
-                let arc_start = target.after(jerk, -t);
-                if !velocity::time_optimal_into(
-                    start,
-                    arc_start.velocity,
-                    arc_start.acceleration,
-                    acceleration,
-                    out,
-                ) {
-                    return false;
-                }
-                out.push(jerk, t);
-                true
-            };
-            solve_family(
-                0.0,
-                room / acceleration.jerk,
-                target,
-                limits,
-                &before_arc,
-                keep,
-            );
-        }
-    }
+    arc_families(start, target, limits, None, keep);
 }
 
 /// A profile from `start` to `target` that lasts exactly `duration`, or `None` if none of the
@@ -345,69 +280,8 @@ pub fn step_with_duration(
         &mut keep,
     );
     // A first (or last) jerk arc and a velocity-interface motion of the remaining duration.
-    for jerk in [acceleration.jerk, -acceleration.jerk] {
-        if found.borrow().is_some() {
-            break;
-        }
-        let room = if jerk > 0.0 {
-            acceleration.max - start.acceleration
-        } else {
-            start.acceleration - acceleration.min
-        };
-        if room > 0.0 {
-            let after_arc = |t: f64, out: &mut Profile| {
-                let middle = start.after(jerk, t);
-                let mut rest = Profile::new(middle, &[]);
-                let ok = velocity::with_duration_into(
-                    &middle,
-                    target.velocity,
-                    target.acceleration,
-                    acceleration,
-                    remaining - t,
-                    &mut rest,
-                );
-                out.reset(*start);
-                out.push(jerk, t);
-                append(out, &rest);
-                ok
-            };
-            solve_family(
-                0.0,
-                (room / acceleration.jerk).min(remaining),
-                target,
-                limits,
-                &after_arc,
-                &mut keep,
-            );
-        }
-        let room = if jerk > 0.0 {
-            target.acceleration - acceleration.min
-        } else {
-            acceleration.max - target.acceleration
-        };
-        if room > 0.0 {
-            let before_arc = |t: f64, out: &mut Profile| {
-                let arc_start = target.after(jerk, -t);
-                let ok = velocity::with_duration_into(
-                    start,
-                    arc_start.velocity,
-                    arc_start.acceleration,
-                    acceleration,
-                    remaining - t,
-                    out,
-                );
-                out.push(jerk, t);
-                ok
-            };
-            solve_family(
-                0.0,
-                (room / acceleration.jerk).min(remaining),
-                target,
-                limits,
-                &before_arc,
-                &mut keep,
-            );
-        }
+    if found.borrow().is_none() {
+        arc_families(start, target, limits, Some(remaining), &mut keep);
     }
     for fraction in [0.5, 0.25, 0.75, 0.1, 0.9, 0.02, 0.98] {
         if found.borrow().is_some() {
@@ -450,6 +324,94 @@ pub fn step_with_duration(
     }
     append(&mut profile, &main);
     Some(profile)
+}
+
+/// A velocity-interface motion into `out`: time-optimal, or lasting `duration`.
+fn velocity_part(
+    from: &DofState,
+    velocity: f64,
+    acceleration: f64,
+    limits: &PositionLimits,
+    duration: Option<f64>,
+    out: &mut Profile,
+) -> bool {
+    match duration {
+        None => {
+            velocity::time_optimal_into(from, velocity, acceleration, &limits.acceleration, out)
+        }
+        Some(duration) => velocity::with_duration_into(
+            from,
+            velocity,
+            acceleration,
+            &limits.acceleration,
+            duration,
+            out,
+        ),
+    }
+}
+
+/// The profiles whose velocity is monotonic while the acceleration dips or peaks without
+/// reaching zero: a first jerk arc, then a velocity-interface motion, and its mirror image in
+/// time, a velocity-interface motion, then a last jerk arc into the target (integrated
+/// backwards from it). The arc's length is the unknown. With `duration` the velocity-interface
+/// part takes whatever the arc leaves of it; without, it is time-optimal.
+fn arc_families(
+    start: &DofState,
+    target: &DofState,
+    limits: &PositionLimits,
+    duration: Option<f64>,
+    keep: &mut dyn FnMut(&Profile),
+) {
+    let acceleration = &limits.acceleration;
+    let rest_of = |t: f64| duration.map(|d| d - t);
+    let longest = |room: f64| (room / acceleration.jerk).min(duration.unwrap_or(f64::INFINITY));
+    for jerk in [acceleration.jerk, -acceleration.jerk] {
+        let room = if jerk > 0.0 {
+            acceleration.max - start.acceleration
+        } else {
+            start.acceleration - acceleration.min
+        };
+        if room > 0.0 {
+            let after_arc = |t: f64, out: &mut Profile| {
+                let middle = start.after(jerk, t);
+                let mut rest = Profile::new(middle, &[]);
+                let ok = velocity_part(
+                    &middle,
+                    target.velocity,
+                    target.acceleration,
+                    limits,
+                    rest_of(t),
+                    &mut rest,
+                );
+                out.reset(*start);
+                out.push(jerk, t);
+                append(out, &rest);
+                ok
+            };
+            solve_family(0.0, longest(room), target, limits, &after_arc, keep);
+        }
+        let room = if jerk > 0.0 {
+            target.acceleration - acceleration.min
+        } else {
+            acceleration.max - target.acceleration
+        };
+        if room > 0.0 {
+            let before_arc = |t: f64, out: &mut Profile| {
+                let arc_start = target.after(jerk, -t);
+                let ok = velocity_part(
+                    start,
+                    arc_start.velocity,
+                    arc_start.acceleration,
+                    limits,
+                    rest_of(t),
+                    out,
+                );
+                out.push(jerk, t);
+                ok
+            };
+            solve_family(0.0, longest(room), target, limits, &before_arc, keep);
+        }
+    }
 }
 
 /// Appends `other`'s phases to `profile`.
