@@ -94,8 +94,28 @@ impl MdhChain {
     pub fn link(&self, index: usize, q: f64) -> Pose {
         let row = &self.rows[index];
         let (sa, ca) = self.twist_sin_cos[index];
-        let (st, ct) = super::trig::sin_cos(row.theta + q);
+        let (st, ct) = (row.theta + q).sin_cos();
         link_transform(sa, ca, st, ct, row.a, row.d)
+    }
+
+    /// `(sin, cos)` of every joint's angle `theta_i + q_i`, four lanes at a time (`wide`'s
+    /// SIMD `sin_cos`, within 2.2e-16 of the standard library's): the sines are two thirds of a
+    /// forward-kinematics call when taken one by one.
+    #[inline]
+    fn joint_sin_cos(&self, q: &JointVector) -> [(f64, f64); JOINTS] {
+        let angle = |i: usize| self.rows[i].theta + q[i];
+        let (low_sin, low_cos) =
+            wide::f64x4::from([angle(0), angle(1), angle(2), angle(3)]).sin_cos();
+        let (high_sin, high_cos) = wide::f64x4::from([angle(4), angle(5), angle(6), 0.0]).sin_cos();
+        let (low_sin, low_cos) = (low_sin.to_array(), low_cos.to_array());
+        let (high_sin, high_cos) = (high_sin.to_array(), high_cos.to_array());
+        std::array::from_fn(|i| {
+            if i < 4 {
+                (low_sin[i], low_cos[i])
+            } else {
+                (high_sin[i - 4], high_cos[i - 4])
+            }
+        })
     }
 
     /// Pose of the flange `F7` in the base frame `F0`.
@@ -105,10 +125,7 @@ impl MdhChain {
     /// they overlap with each other instead of with the serial chain of products.
     #[inline]
     pub fn flange(&self, q: &JointVector) -> Pose {
-        let mut joint_sin_cos = [(0.0, 0.0); JOINTS];
-        for (index, sc) in joint_sin_cos.iter_mut().enumerate() {
-            *sc = super::trig::sin_cos(self.rows[index].theta + q[index]);
-        }
+        let joint_sin_cos = self.joint_sin_cos(q);
         let mut x = Vector3::x();
         let mut y = Vector3::y();
         let mut z = Vector3::z();
@@ -134,10 +151,14 @@ impl MdhChain {
 
     /// Poses of the frames `F1..F7` in the base frame: `frames[i]` is the frame of joint `i + 1`.
     pub fn frames(&self, q: &JointVector) -> [Pose; JOINTS] {
+        let joint_sin_cos = self.joint_sin_cos(q);
         let mut frames = [Pose::identity(); JOINTS];
         let mut current = Pose::identity();
         for (index, frame) in frames.iter_mut().enumerate() {
-            current *= self.link(index, q[index]);
+            let row = &self.rows[index];
+            let (sa, ca) = self.twist_sin_cos[index];
+            let (st, ct) = joint_sin_cos[index];
+            current *= link_transform(sa, ca, st, ct, row.a, row.d);
             *frame = current;
         }
         frames
@@ -182,6 +203,25 @@ mod tests {
                 .max()
                 < 1e-14
         );
+    }
+
+    #[test]
+    fn flange_agrees_with_the_product_of_links_using_the_standard_sine() {
+        let chain = MdhChain::new(IIWA7_PAPER_TABLE6);
+        let mut state = 0x1234_5678_9abc_def1u64;
+        let mut uniform = || {
+            state ^= state << 13;
+            state ^= state >> 7;
+            state ^= state << 17;
+            (state >> 11) as f64 / (1u64 << 53) as f64
+        };
+        for _ in 0..10_000 {
+            let q = JointVector::from_fn(|_, _| (2.0 * uniform() - 1.0) * 3.0);
+            let reference =
+                (0..JOINTS).fold(Pose::identity(), |pose, i| pose * chain.link(i, q[i]));
+            let difference = (chain.flange(&q).to_homogeneous() - reference.to_homogeneous()).abs();
+            assert!(difference.max() < 1e-12, "{difference}");
+        }
     }
 
     #[test]

@@ -19,7 +19,6 @@ pub mod jacobian;
 pub mod limits;
 pub mod mdh;
 pub mod robot;
-pub mod trig;
 
 use nalgebra::{Matrix3, Rotation3, SVector, Translation3, Vector3};
 
