@@ -121,15 +121,18 @@ impl MdhChain {
     /// Pose of the flange `F7` in the base frame `F0`.
     ///
     /// Each link is applied as its two elementary rotations on the columns of the running
-    /// rotation (24 products, not a full 3x3 product), and all joint sines are taken first so
-    /// they overlap with each other instead of with the serial chain of products.
+    /// rotation (24 products, not a full 3x3 product), on four-lane vectors, and all joint sines
+    /// are taken first, four at a time.
     #[inline]
     pub fn flange(&self, q: &JointVector) -> Pose {
         let joint_sin_cos = self.joint_sin_cos(q);
-        let mut x = Vector3::x();
-        let mut y = Vector3::y();
-        let mut z = Vector3::z();
-        let mut origin = Vector3::zeros();
+        // The running frame's axes and origin as four-lane vectors (the fourth lane idle), so
+        // each update is two SIMD products and a sum instead of three scalar ones.
+        use wide::f64x4;
+        let mut x = f64x4::from([1.0, 0.0, 0.0, 0.0]);
+        let mut y = f64x4::from([0.0, 1.0, 0.0, 0.0]);
+        let mut z = f64x4::from([0.0, 0.0, 1.0, 0.0]);
+        let mut origin = f64x4::ZERO;
         for ((row, &(sa, ca)), &(st, ct)) in self
             .rows
             .iter()
@@ -137,15 +140,21 @@ impl MdhChain {
             .zip(&joint_sin_cos)
         {
             // RotX(alpha): x stays; TransX(a) moves along it.
-            origin += row.a * x;
+            origin += f64x4::splat(row.a) * x;
+            let (sa, ca) = (f64x4::splat(sa), f64x4::splat(ca));
             let y_twisted = ca * y + sa * z;
             z = ca * z - sa * y;
             // RotZ(theta + q): z stays; TransZ(d) moves along it.
+            let (st, ct) = (f64x4::splat(st), f64x4::splat(ct));
             let x_turned = ct * x + st * y_twisted;
             y = ct * y_twisted - st * x;
             x = x_turned;
-            origin += row.d * z;
+            origin += f64x4::splat(row.d) * z;
         }
+        let [x, y, z, origin] = [x, y, z, origin].map(|v| {
+            let [a, b, c, _] = v.to_array();
+            Vector3::new(a, b, c)
+        });
         super::pose_from_parts(Matrix3::from_columns(&[x, y, z]), origin)
     }
 
