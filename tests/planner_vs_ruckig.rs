@@ -390,24 +390,24 @@ fn time_synchronised_position_motions_against_ruckig() {
 
 /// The long run: `cargo test --release --test planner_vs_ruckig -- --ignored --nocapture`.
 #[test]
-#[ignore = "6,000 synchronised 7-DoF plans at about a millisecond each: run by hand"]
+#[ignore = "30,000 synchronised 7-DoF plans at about a millisecond each: run by hand"]
 fn time_synchronised_position_motions_against_ruckig_long() {
     for (label, velocity_scale, acceleration_scale, seed) in [
         ("targets at rest", 0.0, 0.0, 61),
         ("non-zero target velocity", 1.0, 0.0, 62),
         ("non-zero target velocity and acceleration", 1.0, 1.0, 63),
     ] {
-        let longer = synchronised_against_ruckig(2_000, seed, velocity_scale, acceleration_scale);
+        let longer = synchronised_against_ruckig(10_000, seed, velocity_scale, acceleration_scale);
         println!(
-            "time-synchronised position motions, {label}: {longer} of 2000 longer than Ruckig's"
+            "time-synchronised position motions, {label}: {longer} of 10000 longer than Ruckig's"
         );
     }
 }
 
-/// Work in progress: time-synchronised 7-DoF position motions (no brakes). Every problem is
+/// Time-synchronised 7-DoF position motions (starts that need no brake). Every problem is
 /// planned, every DoF reaches its target exactly at the common duration, which is never
-/// shorter than Ruckig's (the time-optimal one); returns how often it is longer (a duration
-/// our prescribed-duration families miss).
+/// shorter than Ruckig's; returns how often it is longer (a duration our prescribed-duration
+/// families miss).
 fn synchronised_against_ruckig(
     cases: u32,
     seed: u64,

@@ -17,9 +17,9 @@
 //! blocked intervals, durations rounded up to the cycle, the brake for an acceleration outside
 //! the limits; durations equal to Ruckig's) is complete. The position interface
 //! ([`position`], [`plan_position`]) is in progress: the time-optimal profile of one DoF equals
-//! Ruckig's where no brake is needed; the brake leaves 0.8% of braking starts unsolved; the
-//! time-synchronised duration is longer than Ruckig's on 0.25% of problems; it is far slower
-//! than Ruckig; phase synchronisation is still to come.
+//! Ruckig's where no brake is needed, and so does the time-synchronised duration of 7 DoFs;
+//! the brake leaves 0.8% of braking starts unsolved; it is far slower than Ruckig; phase
+//! synchronisation is still to come.
 
 pub mod position;
 pub mod profile;

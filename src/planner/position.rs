@@ -28,12 +28,13 @@
 //! jerk arc and a velocity-interface motion of the remaining duration; two velocity-interface
 //! motions of prescribed durations split at a few fractions. [`candidates`] also returns every
 //! time-optimal-family profile, whose durations are where a DoF's feasible durations begin
-//! again after a blocked interval. On 6,000 time-synchronised 7-DoF problems (no brakes) the
-//! common duration is never shorter than Ruckig's and longer on 0.25% of them, where the grid
-//! misses a narrow family (`time_synchronised_position_motions_against_ruckig_long`).
+//! again after a blocked interval. The grid search bisects the edges of a family's domain too,
+//! where a root can sit in a sliver narrower than a grid cell. On 30,000 time-synchronised
+//! 7-DoF problems (starts that need no brake) the common duration equals Ruckig's to 1e-9
+//! relative on every one (`time_synchronised_position_motions_against_ruckig_long`).
 //!
-//! Still to come: the families that close that gap, phase synchronisation, and speed: the grid
-//! searches cost tens of microseconds a DoF for the time-optimal profile and about a
+//! Still to come: a brake that leaves no start unsolved, phase synchronisation, and speed: the
+//! grid searches cost tens of microseconds a DoF for the time-optimal profile and about a
 //! millisecond for a synchronised 7-DoF plan, where Ruckig's closed forms cost microseconds.
 
 use super::profile::{DofState, Profile};
@@ -439,35 +440,74 @@ fn solve_family(
             .then(|| out.end().position - target.position)
     };
     let tolerance = 1e-8 * (1.0 + target.position.abs());
-    let mut previous: Option<(f64, f64)> = None;
+    // The sign change between two defined points, bisected; each end offered to `keep`.
+    let mut bisect = |(mut a, mut fa): (f64, f64), mut b: f64, scratch: &mut Profile| {
+        for _ in 0..200 {
+            let m = 0.5 * (a + b);
+            if m <= a || m >= b {
+                break;
+            }
+            match error(m, scratch) {
+                Some(fm) if fm.signum() == fa.signum() && fm != 0.0 => {
+                    a = m;
+                    fa = fm;
+                }
+                Some(_) => b = m,
+                None => break,
+            }
+        }
+        for root in [a, b] {
+            if error(root, scratch).is_some_and(|f| f.abs() <= tolerance) {
+                keep(scratch);
+            }
+        }
+    };
+    // The edge of the family's domain between a defined and an undefined point, to the float
+    // resolution: a root can hide in a sliver of the domain narrower than a grid cell.
+    let edge = |defined: f64, undefined: f64, scratch: &mut Profile| {
+        let (mut inside, mut outside) = (defined, undefined);
+        let mut value = error(inside, scratch)?;
+        for _ in 0..200 {
+            let m = 0.5 * (inside + outside);
+            if m == inside || m == outside {
+                break;
+            }
+            match error(m, scratch) {
+                Some(fm) => {
+                    inside = m;
+                    value = fm;
+                }
+                None => outside = m,
+            }
+        }
+        Some((inside, value))
+    };
+    let sign_change = |f0: f64, f1: f64| f0 == 0.0 || f0.signum() != f1.signum();
+    let mut previous: Option<(f64, Option<f64>)> = None;
     for i in 0..=GRID {
         let x = lo + (hi - lo) * i as f64 / GRID as f64;
         let value = error(x, &mut scratch);
-        if let (Some((x0, f0)), Some(f1)) = (previous, value)
-            && (f0 == 0.0 || f0.signum() != f1.signum())
-        {
-            let (mut a, mut b, mut fa) = (x0, x, f0);
-            for _ in 0..200 {
-                let m = 0.5 * (a + b);
-                if m <= a || m >= b {
-                    break;
-                }
-                match error(m, &mut scratch) {
-                    Some(fm) if fm.signum() == fa.signum() && fm != 0.0 => {
-                        a = m;
-                        fa = fm;
-                    }
-                    Some(_) => b = m,
-                    None => break,
+        match (previous, value) {
+            (Some((x0, Some(f0))), Some(f1)) if sign_change(f0, f1) => {
+                bisect((x0, f0), x, &mut scratch)
+            }
+            (Some((x0, Some(f0))), None) => {
+                if let Some((xe, fe)) = edge(x0, x, &mut scratch)
+                    && sign_change(f0, fe)
+                {
+                    bisect((x0, f0), xe, &mut scratch);
                 }
             }
-            for root in [a, b] {
-                if error(root, &mut scratch).is_some_and(|f| f.abs() <= tolerance) {
-                    keep(&scratch);
+            (Some((x0, None)), Some(f1)) => {
+                if let Some((xe, fe)) = edge(x, x0, &mut scratch)
+                    && sign_change(fe, f1)
+                {
+                    bisect((xe, fe), x, &mut scratch);
                 }
             }
+            _ => {}
         }
-        previous = value.map(|f| (x, f));
+        previous = Some((x, value));
     }
 }
 
