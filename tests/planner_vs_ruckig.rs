@@ -314,11 +314,17 @@ fn position_interface_after_a_brake() {
             let end = ours.end();
             prop_assert!((end.position - target.position).abs() < 1e-8);
             prop_assert!(end.velocity.abs() < 1e-8 && end.acceleration.abs() < 1e-10);
-            // From the first phase boundary at which the whole state is inside, it stays inside.
+            // From the first phase boundary at which the state is inside, it stays inside.
             let tolerance = 1e-9 * limits.max_velocity;
+            // Inside: velocity and acceleration within their limits, and the velocity reached
+            // by jerking the acceleration to zero too (else it cannot avoid leaving them).
             let within = |state: &DofState| {
+                let coast = state.velocity
+                    + state.acceleration * state.acceleration.abs()
+                        / (2.0 * limits.acceleration.jerk);
                 state.velocity.abs() <= limits.max_velocity + tolerance
                     && state.acceleration.abs() <= limits.acceleration.max + 1e-12
+                    && coast.abs() <= limits.max_velocity + tolerance
             };
             let mut inside = false;
             for phase in ours.phases() {

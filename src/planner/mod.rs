@@ -18,8 +18,8 @@
 //! the limits; durations equal to Ruckig's) is complete. The position interface
 //! ([`position`], [`plan_position`]) is in progress: the time-optimal profile of one DoF equals
 //! Ruckig's where no brake is needed, and so does the time-synchronised duration of 7 DoFs;
-//! the brake leaves 0.8% of braking starts unsolved; it is far slower than Ruckig; phase
-//! synchronisation is still to come.
+//! after a brake, 0.02% of starts stay unsolved and 0.05% differ from Ruckig; it is far slower
+//! than Ruckig; phase synchronisation is still to come.
 
 pub mod position;
 pub mod profile;

@@ -19,9 +19,9 @@
 //! the durations equal Ruckig's to 1e-12 relative (`tests/planner_vs_ruckig.rs`).
 //!
 //! A start outside the limits, or one that cannot avoid leaving them, gets a [`brake`] first.
-//! On 5,000 such starts this still leaves 0.8% unsolved (a brake that ends at the velocity
-//! limit with a large deceleration can leave a state whose coast velocity is past the other
-//! limit), and one duration differs from Ruckig's (`position_interface_after_a_brake`).
+//! On 88,000 such starts (velocity and acceleration up to 1.3 times their limits, targets at
+//! rest) 16 stay unsolved and 46 durations differ from Ruckig's, whose brake is not ours in
+//! every case (`position_interface_after_a_brake` guards a 5,000-start sample).
 //!
 //! A prescribed duration ([`step_with_duration`], for synchronisation) uses more families with
 //! one unknown: a cruise at the peak velocity that takes up the spare time; a first or last
@@ -96,8 +96,11 @@ fn through_peak(
 /// An acceleration outside its limits comes back at full jerk. A velocity above the maximum, or
 /// one that will rise above it (its coast velocity, once the acceleration is jerked to zero, is
 /// above), comes down at full jerk towards the minimum acceleration, then at that acceleration,
-/// until it is back at the maximum. The low side is the mirror image.
-pub fn brake(start: &DofState, limits: &PositionLimits) -> arrayvec::ArrayVec<(f64, f64), 3> {
+/// until it is back at the maximum; if that would end with so much deceleration that the
+/// coast velocity falls past the minimum, the jerk turns back in time to arrive at the maximum
+/// velocity with exactly the deceleration whose coast velocity is the minimum. The low side is
+/// the mirror image.
+pub fn brake(start: &DofState, limits: &PositionLimits) -> arrayvec::ArrayVec<(f64, f64), 4> {
     let acceleration = &limits.acceleration;
     let jerk = acceleration.jerk;
     let mut phases = arrayvec::ArrayVec::new();
@@ -108,32 +111,72 @@ pub fn brake(start: &DofState, limits: &PositionLimits) -> arrayvec::ArrayVec<(f
         state.acceleration = state.acceleration.clamp(acceleration.min, acceleration.max);
     }
     let sides = [
-        (1.0, limits.max_velocity, acceleration.min),
-        (-1.0, limits.min_velocity, acceleration.max),
+        (
+            1.0,
+            limits.max_velocity,
+            limits.min_velocity,
+            acceleration.min,
+        ),
+        (
+            -1.0,
+            limits.min_velocity,
+            limits.max_velocity,
+            acceleration.max,
+        ),
     ];
-    for (sign, bound, floor) in sides {
+    for (sign, bound, opposite, floor) in sides {
         // In the frame where the violation is on the high side.
-        let (v, a, v_limit, a_floor) = (
+        let (v, a, v_limit, v_low, a_floor) = (
             sign * state.velocity,
             sign * state.acceleration,
             sign * bound,
+            sign * opposite,
             sign * floor,
         );
         let coast = v + a * a.abs() / (2.0 * jerk);
         if v <= v_limit && coast <= v_limit {
             continue;
         }
+        // The brake may end at the velocity limit with any acceleration down to -reach: from
+        // there, jerking the acceleration back to zero ends exactly at the opposite limit.
+        let reach = (2.0 * jerk * (v_limit - v_low)).sqrt();
         // At jerk -J the velocity is back at the limit at the later root of
         // v + a t - J t^2 / 2 = v_limit, if the acceleration has not reached its floor first.
         let to_floor = (a - a_floor) / jerk;
         let discriminant = a * a + 2.0 * jerk * (v - v_limit);
         let to_limit = (a + discriminant.max(0.0).sqrt()) / jerk;
-        if to_limit <= to_floor {
-            let _ = phases.try_push((-sign * jerk, to_limit.max(0.0)));
+        let end_acceleration = if to_limit <= to_floor {
+            a - jerk * to_limit
         } else {
-            let at_floor = DofState::new(0.0, v, a).after(-jerk, to_floor);
-            let _ = phases.try_push((-sign * jerk, to_floor.max(0.0)));
-            let _ = phases.try_push((0.0, ((at_floor.velocity - v_limit) / -a_floor).max(0.0)));
+            a_floor
+        };
+        if end_acceleration >= -reach {
+            if to_limit <= to_floor {
+                let _ = phases.try_push((-sign * jerk, to_limit.max(0.0)));
+            } else {
+                let at_floor = DofState::new(0.0, v, a).after(-jerk, to_floor);
+                let _ = phases.try_push((-sign * jerk, to_floor.max(0.0)));
+                let _ = phases.try_push((0.0, ((at_floor.velocity - v_limit) / -a_floor).max(0.0)));
+            }
+        } else {
+            // Jerking down all the way would overshoot past the opposite limit: jerk down to a
+            // peak deceleration `a1` (at the floor, with a plateau, if needed), then back up to
+            // -reach just as the velocity reaches the limit. Velocity change of the two ramps:
+            // (a^2 - a1^2)/(2J) + (reach^2 - a1^2)/(2J).
+            let needed = v_limit - v;
+            let square = 0.5 * (a * a + reach * reach - 2.0 * jerk * needed);
+            let peak = -square.max(0.0).sqrt();
+            if peak >= a_floor {
+                let _ = phases.try_push((-sign * jerk, ((a - peak) / jerk).max(0.0)));
+                let _ = phases.try_push((sign * jerk, ((-reach - peak) / jerk).max(0.0)));
+            } else {
+                let ramps = (a * a - a_floor * a_floor) / (2.0 * jerk)
+                    + (reach * reach - a_floor * a_floor) / (2.0 * jerk);
+                let plateau = (needed - ramps) / a_floor;
+                let _ = phases.try_push((-sign * jerk, ((a - a_floor) / jerk).max(0.0)));
+                let _ = phases.try_push((0.0, plateau.max(0.0)));
+                let _ = phases.try_push((sign * jerk, ((-reach - a_floor) / jerk).max(0.0)));
+            }
         }
         break;
     }
