@@ -107,7 +107,18 @@ fn check(input: &VelocityInput<N>, trajectory: &Trajectory<N>) -> Result<(), Tes
 
 #[test]
 fn time_synchronised_velocity_motions_on_100k_problems() {
-    runner(100_000, 31)
+    time_synchronised(100_000, 31);
+}
+
+/// The long run: `cargo test --release --test planner_velocity -- --ignored`.
+#[test]
+#[ignore = "10,000,000 problems (a few minutes): run by hand"]
+fn time_synchronised_velocity_motions_on_10m_problems() {
+    time_synchronised(10_000_000, 34);
+}
+
+fn time_synchronised(cases: u32, seed: u64) {
+    runner(cases, seed)
         .run(&problem(Synchronization::Time), |input| {
             let trajectory = plan_velocity(&input)
                 .map_err(|e| TestCaseError::fail(format!("{e} for {input:?}")))?;
@@ -360,5 +371,57 @@ fn a_bad_cycle_time_is_an_error() {
                 ..
             })
         ));
+    }
+}
+
+/// Found by the 10,000,000-problem run: the earliest common duration is the exact edge of DoF
+/// 2's feasible set, where rounding puts its prescribed-duration profile an ulp outside.
+#[test]
+fn synchronisation_at_the_exact_edge_of_a_feasible_set() {
+    let slow = AccelerationLimits {
+        max: 0.2,
+        min: -0.2,
+        jerk: 0.5,
+    };
+    let input = VelocityInput::<4> {
+        current: [
+            DofState::new(0.0, 0.0, -3.7314452583620685),
+            DofState::default(),
+            DofState::new(0.0, 0.5403699953615473, -3.2278410968150877),
+            DofState::default(),
+        ],
+        target_velocity: [0.0, 0.0, -1.0060356785885947, 0.0],
+        target_acceleration: [-0.2, -0.2, -1.9394292229923793, -0.2],
+        limits: [
+            AccelerationLimits {
+                max: 0.2,
+                min: -0.2,
+                jerk: 16.529655109005212,
+            },
+            slow,
+            AccelerationLimits {
+                max: 1.573589965713264,
+                min: -2.195434468989015,
+                jerk: 2.9834903874747765,
+            },
+            AccelerationLimits {
+                max: 0.7579053670352363,
+                min: -0.2,
+                jerk: 0.5,
+            },
+        ],
+        synchronization: Synchronization::Time,
+        cycle_time: None,
+    };
+    let trajectory = plan_velocity(&input).expect("a common duration exists");
+    assert!(
+        (trajectory.duration - 2.786883774480492).abs() < 1e-12,
+        "{}",
+        trajectory.duration
+    );
+    for (dof, profile) in trajectory.profiles.iter().enumerate() {
+        let end = profile.end();
+        assert!((end.velocity - input.target_velocity[dof]).abs() < 1e-8);
+        assert!((end.acceleration - input.target_acceleration[dof]).abs() < 1e-10);
     }
 }

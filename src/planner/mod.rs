@@ -247,9 +247,14 @@ pub fn plan_velocity_into<const N: usize>(
     }
     candidates.sort_unstable_by(f64::total_cmp);
     for &candidate in &candidates {
-        if synchronise(input, &minimum, candidate, &mut trajectory.profiles) {
-            trajectory.duration = candidate;
-            return Ok(());
+        // A candidate is the exact edge of a feasible set, where rounding can put the
+        // prescribed-duration profile a hair outside: the next few representable durations
+        // (a relative 1e-15, far inside any tolerance on the duration) are tried too.
+        for duration in edge_and_next(candidate) {
+            if synchronise(input, &minimum, duration, &mut trajectory.profiles) {
+                trajectory.duration = duration;
+                return Ok(());
+            }
         }
     }
     Err(PlanError::NoProfile {
@@ -265,6 +270,15 @@ pub struct PositionInput<const N: usize> {
     pub target: [DofState; N],
     pub limits: [position::PositionLimits; N],
     pub synchronization: Synchronization,
+}
+
+/// A candidate duration and the next ones a few ulps above it.
+fn edge_and_next(duration: f64) -> [f64; 3] {
+    [
+        duration,
+        duration * (1.0 + 4.0 * f64::EPSILON),
+        duration * (1.0 + 64.0 * f64::EPSILON),
+    ]
 }
 
 /// Relative resolution of the search for the end of a blocked interval.
@@ -378,12 +392,14 @@ pub fn plan_position<const N: usize>(input: &PositionInput<N>) -> Result<Traject
     }
     starts.sort_unstable_by(f64::total_cmp);
     for &start in &starts {
-        let mut trial = fastest.clone();
-        if meets(start, &mut trial) {
-            return Ok(Trajectory {
-                profiles: trial,
-                duration: start,
-            });
+        for duration in edge_and_next(start) {
+            let mut trial = fastest.clone();
+            if meets(duration, &mut trial) {
+                return Ok(Trajectory {
+                    profiles: trial,
+                    duration,
+                });
+            }
         }
     }
     let mut failing = slowest;
