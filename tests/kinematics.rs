@@ -6,12 +6,14 @@
 // The golden poses keep every digit the 50-digit generator printed.
 #![allow(clippy::excessive_precision)]
 
+mod common;
+use common::runner;
+
 use std::cell::Cell;
 use std::f64::consts::PI;
 
 use nalgebra::{Rotation3, Translation3, Vector3};
 use proptest::prelude::*;
-use proptest::test_runner::{Config as ProptestConfig, RngAlgorithm, TestRng, TestRunner};
 use selfcal::model::ik::{ArmConfig, IkError, SINGULARITY_TOLERANCE, Singularity};
 use selfcal::model::jacobian::{PARAMETERS, mdh_column};
 use selfcal::model::{
@@ -22,18 +24,6 @@ use selfcal::model::{
 const GOLDEN_ZERO: [f64; 3] = [0.0, 0.0, 1266.0];
 const GOLDEN_DEG: [f64; JOINTS] = [10.0, 20.0, 30.0, 40.0, 50.0, 60.0, 70.0];
 const GOLDEN_DEG_FLANGE: [f64; 3] = [43.85223145, -42.58081113, 1178.0638748];
-
-fn runner(cases: u32, seed: u64) -> TestRunner {
-    let config = ProptestConfig {
-        cases,
-        rng_algorithm: RngAlgorithm::ChaCha,
-        failure_persistence: None,
-        ..ProptestConfig::default()
-    };
-    let mut key = [0u8; 32];
-    key[..8].copy_from_slice(&seed.to_le_bytes());
-    TestRunner::new_with_rng(config, TestRng::from_seed(RngAlgorithm::ChaCha, &key))
-}
 
 /// Joint vectors inside the iiwa's limits.
 fn joints_inside_limits() -> impl Strategy<Value = JointVector> {

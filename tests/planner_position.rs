@@ -4,21 +4,12 @@
 //! moment the state is inside them (checked at phase boundaries and at the zero crossings of
 //! the acceleration, where the velocity has its extrema).
 
+mod common;
+use common::runner;
+
 use proptest::prelude::*;
-use proptest::test_runner::{Config as ProptestConfig, RngAlgorithm, TestRng, TestRunner};
 use selfcal::planner::position::{PositionLimits, step_time_optimal};
 use selfcal::planner::{AccelerationLimits, DofState, Profile};
-
-fn runner(cases: u32, seed: u64) -> TestRunner {
-    let config = ProptestConfig {
-        cases,
-        failure_persistence: None,
-        ..ProptestConfig::default()
-    };
-    let mut key = [0u8; 32];
-    key[..8].copy_from_slice(&seed.to_le_bytes());
-    TestRunner::new_with_rng(config, TestRng::from_seed(RngAlgorithm::ChaCha, &key))
-}
 
 /// Starts up to 1.3 times their limits (some need a brake), targets within 0.7 of them and
 /// reachable within them (the velocity before the target, with the acceleration jerked back

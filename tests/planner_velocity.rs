@@ -1,25 +1,16 @@
 //! The velocity interface on random problems: every valid input is planned, the start is exact,
 //! the target is reached, and the limits hold from the first moment the state is inside them.
 
+mod common;
+use common::runner;
+
 use proptest::prelude::*;
-use proptest::test_runner::{Config as ProptestConfig, RngAlgorithm, TestRng, TestRunner};
 use selfcal::planner::{
     AccelerationLimits, DofState, PlanError, Synchronization, Trajectory, VelocityInput,
     plan_velocity,
 };
 
 const N: usize = 7;
-
-fn runner(cases: u32, seed: u64) -> TestRunner {
-    let config = ProptestConfig {
-        cases,
-        failure_persistence: None,
-        ..ProptestConfig::default()
-    };
-    let mut key = [0u8; 32];
-    key[..8].copy_from_slice(&seed.to_le_bytes());
-    TestRunner::new_with_rng(config, TestRng::from_seed(RngAlgorithm::ChaCha, &key))
-}
 
 fn dof() -> impl Strategy<Value = (DofState, f64, f64, AccelerationLimits)> {
     (

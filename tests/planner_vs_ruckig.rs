@@ -4,25 +4,16 @@
 //!
 //! Ruckig's Rust wrapper has symmetric acceleration limits only, so the problems here do too.
 
+mod common;
+use common::runner;
+
 use proptest::prelude::*;
-use proptest::test_runner::{Config as ProptestConfig, RngAlgorithm, TestRng, TestRunner};
 use ruckig::{ControlInterface, InputParameter, Ruckig, Trajectory as RuckigTrajectory};
 use selfcal::planner::{
     AccelerationLimits, DofState, Synchronization, VelocityInput, plan_velocity,
 };
 
 const N: usize = 7;
-
-fn runner(cases: u32, seed: u64) -> TestRunner {
-    let config = ProptestConfig {
-        cases,
-        failure_persistence: None,
-        ..ProptestConfig::default()
-    };
-    let mut key = [0u8; 32];
-    key[..8].copy_from_slice(&seed.to_le_bytes());
-    TestRunner::new_with_rng(config, TestRng::from_seed(RngAlgorithm::ChaCha, &key))
-}
 
 /// Velocity-interface problems; `a0_scale` above 1 puts some current accelerations outside the
 /// limits (a brake first).
