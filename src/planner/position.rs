@@ -53,41 +53,57 @@ pub struct PositionLimits {
 /// Grid on which `P(vp) - dp` is bracketed before bisection.
 const GRID: usize = 96;
 
-/// The candidate profile through peak velocity `peak`: its duration and, in `profile`, its
-/// phases; `None` if a part has no profile or the velocity leaves its limits.
+/// How the time between the two parts of a profile through a peak velocity is spent.
+#[derive(Clone, Copy)]
+enum Cruise {
+    /// No cruise.
+    None,
+    /// A cruise of this length [s].
+    For(f64),
+    /// A cruise that makes the whole profile last this long [s].
+    Filling(f64),
+}
+
+/// The profile through peak velocity `peak`, where the acceleration is zero, into `profile`:
+/// a velocity-interface motion to `(peak, 0)`, a cruise at `peak`, and one to the target, each
+/// part time-optimal or lasting the duration given in `parts`. False if a part has no profile,
+/// the cruise would be negative, or the velocity leaves its limits.
 fn through_peak(
     start: &DofState,
     target: &DofState,
     peak: f64,
-    cruise: Option<f64>,
+    parts: (Option<f64>, Option<f64>),
+    cruise: Cruise,
     limits: &PositionLimits,
     profile: &mut Profile,
-) -> Option<f64> {
-    let acceleration = &limits.acceleration;
-    let mut second = Profile::new(DofState::default(), &[]);
-    if !velocity::time_optimal_into(start, peak, 0.0, acceleration, profile) {
-        return None;
+) -> bool {
+    if !velocity_part(start, peak, 0.0, limits, parts.0, profile) {
+        return false;
     }
-    if let Some(duration) = cruise {
-        profile.push(0.0, duration);
-    }
-    let before_second = DofState::new(profile.end().position, peak, 0.0);
-    if !velocity::time_optimal_into(
-        &before_second,
+    // The second part's shape does not depend on its start position.
+    let middle = DofState::new(profile.end().position, peak, 0.0);
+    let mut second = Profile::new(middle, &[]);
+    if !velocity_part(
+        &middle,
         target.velocity,
         target.acceleration,
-        acceleration,
+        limits,
+        parts.1,
         &mut second,
     ) {
-        return None;
+        return false;
     }
-    for phase in second.phases() {
-        profile.push(phase.jerk, phase.duration);
+    let cruise = match cruise {
+        Cruise::None => 0.0,
+        Cruise::For(duration) => duration,
+        Cruise::Filling(total) => total - profile.duration() - second.duration(),
+    };
+    if cruise < -1e-12 {
+        return false;
     }
-    if !within_velocity_limits(profile, limits) {
-        return None;
-    }
-    Some(profile.duration())
+    profile.push(0.0, cruise.max(0.0));
+    append(profile, &second);
+    within_velocity_limits(profile, limits)
 }
 
 /// The brake before the profile, as `(jerk, duration)` phases, for a start outside the limits
@@ -233,10 +249,26 @@ fn candidates_from_inside(
     let mut scratch = Profile::new(*start, &[]);
     // With a cruise at a velocity limit, its length from the displacement.
     for peak in [limits.max_velocity, limits.min_velocity] {
-        if through_peak(start, target, peak, None, limits, &mut scratch).is_some() {
+        if through_peak(
+            start,
+            target,
+            peak,
+            (None, None),
+            Cruise::None,
+            limits,
+            &mut scratch,
+        ) {
             let cruise = (target.position - scratch.end().position) / peak;
             if cruise >= 0.0
-                && through_peak(start, target, peak, Some(cruise), limits, &mut scratch).is_some()
+                && through_peak(
+                    start,
+                    target,
+                    peak,
+                    (None, None),
+                    Cruise::For(cruise),
+                    limits,
+                    &mut scratch,
+                )
             {
                 keep(&scratch);
             }
@@ -244,7 +276,7 @@ fn candidates_from_inside(
     }
     // Without a cruise: the peak velocity is the unknown.
     let through = |peak: f64, out: &mut Profile| {
-        through_peak(start, target, peak, None, limits, out).is_some()
+        through_peak(start, target, peak, (None, None), Cruise::None, limits, out)
     };
     solve_family(
         limits.min_velocity,
@@ -282,7 +314,6 @@ pub fn step_with_duration(
         return None;
     }
     let remaining = remaining.max(0.0);
-    let acceleration = &limits.acceleration;
     let found: std::cell::RefCell<Option<Profile>> = std::cell::RefCell::new(None);
     let mut keep = |candidate: &Profile| {
         let mut found = found.borrow_mut();
@@ -293,27 +324,15 @@ pub fn step_with_duration(
     };
     let start = &braked;
     let cruising = |peak: f64, out: &mut Profile| {
-        let mut second = Profile::new(DofState::default(), &[]);
-        if !velocity::time_optimal_into(start, peak, 0.0, acceleration, out) {
-            return false;
-        }
-        let middle = DofState::new(out.end().position, peak, 0.0);
-        if !velocity::time_optimal_into(
-            &middle,
-            target.velocity,
-            target.acceleration,
-            acceleration,
-            &mut second,
-        ) {
-            return false;
-        }
-        let cruise = remaining - out.duration() - second.duration();
-        if cruise < -1e-12 {
-            return false;
-        }
-        out.push(0.0, cruise.max(0.0));
-        append(out, &second);
-        true
+        through_peak(
+            start,
+            target,
+            peak,
+            (None, None),
+            Cruise::Filling(remaining),
+            limits,
+            out,
+        )
     };
     solve_family(
         limits.min_velocity,
@@ -332,25 +351,9 @@ pub fn step_with_duration(
             break;
         }
         let first = fraction * remaining;
+        let parts = (Some(first), Some(remaining - first));
         let split = |peak: f64, out: &mut Profile| {
-            let mut second = Profile::new(DofState::default(), &[]);
-            if !velocity::with_duration_into(start, peak, 0.0, acceleration, first, out) {
-                return false;
-            }
-            let middle = DofState::new(out.end().position, peak, 0.0);
-            let rest = remaining - first;
-            if !velocity::with_duration_into(
-                &middle,
-                target.velocity,
-                target.acceleration,
-                acceleration,
-                rest,
-                &mut second,
-            ) {
-                return false;
-            }
-            append(out, &second);
-            true
+            through_peak(start, target, peak, parts, Cruise::None, limits, out)
         };
         solve_family(
             limits.min_velocity,
