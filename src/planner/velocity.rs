@@ -95,39 +95,27 @@ pub fn time_optimal_into(
     };
     for first_jerk in [j, -j] {
         // No plateau: (a_p^2 - a0^2)/(2 j1) + (af^2 - a_p^2)/(2 j3) = dv with j3 = -j1, so
-        // a_p^2 = j1 dv + (a0^2 + af^2)/2.
+        // a_p^2 = j1 dv + (a0^2 + af^2)/2. Or a plateau at the limit the first jerk heads for.
         let square = first_jerk * dv + 0.5 * (a0 * a0 + af * af);
-        if square >= -1e-12 {
-            let root = square.max(0.0).sqrt();
-            for peak in [root, -root] {
-                consider(shape(
-                    a0,
-                    af,
-                    dv,
-                    peak,
-                    first_jerk,
-                    -first_jerk,
-                    None,
-                    limits,
-                ));
-            }
-        }
-        // Plateau at the limit the first jerk heads for.
-        let peak = if first_jerk > 0.0 {
+        let root = (square >= -1e-12).then(|| square.max(0.0).sqrt());
+        let limit = if first_jerk > 0.0 {
             limits.max
         } else {
             limits.min
         };
-        consider(shape(
-            a0,
-            af,
-            dv,
-            peak,
-            first_jerk,
-            -first_jerk,
-            None,
-            limits,
-        ));
+        let peaks = [root, root.map(|r| -r), Some(limit)];
+        for peak in peaks.into_iter().flatten() {
+            consider(shape(
+                a0,
+                af,
+                dv,
+                peak,
+                first_jerk,
+                -first_jerk,
+                None,
+                limits,
+            ));
+        }
     }
     let Some((_, phases)) = best else {
         return false;
