@@ -4,5 +4,7 @@
 //! See `ARCHITECTURE.md` for the bird's-eye view and the invariants.
 
 pub mod config;
+pub mod hal;
 pub mod model;
 pub mod planner;
+pub mod sim;

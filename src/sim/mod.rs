@@ -1,0 +1,695 @@
+//! The built-in cell: a KUKA LBR iiwa 7 R800 under Cartesian impedance control, a plate of three
+//! spheres, a trihedral magnetic coupling, noisy sensors, and injected faults.
+//!
+//! Why it is built this way:
+//! - The controller sees the robot through the *nominal* model, as a real controller does; the
+//!   arm physically is the hidden *true* model. Coupled on a sphere, the true TCP sits on the
+//!   true centre while the nominal model, for the same joints, is off by the model error: the
+//!   signal calibration lives on. Reported joints are the true arm's (plus encoder noise).
+//! - The impedance is simulated as what it is designed to be: the TCP behaves as a virtual mass
+//!   and inertia on per-axis springs and dampers to the setpoint (stiffness axes are the
+//!   setpoint frame's), mapped to joint velocities through the damped pseudo-inverse of the
+//!   nominal Jacobian each cycle; the null space is pulled towards the joint vector of the
+//!   commanded arm angle. Gravity is compensated by the controller, so torques here are the
+//!   impedance's and the environment's.
+//! - A seated coupling is a ball joint: the TCP's velocity is constrained to keep the true TCP on
+//!   the sphere centre (with a drift correction), the joint's force is what holds the other
+//!   forces off, and the magnet lets go when that force pulls harder than it can.
+//! - Everything random draws from one seeded generator, in a fixed order each cycle, so one seed
+//!   gives bit-identical output.
+//!
+//! The laser tracker ([`Simulator::tracker_measurement`]) and [`Simulator::ground_truth`] read
+//! the hidden truth. They exist for validation and tests; the daemon's backend never calls them.
+
+pub mod coupling;
+pub mod scenario;
+
+use nalgebra::{Cholesky, Matrix6, Rotation3, SMatrix, Vector3, Vector6};
+use rand::rngs::SmallRng as StdRng;
+use rand::{RngExt, SeedableRng};
+use rand_distr::{Distribution, StandardNormal};
+
+use crate::config::Config;
+use crate::hal::{Command, CommandMode, RobotState, SafetyState, SessionState};
+use crate::model::{
+    ArmConfig, IIWA7_PAPER_TABLE6, JOINTS, JointVector, MdhChain, MdhRow, Pose, RobotModel,
+    rotation_vector,
+};
+
+pub use coupling::Cup;
+pub use scenario::{Fault, Scenario, ScenarioError, TrueModel};
+
+/// How far the seat's drift correction moves the TCP per cycle, as a share of the error.
+const SEAT_CORRECTION_GAIN: f64 = 0.5;
+/// The fastest the drift correction moves the TCP [mm/s] (after seating from a compliant contact).
+const SEAT_CORRECTION_SPEED_MM_S: f64 = 20.0;
+/// Regularisation of the pseudo-inverse near singular configurations.
+const PSEUDO_INVERSE_DAMPING: f64 = 1e-6;
+/// Joint-position mode tracks its setpoint with this natural frequency [rad/s].
+const JOINT_MODE_RAD_S: f64 = 60.0;
+/// After a slip the magnet cannot re-seat for this long [s].
+const SLIP_RECAPTURE_DELAY_S: f64 = 0.5;
+/// A slipping coupling leaves its seat sideways at this speed [mm/s].
+const SLIP_SPEED_MM_S: f64 = 40.0;
+/// A slip happens this long into its hold [s].
+const SLIP_DELAY_S: f64 = 0.2;
+
+/// Why a simulator could not be built.
+#[derive(Debug, thiserror::Error)]
+pub enum SimError {
+    #[error("the start joints are outside the robot's limits: {0}")]
+    StartOutsideLimits(String),
+    #[error("invalid simulator setting: {0}")]
+    Invalid(String),
+}
+
+/// The coupling's state.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum CouplingState {
+    Free,
+    /// Seated on sphere `sphere` (0-based).
+    Seated {
+        sphere: usize,
+    },
+}
+
+/// The hidden truth, for validation and tests only.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct GroundTruth {
+    pub joints: JointVector,
+    /// The true TCP in the world frame [mm].
+    pub tcp: Pose,
+    pub coupling: CouplingState,
+    /// Where the spheres really are (world, mm); `None` for a missing one.
+    pub spheres: [Option<Vector3<f64>>; 3],
+}
+
+/// Whether this cycle's state reaches the daemon.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Delivery {
+    OnTime,
+    Dropped,
+    /// Delivered this many seconds late.
+    Late(f64),
+}
+
+/// Counters of what the simulator did, for reports and tests.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct SimCounters {
+    pub seatings: u32,
+    pub pull_offs: u32,
+    pub slips: u32,
+    pub holds: u32,
+    pub dropped_cycles: u64,
+    pub late_cycles: u64,
+    pub protective_stops: u32,
+}
+
+/// Everything about the cell that does not change while it runs.
+#[derive(Clone, Debug)]
+pub struct Cell {
+    /// The controller's model.
+    pub nominal: RobotModel,
+    /// The arm's physical model.
+    pub true_robot: RobotModel,
+    pub spheres: [Option<Vector3<f64>>; 3],
+    pub sphere_radius_mm: f64,
+    pub magnet_pull_n: f64,
+    pub step_s: f64,
+}
+
+/// The simulated cell.
+pub struct Simulator {
+    cell: Cell,
+    scenario: Scenario,
+    cup: Cup,
+    q: JointVector,
+    qd: JointVector,
+    time: f64,
+    sequence: u64,
+    coupling: CouplingState,
+    /// The null-space target and the setpoint (pose, arm angle) it was solved for.
+    reference: Option<(Pose, f64, JointVector)>,
+    /// Joint setpoint while no command is active (where the robot was when it lost it).
+    hold_joints: JointVector,
+    last_mode: CommandMode,
+    last_stiffness: f64,
+    holds_since_seating: u32,
+    slip_at: Option<f64>,
+    slip_kick: Option<Vector3<f64>>,
+    recapture_after: f64,
+    stopped: bool,
+    counters: SimCounters,
+    state: RobotState,
+    /// The last nominal Jacobian, linear rows in m/rad: maps wrenches to joint torques.
+    torque_jacobian: SMatrix<f64, 6, JOINTS>,
+    rng: StdRng,
+    delivery_rng: StdRng,
+    tracker_rng: StdRng,
+}
+
+/// The paper's Table 6, or the chain the scenario asks for.
+fn true_chain(nominal: &MdhChain, model: &TrueModel) -> MdhChain {
+    match model {
+        TrueModel::Table6 => MdhChain::new(IIWA7_PAPER_TABLE6),
+        TrueModel::Nominal => nominal.clone(),
+        TrueModel::Perturbed {
+            seed,
+            length_mm,
+            angle_rad,
+        } => {
+            let mut rng = StdRng::seed_from_u64(*seed);
+            let mut normal = || -> f64 { StandardNormal.sample(&mut rng) };
+            let rows: [MdhRow; JOINTS] = std::array::from_fn(|i| {
+                let row = nominal.rows()[i];
+                if i == 0 {
+                    // Joint 1's parameters only move the base: not identifiable, left alone.
+                    return row;
+                }
+                MdhRow::new(
+                    row.alpha + angle_rad * normal(),
+                    row.a + length_mm * normal(),
+                    row.theta + angle_rad * normal(),
+                    row.d + length_mm * normal(),
+                )
+            });
+            MdhChain::new(rows)
+        }
+    }
+}
+
+impl Cell {
+    /// The cell of `config`, with the truth and faults of `scenario`.
+    pub fn new(config: &Config, scenario: &Scenario) -> Self {
+        let nominal = config.nominal_model();
+        let chain = true_chain(&nominal.chain, &scenario.true_model);
+        let mut true_robot = nominal.with_chain(chain);
+        let mut spheres = config.cell.sphere_centres.map(Some);
+        for fault in &scenario.faults {
+            match fault {
+                Fault::SphereMissing { sphere } => spheres[sphere - 1] = None,
+                Fault::SphereDisplaced { sphere, offset_mm } => {
+                    if let Some(centre) = &mut spheres[sphere - 1] {
+                        *centre += Vector3::from(*offset_mm);
+                    }
+                }
+                Fault::JointLimit { joint, limit_deg } => {
+                    let limit = limit_deg.to_radians();
+                    let current = &mut true_robot.limits.position[joint - 1];
+                    *current = current.min(limit);
+                }
+                _ => {}
+            }
+        }
+        let step_s = match &config.backend {
+            crate::config::BackendConfig::Sim(sim) => sim.step_s,
+            crate::config::BackendConfig::FriUdp(udp) => f64::from(udp.send_period_ms) * 1e-3,
+        };
+        Self {
+            nominal,
+            true_robot,
+            spheres,
+            sphere_radius_mm: 0.5 * config.cell.sphere_diameter_mm,
+            magnet_pull_n: config.cell.magnet_pull_n,
+            step_s,
+        }
+    }
+}
+
+fn normal(rng: &mut StdRng) -> f64 {
+    StandardNormal.sample(rng)
+}
+
+impl Simulator {
+    /// A simulator of `cell` starting at rest at `start`, all noise from `seed`.
+    pub fn new(
+        cell: Cell,
+        scenario: Scenario,
+        seed: u64,
+        start: JointVector,
+    ) -> Result<Self, SimError> {
+        if let Some(violation) = cell.true_robot.limits.position_violation(&start) {
+            return Err(SimError::StartOutsideLimits(format!("{violation:?}")));
+        }
+        if !(cell.step_s.is_finite() && cell.step_s > 0.0) {
+            return Err(SimError::Invalid(format!(
+                "step {} s must be positive",
+                cell.step_s
+            )));
+        }
+        let cup = Cup::new(
+            scenario.coupling.capture_radius_mm,
+            scenario.coupling.contact_stiffness_n_per_m,
+            scenario.coupling.contact_damping_ratio,
+            scenario.dynamics.mass_kg,
+        );
+        let torque_jacobian = jacobian_in_metres(&cell.nominal.joint_jacobian(&start));
+        let mut simulator = Self {
+            torque_jacobian,
+            cup,
+            q: start,
+            qd: JointVector::zeros(),
+            time: 0.0,
+            sequence: 0,
+            coupling: CouplingState::Free,
+            reference: None,
+            hold_joints: start,
+            last_mode: CommandMode::None,
+            last_stiffness: f64::INFINITY,
+            holds_since_seating: 0,
+            slip_at: None,
+            slip_kick: None,
+            recapture_after: 0.0,
+            stopped: false,
+            counters: SimCounters::default(),
+            state: RobotState::default(),
+            // Separate streams, so turning on the tracker or a delivery fault never changes the
+            // robot's own noise.
+            rng: StdRng::seed_from_u64(seed),
+            delivery_rng: StdRng::seed_from_u64(seed ^ 0x5eed_de11_7e4e_0001),
+            tracker_rng: StdRng::seed_from_u64(seed ^ 0x7ac6_e400_0000_0002),
+            cell,
+            scenario,
+        };
+        simulator.measure(&Vector6::zeros(), &Vector6::zeros());
+        Ok(simulator)
+    }
+
+    pub fn cell(&self) -> &Cell {
+        &self.cell
+    }
+
+    pub fn scenario(&self) -> &Scenario {
+        &self.scenario
+    }
+
+    /// The latest measured state (what the robot sends).
+    pub fn state(&self) -> &RobotState {
+        &self.state
+    }
+
+    pub fn counters(&self) -> SimCounters {
+        self.counters
+    }
+
+    pub fn time(&self) -> f64 {
+        self.time
+    }
+
+    /// The hidden truth. Validation and tests only.
+    pub fn ground_truth(&self) -> GroundTruth {
+        GroundTruth {
+            joints: self.q,
+            tcp: self.cell.true_robot.tcp(&self.q),
+            coupling: self.coupling,
+            spheres: self.cell.spheres,
+        }
+    }
+
+    /// A virtual laser tracker's reading of the true TCP (world frame, mm). Validation only.
+    pub fn tracker_measurement(&mut self) -> Vector3<f64> {
+        let sigma = self.scenario.noise.tracker_mm;
+        let noise = Vector3::from_fn(|_, _| sigma * normal(&mut self.tracker_rng));
+        self.cell.true_robot.tcp_position(&self.q) + noise
+    }
+
+    /// Puts the arm at `q`, at rest, uncoupled (validation measurements, test set-ups).
+    pub fn place(&mut self, q: JointVector) {
+        self.q = q;
+        self.qd = JointVector::zeros();
+        self.coupling = CouplingState::Free;
+        self.reference = None;
+        self.hold_joints = q;
+        self.measure(&Vector6::zeros(), &Vector6::zeros());
+    }
+
+    /// Whether the next state reaches the daemon (the dropped- and late-cycle faults).
+    pub fn delivery(&mut self) -> Delivery {
+        for fault in &self.scenario.faults {
+            match *fault {
+                // Each delivery fault draws once per cycle, in file order.
+                Fault::DroppedCycles { probability }
+                    if self.delivery_rng.random::<f64>() < probability =>
+                {
+                    self.counters.dropped_cycles += 1;
+                    return Delivery::Dropped;
+                }
+                Fault::LateCycles {
+                    probability,
+                    delay_ms,
+                } if self.delivery_rng.random::<f64>() < probability => {
+                    self.counters.late_cycles += 1;
+                    return Delivery::Late(delay_ms * 1e-3);
+                }
+                _ => {}
+            }
+        }
+        Delivery::OnTime
+    }
+
+    /// Advances the cell by one step under `command` and measures the new state.
+    pub fn step(&mut self, command: &Command) {
+        let dt = self.cell.step_s;
+        let stop_now = self.protective_stop_at(self.time);
+        if stop_now && !self.stopped {
+            self.counters.protective_stops += 1;
+        }
+        self.stopped = stop_now;
+        let (impedance_wrench, external_wrench) = if self.stopped {
+            // The brakes hold the arm; commands are ignored.
+            self.qd = JointVector::zeros();
+            self.hold_joints = self.q;
+            (Vector6::zeros(), Vector6::zeros())
+        } else {
+            if command.mode != self.last_mode && command.mode == CommandMode::None {
+                self.hold_joints = self.q;
+            }
+            match command.mode {
+                CommandMode::CartesianImpedance => self.impedance_step(command, dt),
+                CommandMode::JointPosition => self.joint_step(&command.joints, dt),
+                CommandMode::None => {
+                    let hold = self.hold_joints;
+                    self.joint_step(&hold, dt)
+                }
+            }
+        };
+        self.last_mode = command.mode;
+        self.time += dt;
+        self.sequence += 1;
+        self.state.commanded_joints = match command.mode {
+            CommandMode::JointPosition => command.joints,
+            CommandMode::CartesianImpedance => {
+                self.reference.map_or(self.q, |(_, _, reference)| reference)
+            }
+            CommandMode::None => self.hold_joints,
+        };
+        self.state.mode = if self.stopped {
+            CommandMode::None
+        } else {
+            command.mode
+        };
+        self.measure(&impedance_wrench, &external_wrench);
+    }
+
+    fn protective_stop_at(&self, t: f64) -> bool {
+        self.scenario.faults.iter().any(|fault| match *fault {
+            Fault::ProtectiveStop { at_s, duration_s } => t >= at_s && t < at_s + duration_s,
+            _ => false,
+        })
+    }
+
+    fn spike_at(&self, t: f64) -> Vector3<f64> {
+        let mut force = Vector3::zeros();
+        for fault in &self.scenario.faults {
+            if let Fault::ForceSpike {
+                at_s,
+                force_n,
+                duration_ms,
+            } = *fault
+                && t >= at_s
+                && t < at_s + duration_ms * 1e-3
+            {
+                force += Vector3::from(force_n);
+            }
+        }
+        force
+    }
+
+    fn slip_scheduled_for(&self, hold: u32) -> bool {
+        self.scenario
+            .faults
+            .iter()
+            .any(|fault| matches!(*fault, Fault::CouplingSlip { at_hold } if at_hold == hold))
+    }
+
+    /// Counts recording holds (a stiffness drop while seated, the settle excluded) and fires a
+    /// scheduled slip.
+    fn track_holds(&mut self, stiffness: f64) {
+        if let CouplingState::Seated { .. } = self.coupling {
+            if stiffness < self.last_stiffness {
+                if self.holds_since_seating > 0 {
+                    self.counters.holds += 1;
+                    if self.slip_scheduled_for(self.counters.holds) {
+                        self.slip_at = Some(self.time + SLIP_DELAY_S);
+                    }
+                }
+                self.holds_since_seating += 1;
+            }
+        }
+        self.last_stiffness = stiffness;
+    }
+
+    /// Joint-position mode: a stiff, critically damped joint servo, within the limits.
+    fn joint_step(&mut self, target: &JointVector, dt: f64) -> (Vector6<f64>, Vector6<f64>) {
+        let omega = JOINT_MODE_RAD_S;
+        let acceleration = (target - self.q) * (omega * omega) - self.qd * (2.0 * omega);
+        self.qd += acceleration * dt;
+        self.integrate(dt);
+        if let CouplingState::Seated { sphere } = self.coupling
+            && let Some(centre) = self.cell.spheres[sphere]
+        {
+            // A position-controlled arm is far stiffer than the magnet: moving off the centre
+            // tears the coupling off.
+            if (self.cell.true_robot.tcp_position(&self.q) - centre).norm() > 0.5 {
+                self.coupling = CouplingState::Free;
+                self.counters.pull_offs += 1;
+            }
+        }
+        (Vector6::zeros(), Vector6::zeros())
+    }
+
+    /// The null-space target: the nominal joints of the commanded pose and arm angle, in the
+    /// arm's current configuration; kept while the setpoint does not change.
+    fn null_space_reference(&mut self, command: &Command) -> JointVector {
+        if let Some((pose, psi, q)) = self.reference
+            && pose == command.pose
+            && psi == command.arm_angle
+        {
+            return q;
+        }
+        let config = self
+            .cell
+            .nominal
+            .arm_angle(&self.q)
+            .map_or(ArmConfig::ALL[0], |(_, config)| config);
+        let q = self
+            .cell
+            .nominal
+            .inverse(&command.pose, command.arm_angle, config)
+            .unwrap_or(self.q);
+        self.reference = Some((command.pose, command.arm_angle, q));
+        q
+    }
+
+    fn impedance_step(&mut self, command: &Command, dt: f64) -> (Vector6<f64>, Vector6<f64>) {
+        let dynamics = &self.scenario.dynamics;
+        let (mass, inertia) = (dynamics.mass_kg, dynamics.inertia_kg_m2);
+        let null_omega = dynamics.null_space_rad_s;
+        let impedance = command.impedance;
+        self.track_holds(impedance.translational.max());
+
+        let frames = self.cell.nominal.world_frames(&self.q);
+        let flange = frames[JOINTS - 1];
+        let tcp = flange * nalgebra::Point3::from(self.cell.nominal.tool);
+        let jacobian = crate::model::jacobian::geometric_jacobian(&frames, &tcp.coords);
+        let velocity = jacobian * self.qd;
+        let linear_velocity = velocity.fixed_rows::<3>(0).into_owned();
+        let angular_velocity = velocity.fixed_rows::<3>(3).into_owned();
+
+        // Impedance wrench, world frame [N], [Nm]; positions in mm, stiffness in N/m.
+        let setpoint_rotation = command.pose.rotation;
+        let error = setpoint_rotation
+            .inverse_transform_vector(&(command.pose.translation.vector - tcp.coords));
+        let rate = setpoint_rotation.inverse_transform_vector(&linear_velocity);
+        let local_force = Vector3::from_fn(|i, _| {
+            let k = impedance.translational[i];
+            let d = 2.0 * impedance.damping_ratio * (k * mass).sqrt();
+            (k * error[i] - d * rate[i]) * 1e-3
+        });
+        let force = setpoint_rotation * local_force;
+        let rotation_error = rotation_vector(&(setpoint_rotation * flange.rotation.inverse()));
+        let rotational_damping =
+            2.0 * impedance.damping_ratio * (impedance.rotational * inertia).sqrt();
+        let moment = impedance.rotational * rotation_error - rotational_damping * angular_velocity;
+
+        // The environment, on the true arm.
+        let true_tcp = self.cell.true_robot.tcp(&self.q);
+        let true_position = true_tcp.translation.vector;
+        let true_rotation = true_tcp.rotation;
+        let mut external_force = self.spike_at(self.time);
+        let mut external_moment = Vector3::zeros();
+        if self.coupling == CouplingState::Free {
+            for (index, sphere) in self.cell.spheres.iter().enumerate() {
+                let Some(centre) = sphere else { continue };
+                let Some(contact) = self.cup.contact(
+                    &true_rotation,
+                    &true_position,
+                    &linear_velocity,
+                    centre,
+                    self.cell.sphere_radius_mm,
+                ) else {
+                    continue;
+                };
+                external_force += contact.force;
+                external_moment += contact.moment;
+                let seat = &self.scenario.coupling;
+                if contact.all_faces
+                    && contact.offset.xy().norm() < seat.seat_lateral_mm
+                    && linear_velocity.norm() < seat.seat_speed_mm_s
+                    && self.time >= self.recapture_after
+                {
+                    self.coupling = CouplingState::Seated { sphere: index };
+                    self.counters.seatings += 1;
+                    self.holds_since_seating = 0;
+                    self.last_stiffness = impedance.translational.max();
+                }
+            }
+        }
+
+        // The TCP's next velocity: virtual mass and inertia under all forces.
+        let mut target_velocity = Vector6::zeros();
+        let linear_acceleration = (force + external_force) * (1e3 / mass);
+        let angular_acceleration = (moment + external_moment) / inertia;
+        target_velocity
+            .fixed_rows_mut::<3>(0)
+            .copy_from(&(linear_velocity + linear_acceleration * dt));
+        target_velocity
+            .fixed_rows_mut::<3>(3)
+            .copy_from(&(angular_velocity + angular_acceleration * dt));
+
+        if let CouplingState::Seated { sphere } = self.coupling
+            && let Some(centre) = self.cell.spheres[sphere]
+        {
+            // The ball joint holds off every other force on the TCP.
+            let seat_force = -(force + external_force);
+            let axis = true_rotation * Vector3::z();
+            let slip_now = self.slip_at.is_some_and(|t| self.time >= t);
+            if slip_now || coupling::pulls_off(&seat_force, &axis, self.cell.magnet_pull_n) {
+                self.coupling = CouplingState::Free;
+                if slip_now {
+                    self.slip_at = None;
+                    self.counters.slips += 1;
+                    self.recapture_after = self.time + SLIP_RECAPTURE_DELAY_S;
+                    let sideways = true_rotation * Vector3::x();
+                    self.slip_kick = Some(sideways * SLIP_SPEED_MM_S);
+                } else {
+                    self.counters.pull_offs += 1;
+                }
+            } else {
+                external_force += seat_force;
+                let drift = centre - true_position;
+                let mut correction = drift * (SEAT_CORRECTION_GAIN / dt);
+                let speed = correction.norm();
+                if speed > SEAT_CORRECTION_SPEED_MM_S {
+                    correction *= SEAT_CORRECTION_SPEED_MM_S / speed;
+                }
+                target_velocity
+                    .fixed_rows_mut::<3>(0)
+                    .copy_from(&correction);
+            }
+        }
+        if let Some(kick) = self.slip_kick.take() {
+            target_velocity.fixed_rows_mut::<3>(0).copy_from(&kick);
+        }
+
+        // Null space: a damped spring towards the arm angle's joint vector.
+        let reference = self.null_space_reference(command);
+        let null_velocity = self.qd
+            + ((reference - self.q) * (null_omega * null_omega) - self.qd * (2.0 * null_omega))
+                * dt;
+        let task = target_velocity - jacobian * null_velocity;
+        let gram: Matrix6<f64> =
+            jacobian * jacobian.transpose() + Matrix6::identity() * PSEUDO_INVERSE_DAMPING;
+        self.qd = match Cholesky::new(gram) {
+            Some(cholesky) => null_velocity + jacobian.transpose() * cholesky.solve(&task),
+            None => JointVector::zeros(),
+        };
+        self.integrate(dt);
+
+        let mut impedance_wrench = Vector6::zeros();
+        impedance_wrench.fixed_rows_mut::<3>(0).copy_from(&force);
+        impedance_wrench.fixed_rows_mut::<3>(3).copy_from(&moment);
+        let mut external_wrench = Vector6::zeros();
+        external_wrench
+            .fixed_rows_mut::<3>(0)
+            .copy_from(&external_force);
+        external_wrench
+            .fixed_rows_mut::<3>(3)
+            .copy_from(&external_moment);
+        self.torque_jacobian = jacobian_in_metres(&jacobian);
+        (impedance_wrench, external_wrench)
+    }
+
+    /// Integrates the joint velocities, keeping the joint velocity and position limits.
+    fn integrate(&mut self, dt: f64) {
+        let limits = &self.cell.true_robot.limits;
+        let mut scale: f64 = 1.0;
+        for i in 0..JOINTS {
+            let ratio = self.qd[i].abs() / limits.velocity[i];
+            if ratio > scale {
+                scale = ratio;
+            }
+        }
+        if scale > 1.0 {
+            self.qd /= scale;
+        }
+        for i in 0..JOINTS {
+            let next = self.q[i] + self.qd[i] * dt;
+            let limit = limits.position[i];
+            if next.abs() > limit {
+                self.q[i] = limit.copysign(next);
+                self.qd[i] = 0.0;
+            } else {
+                self.q[i] = next;
+            }
+        }
+    }
+
+    /// Fills the state the robot reports, drawing the sensor noise in a fixed order.
+    fn measure(&mut self, impedance: &Vector6<f64>, external: &Vector6<f64>) {
+        let noise = &self.scenario.noise;
+        let jacobian_transpose = self.torque_jacobian.transpose();
+        let commanded = jacobian_transpose * impedance;
+        let external_torque = jacobian_transpose * external;
+        let rng = &mut self.rng;
+        let state = &mut self.state;
+        state.time = self.time;
+        state.sequence = self.sequence;
+        state.session = SessionState::CommandingActive;
+        state.safety = if self.stopped {
+            SafetyState::ProtectiveStop
+        } else {
+            SafetyState::Normal
+        };
+        for i in 0..JOINTS {
+            state.measured_joints[i] = self.q[i] + noise.encoder_rad * normal(rng);
+        }
+        for i in 0..JOINTS {
+            state.measured_torque[i] =
+                commanded[i] + external_torque[i] + noise.torque_nm * normal(rng);
+        }
+        for i in 0..JOINTS {
+            state.external_torque[i] = external_torque[i] + noise.torque_nm * normal(rng);
+        }
+        for i in 0..3 {
+            state.external_force[i] = external[i] + noise.force_n * normal(rng);
+        }
+        for i in 0..3 {
+            state.external_moment[i] = external[3 + i] + noise.moment_nm * normal(rng);
+        }
+    }
+}
+
+/// The Jacobian with its linear rows in m/rad, so its transpose maps N and Nm to joint Nm.
+fn jacobian_in_metres(jacobian: &SMatrix<f64, 6, JOINTS>) -> SMatrix<f64, 6, JOINTS> {
+    let mut scaled = *jacobian;
+    scaled.fixed_rows_mut::<3>(0).scale_mut(1e-3);
+    scaled
+}
+
+/// Rotation of a setpoint about the world axes, for tests and the campaign's sweep.
+pub fn rotation_xyz(x: f64, y: f64, z: f64) -> Rotation3<f64> {
+    Rotation3::from_axis_angle(&Vector3::z_axis(), z)
+        * Rotation3::from_axis_angle(&Vector3::y_axis(), y)
+        * Rotation3::from_axis_angle(&Vector3::x_axis(), x)
+}
