@@ -3,8 +3,11 @@
 //!
 //! See `ARCHITECTURE.md` for the bird's-eye view and the invariants.
 
+pub mod campaign;
 pub mod config;
+pub mod control;
 pub mod hal;
 pub mod model;
 pub mod planner;
 pub mod sim;
+pub mod store;

@@ -513,9 +513,11 @@ impl Simulator {
         let moment = impedance.rotational * rotation_error - rotational_damping * angular_velocity;
 
         // The environment, on the true arm.
-        let true_tcp = self.cell.true_robot.tcp(&self.q);
-        let true_position = true_tcp.translation.vector;
-        let true_rotation = true_tcp.rotation;
+        let true_frames = self.cell.true_robot.world_frames(&self.q);
+        let true_flange = true_frames[JOINTS - 1];
+        let true_position =
+            (true_flange * nalgebra::Point3::from(self.cell.true_robot.tool)).coords;
+        let true_rotation = true_flange.rotation;
         let mut external_force = self.spike_at(self.time);
         let mut external_moment = Vector3::zeros();
         if self.coupling == CouplingState::Free {
@@ -592,6 +594,16 @@ impl Simulator {
             target_velocity.fixed_rows_mut::<3>(0).copy_from(&kick);
         }
 
+        // Seated, the TCP's linear velocity is the true arm's: the ball joint holds the true
+        // TCP, whatever the controller believes.
+        let mut jacobian = jacobian;
+        if let CouplingState::Seated { .. } = self.coupling {
+            let true_jacobian =
+                crate::model::jacobian::geometric_jacobian(&true_frames, &true_position);
+            jacobian
+                .fixed_rows_mut::<3>(0)
+                .copy_from(&true_jacobian.fixed_rows::<3>(0));
+        }
         // Null space: a damped spring towards the arm angle's joint vector.
         let reference = self.null_space_reference(command);
         let null_velocity = self.qd

@@ -1,0 +1,168 @@
+//! The campaign against the built-in simulator: `selfcal dry-run`.
+
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::sync::atomic::AtomicBool;
+use std::time::Instant;
+
+use nalgebra::Vector3;
+
+use super::{Campaign, CampaignError, CampaignSettings, Progress, Summary};
+use crate::config::Config;
+use crate::control::{self, LoopSettings, LoopStats};
+use crate::hal::sim::SimBackend;
+use crate::sim::{Cell, Scenario, ScenarioError, SimError, Simulator};
+use crate::store::{Store, StoreError};
+
+/// File name of the store inside a campaign folder.
+pub const STORE_FILE: &str = "campaign.sqlite";
+
+#[derive(Debug, thiserror::Error)]
+pub enum DryRunError {
+    #[error(transparent)]
+    Scenario(#[from] ScenarioError),
+    #[error(transparent)]
+    Sim(#[from] SimError),
+    #[error(transparent)]
+    Store(#[from] StoreError),
+    #[error(transparent)]
+    Campaign(#[from] CampaignError),
+    #[error("cannot create the campaign folder {path}: {source}")]
+    Folder {
+        path: PathBuf,
+        source: std::io::Error,
+    },
+    #[error("cannot start the control thread: {0}")]
+    Thread(std::io::Error),
+    #[error(
+        "{path} holds a campaign started with seed {stored}, not {requested}: resume it without --seed, or start a new one"
+    )]
+    SeedMismatch {
+        path: PathBuf,
+        stored: u64,
+        requested: u64,
+    },
+}
+
+/// What to run.
+#[derive(Clone, Debug)]
+pub struct DryRunOptions {
+    pub config: Config,
+    pub poses_per_sphere: Option<usize>,
+    pub realtime: bool,
+    /// `None`: the configuration's seed (or, resuming, the stored one).
+    pub seed: Option<u64>,
+    /// The scenario file and its text; `None` is the paper's cell.
+    pub scenario: Option<PathBuf>,
+    /// The campaign folder (created) holding the store.
+    pub folder: PathBuf,
+}
+
+/// What happened.
+pub struct DryRunReport {
+    pub summary: Summary,
+    pub store_path: PathBuf,
+    pub wall_time_s: f64,
+    pub stats: LoopStats,
+    /// The simulator at the end, with its hidden truth (for validation and tests).
+    pub simulator: Simulator,
+}
+
+impl DryRunReport {
+    /// Robot time over wall time.
+    pub fn speed_up(&self) -> f64 {
+        self.summary.robot_time_s / self.wall_time_s.max(1e-9)
+    }
+}
+
+fn load_scenario(
+    path: Option<&Path>,
+    stored: Option<String>,
+) -> Result<(Scenario, String), DryRunError> {
+    if let Some(text) = stored {
+        let scenario = Scenario::parse(&text, Path::new("(scenario stored in the campaign)"))?;
+        return Ok((scenario, text));
+    }
+    match path {
+        Some(path) => {
+            let text = std::fs::read_to_string(path).map_err(|source| ScenarioError::Read {
+                path: path.to_owned(),
+                source,
+            })?;
+            Ok((Scenario::parse(&text, path)?, text))
+        }
+        None => Ok((Scenario::default(), String::new())),
+    }
+}
+
+/// Runs (or resumes) a campaign in `options.folder` against the simulator.
+pub fn run(
+    options: &DryRunOptions,
+    progress: &mut dyn Progress,
+    abort: Arc<AtomicBool>,
+) -> Result<DryRunReport, DryRunError> {
+    std::fs::create_dir_all(&options.folder).map_err(|source| DryRunError::Folder {
+        path: options.folder.clone(),
+        source,
+    })?;
+    let store_path = options.folder.join(STORE_FILE);
+    let mut store = Store::open(&store_path)?;
+    let stored_seed = store.campaign_seed()?;
+    let config = &options.config;
+    let configured_seed = match &config.backend {
+        crate::config::BackendConfig::Sim(sim) => sim.seed,
+        crate::config::BackendConfig::FriUdp(_) => 1,
+    };
+    let seed = match (stored_seed, options.seed) {
+        (Some(stored), Some(requested)) if stored != requested => {
+            return Err(DryRunError::SeedMismatch {
+                path: store_path,
+                stored,
+                requested,
+            });
+        }
+        (Some(stored), _) => stored,
+        (None, Some(requested)) => requested,
+        (None, None) => configured_seed,
+    };
+    // A resumed campaign runs in the cell it was started in.
+    let stored_scenario = if stored_seed.is_some() {
+        store.campaign_scenario()?
+    } else {
+        None
+    };
+    let (scenario, scenario_text) = load_scenario(options.scenario.as_deref(), stored_scenario)?;
+    let centres = config.cell.sphere_centres.map(|c| [c.x, c.y, c.z]);
+    let effective = format!("{:#?}", config.process);
+    store.begin_campaign(seed, &scenario_text, &effective, &centres)?;
+
+    let mut settings = CampaignSettings::from_config(config);
+    settings.poses_per_sphere = options.poses_per_sphere;
+    for sphere in 0..3 {
+        if let Some(offset) = scenario.approach_offset(sphere) {
+            settings.approach_offsets[sphere] = Vector3::from(offset);
+        }
+    }
+    let cell = Cell::new(config, &scenario);
+    let simulator = Simulator::new(cell, scenario, seed, config.process.home_joints)?;
+    let backend = SimBackend::new(simulator, options.realtime);
+    let loop_settings = LoopSettings {
+        model: config.robot_model(),
+        max_lost_cycles: 20,
+        receive_timeout_periods: 2.0,
+        wait_when_full: !options.realtime,
+    };
+    let started = Instant::now();
+    let mut control = control::spawn(backend, loop_settings).map_err(DryRunError::Thread)?;
+    let outcome =
+        Campaign::new(settings, &mut control, &mut store, progress, abort).and_then(Campaign::run);
+    let (backend, stats) = super::shutdown(control)?;
+    let summary = outcome?;
+    Ok(DryRunReport {
+        summary,
+        store_path,
+        wall_time_s: started.elapsed().as_secs_f64(),
+        stats,
+        simulator: backend.into_simulator(),
+    })
+}

@@ -1,0 +1,809 @@
+//! Algorithm 2 as an explicit state machine, driven from the supervisor's thread.
+//!
+//! ```text
+//!            +-------------------------------------------------------------+
+//!            v                                                             |
+//! Home -> Approach(s) -> Contact(s) -> Settle(s) -> Move(s,p) -> Record(s,p) -+-> (next pose) Move
+//!            ^              |             |            |            |         |
+//!            |              +------+------+------+-----+------------+         +-> (sphere done) Release(s)
+//!            |                     v (fault)                                           |
+//!            +---------------- Recover(s): decouple, retreat to the approach frame     v
+//!                              (retries bounded; then skip the pose / the sphere)   Approach(s+1) | Home -> Done
+//! ```
+//!
+//! Every state runs one motion of the control loop and moves on by its outcome. A fault at
+//! any step (no contact within the travel limit, the force limit, the coupling lost, a
+//! protective stop, communication lost) decouples, moves away, re-approaches and re-couples,
+//! then resumes at the pose that failed; a pose that fails `max_retries` times is skipped with
+//! its reason, and so is a sphere whose contact fails that often. An abort request decouples
+//! and goes home. Each recorded pose is stored in one transaction; a resumed campaign skips
+//! what the store already holds.
+
+pub mod dry_run;
+pub mod sweep;
+
+use std::collections::HashMap;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::Duration;
+
+use nalgebra::{Rotation3, Translation3, Vector3};
+
+use crate::config::{Config, ProcessConfig};
+use crate::control::{
+    ControlHandle, Event, Motion, MotionKind, MotionLimits, Outcome, Request, Sample,
+};
+use crate::hal::{Backend, Impedance, RobotState, SafetyState};
+use crate::model::{ArmConfig, JointVector, Pose, RobotModel};
+use crate::sim;
+use crate::store::{PlannedPose, PoseKey, Store, StoreError};
+use sweep::SweepPose;
+
+/// Stiffness of free moves between home and the approach frames [N/m].
+const FREE_STIFFNESS: f64 = 1000.0;
+/// Rotational stiffness of free moves [Nm/rad].
+const FREE_ROTATIONAL_STIFFNESS: f64 = 150.0;
+/// Joint moves run at this share of the joint velocity limits.
+const JOINT_MOVE_VELOCITY_FRACTION: f64 = 0.3;
+/// Pull-off stiffness: with the configured distance it pulls well beyond the magnet [N/m].
+const DECOUPLE_STIFFNESS: f64 = 2000.0;
+const DECOUPLE_SPEED_MM_S: f64 = 50.0;
+/// How far the controller's TCP may wander from the coupled centre before the coupling
+/// counts as lost [mm] (the nominal model's own error moves it about 1 mm over a sweep).
+const COUPLED_TRAVEL_MM: f64 = 2.5;
+/// Extra time a motion may take beyond its plan [s].
+const TIME_MARGIN_S: f64 = 5.0;
+/// Samples at the end of the settle averaged for the coupled centre.
+const CENTRE_SAMPLES: usize = 500;
+/// How long to wait for a protective stop to clear before recovering anyway [s].
+const STOP_WAIT_S: f64 = 10.0;
+
+#[derive(Debug, thiserror::Error)]
+pub enum CampaignError {
+    #[error(transparent)]
+    Store(#[from] StoreError),
+    #[error("the control loop stopped answering: {0}")]
+    ControlLost(String),
+    #[error("the home posture is unusable: {0}")]
+    Home(String),
+}
+
+/// What a campaign reports as it goes.
+pub trait Progress {
+    fn sphere_started(&mut self, _sphere: usize, _poses: usize) {}
+    fn pose_finished(&mut self, _key: PoseKey, _recorded: bool) {}
+    fn fault(&mut self, _what: &str) {}
+}
+
+/// A progress sink that ignores everything.
+pub struct Quiet;
+impl Progress for Quiet {}
+
+/// The campaign's result.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct Summary {
+    pub planned: usize,
+    pub recorded: usize,
+    pub skipped: usize,
+    /// Poses recorded after at least one failed attempt.
+    pub retried: usize,
+    pub faults: usize,
+    pub recoveries: usize,
+    pub skipped_spheres: Vec<(usize, String)>,
+    /// The robot's clock at the end [s].
+    pub robot_time_s: f64,
+    pub aborted: bool,
+}
+
+/// What the campaign needs to know of the cell.
+#[derive(Clone, Debug)]
+pub struct CampaignSettings {
+    pub process: ProcessConfig,
+    /// The daemon's model.
+    pub model: RobotModel,
+    /// Sphere centres as configured (world, mm).
+    pub spheres: [Vector3<f64>; 3],
+    /// The taught approach frames' error (a scenario's fault), per sphere [mm].
+    pub approach_offsets: [Vector3<f64>; 3],
+    pub poses_per_sphere: Option<usize>,
+}
+
+impl CampaignSettings {
+    pub fn from_config(config: &Config) -> Self {
+        Self {
+            process: config.process.clone(),
+            model: config.robot_model(),
+            spheres: config.cell.sphere_centres,
+            approach_offsets: [Vector3::zeros(); 3],
+            poses_per_sphere: None,
+        }
+    }
+}
+
+/// One sphere's plan.
+struct SpherePlan {
+    approach: Rotation3<f64>,
+    config: ArmConfig,
+    poses: Vec<(SweepPose, Result<(), String>)>,
+}
+
+/// Where the state machine is.
+#[derive(Clone, Copy, Debug, PartialEq)]
+enum State {
+    Approach { sphere: usize },
+    Contact { sphere: usize },
+    Settle { sphere: usize },
+    Move { sphere: usize, pose: usize },
+    Record { sphere: usize, pose: usize },
+    Recover { sphere: usize, coupled: bool },
+    Release { sphere: usize },
+    Home,
+    Done,
+}
+
+struct MotionResult {
+    outcome: Outcome,
+    state: RobotState,
+}
+
+/// A campaign running over a control loop.
+pub struct Campaign<'a, B: Backend> {
+    settings: CampaignSettings,
+    control: &'a mut ControlHandle<B>,
+    store: &'a mut Store,
+    progress: &'a mut dyn Progress,
+    abort: Arc<AtomicBool>,
+    plans: Vec<SpherePlan>,
+    next_motion: u32,
+    samples: Vec<Sample>,
+    summary: Summary,
+    pose_attempts: HashMap<PoseKey, u32>,
+    contact_failures: [u32; 3],
+    /// The coupled centre as the controller sees it, per sphere.
+    centre: Vector3<f64>,
+    last_state: RobotState,
+}
+
+fn impedance(translational: Vector3<f64>, process: &ProcessConfig) -> Impedance {
+    Impedance {
+        translational,
+        rotational: process.rotational_stiffness,
+        damping_ratio: process.damping_ratio,
+    }
+}
+
+impl<'a, B: Backend> Campaign<'a, B> {
+    pub fn new(
+        settings: CampaignSettings,
+        control: &'a mut ControlHandle<B>,
+        store: &'a mut Store,
+        progress: &'a mut dyn Progress,
+        abort: Arc<AtomicBool>,
+    ) -> Result<Self, CampaignError> {
+        let (_, config) = settings
+            .model
+            .arm_angle(&settings.process.home_joints)
+            .map_err(|e| CampaignError::Home(e.to_string()))?;
+        let grid_poses = sweep::ordered(&settings.process.sweep, settings.poses_per_sphere);
+        // The approach orientation is chosen on the full grid, so a reduced campaign couples
+        // the way the full one does.
+        let full_grid = sweep::ordered(&settings.process.sweep, None);
+        let mut plans = Vec::with_capacity(3);
+        let mut planned = Vec::new();
+        for (sphere, centre) in settings.spheres.iter().enumerate() {
+            let height = settings.process.approach_height_mm;
+            let approach =
+                sweep::approach_orientation(&settings.model, centre, height, &full_grid, config)
+                    .unwrap_or_else(|| sim::rotation_xyz(0.0, std::f64::consts::PI, 0.0));
+            let poses: Vec<_> = grid_poses
+                .iter()
+                .map(|pose| {
+                    let reach = sweep::unreachable_reason(
+                        &settings.model,
+                        centre,
+                        &pose.orientation(&approach),
+                        pose.arm_angle,
+                        config,
+                    )
+                    .map(|_| ());
+                    (*pose, reach)
+                })
+                .collect();
+            for (pose, _) in &poses {
+                planned.push(PlannedPose {
+                    key: PoseKey {
+                        sphere,
+                        index: pose.index,
+                    },
+                    rotation: pose.rotation,
+                    arm_angle: pose.arm_angle,
+                });
+            }
+            plans.push(SpherePlan {
+                approach,
+                config,
+                poses,
+            });
+        }
+        store.plan(&planned)?;
+        let summary = Summary {
+            planned: planned.len(),
+            ..Summary::default()
+        };
+        Ok(Self {
+            settings,
+            control,
+            store,
+            progress,
+            abort,
+            plans,
+            next_motion: 1,
+            samples: Vec::with_capacity(8192),
+            summary,
+            pose_attempts: HashMap::new(),
+            contact_failures: [0; 3],
+            centre: Vector3::zeros(),
+            last_state: RobotState::default(),
+        })
+    }
+
+    /// Runs the campaign to its end (or an abort) and returns its summary.
+    pub fn run(mut self) -> Result<Summary, CampaignError> {
+        let finished = self.store.finished()?;
+        // Unreachable poses are skipped before the robot moves.
+        for sphere in 0..3 {
+            for (pose, reach) in &self.plans[sphere].poses {
+                let key = PoseKey {
+                    sphere,
+                    index: pose.index,
+                };
+                if let Err(reason) = reach
+                    && !finished.contains(&key)
+                {
+                    self.store
+                        .skip_pose(key, 0, &format!("unreachable: {reason}"))?;
+                    self.progress.pose_finished(key, false);
+                }
+            }
+        }
+        let mut state = self.next_sphere(0)?;
+        while state != State::Done {
+            if self.abort.load(Ordering::Relaxed) && !self.summary.aborted {
+                self.summary.aborted = true;
+                self.store
+                    .event(self.last_state.time, "abort", None, "abort requested")?;
+                state = match state {
+                    State::Settle { sphere }
+                    | State::Move { sphere, .. }
+                    | State::Record { sphere, .. } => State::Recover {
+                        sphere,
+                        coupled: true,
+                    },
+                    State::Contact { sphere }
+                    | State::Approach { sphere }
+                    | State::Release { sphere } => State::Recover {
+                        sphere,
+                        coupled: true,
+                    },
+                    other => other,
+                };
+            }
+            state = self.step(state)?;
+        }
+        let finished = self.store.finished()?;
+        let poses = self.store.poses()?;
+        self.summary.recorded = poses.iter().filter(|p| p.status == "recorded").count();
+        self.summary.skipped = poses.iter().filter(|p| p.status == "skipped").count();
+        self.summary.retried = poses
+            .iter()
+            .filter(|p| p.status == "recorded" && p.attempts > 1)
+            .count();
+        debug_assert!(finished.len() <= self.summary.planned);
+        self.summary.robot_time_s = self.last_state.time;
+        let status = if self.summary.aborted {
+            "aborted"
+        } else {
+            "complete"
+        };
+        self.store.set_status(status)?;
+        Ok(self.summary)
+    }
+
+    /// The first sphere from `from` with poses left, or home.
+    fn next_sphere(&mut self, from: usize) -> Result<State, CampaignError> {
+        let finished = self.store.finished()?;
+        for sphere in from..3 {
+            let left = self.plans[sphere]
+                .poses
+                .iter()
+                .filter(|(pose, _)| {
+                    !finished.contains(&PoseKey {
+                        sphere,
+                        index: pose.index,
+                    })
+                })
+                .count();
+            if left > 0 {
+                self.progress.sphere_started(sphere, left);
+                self.store.set_sphere(sphere, "running", None)?;
+                return Ok(State::Approach { sphere });
+            }
+            self.store.set_sphere(sphere, "done", None)?;
+        }
+        Ok(State::Home)
+    }
+
+    /// The next pose of `sphere` from position `from` in its order that is still to record.
+    fn next_pose(&self, sphere: usize, from: usize) -> Result<Option<usize>, CampaignError> {
+        let finished = self.store.finished()?;
+        Ok(self.plans[sphere]
+            .poses
+            .iter()
+            .enumerate()
+            .skip(from)
+            .find(|(_, (pose, reach))| {
+                reach.is_ok()
+                    && !finished.contains(&PoseKey {
+                        sphere,
+                        index: pose.index,
+                    })
+            })
+            .map(|(position, _)| position))
+    }
+
+    fn approach_pose(&self, sphere: usize) -> Pose {
+        let plan = &self.plans[sphere];
+        let axis = plan.approach * Vector3::z();
+        let centre = self.settings.spheres[sphere] + self.settings.approach_offsets[sphere];
+        Pose::from_parts(
+            Translation3::from(centre - axis * self.settings.process.approach_height_mm),
+            plan.approach,
+        )
+    }
+
+    fn limits(&self, time_s: f64, travel_mm: f64, anchor: Option<Vector3<f64>>) -> MotionLimits {
+        MotionLimits {
+            force_n: self.settings.process.force_limit_n,
+            time_s,
+            travel_mm,
+            anchor,
+        }
+    }
+
+    fn fault(
+        &mut self,
+        sphere: usize,
+        pose: Option<PoseKey>,
+        what: &str,
+        outcome: Outcome,
+    ) -> Result<(), CampaignError> {
+        self.summary.faults += 1;
+        let detail = format!("sphere {}: {what}: {outcome:?}", sphere + 1);
+        self.store
+            .event(self.last_state.time, "fault", pose, &detail)?;
+        self.progress.fault(&detail);
+        Ok(())
+    }
+
+    fn step(&mut self, state: State) -> Result<State, CampaignError> {
+        let process = self.settings.process.clone();
+        Ok(match state {
+            State::Approach { sphere } => {
+                let target = self.approach_pose(sphere);
+                let plan_config = self.plans[sphere].config;
+                let q = self
+                    .settings
+                    .model
+                    .inverse(&target, 0.0, plan_config)
+                    .map_err(|e| e.to_string());
+                let result = match q {
+                    Ok(q) => self.joint_move(q)?,
+                    Err(reason) => {
+                        self.skip_sphere(sphere, &format!("approach frame unreachable: {reason}"))?;
+                        return self.next_sphere(sphere + 1);
+                    }
+                };
+                match result.outcome {
+                    Outcome::Done => State::Contact { sphere },
+                    outcome => {
+                        self.fault(sphere, None, "approach", outcome)?;
+                        self.retry_contact(sphere, "the approach move failed")?
+                    }
+                }
+            }
+            State::Contact { sphere } => {
+                let axis = self.plans[sphere].approach * Vector3::z();
+                let kind = MotionKind::UntilForce {
+                    direction: axis,
+                    speed_mm_s: process.contact_velocity_mm_s,
+                    impedance: impedance(process.contact_stiffness, &process),
+                    trigger_n: process.contact_force_trigger_n,
+                };
+                // The setpoint runs on past the contact until the spring builds the trigger force.
+                let spring_travel_mm =
+                    1e3 * process.contact_force_trigger_n / process.contact_stiffness.z;
+                let time = (process.contact_travel_limit_mm + spring_travel_mm)
+                    / process.contact_velocity_mm_s
+                    + TIME_MARGIN_S;
+                let limits = self.limits(time, process.contact_travel_limit_mm, None);
+                let result = self.run_motion(kind, limits, true)?;
+                self.store.stream(sphere, "contact", &self.samples)?;
+                match result.outcome {
+                    Outcome::Triggered => {
+                        self.store.event(
+                            result.state.time,
+                            "trigger",
+                            None,
+                            &format!("sphere {}: contact force reached", sphere + 1),
+                        )?;
+                        State::Settle { sphere }
+                    }
+                    Outcome::TravelLimit => {
+                        self.fault(
+                            sphere,
+                            None,
+                            "no contact within the travel limit",
+                            Outcome::TravelLimit,
+                        )?;
+                        self.retry_contact(sphere, "no contact within the travel limit")?
+                    }
+                    outcome => {
+                        self.fault(sphere, None, "contact", outcome)?;
+                        self.recover_then_contact(sphere, outcome)?
+                    }
+                }
+            }
+            State::Settle { sphere } => {
+                let kind = MotionKind::Hold {
+                    duration_s: process.settle_hold_s,
+                    impedance: impedance(Vector3::repeat(process.settle_stiffness), &process),
+                };
+                let limits = self.limits(
+                    process.settle_hold_s + TIME_MARGIN_S,
+                    COUPLED_TRAVEL_MM * 4.0,
+                    None,
+                );
+                let result = self.run_motion(kind, limits, true)?;
+                match result.outcome {
+                    Outcome::Done => {
+                        let tail =
+                            &self.samples[self.samples.len().saturating_sub(CENTRE_SAMPLES)..];
+                        let mean = JointVector::from_fn(|j, _| {
+                            tail.iter().map(|s| s.joints[j]).sum::<f64>() / tail.len().max(1) as f64
+                        });
+                        self.centre = self.settings.model.tcp_position(&mean);
+                        self.contact_failures[sphere] = 0;
+                        match self.next_pose(sphere, 0)? {
+                            Some(pose) => State::Move { sphere, pose },
+                            None => State::Release { sphere },
+                        }
+                    }
+                    outcome => {
+                        self.fault(sphere, None, "settle", outcome)?;
+                        self.recover_then_contact(sphere, outcome)?
+                    }
+                }
+            }
+            State::Move { sphere, pose } => {
+                let (sweep_pose, _) = self.plans[sphere].poses[pose];
+                let orientation = sweep_pose.orientation(&self.plans[sphere].approach);
+                let target = Pose::from_parts(Translation3::from(self.centre), orientation);
+                let kind = MotionKind::Cartesian {
+                    pose: target,
+                    arm_angle: sweep_pose.arm_angle,
+                    impedance: impedance(Vector3::repeat(process.move_stiffness), &process),
+                    linear_mm_s: process.free_velocity_mm_s,
+                    angular_rad_s: process.sweep_angular_velocity,
+                };
+                // Generous: a full-range reorientation at the sweep speed, plus settling.
+                let time =
+                    2.0 * (80f64.to_radians() / process.sweep_angular_velocity) + TIME_MARGIN_S;
+                let limits = self.limits(time, COUPLED_TRAVEL_MM, Some(self.centre));
+                let result = self.run_motion(kind, limits, false)?;
+                match result.outcome {
+                    Outcome::Done => State::Record { sphere, pose },
+                    outcome => self.pose_failed(sphere, pose, "move", outcome)?,
+                }
+            }
+            State::Record { sphere, pose } => {
+                let kind = MotionKind::Hold {
+                    duration_s: process.record_hold_s,
+                    impedance: impedance(Vector3::repeat(process.record_stiffness), &process),
+                };
+                let limits = self.limits(
+                    process.record_hold_s + TIME_MARGIN_S,
+                    COUPLED_TRAVEL_MM,
+                    Some(self.centre),
+                );
+                let result = self.run_motion(kind, limits, true)?;
+                let expected = (process.record_hold_s * process.record_rate_hz).round() as usize;
+                let key = PoseKey {
+                    sphere,
+                    index: self.plans[sphere].poses[pose].0.index,
+                };
+                match result.outcome {
+                    Outcome::Done
+                        if self.samples.len() == expected && contiguous(&self.samples) =>
+                    {
+                        let attempts = self.pose_attempts.get(&key).copied().unwrap_or(0) + 1;
+                        self.store.record_pose(key, attempts, &self.samples)?;
+                        self.progress.pose_finished(key, true);
+                        match self.next_pose(sphere, pose + 1)? {
+                            Some(next) => State::Move { sphere, pose: next },
+                            None => State::Release { sphere },
+                        }
+                    }
+                    Outcome::Done => self.pose_failed(
+                        sphere,
+                        pose,
+                        "recording had lost cycles",
+                        Outcome::CommunicationLost,
+                    )?,
+                    outcome => self.pose_failed(sphere, pose, "record", outcome)?,
+                }
+            }
+            State::Recover { sphere, coupled } => {
+                self.summary.recoveries += 1;
+                self.wait_for_stop_to_clear()?;
+                if coupled {
+                    self.decouple_and_retreat(sphere, "decouple during recovery")?;
+                } else {
+                    self.retreat(sphere)?;
+                }
+                if self.summary.aborted {
+                    State::Home
+                } else {
+                    State::Contact { sphere }
+                }
+            }
+            State::Release { sphere } => {
+                self.decouple_and_retreat(sphere, "decouple")?;
+                self.store.set_sphere(sphere, "done", None)?;
+                self.next_sphere(sphere + 1)?
+            }
+            State::Home => {
+                let home = process.home_joints;
+                let result = self.joint_move(home)?;
+                if result.outcome != Outcome::Done {
+                    self.fault(0, None, "return home", result.outcome)?;
+                }
+                State::Done
+            }
+            State::Done => State::Done,
+        })
+    }
+
+    /// A failed pose: count the attempt, skip it when out of attempts, and recover.
+    fn pose_failed(
+        &mut self,
+        sphere: usize,
+        pose: usize,
+        what: &str,
+        outcome: Outcome,
+    ) -> Result<State, CampaignError> {
+        let key = PoseKey {
+            sphere,
+            index: self.plans[sphere].poses[pose].0.index,
+        };
+        self.fault(sphere, Some(key), what, outcome)?;
+        let attempts = self.pose_attempts.entry(key).or_insert(0);
+        *attempts += 1;
+        let attempts = *attempts;
+        if attempts > self.settings.process.max_retries {
+            let reason = format!("{what} failed {attempts} times, last: {outcome:?}");
+            self.store.skip_pose(key, attempts, &reason)?;
+            self.progress.pose_finished(key, false);
+        }
+        Ok(State::Recover {
+            sphere,
+            coupled: true,
+        })
+    }
+
+    /// After a failed contact: retreat and try again, or skip the sphere.
+    fn retry_contact(&mut self, sphere: usize, reason: &str) -> Result<State, CampaignError> {
+        self.contact_failures[sphere] += 1;
+        if self.contact_failures[sphere] > self.settings.process.max_retries {
+            self.retreat(sphere)?;
+            self.skip_sphere(
+                sphere,
+                &format!("{reason} ({} attempts)", self.contact_failures[sphere]),
+            )?;
+            return self.next_sphere(sphere + 1);
+        }
+        self.summary.recoveries += 1;
+        self.retreat(sphere)?;
+        Ok(State::Contact { sphere })
+    }
+
+    fn recover_then_contact(
+        &mut self,
+        sphere: usize,
+        outcome: Outcome,
+    ) -> Result<State, CampaignError> {
+        self.contact_failures[sphere] += 1;
+        if self.contact_failures[sphere] > self.settings.process.max_retries {
+            self.summary.recoveries += 1;
+            self.decouple_and_retreat(sphere, "decouple before skipping the sphere")?;
+            self.skip_sphere(
+                sphere,
+                &format!(
+                    "coupling failed {} times, last: {outcome:?}",
+                    self.contact_failures[sphere]
+                ),
+            )?;
+            return self.next_sphere(sphere + 1);
+        }
+        Ok(State::Recover {
+            sphere,
+            coupled: true,
+        })
+    }
+
+    fn skip_sphere(&mut self, sphere: usize, reason: &str) -> Result<(), CampaignError> {
+        let finished = self.store.finished()?;
+        for (pose, _) in &self.plans[sphere].poses {
+            let key = PoseKey {
+                sphere,
+                index: pose.index,
+            };
+            if !finished.contains(&key) {
+                self.store
+                    .skip_pose(key, 0, &format!("sphere skipped: {reason}"))?;
+                self.progress.pose_finished(key, false);
+            }
+        }
+        self.store.set_sphere(sphere, "skipped", Some(reason))?;
+        self.summary
+            .skipped_spheres
+            .push((sphere, reason.to_owned()));
+        Ok(())
+    }
+
+    /// Pulls the coupling off the sphere and moves back to its approach frame.
+    fn decouple_and_retreat(&mut self, sphere: usize, what: &str) -> Result<(), CampaignError> {
+        let process = &self.settings.process;
+        let kind = MotionKind::Decouple {
+            distance_mm: process.decouple_distance_mm,
+            speed_mm_s: DECOUPLE_SPEED_MM_S,
+            impedance: impedance(Vector3::repeat(DECOUPLE_STIFFNESS), process),
+        };
+        let time = process.decouple_distance_mm / DECOUPLE_SPEED_MM_S + TIME_MARGIN_S;
+        let limits = self.limits(time, f64::INFINITY, None);
+        let result = self.run_motion(kind, limits, false)?;
+        if result.outcome != Outcome::Done {
+            self.fault(sphere, None, what, result.outcome)?;
+        }
+        self.retreat(sphere)
+    }
+
+    /// Back to the approach frame of `sphere` under a free-space impedance.
+    fn retreat(&mut self, sphere: usize) -> Result<(), CampaignError> {
+        let process = self.settings.process.clone();
+        let target = self.approach_pose(sphere);
+        let kind = MotionKind::Cartesian {
+            pose: target,
+            arm_angle: 0.0,
+            impedance: Impedance::uniform(
+                FREE_STIFFNESS,
+                FREE_ROTATIONAL_STIFFNESS,
+                process.damping_ratio,
+            ),
+            linear_mm_s: process.free_velocity_mm_s,
+            angular_rad_s: process.sweep_angular_velocity * 2.0,
+        };
+        let limits = self.limits(30.0, f64::INFINITY, None);
+        let result = self.run_motion(kind, limits, false)?;
+        if result.outcome != Outcome::Done {
+            self.fault(sphere, None, "retreat", result.outcome)?;
+        }
+        Ok(())
+    }
+
+    fn wait_for_stop_to_clear(&mut self) -> Result<(), CampaignError> {
+        if self.last_state.safety != SafetyState::ProtectiveStop {
+            return Ok(());
+        }
+        let limits = self.limits(STOP_WAIT_S + 1.0, f64::INFINITY, None);
+        let kind = MotionKind::Hold {
+            duration_s: 0.05,
+            impedance: Impedance::uniform(
+                FREE_STIFFNESS,
+                FREE_ROTATIONAL_STIFFNESS,
+                self.settings.process.damping_ratio,
+            ),
+        };
+        let start = self.last_state.time;
+        while self.last_state.safety == SafetyState::ProtectiveStop
+            && self.last_state.time - start < STOP_WAIT_S
+        {
+            self.run_motion(kind, limits, false)?;
+        }
+        Ok(())
+    }
+
+    fn joint_move(&mut self, target: JointVector) -> Result<MotionResult, CampaignError> {
+        let kind = MotionKind::Joint {
+            target,
+            velocity_fraction: JOINT_MOVE_VELOCITY_FRACTION,
+        };
+        let limits = self.limits(60.0, f64::INFINITY, None);
+        self.run_motion(kind, limits, false)
+    }
+
+    /// Sends one motion and waits for its end, collecting its samples into `self.samples`.
+    fn run_motion(
+        &mut self,
+        kind: MotionKind,
+        limits: MotionLimits,
+        record: bool,
+    ) -> Result<MotionResult, CampaignError> {
+        let id = self.next_motion;
+        self.next_motion += 1;
+        self.samples.clear();
+        let motion = Motion {
+            id,
+            kind,
+            limits,
+            record,
+        };
+        let mut request = Request::Start(motion);
+        loop {
+            match self.control.requests.push(request) {
+                Ok(()) => break,
+                Err(rtrb::PushError::Full(back)) => {
+                    request = back;
+                    self.idle()?;
+                }
+            }
+        }
+        loop {
+            match self.control.events.pop() {
+                Ok(Event::Sample { motion, sample }) if motion == id => self.samples.push(sample),
+                Ok(Event::Sample { .. }) => {}
+                Ok(Event::Ended {
+                    motion,
+                    outcome,
+                    state,
+                }) => {
+                    self.last_state = state;
+                    if motion == id {
+                        return Ok(MotionResult { outcome, state });
+                    }
+                }
+                Err(_) => self.idle()?,
+            }
+        }
+    }
+
+    fn idle(&self) -> Result<(), CampaignError> {
+        if self.control.thread.is_finished() {
+            return Err(CampaignError::ControlLost(
+                "the control thread has exited".into(),
+            ));
+        }
+        std::thread::sleep(Duration::from_micros(50));
+        Ok(())
+    }
+}
+
+/// Whether samples are one robot cycle apart throughout (no lost cycle inside a recording).
+fn contiguous(samples: &[Sample]) -> bool {
+    samples.windows(2).all(|pair| {
+        let dt = pair[1].time - pair[0].time;
+        (dt - (samples[1].time - samples[0].time)).abs() < 1e-6
+    })
+}
+
+/// Stops the loop and waits for its thread.
+pub fn shutdown<B: Backend>(
+    mut control: ControlHandle<B>,
+) -> Result<(B, crate::control::LoopStats), CampaignError> {
+    while control.requests.push(Request::Shutdown).is_err() {
+        std::thread::sleep(Duration::from_micros(50));
+    }
+    control
+        .thread
+        .join()
+        .map_err(|_| CampaignError::ControlLost("the control thread panicked".into()))
+}

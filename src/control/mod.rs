@@ -1,0 +1,384 @@
+//! The real-time loop: one cycle per robot state, on its own thread.
+//!
+//! Per cycle: receive the state (the robot is the clock) -> take a pending request from the
+//! supervisor (lock-free) -> advance the motion -> send the command -> push the sample into the
+//! preallocated event ring if the motion records -> update the compute-time and wake-jitter
+//! histograms. Nothing in the cycle allocates, locks, logs or blocks but the backend's own
+//! receive; a motion's plan is computed once when it starts, into storage the loop owns.
+//!
+//! Every motion carries a force limit, a time limit and a travel limit, and ends with one
+//! [`Outcome`] the campaign acts on.
+
+mod motion;
+pub mod stats;
+
+use std::thread::JoinHandle;
+use std::time::{Duration, Instant};
+
+use nalgebra::Vector3;
+
+use crate::hal::{Backend, BackendError, Command, CommandMode, Impedance, RobotState, SafetyState};
+use crate::model::{JointVector, RobotModel};
+
+use motion::Active;
+pub use motion::{Motion, MotionKind, MotionLimits};
+pub use stats::{Histogram, LoopStats};
+
+/// How a motion ended.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Outcome {
+    /// It did what it was asked.
+    Done,
+    /// A move-until-force motion felt its trigger force.
+    Triggered,
+    /// The external force exceeded the motion's force limit.
+    ForceLimit,
+    /// The motion did not finish within its time limit.
+    TimeLimit,
+    /// The TCP (or, for a move-until-force, the setpoint) travelled past the travel limit.
+    TravelLimit,
+    /// The robot did not reach the commanded pose (a joint limit, an obstacle).
+    NotReached,
+    /// The robot stopped itself (protective stop).
+    ProtectiveStop,
+    /// Too many cycles in a row were lost.
+    CommunicationLost,
+    /// The motion could not be planned.
+    PlanFailed,
+    /// The supervisor stopped it.
+    Stopped,
+}
+
+/// A request from the supervisor.
+// Inline, not boxed: the queue between the threads is preallocated and the loop never frees.
+#[allow(clippy::large_enum_variant)]
+#[derive(Clone, Copy, Debug)]
+pub enum Request {
+    Start(Motion),
+    /// End the current motion with [`Outcome::Stopped`] and hold.
+    Stop,
+    /// Leave the loop (after holding for this cycle).
+    Shutdown,
+}
+
+/// One recorded cycle.
+#[derive(Clone, Copy, Debug, Default, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct Sample {
+    /// The robot's clock [s].
+    pub time: f64,
+    pub joints: [f64; 7],
+    pub torque: [f64; 7],
+    pub external_torque: [f64; 7],
+    pub force: [f64; 3],
+    pub moment: [f64; 3],
+    /// Translational stiffness commanded this cycle [N/m].
+    pub stiffness: [f64; 3],
+    /// The averaged force the trigger and the force limit look at [N].
+    pub filtered_force: [f64; 3],
+}
+
+/// What the loop tells the supervisor.
+#[derive(Clone, Copy, Debug)]
+pub enum Event {
+    /// A cycle of a recording motion.
+    Sample { motion: u32, sample: Sample },
+    /// The motion ended; `state` is the last state received.
+    Ended {
+        motion: u32,
+        outcome: Outcome,
+        state: RobotState,
+    },
+}
+
+/// Settings of the loop.
+#[derive(Clone, Debug)]
+pub struct LoopSettings {
+    /// The controller's model (the daemon's view of the robot).
+    pub model: RobotModel,
+    /// Consecutive lost cycles after which a motion ends with [`Outcome::CommunicationLost`].
+    pub max_lost_cycles: u32,
+    /// How long `receive` waits for a state [s], as a multiple of the period.
+    pub receive_timeout_periods: f64,
+    /// Virtual clock: when the event ring is full, wait for the supervisor instead of dropping
+    /// (the robot's time does not run meanwhile). In real time a full ring drops the sample
+    /// and counts it.
+    pub wait_when_full: bool,
+}
+
+/// Capacity of the event ring: several seconds of samples at 1 kHz.
+pub const EVENT_CAPACITY: usize = 16_384;
+/// Capacity of the request queue.
+pub const REQUEST_CAPACITY: usize = 64;
+/// Samples the trigger's moving average spans.
+pub const FORCE_WINDOW: usize = 20;
+
+/// The supervisor's side of a running loop.
+pub struct ControlHandle<B: Backend> {
+    pub requests: rtrb::Producer<Request>,
+    pub events: rtrb::Consumer<Event>,
+    pub thread: JoinHandle<(B, LoopStats)>,
+}
+
+/// Starts the loop on its own thread. It holds the robot where it is until the first motion.
+pub fn spawn<B: Backend + 'static>(
+    backend: B,
+    settings: LoopSettings,
+) -> std::io::Result<ControlHandle<B>> {
+    let (requests, request_consumer) = rtrb::RingBuffer::new(REQUEST_CAPACITY);
+    let (event_producer, events) = rtrb::RingBuffer::new(EVENT_CAPACITY);
+    let thread = std::thread::Builder::new()
+        .name("selfcal-control".into())
+        .spawn(move || {
+            let mut control = ControlLoop::new(backend, settings, request_consumer, event_producer);
+            control.run();
+            (control.backend, control.stats)
+        })?;
+    Ok(ControlHandle {
+        requests,
+        events,
+        thread,
+    })
+}
+
+/// The loop's state. Everything it needs is allocated when it is built.
+pub struct ControlLoop<B: Backend> {
+    backend: B,
+    settings: LoopSettings,
+    requests: rtrb::Consumer<Request>,
+    events: rtrb::Producer<Event>,
+    active: Option<Active>,
+    /// The command held when no motion runs, and the last one sent.
+    command: Command,
+    state: RobotState,
+    have_state: bool,
+    lost_in_a_row: u32,
+    force_window: [Vector3<f64>; FORCE_WINDOW],
+    force_sum: Vector3<f64>,
+    force_next: usize,
+    stats: LoopStats,
+    last_wake: Option<Instant>,
+    shutdown: bool,
+}
+
+impl<B: Backend> ControlLoop<B> {
+    pub fn new(
+        backend: B,
+        settings: LoopSettings,
+        requests: rtrb::Consumer<Request>,
+        events: rtrb::Producer<Event>,
+    ) -> Self {
+        Self {
+            backend,
+            settings,
+            requests,
+            events,
+            active: None,
+            command: Command::default(),
+            state: RobotState::default(),
+            have_state: false,
+            lost_in_a_row: 0,
+            force_window: [Vector3::zeros(); FORCE_WINDOW],
+            force_sum: Vector3::zeros(),
+            force_next: 0,
+            stats: LoopStats::default(),
+            last_wake: None,
+            shutdown: false,
+        }
+    }
+
+    pub fn run(&mut self) {
+        while !self.shutdown {
+            self.cycle();
+        }
+    }
+
+    pub fn stats(&self) -> &LoopStats {
+        &self.stats
+    }
+
+    pub fn backend(&self) -> &B {
+        &self.backend
+    }
+
+    /// One cycle. Allocation-free.
+    pub fn cycle(&mut self) {
+        let period = self.backend.period();
+        let deadline = Duration::from_secs_f64(period * self.settings.receive_timeout_periods);
+        let received = self.backend.receive(deadline);
+        let wake = Instant::now();
+        if let Some(last) = self.last_wake {
+            let jitter = (wake - last).as_secs_f64() - period;
+            self.stats.jitter.record(jitter.abs());
+        }
+        self.last_wake = Some(wake);
+        self.stats.cycles += 1;
+        match received {
+            Ok(state) => {
+                self.lost_in_a_row = 0;
+                if self.have_state && state.sequence > self.state.sequence + 1 {
+                    self.stats.lost_cycles += state.sequence - self.state.sequence - 1;
+                }
+                self.state = state;
+                if !self.have_state {
+                    self.have_state = true;
+                    self.command = hold_here(&self.settings.model, &state);
+                }
+                self.filter_force();
+            }
+            Err(BackendError::Timeout(_)) => {
+                self.lost_in_a_row += 1;
+                self.stats.timeouts += 1;
+            }
+            Err(_) => {
+                self.lost_in_a_row = self.settings.max_lost_cycles + 1;
+            }
+        }
+        self.take_request();
+        if self.have_state {
+            self.advance();
+        }
+        // A lost answer costs the robot a cycle; there is nothing better to do than to try.
+        let _ = self.backend.send(&self.command);
+        self.stats.compute.record(wake.elapsed().as_secs_f64());
+    }
+
+    fn filter_force(&mut self) {
+        let force = self.state.external_force;
+        self.force_sum += force - self.force_window[self.force_next];
+        self.force_window[self.force_next] = force;
+        self.force_next = (self.force_next + 1) % FORCE_WINDOW;
+    }
+
+    fn filtered_force(&self) -> Vector3<f64> {
+        self.force_sum / FORCE_WINDOW as f64
+    }
+
+    fn take_request(&mut self) {
+        while let Ok(request) = self.requests.pop() {
+            match request {
+                Request::Start(motion) => {
+                    if let Some(active) = self.active.take() {
+                        self.end(active.motion.id, Outcome::Stopped);
+                    }
+                    if !self.have_state {
+                        self.end(motion.id, Outcome::CommunicationLost);
+                        continue;
+                    }
+                    match Active::start(motion, &self.settings.model, &self.state, &self.command) {
+                        Ok(active) => self.active = Some(active),
+                        Err(outcome) => self.end(motion.id, outcome),
+                    }
+                }
+                Request::Stop => {
+                    if let Some(active) = self.active.take() {
+                        self.end(active.motion.id, Outcome::Stopped);
+                    }
+                    self.command = hold_here(&self.settings.model, &self.state);
+                }
+                Request::Shutdown => {
+                    if let Some(active) = self.active.take() {
+                        self.end(active.motion.id, Outcome::Stopped);
+                    }
+                    self.shutdown = true;
+                }
+            }
+        }
+    }
+
+    fn advance(&mut self) {
+        let Some(mut active) = self.active.take() else {
+            return;
+        };
+        let outcome = if self.lost_in_a_row > self.settings.max_lost_cycles {
+            Some(Outcome::CommunicationLost)
+        } else if self.state.safety == SafetyState::ProtectiveStop {
+            Some(Outcome::ProtectiveStop)
+        } else {
+            let filtered = self.filtered_force();
+            let outcome = active.step(
+                &self.settings.model,
+                &self.state,
+                &filtered,
+                self.backend.period(),
+                &mut self.command,
+            );
+            if active.motion.record && self.lost_in_a_row == 0 {
+                let sample = sample_of(&self.state, &self.command.impedance, &filtered);
+                self.push(Event::Sample {
+                    motion: active.motion.id,
+                    sample,
+                });
+            }
+            outcome
+        };
+        match outcome {
+            Some(outcome) => {
+                if matches!(
+                    outcome,
+                    Outcome::ProtectiveStop | Outcome::CommunicationLost | Outcome::ForceLimit
+                ) {
+                    // Hold where the robot is, at the motion's own impedance.
+                    let impedance = self.command.impedance;
+                    self.command = hold_here(&self.settings.model, &self.state);
+                    self.command.impedance = impedance;
+                }
+                self.end(active.motion.id, outcome);
+            }
+            None => self.active = Some(active),
+        }
+    }
+
+    fn end(&mut self, motion: u32, outcome: Outcome) {
+        let state = self.state;
+        self.push(Event::Ended {
+            motion,
+            outcome,
+            state,
+        });
+    }
+
+    fn push(&mut self, event: Event) {
+        let mut event = event;
+        loop {
+            match self.events.push(event) {
+                Ok(()) => return,
+                Err(rtrb::PushError::Full(back)) => {
+                    if !self.settings.wait_when_full {
+                        self.stats.dropped_events += 1;
+                        return;
+                    }
+                    event = back;
+                    std::thread::yield_now();
+                }
+            }
+        }
+    }
+}
+
+/// A Cartesian command that holds the TCP where the controller sees it now.
+pub fn hold_here(model: &RobotModel, state: &RobotState) -> Command {
+    let q = state.measured_joints;
+    let psi = model.arm_angle(&q).map_or(0.0, |(psi, _)| psi);
+    Command {
+        mode: CommandMode::CartesianImpedance,
+        joints: q,
+        pose: model.tcp(&q),
+        arm_angle: psi,
+        impedance: Impedance::default(),
+    }
+}
+
+fn sample_of(state: &RobotState, impedance: &Impedance, filtered: &Vector3<f64>) -> Sample {
+    let seven = |v: &JointVector| -> [f64; 7] { std::array::from_fn(|i| v[i]) };
+    let three = |v: &Vector3<f64>| -> [f64; 3] { [v.x, v.y, v.z] };
+    Sample {
+        time: state.time,
+        joints: seven(&state.measured_joints),
+        torque: seven(&state.measured_torque),
+        external_torque: seven(&state.external_torque),
+        force: three(&state.external_force),
+        moment: three(&state.external_moment),
+        stiffness: three(&impedance.translational),
+        filtered_force: three(filtered),
+    }
+}

@@ -1,0 +1,531 @@
+//! The campaign's durable record: one SQLite file (WAL mode, synchronous FULL) per campaign.
+//!
+//! One transaction per pose: its raw samples, its summary and its status land together or not
+//! at all, so a kill at any instant loses at most the pose in progress and never leaves half of
+//! one. A restarted run reads which poses are recorded and does not repeat them.
+//!
+//! Tables: `campaign` (one row: seed, scenario, the effective configuration, status), `spheres`,
+//! `poses` (target, status, attempts, reason), `samples` (per pose, the raw 1 kHz samples as a
+//! postcard blob of [`Sample`]s), `summaries` (per pose: mean and standard deviation of each
+//! joint [rad], mean of each measured torque [Nm]), `streams` (the contact moves' samples, so
+//! the trigger can be audited), `events` (stiffness changes, triggers, faults, recoveries).
+
+use std::collections::HashSet;
+use std::path::Path;
+
+use rusqlite::{Connection, OptionalExtension, params};
+
+use crate::control::Sample;
+
+#[derive(Debug, thiserror::Error)]
+pub enum StoreError {
+    #[error("store {path}: {source}")]
+    Sqlite {
+        path: String,
+        source: rusqlite::Error,
+    },
+    #[error("store {path}: cannot encode or decode samples: {source}")]
+    Encoding {
+        path: String,
+        source: postcard::Error,
+    },
+    #[error("store {path} is not a selfcal campaign store ({reason})")]
+    NotACampaign { path: String, reason: String },
+}
+
+/// Identifies a pose: sphere (0-based) and its index in the sphere's sweep.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord)]
+pub struct PoseKey {
+    pub sphere: usize,
+    pub index: usize,
+}
+
+/// A planned pose as the store keeps it.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct PlannedPose {
+    pub key: PoseKey,
+    /// Rotations about the base axes [rad] and arm angle [rad].
+    pub rotation: [f64; 3],
+    pub arm_angle: f64,
+}
+
+/// Per-pose statistics of a recording.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct PoseSummary {
+    pub mean_joints: [f64; 7],
+    pub std_joints: [f64; 7],
+    pub mean_torque: [f64; 7],
+}
+
+impl PoseSummary {
+    pub fn of(samples: &[Sample]) -> Self {
+        let n = samples.len().max(1) as f64;
+        let mut mean_joints = [0.0; 7];
+        let mut mean_torque = [0.0; 7];
+        for sample in samples {
+            for j in 0..7 {
+                mean_joints[j] += sample.joints[j] / n;
+                mean_torque[j] += sample.torque[j] / n;
+            }
+        }
+        let mut std_joints = [0.0; 7];
+        if samples.len() > 1 {
+            for sample in samples {
+                for j in 0..7 {
+                    std_joints[j] += (sample.joints[j] - mean_joints[j]).powi(2);
+                }
+            }
+            for value in &mut std_joints {
+                *value = (*value / (n - 1.0)).sqrt();
+            }
+        }
+        Self {
+            mean_joints,
+            std_joints,
+            mean_torque,
+        }
+    }
+}
+
+/// A pose's status in the store.
+#[derive(Clone, Debug, PartialEq)]
+pub struct PoseRow {
+    pub planned: PlannedPose,
+    pub status: String,
+    pub attempts: u32,
+    pub reason: Option<String>,
+}
+
+const SCHEMA: &str = "
+CREATE TABLE IF NOT EXISTS campaign (
+    id INTEGER PRIMARY KEY CHECK (id = 1),
+    created TEXT NOT NULL,
+    seed INTEGER NOT NULL,
+    scenario TEXT NOT NULL,
+    config TEXT NOT NULL,
+    status TEXT NOT NULL
+);
+CREATE TABLE IF NOT EXISTS spheres (
+    sphere INTEGER PRIMARY KEY,
+    x_mm REAL NOT NULL, y_mm REAL NOT NULL, z_mm REAL NOT NULL,
+    status TEXT NOT NULL,
+    reason TEXT
+);
+CREATE TABLE IF NOT EXISTS poses (
+    sphere INTEGER NOT NULL,
+    pose_index INTEGER NOT NULL,
+    rx REAL NOT NULL, ry REAL NOT NULL, rz REAL NOT NULL, arm_angle REAL NOT NULL,
+    status TEXT NOT NULL,
+    attempts INTEGER NOT NULL DEFAULT 0,
+    reason TEXT,
+    PRIMARY KEY (sphere, pose_index)
+);
+CREATE TABLE IF NOT EXISTS samples (
+    sphere INTEGER NOT NULL,
+    pose_index INTEGER NOT NULL,
+    count INTEGER NOT NULL,
+    data BLOB NOT NULL,
+    PRIMARY KEY (sphere, pose_index)
+);
+CREATE TABLE IF NOT EXISTS summaries (
+    sphere INTEGER NOT NULL,
+    pose_index INTEGER NOT NULL,
+    mean_q BLOB NOT NULL,
+    std_q BLOB NOT NULL,
+    mean_tau BLOB NOT NULL,
+    PRIMARY KEY (sphere, pose_index)
+);
+CREATE TABLE IF NOT EXISTS streams (
+    id INTEGER PRIMARY KEY AUTOINCREMENT,
+    sphere INTEGER NOT NULL,
+    kind TEXT NOT NULL,
+    count INTEGER NOT NULL,
+    data BLOB NOT NULL
+);
+CREATE TABLE IF NOT EXISTS events (
+    id INTEGER PRIMARY KEY AUTOINCREMENT,
+    robot_time REAL NOT NULL,
+    kind TEXT NOT NULL,
+    sphere INTEGER,
+    pose_index INTEGER,
+    detail TEXT NOT NULL
+);
+";
+
+/// The open store of one campaign.
+pub struct Store {
+    connection: Connection,
+    path: String,
+}
+
+fn wrap(path: &str) -> impl Fn(rusqlite::Error) -> StoreError {
+    let path = path.to_owned();
+    move |source| StoreError::Sqlite {
+        path: path.clone(),
+        source,
+    }
+}
+
+fn floats_blob(values: &[f64; 7]) -> Vec<u8> {
+    values.iter().flat_map(|v| v.to_le_bytes()).collect()
+}
+
+/// Decodes a 7-float blob written by the store.
+pub fn blob_floats(blob: &[u8]) -> Option<[f64; 7]> {
+    if blob.len() != 56 {
+        return None;
+    }
+    let mut out = [0.0; 7];
+    for (i, chunk) in blob.chunks_exact(8).enumerate() {
+        out[i] = f64::from_le_bytes(chunk.try_into().ok()?);
+    }
+    Some(out)
+}
+
+impl Store {
+    /// Opens (creating if needed) the store at `path`.
+    pub fn open(path: &Path) -> Result<Self, StoreError> {
+        let name = path.display().to_string();
+        let sqlite = |source| StoreError::Sqlite {
+            path: name.clone(),
+            source,
+        };
+        let connection = Connection::open(path).map_err(sqlite)?;
+        connection
+            .pragma_update(None, "journal_mode", "WAL")
+            .map_err(sqlite)?;
+        connection
+            .pragma_update(None, "synchronous", "FULL")
+            .map_err(sqlite)?;
+        connection.execute_batch(SCHEMA).map_err(sqlite)?;
+        Ok(Self {
+            connection,
+            path: name,
+        })
+    }
+
+    fn sqlite(&self, source: rusqlite::Error) -> StoreError {
+        StoreError::Sqlite {
+            path: self.path.clone(),
+            source,
+        }
+    }
+
+    /// Writes the campaign row the first time; later opens keep the first one.
+    pub fn begin_campaign(
+        &mut self,
+        seed: u64,
+        scenario: &str,
+        config: &str,
+        spheres: &[[f64; 3]; 3],
+    ) -> Result<(), StoreError> {
+        let err = wrap(&self.path);
+        let created = format!("{:?}", std::time::SystemTime::now());
+        let tx = self.connection.transaction().map_err(&err)?;
+        tx.execute(
+            "INSERT OR IGNORE INTO campaign (id, created, seed, scenario, config, status)
+             VALUES (1, ?1, ?2, ?3, ?4, 'running')",
+            params![created, seed as i64, scenario, config],
+        )
+        .map_err(&err)?;
+        for (i, c) in spheres.iter().enumerate() {
+            tx.execute(
+                "INSERT OR IGNORE INTO spheres (sphere, x_mm, y_mm, z_mm, status)
+                 VALUES (?1, ?2, ?3, ?4, 'pending')",
+                params![i as i64, c[0], c[1], c[2]],
+            )
+            .map_err(&err)?;
+        }
+        tx.commit().map_err(&err)
+    }
+
+    /// The seed the campaign was started with, if it was.
+    pub fn campaign_seed(&self) -> Result<Option<u64>, StoreError> {
+        self.connection
+            .query_row("SELECT seed FROM campaign WHERE id = 1", [], |row| {
+                row.get::<_, i64>(0)
+            })
+            .optional()
+            .map(|seed| seed.map(|s| s as u64))
+            .map_err(|e| self.sqlite(e))
+    }
+
+    /// The scenario text the campaign was started with.
+    pub fn campaign_scenario(&self) -> Result<Option<String>, StoreError> {
+        self.connection
+            .query_row("SELECT scenario FROM campaign WHERE id = 1", [], |row| {
+                row.get(0)
+            })
+            .optional()
+            .map_err(|e| self.sqlite(e))
+    }
+
+    /// Adds the planned poses that are not in the store yet.
+    pub fn plan(&mut self, poses: &[PlannedPose]) -> Result<(), StoreError> {
+        let err = wrap(&self.path);
+        let tx = self.connection.transaction().map_err(&err)?;
+        {
+            let mut insert = tx
+                .prepare(
+                    "INSERT OR IGNORE INTO poses (sphere, pose_index, rx, ry, rz, arm_angle, status)
+                     VALUES (?1, ?2, ?3, ?4, ?5, ?6, 'pending')",
+                )
+                .map_err(&err)?;
+            for pose in poses {
+                insert
+                    .execute(params![
+                        pose.key.sphere as i64,
+                        pose.key.index as i64,
+                        pose.rotation[0],
+                        pose.rotation[1],
+                        pose.rotation[2],
+                        pose.arm_angle
+                    ])
+                    .map_err(&err)?;
+            }
+        }
+        tx.commit().map_err(&err)
+    }
+
+    /// Poses already finished (recorded or skipped): a resumed run does not repeat them.
+    pub fn finished(&self) -> Result<HashSet<PoseKey>, StoreError> {
+        let mut query = self
+            .connection
+            .prepare("SELECT sphere, pose_index FROM poses WHERE status IN ('recorded', 'skipped')")
+            .map_err(|e| self.sqlite(e))?;
+        let rows = query
+            .query_map([], |row| {
+                Ok(PoseKey {
+                    sphere: row.get::<_, i64>(0)? as usize,
+                    index: row.get::<_, i64>(1)? as usize,
+                })
+            })
+            .map_err(|e| self.sqlite(e))?;
+        rows.collect::<Result<_, _>>().map_err(|e| self.sqlite(e))
+    }
+
+    /// Records a pose: samples, summary and status in one transaction.
+    pub fn record_pose(
+        &mut self,
+        key: PoseKey,
+        attempts: u32,
+        samples: &[Sample],
+    ) -> Result<(), StoreError> {
+        let blob = postcard::to_allocvec(samples).map_err(|source| StoreError::Encoding {
+            path: self.path.clone(),
+            source,
+        })?;
+        let summary = PoseSummary::of(samples);
+        let err = wrap(&self.path);
+        let tx = self.connection.transaction().map_err(&err)?;
+        let (sphere, index) = (key.sphere as i64, key.index as i64);
+        tx.execute(
+            "INSERT OR REPLACE INTO samples (sphere, pose_index, count, data) VALUES (?1, ?2, ?3, ?4)",
+            params![sphere, index, samples.len() as i64, blob],
+        )
+        .map_err(&err)?;
+        tx.execute(
+            "INSERT OR REPLACE INTO summaries (sphere, pose_index, mean_q, std_q, mean_tau)
+             VALUES (?1, ?2, ?3, ?4, ?5)",
+            params![
+                sphere,
+                index,
+                floats_blob(&summary.mean_joints),
+                floats_blob(&summary.std_joints),
+                floats_blob(&summary.mean_torque)
+            ],
+        )
+        .map_err(&err)?;
+        let updated = tx
+            .execute(
+                "UPDATE poses SET status = 'recorded', attempts = ?3, reason = NULL
+                 WHERE sphere = ?1 AND pose_index = ?2",
+                params![sphere, index, attempts],
+            )
+            .map_err(&err)?;
+        if updated != 1 {
+            return Err(StoreError::NotACampaign {
+                path: self.path.clone(),
+                reason: format!("pose {key:?} was never planned"),
+            });
+        }
+        tx.commit().map_err(&err)
+    }
+
+    /// Marks a pose skipped with its reason.
+    pub fn skip_pose(
+        &mut self,
+        key: PoseKey,
+        attempts: u32,
+        reason: &str,
+    ) -> Result<(), StoreError> {
+        self.connection
+            .execute(
+                "UPDATE poses SET status = 'skipped', attempts = ?3, reason = ?4
+                 WHERE sphere = ?1 AND pose_index = ?2",
+                params![key.sphere as i64, key.index as i64, attempts, reason],
+            )
+            .map(|_| ())
+            .map_err(|e| self.sqlite(e))
+    }
+
+    pub fn set_sphere(
+        &mut self,
+        sphere: usize,
+        status: &str,
+        reason: Option<&str>,
+    ) -> Result<(), StoreError> {
+        self.connection
+            .execute(
+                "UPDATE spheres SET status = ?2, reason = ?3 WHERE sphere = ?1",
+                params![sphere as i64, status, reason],
+            )
+            .map(|_| ())
+            .map_err(|e| self.sqlite(e))
+    }
+
+    pub fn set_status(&mut self, status: &str) -> Result<(), StoreError> {
+        self.connection
+            .execute(
+                "UPDATE campaign SET status = ?1 WHERE id = 1",
+                params![status],
+            )
+            .map(|_| ())
+            .map_err(|e| self.sqlite(e))
+    }
+
+    pub fn event(
+        &mut self,
+        robot_time: f64,
+        kind: &str,
+        pose: Option<PoseKey>,
+        detail: &str,
+    ) -> Result<(), StoreError> {
+        self.connection
+            .execute(
+                "INSERT INTO events (robot_time, kind, sphere, pose_index, detail) VALUES (?1, ?2, ?3, ?4, ?5)",
+                params![
+                    robot_time,
+                    kind,
+                    pose.map(|p| p.sphere as i64),
+                    pose.map(|p| p.index as i64),
+                    detail
+                ],
+            )
+            .map(|_| ())
+            .map_err(|e| self.sqlite(e))
+    }
+
+    /// Keeps a contact move's samples.
+    pub fn stream(
+        &mut self,
+        sphere: usize,
+        kind: &str,
+        samples: &[Sample],
+    ) -> Result<(), StoreError> {
+        let blob = postcard::to_allocvec(samples).map_err(|source| StoreError::Encoding {
+            path: self.path.clone(),
+            source,
+        })?;
+        self.connection
+            .execute(
+                "INSERT INTO streams (sphere, kind, count, data) VALUES (?1, ?2, ?3, ?4)",
+                params![sphere as i64, kind, samples.len() as i64, blob],
+            )
+            .map(|_| ())
+            .map_err(|e| self.sqlite(e))
+    }
+
+    /// Every pose with its status.
+    pub fn poses(&self) -> Result<Vec<PoseRow>, StoreError> {
+        let mut query = self
+            .connection
+            .prepare(
+                "SELECT sphere, pose_index, rx, ry, rz, arm_angle, status, attempts, reason
+                 FROM poses ORDER BY sphere, pose_index",
+            )
+            .map_err(|e| self.sqlite(e))?;
+        let rows = query
+            .query_map([], |row| {
+                Ok(PoseRow {
+                    planned: PlannedPose {
+                        key: PoseKey {
+                            sphere: row.get::<_, i64>(0)? as usize,
+                            index: row.get::<_, i64>(1)? as usize,
+                        },
+                        rotation: [row.get(2)?, row.get(3)?, row.get(4)?],
+                        arm_angle: row.get(5)?,
+                    },
+                    status: row.get(6)?,
+                    attempts: row.get(7)?,
+                    reason: row.get(8)?,
+                })
+            })
+            .map_err(|e| self.sqlite(e))?;
+        rows.collect::<Result<_, _>>().map_err(|e| self.sqlite(e))
+    }
+
+    /// The raw samples of a recorded pose.
+    pub fn samples(&self, key: PoseKey) -> Result<Option<Vec<Sample>>, StoreError> {
+        let blob: Option<Vec<u8>> = self
+            .connection
+            .query_row(
+                "SELECT data FROM samples WHERE sphere = ?1 AND pose_index = ?2",
+                params![key.sphere as i64, key.index as i64],
+                |row| row.get(0),
+            )
+            .optional()
+            .map_err(|e| self.sqlite(e))?;
+        blob.map(|b| {
+            postcard::from_bytes(&b).map_err(|source| StoreError::Encoding {
+                path: self.path.clone(),
+                source,
+            })
+        })
+        .transpose()
+    }
+
+    /// The contact streams of a sphere, in order.
+    pub fn streams(&self, sphere: usize) -> Result<Vec<Vec<Sample>>, StoreError> {
+        let mut query = self
+            .connection
+            .prepare("SELECT data FROM streams WHERE sphere = ?1 ORDER BY id")
+            .map_err(|e| self.sqlite(e))?;
+        let blobs = query
+            .query_map(params![sphere as i64], |row| row.get::<_, Vec<u8>>(0))
+            .map_err(|e| self.sqlite(e))?
+            .collect::<Result<Vec<_>, _>>()
+            .map_err(|e| self.sqlite(e))?;
+        blobs
+            .iter()
+            .map(|b| {
+                postcard::from_bytes(b).map_err(|source| StoreError::Encoding {
+                    path: self.path.clone(),
+                    source,
+                })
+            })
+            .collect()
+    }
+
+    /// Counts of events by kind.
+    pub fn event_count(&self, kind: &str) -> Result<u64, StoreError> {
+        self.connection
+            .query_row(
+                "SELECT COUNT(*) FROM events WHERE kind = ?1",
+                params![kind],
+                |row| row.get::<_, i64>(0),
+            )
+            .map(|n| n as u64)
+            .map_err(|e| self.sqlite(e))
+    }
+
+    /// Rows of the samples table (one per recorded pose), for integrity checks.
+    pub fn sample_rows(&self) -> Result<u64, StoreError> {
+        self.connection
+            .query_row("SELECT COUNT(*) FROM samples", [], |row| {
+                row.get::<_, i64>(0)
+            })
+            .map(|n| n as u64)
+            .map_err(|e| self.sqlite(e))
+    }
+}
