@@ -23,8 +23,8 @@ struct Cli {
 
 #[derive(Subcommand)]
 enum Command {
-    /// The full paper campaign against the built-in simulator, then calibration and validation.
-    DryRun,
+    /// The full paper campaign against the built-in simulator, on a virtual clock by default.
+    DryRun(DryRunArgs),
     /// The daemon beside a cell.
     Run {
         #[arg(long)]
@@ -54,6 +54,31 @@ enum Command {
     /// Kinematics of the configured robot, for checking poses by hand.
     #[command(subcommand)]
     Model(ModelCommand),
+}
+
+#[derive(clap::Args)]
+struct DryRunArgs {
+    /// Poses per sphere, spread evenly over the sweep grid (default: the whole grid, 625).
+    #[arg(long)]
+    poses_per_sphere: Option<usize>,
+    /// Run at the robot's pace instead of on the virtual clock.
+    #[arg(long)]
+    realtime: bool,
+    /// Seed of every noise source (default: the configuration's).
+    #[arg(long)]
+    seed: Option<u64>,
+    /// A simulated cell and its faults (a file in sim/).
+    #[arg(long)]
+    scenario: Option<PathBuf>,
+    /// The campaign folder to create (default: <store path>/dry-run-<unix time>).
+    #[arg(long, conflicts_with = "resume")]
+    out: Option<PathBuf>,
+    /// Resume the campaign in this folder, keeping its seed and scenario.
+    #[arg(long)]
+    resume: Option<PathBuf>,
+    /// Cell configuration (default: the built-in paper cell).
+    #[arg(long)]
+    config: Option<PathBuf>,
 }
 
 #[derive(Subcommand)]
@@ -118,7 +143,7 @@ fn not_yet(what: &str, issue: u32) -> Result<ExitCode> {
 
 fn run(out: &mut impl Write, command: Command) -> Result<ExitCode> {
     match command {
-        Command::DryRun => not_yet("dry-run", 5),
+        Command::DryRun(args) => dry_run(out, args),
         Command::Run { .. } => not_yet("run", 8),
         Command::SimRobot => not_yet("sim-robot", 7),
         Command::Calibrate { .. } => not_yet("calibrate", 6),
@@ -275,4 +300,131 @@ fn describe(arm: ArmConfig) -> String {
         sign(arm.elbow),
         sign(arm.wrist)
     )
+}
+
+/// Progress of a dry-run on a terminal progress bar.
+struct Bar {
+    bar: indicatif::ProgressBar,
+    sphere: usize,
+    faults: usize,
+}
+
+impl Bar {
+    fn show(&self) {
+        self.bar.set_message(format!(
+            "sphere {} | faults {}",
+            self.sphere + 1,
+            self.faults
+        ));
+    }
+}
+
+impl selfcal::campaign::Progress for Bar {
+    fn sphere_started(&mut self, sphere: usize, _poses: usize) {
+        self.sphere = sphere;
+        self.show();
+    }
+    fn pose_finished(&mut self, _key: selfcal::store::PoseKey, _recorded: bool) {
+        self.bar.inc(1);
+    }
+    fn fault(&mut self, what: &str) {
+        self.faults += 1;
+        self.bar.println(format!("fault: {what}"));
+        self.show();
+    }
+}
+
+fn dry_run(out: &mut impl Write, args: DryRunArgs) -> Result<ExitCode> {
+    use selfcal::campaign::dry_run::{self, DryRunOptions};
+    use std::sync::Arc;
+    use std::sync::atomic::AtomicBool;
+
+    let config = load_or_default(args.config.as_deref())?;
+    let folder = match (&args.resume, &args.out) {
+        (Some(folder), _) => {
+            let store = folder.join(dry_run::STORE_FILE);
+            if !store.is_file() {
+                bail!(
+                    "--resume {}: no campaign store ({}) in that folder",
+                    folder.display(),
+                    store.display()
+                );
+            }
+            folder.clone()
+        }
+        (None, Some(folder)) => folder.clone(),
+        (None, None) => {
+            let stamp = std::time::SystemTime::now()
+                .duration_since(std::time::UNIX_EPOCH)
+                .map(|d| d.as_secs())
+                .unwrap_or(0);
+            config.store.path.join(format!("dry-run-{stamp}"))
+        }
+    };
+    let options = DryRunOptions {
+        config,
+        poses_per_sphere: args.poses_per_sphere,
+        realtime: args.realtime,
+        seed: args.seed,
+        scenario: args.scenario,
+        folder,
+    };
+    let abort = Arc::new(AtomicBool::new(false));
+    for signal in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
+        signal_hook::flag::register(signal, Arc::clone(&abort))
+            .context("cannot install the signal handlers")?;
+    }
+    let per_sphere = options
+        .poses_per_sphere
+        .unwrap_or(options.config.process.sweep.len())
+        .min(options.config.process.sweep.len());
+    let bar = indicatif::ProgressBar::new(3 * per_sphere as u64);
+    bar.set_style(
+        indicatif::ProgressStyle::with_template("{bar:40} {pos}/{len} poses | {msg} | ETA {eta}")
+            .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
+    );
+    let mut progress = Bar {
+        bar,
+        sphere: 0,
+        faults: 0,
+    };
+    let report = dry_run::run(&options, &mut progress, abort)?;
+    progress.bar.finish_and_clear();
+    let s = &report.summary;
+    writeln!(
+        out,
+        "campaign {}",
+        if s.aborted {
+            "aborted (decoupled and went home)"
+        } else {
+            "complete"
+        }
+    )?;
+    writeln!(out, "  poses planned   {}", s.planned)?;
+    writeln!(out, "  recorded        {}", s.recorded)?;
+    writeln!(out, "  skipped         {}", s.skipped)?;
+    writeln!(out, "  retried         {}", s.retried)?;
+    writeln!(out, "  faults          {}", s.faults)?;
+    writeln!(out, "  recoveries      {}", s.recoveries)?;
+    for (sphere, reason) in &s.skipped_spheres {
+        writeln!(out, "  sphere {} skipped: {reason}", sphere + 1)?;
+    }
+    writeln!(out, "  robot time      {:.1} s", s.robot_time_s)?;
+    writeln!(out, "  wall time       {:.1} s", report.wall_time_s)?;
+    writeln!(out, "  speed-up        {:.0}x real time", report.speed_up())?;
+    let compute = &report.stats.compute;
+    writeln!(
+        out,
+        "  cycle compute   p50 {:.1} us, p99 {:.1} us, max {:.1} us over {} cycles",
+        compute.quantile(0.5) * 1e6,
+        compute.quantile(0.99) * 1e6,
+        compute.max() * 1e6,
+        compute.count()
+    )?;
+    writeln!(out, "  store           {}", report.store_path.display())?;
+    writeln!(
+        out,
+        "calibration and validation: not implemented yet (tracked in issue 6)"
+    )?;
+    Ok(ExitCode::SUCCESS)
 }

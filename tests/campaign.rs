@@ -1,81 +1,331 @@
-//! Reduced campaigns against the simulator: the recordings, the trigger, the faults.
+//! Reduced campaigns against the simulator: the recordings, the trigger, the stiffness
+//! schedule, and one test per fault of the simulator's list.
 
 use std::sync::Arc;
-use std::sync::atomic::AtomicBool;
+use std::sync::atomic::{AtomicBool, Ordering};
 
-use selfcal::campaign::Quiet;
+use nalgebra::Vector3;
 use selfcal::campaign::dry_run::{self, DryRunOptions, DryRunReport};
+use selfcal::campaign::{Progress, Quiet};
 use selfcal::config::Config;
-use selfcal::store::Store;
+use selfcal::model::JointVector;
+use selfcal::store::{PoseKey, Store};
 
-fn run(poses: usize, scenario: Option<&str>, folder: &std::path::Path) -> DryRunReport {
+fn options(poses: usize, scenario: Option<&str>, folder: &std::path::Path) -> DryRunOptions {
+    std::fs::create_dir_all(folder).unwrap();
     let scenario = scenario.map(|text| {
         let path = folder.join("scenario.toml");
-        std::fs::create_dir_all(folder).unwrap();
         std::fs::write(&path, text).unwrap();
         path
     });
-    let options = DryRunOptions {
+    DryRunOptions {
         config: Config::paper_default().unwrap(),
         poses_per_sphere: Some(poses),
         realtime: false,
         seed: Some(3),
         scenario,
         folder: folder.join("campaign"),
-    };
+    }
+}
+
+fn run(poses: usize, scenario: Option<&str>, folder: &std::path::Path) -> DryRunReport {
+    let options = options(poses, scenario, folder);
     dry_run::run(&options, &mut Quiet, Arc::new(AtomicBool::new(false)))
         .unwrap_or_else(|e| panic!("{e}"))
 }
 
-#[test]
-fn a_reduced_campaign_records_every_pose_on_the_true_centres() {
-    let dir = tempfile::tempdir().unwrap();
-    let report = run(4, None, dir.path());
-    println!(
-        "{:?} wall {:.2} s, speed-up {:.0}",
-        report.summary,
-        report.wall_time_s,
-        report.speed_up()
-    );
+fn mean_joints(samples: &[selfcal::control::Sample]) -> JointVector {
+    JointVector::from_fn(|j, _| {
+        samples.iter().map(|s| s.joints[j]).sum::<f64>() / samples.len() as f64
+    })
+}
+
+/// Checks every recorded pose: 1000 samples 1 ms apart, at the record stiffness, and the true
+/// TCP at the mean joints on the true centre of its sphere. Returns the recorded keys.
+fn check_recordings(report: &DryRunReport) -> Vec<PoseKey> {
     let store = Store::open(&report.store_path).unwrap();
     let cell = report.simulator.cell();
+    let mut recorded = Vec::new();
     for row in store.poses().unwrap() {
-        println!("{:?} {} {:?}", row.planned.key, row.status, row.reason);
         if row.status != "recorded" {
             continue;
         }
-        let samples = store.samples(row.planned.key).unwrap().unwrap();
-        assert_eq!(samples.len(), 1000);
-        let mean = selfcal::model::JointVector::from_fn(|j, _| {
-            samples.iter().map(|s| s.joints[j]).sum::<f64>() / 1000.0
-        });
-        let centre = cell.spheres[row.planned.key.sphere].unwrap();
-        let error = (cell.true_robot.tcp_position(&mean) - centre).norm();
-        println!("  true TCP {error:.5} mm from the centre");
-        assert!(error < 0.01);
+        let key = row.planned.key;
+        let samples = store
+            .samples(key)
+            .unwrap()
+            .expect("a recorded pose has samples");
+        assert_eq!(samples.len(), 1000, "{key:?}");
+        for pair in samples.windows(2) {
+            assert!(
+                ((pair[1].time - pair[0].time) - 1e-3).abs() < 1e-9,
+                "{key:?}: samples 1 ms apart"
+            );
+        }
+        assert!(
+            samples.iter().all(|s| s.stiffness == [5.0; 3]),
+            "{key:?}: recorded at 5 N/m"
+        );
+        let centre = cell.spheres[key.sphere].expect("recorded on a present sphere");
+        let error = (cell.true_robot.tcp_position(&mean_joints(&samples)) - centre).norm();
+        assert!(
+            error < 0.01,
+            "{key:?}: true TCP {error} mm from the true centre"
+        );
+        recorded.push(key);
+    }
+    recorded
+}
+
+#[test]
+fn a_reduced_campaign_records_every_reachable_pose_on_the_true_centres() {
+    let dir = tempfile::tempdir().unwrap();
+    let report = run(27, None, dir.path());
+    let s = &report.summary;
+    println!(
+        "{s:?}; wall {:.2} s, {:.0}x real time",
+        report.wall_time_s,
+        report.speed_up()
+    );
+    assert_eq!(s.planned, 81);
+    let recorded = check_recordings(&report);
+    assert_eq!(recorded.len(), s.recorded);
+    // The far sphere has a pose or two the impedance controller cannot settle on (see the
+    // campaign's notes); everything else records.
+    assert!(s.recorded >= 78, "{s:?}");
+    assert!(!s.aborted);
+
+    let store = Store::open(&report.store_path).unwrap();
+    for sphere in 0..3 {
+        // The contact move: at (50, 50, 100) N/m, ending on the first cycle whose averaged
+        // force against the motion exceeds 7.5 N.
+        let contact = store.streams(sphere, "contact").unwrap();
+        let last = contact.last().expect("a contact move was recorded");
+        assert!(last.iter().all(|s| s.stiffness == [50.0, 50.0, 100.0]));
+        let push = |s: &selfcal::control::Sample| Vector3::from(s.filtered_force).norm();
+        let n = last.len();
+        assert!(
+            push(&last[n - 1]) > 7.5,
+            "the trigger fired on a force above 7.5 N"
+        );
+        assert!(push(&last[n - 2]) <= 7.5, "and on the first cycle above it");
+        // The settle: 5 s at 5 N/m.
+        let settle = store.streams(sphere, "settle").unwrap();
+        let last = settle.last().expect("a settle was recorded");
+        assert_eq!(last.len(), 5000);
+        assert!(last.iter().all(|s| s.stiffness == [5.0; 3]));
+    }
+    // The schedule: every sweep move at 20 N/m, every hold at 5 N/m.
+    let motions = store.events("motion").unwrap();
+    assert!(
+        motions
+            .iter()
+            .any(|m| m.starts_with("cartesian move: stiffness 20 20 20 N/m"))
+    );
+    assert!(
+        motions
+            .iter()
+            .any(|m| m.starts_with("move until force: stiffness 50 50 100 N/m"))
+    );
+    assert!(
+        motions
+            .iter()
+            .filter(|m| m.starts_with("hold: stiffness 5 5 5 N/m"))
+            .count()
+            >= 81
+    );
+}
+
+#[test]
+fn fault_sphere_missing_skips_the_sphere_with_its_reason_and_carries_on() {
+    let dir = tempfile::tempdir().unwrap();
+    let report = run(
+        4,
+        Some("[[fault]]\nkind = \"sphere_missing\"\nsphere = 2\n"),
+        dir.path(),
+    );
+    let s = &report.summary;
+    assert_eq!(s.skipped_spheres.len(), 1, "{s:?}");
+    assert_eq!(s.skipped_spheres[0].0, 1);
+    assert!(s.skipped_spheres[0].1.contains("no contact"), "{s:?}");
+    let recorded = check_recordings(&report);
+    assert!(recorded.iter().all(|k| k.sphere != 1));
+    assert_eq!(recorded.len(), 8, "spheres 1 and 3 recorded");
+    let store = Store::open(&report.store_path).unwrap();
+    for row in store
+        .poses()
+        .unwrap()
+        .iter()
+        .filter(|r| r.planned.key.sphere == 1)
+    {
+        assert_eq!(row.status, "skipped");
+        assert!(
+            row.reason
+                .as_deref()
+                .unwrap_or("")
+                .contains("no contact within the travel limit")
+        );
+    }
+    // Retreat and retry, bounded by max_retries (3): four contact attempts.
+    assert_eq!(store.streams(1, "contact").unwrap().len(), 4);
+}
+
+#[test]
+fn fault_approach_five_millimetres_off_self_centres() {
+    let dir = tempfile::tempdir().unwrap();
+    let text = "[[fault]]\nkind = \"approach_offset\"\nsphere = 1\noffset_mm = [5.0, 0.0, 0.0]\n";
+    let report = run(4, Some(text), dir.path());
+    let store = Store::open(&report.store_path).unwrap();
+    let faults = store.events("fault").unwrap();
+    assert!(
+        !faults.iter().any(|f| f.starts_with("sphere 1:")),
+        "{faults:?}"
+    );
+    let recorded = check_recordings(&report);
+    assert_eq!(recorded.iter().filter(|k| k.sphere == 0).count(), 4);
+}
+
+#[test]
+fn fault_coupling_slip_is_detected_and_the_pose_resumed_once() {
+    let dir = tempfile::tempdir().unwrap();
+    let report = run(
+        6,
+        Some("[[fault]]\nkind = \"coupling_slip\"\nat_hold = 3\n"),
+        dir.path(),
+    );
+    let s = &report.summary;
+    assert_eq!(report.simulator.counters().slips, 1);
+    assert!(s.faults >= 1 && s.recoveries >= 1, "{s:?}");
+    let recorded = check_recordings(&report);
+    let mut unique = recorded.clone();
+    unique.sort();
+    unique.dedup();
+    assert_eq!(unique.len(), recorded.len(), "no pose recorded twice");
+    let store = Store::open(&report.store_path).unwrap();
+    let rows = store.poses().unwrap();
+    // The slipped pose was re-recorded after re-coupling (its second attempt).
+    assert!(
+        rows.iter()
+            .any(|r| r.status == "recorded" && r.attempts == 2),
+        "{rows:?}"
+    );
+    let faults = store.events("fault").unwrap();
+    assert!(
+        faults.iter().any(|f| f.contains("TravelLimit")),
+        "the slip shows as the TCP leaving the centre: {faults:?}"
+    );
+    // Two seatings on sphere 1: the first and the re-coupling.
+    assert!(report.simulator.counters().seatings >= 4);
+}
+
+#[test]
+fn fault_force_spike_ends_the_motion_and_is_recovered() {
+    let dir = tempfile::tempdir().unwrap();
+    // During sphere 1's sweep.
+    let text = "[[fault]]\nkind = \"force_spike\"\nat_s = 13.0\nforce_n = [0.0, 0.0, 80.0]\nduration_ms = 100.0\n";
+    let report = run(6, Some(text), dir.path());
+    let store = Store::open(&report.store_path).unwrap();
+    let faults = store.events("fault").unwrap();
+    assert!(
+        faults.iter().any(|f| f.contains("ForceLimit")),
+        "{faults:?}"
+    );
+    let recorded = check_recordings(&report);
+    assert!(recorded.len() >= 17, "{:?}", report.summary);
+}
+
+#[test]
+fn fault_unreachable_pose_is_skipped_with_its_reason() {
+    let dir = tempfile::tempdir().unwrap();
+    let text = "[[fault]]\nkind = \"joint_limit\"\njoint = 7\nlimit_deg = 30.0\n";
+    let report = run(6, Some(text), dir.path());
+    let store = Store::open(&report.store_path).unwrap();
+    let rows = store.poses().unwrap();
+    let skipped: Vec<_> = rows.iter().filter(|r| r.status == "skipped").collect();
+    assert!(!skipped.is_empty(), "some pose needs joint 7 beyond 30 deg");
+    for row in &skipped {
+        let reason = row.reason.as_deref().unwrap_or("");
+        assert!(
+            reason.contains("failed")
+                || reason.contains("unreachable")
+                || reason.contains("sphere skipped"),
+            "{reason}"
+        );
+    }
+    check_recordings(&report);
+}
+
+#[test]
+fn fault_protective_stop_is_waited_out_and_recovered() {
+    let dir = tempfile::tempdir().unwrap();
+    let text = "[[fault]]\nkind = \"protective_stop\"\nat_s = 17.0\nduration_s = 2.0\n";
+    let report = run(6, Some(text), dir.path());
+    assert_eq!(report.simulator.counters().protective_stops, 1);
+    let store = Store::open(&report.store_path).unwrap();
+    let faults = store.events("fault").unwrap();
+    assert!(
+        faults.iter().any(|f| f.contains("ProtectiveStop")),
+        "{faults:?}"
+    );
+    let recorded = check_recordings(&report);
+    assert!(recorded.len() >= 17, "{:?}", report.summary);
+}
+
+#[test]
+fn fault_dropped_cycles_cost_no_recording() {
+    let dir = tempfile::tempdir().unwrap();
+    let text = "[[fault]]\nkind = \"dropped_cycles\"\nprobability = 0.0001\n";
+    let report = run(4, Some(text), dir.path());
+    assert!(report.simulator.counters().dropped_cycles > 0);
+    assert!(report.stats.timeouts > 0);
+    // A recording with a lost cycle is retried, so every stored one is complete.
+    let recorded = check_recordings(&report);
+    assert!(recorded.len() >= 11, "{:?}", report.summary);
+}
+
+/// Raises the abort flag after the `after`-th recorded pose.
+struct AbortAfter {
+    flag: Arc<AtomicBool>,
+    after: usize,
+    seen: usize,
+}
+
+impl Progress for AbortAfter {
+    fn pose_finished(&mut self, _key: PoseKey, recorded: bool) {
+        if recorded {
+            self.seen += 1;
+            if self.seen == self.after {
+                self.flag.store(true, Ordering::Relaxed);
+            }
+        }
     }
 }
 
 #[test]
-fn debug_contact_stream() {
-    let dir = std::path::PathBuf::from("/tmp/scratch/debug");
-    let _ = std::fs::remove_dir_all(&dir);
-    let report = run(4, None, &dir);
-    let store = Store::open(&report.store_path).unwrap();
-    let streams = store.streams(0).unwrap();
-    let cell = report.simulator.cell();
-    for s in streams.iter().take(1) {
-        for (i, sample) in s.iter().enumerate().step_by(200) {
-            let q = selfcal::model::JointVector::from_fn(|j, _| sample.joints[j]);
-            let t = cell.true_robot.tcp_position(&q);
-            let n = cell.nominal.tcp_position(&q);
-            println!(
-                "{i} t={:.3} true {:?} nominal {:?} f {:?}",
-                sample.time,
-                (t - cell.spheres[0].unwrap()).as_slice(),
-                n.as_slice(),
-                sample.filtered_force
-            );
-        }
-    }
+fn an_abort_request_decouples_and_goes_home() {
+    let dir = tempfile::tempdir().unwrap();
+    let options = options(6, None, dir.path());
+    let flag = Arc::new(AtomicBool::new(false));
+    let mut progress = AbortAfter {
+        flag: Arc::clone(&flag),
+        after: 2,
+        seen: 0,
+    };
+    let report = dry_run::run(&options, &mut progress, flag).unwrap();
+    assert!(report.summary.aborted);
+    assert_eq!(report.summary.recorded, 2);
+    let truth = report.simulator.ground_truth();
+    assert_eq!(truth.coupling, selfcal::sim::CouplingState::Free);
+    let home = Config::paper_default().unwrap().process.home_joints;
+    assert!(
+        (truth.joints - home).amax() < 2e-3,
+        "at home: {:?}",
+        truth.joints
+    );
+    // And a resumed run finishes the rest without repeating a pose.
+    let report = dry_run::run(&options, &mut Quiet, Arc::new(AtomicBool::new(false))).unwrap();
+    assert!(!report.summary.aborted);
+    let recorded = check_recordings(&report);
+    assert_eq!(recorded.len(), report.summary.recorded);
+    assert!(report.summary.recorded >= 17);
 }

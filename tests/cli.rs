@@ -51,7 +51,6 @@ fn config_check_rejects_a_bad_file_with_its_location() {
 #[test]
 fn open_subcommands_say_so_and_fail() {
     for (args, issue) in [
-        (vec!["dry-run"], 5),
         (vec!["run", "--config", "x.toml"], 8),
         (vec!["sim-robot"], 7),
         (vec!["calibrate", "--store", "x"], 6),
@@ -97,4 +96,32 @@ fn model_ik_reaches_sphere_two_and_rejects_bad_input() {
     let output = selfcal(&["model", "ik", "--tcp", "1,2,3"]);
     assert!(!output.status.success());
     assert!(String::from_utf8_lossy(&output.stderr).contains("--tcp needs 6 values"));
+}
+
+#[test]
+fn dry_run_prints_its_summary_and_resume_needs_a_store() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("c");
+    let output = selfcal(&[
+        "dry-run",
+        "--poses-per-sphere",
+        "2",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    let stdout = String::from_utf8_lossy(&output.stdout);
+    assert!(
+        output.status.success(),
+        "{stdout}{}",
+        String::from_utf8_lossy(&output.stderr)
+    );
+    assert!(stdout.contains("campaign complete"), "{stdout}");
+    assert!(stdout.contains("recorded        6"), "{stdout}");
+    assert!(stdout.contains("speed-up"), "{stdout}");
+    assert!(out.join("campaign.sqlite").is_file());
+    let missing = dir.path().join("nothing-here");
+    let output = selfcal(&["dry-run", "--resume", missing.to_str().unwrap()]);
+    let stderr = String::from_utf8_lossy(&output.stderr);
+    assert!(!output.status.success());
+    assert!(stderr.contains("no campaign store"), "{stderr}");
 }

@@ -189,3 +189,166 @@ fn position_planning_allocates_nothing() {
         "{allocations} allocations in position planning"
     );
 }
+
+/// Runs the control loop on this thread through every motion kind against the simulator,
+/// counting allocations inside `cycle()` only, over at least 100,000 cycles.
+#[test]
+fn the_control_cycle_allocates_nothing_in_any_motion() {
+    use nalgebra::{Translation3, Vector3};
+    use selfcal::config::Config;
+    use selfcal::control::{
+        ControlLoop, EVENT_CAPACITY, Event, LoopSettings, Motion, MotionKind, MotionLimits,
+        Outcome, REQUEST_CAPACITY, Request,
+    };
+    use selfcal::hal::{Impedance, sim::SimBackend};
+    use selfcal::sim::{Cell as SimCell, Scenario, Simulator, rotation_xyz};
+
+    let config = Config::paper_default().unwrap();
+    let scenario = Scenario::default();
+    let cell = SimCell::new(&config, &scenario);
+    let home = config.process.home_joints;
+    let simulator = Simulator::new(cell, scenario, 2, home).unwrap();
+    let model = config.robot_model();
+    let (_, arm) = model.arm_angle(&home).unwrap();
+    let down = rotation_xyz(0.0, std::f64::consts::PI, 0.0);
+    let centre = config.cell.sphere_centres[0];
+    let above = Pose::from_parts(
+        Translation3::from(centre + Vector3::new(0.0, 0.0, 40.0)),
+        down,
+    );
+    let approach_joints = model.inverse(&above, 0.0, arm).unwrap();
+
+    let (mut requests, request_consumer) = rtrb::RingBuffer::new(REQUEST_CAPACITY);
+    let (event_producer, mut events) = rtrb::RingBuffer::new(EVENT_CAPACITY);
+    let settings = LoopSettings {
+        model: model.clone(),
+        max_lost_cycles: 20,
+        receive_timeout_periods: 2.0,
+        virtual_clock: true,
+    };
+    let mut control = ControlLoop::new(
+        SimBackend::new(simulator, false),
+        settings,
+        request_consumer,
+        event_producer,
+    );
+    let limits = MotionLimits {
+        force_n: 40.0,
+        time_s: 60.0,
+        travel_mm: 60.0,
+        anchor: None,
+    };
+    let soft = Impedance::uniform(5.0, 50.0, 0.7);
+    let kinds = [
+        MotionKind::Joint {
+            target: approach_joints,
+            velocity_fraction: 0.3,
+        },
+        MotionKind::UntilForce {
+            direction: -Vector3::z(),
+            speed_mm_s: 25.0,
+            impedance: Impedance {
+                translational: Vector3::new(50.0, 50.0, 100.0),
+                rotational: 50.0,
+                damping_ratio: 0.7,
+            },
+            trigger_n: 7.5,
+        },
+        MotionKind::Hold {
+            duration_s: 5.0,
+            impedance: soft,
+        },
+        MotionKind::Cartesian {
+            pose: Pose::from_parts(
+                Translation3::from(centre),
+                rotation_xyz(0.2, 0.0, 0.0) * down,
+            ),
+            arm_angle: Some(0.2),
+            impedance: Impedance::uniform(20.0, 50.0, 0.7),
+            linear_mm_s: 150.0,
+            angular_rad_s: 0.26,
+        },
+        MotionKind::Hold {
+            duration_s: 1.0,
+            impedance: soft,
+        },
+        MotionKind::Decouple {
+            distance_mm: 30.0,
+            speed_mm_s: 50.0,
+            impedance: Impedance::uniform(2000.0, 50.0, 0.7),
+        },
+        MotionKind::Joint {
+            target: home,
+            velocity_fraction: 0.3,
+        },
+    ];
+    let mut allocations = 0;
+    let mut outcomes = Vec::new();
+    let mut cycles = 0u64;
+    let mut round = 0;
+    while cycles < 100_000 || round == 0 {
+        for (id, kind) in kinds.iter().enumerate() {
+            let limits = MotionLimits {
+                travel_mm: if matches!(kind, MotionKind::UntilForce { .. }) {
+                    60.0
+                } else {
+                    5.0
+                },
+                ..limits
+            };
+            let limits = if matches!(kind, MotionKind::Decouple { .. } | MotionKind::Joint { .. }) {
+                MotionLimits {
+                    travel_mm: f64::INFINITY,
+                    ..limits
+                }
+            } else {
+                limits
+            };
+            let motion = Motion {
+                id: id as u32,
+                kind: *kind,
+                limits,
+                record: true,
+            };
+            assert!(requests.push(Request::Start(motion)).is_ok());
+            let outcome = loop {
+                allocations += count_allocations(|| control.cycle());
+                cycles += 1;
+                let mut ended = None;
+                while let Ok(event) = events.pop() {
+                    if let Event::Ended {
+                        motion, outcome, ..
+                    } = event
+                        && motion == id as u32
+                    {
+                        ended = Some(outcome);
+                    }
+                }
+                if let Some(outcome) = ended {
+                    break outcome;
+                }
+            };
+            if round == 0 {
+                outcomes.push(outcome);
+            }
+        }
+        round += 1;
+    }
+    assert_eq!(allocations, 0, "the cycle allocated over {cycles} cycles");
+    assert!(cycles >= 100_000);
+    // Every kind ran to its own end in the first round: the test exercised what it says.
+    assert_eq!(
+        outcomes,
+        [
+            Outcome::Done,
+            Outcome::Triggered,
+            Outcome::Done,
+            Outcome::Done,
+            Outcome::Done,
+            Outcome::Done,
+            Outcome::Done
+        ],
+        "{outcomes:?}"
+    );
+    assert!(control.stats().cycles >= 100_000);
+}

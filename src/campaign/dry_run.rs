@@ -7,7 +7,7 @@ use std::time::Instant;
 
 use nalgebra::Vector3;
 
-use super::{Campaign, CampaignError, CampaignSettings, Progress, Summary};
+use super::{Campaign, CampaignError, CampaignSettings, Plan, Progress, Summary};
 use crate::config::Config;
 use crate::control::{self, LoopSettings, LoopStats};
 use crate::hal::sim::SimBackend;
@@ -150,12 +150,13 @@ pub fn run(
         model: config.robot_model(),
         max_lost_cycles: 20,
         receive_timeout_periods: 2.0,
-        wait_when_full: !options.realtime,
+        virtual_clock: !options.realtime,
     };
     let started = Instant::now();
+    // Planned before the robot's clock starts.
+    let plan = Plan::new(settings, &mut store)?;
     let mut control = control::spawn(backend, loop_settings).map_err(DryRunError::Thread)?;
-    let outcome =
-        Campaign::new(settings, &mut control, &mut store, progress, abort).and_then(Campaign::run);
+    let outcome = Campaign::new(plan, &mut control, &mut store, progress, abort).run();
     let (backend, stats) = super::shutdown(control)?;
     let summary = outcome?;
     Ok(DryRunReport {

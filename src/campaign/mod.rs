@@ -35,7 +35,7 @@ use crate::control::{
 };
 use crate::hal::{Backend, Impedance, RobotState, SafetyState};
 use crate::model::{ArmConfig, JointVector, Pose, RobotModel};
-use crate::sim;
+use crate::sim::{self, rotation_xyz};
 use crate::store::{PlannedPose, PoseKey, Store, StoreError};
 use sweep::SweepPose;
 
@@ -161,6 +161,8 @@ pub struct Campaign<'a, B: Backend> {
     contact_failures: [u32; 3],
     /// The coupled centre as the controller sees it, per sphere.
     centre: Vector3<f64>,
+    /// Where the coupled setpoint is in the sweep's coordinates.
+    at: sweep::SweepPoint,
     last_state: RobotState,
 }
 
@@ -172,14 +174,18 @@ fn impedance(translational: Vector3<f64>, process: &ProcessConfig) -> Impedance 
     }
 }
 
-impl<'a, B: Backend> Campaign<'a, B> {
-    pub fn new(
-        settings: CampaignSettings,
-        control: &'a mut ControlHandle<B>,
-        store: &'a mut Store,
-        progress: &'a mut dyn Progress,
-        abort: Arc<AtomicBool>,
-    ) -> Result<Self, CampaignError> {
+/// The campaign's plan: per sphere, the approach orientation and the ordered poses with their
+/// reachability. Computed before the robot moves (it takes a moment: the approach search solves
+/// the inverse kinematics of every pose for each candidate orientation).
+pub struct Plan {
+    settings: CampaignSettings,
+    spheres: Vec<SpherePlan>,
+    planned: usize,
+}
+
+impl Plan {
+    /// Plans the campaign and records the planned poses in `store`.
+    pub fn new(settings: CampaignSettings, store: &mut Store) -> Result<Self, CampaignError> {
         let (_, config) = settings
             .model
             .arm_angle(&settings.process.home_joints)
@@ -188,7 +194,7 @@ impl<'a, B: Backend> Campaign<'a, B> {
         // The approach orientation is chosen on the full grid, so a reduced campaign couples
         // the way the full one does.
         let full_grid = sweep::ordered(&settings.process.sweep, None);
-        let mut plans = Vec::with_capacity(3);
+        let mut spheres = Vec::with_capacity(3);
         let mut planned = Vec::new();
         for (sphere, centre) in settings.spheres.iter().enumerate() {
             let height = settings.process.approach_height_mm;
@@ -219,32 +225,58 @@ impl<'a, B: Backend> Campaign<'a, B> {
                     arm_angle: pose.arm_angle,
                 });
             }
-            plans.push(SpherePlan {
+            spheres.push(SpherePlan {
                 approach,
                 config,
                 poses,
             });
         }
         store.plan(&planned)?;
-        let summary = Summary {
-            planned: planned.len(),
-            ..Summary::default()
-        };
         Ok(Self {
             settings,
+            spheres,
+            planned: planned.len(),
+        })
+    }
+
+    /// Poses planned over all spheres.
+    pub fn len(&self) -> usize {
+        self.planned
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.planned == 0
+    }
+}
+
+impl<'a, B: Backend> Campaign<'a, B> {
+    pub fn new(
+        plan: Plan,
+        control: &'a mut ControlHandle<B>,
+        store: &'a mut Store,
+        progress: &'a mut dyn Progress,
+        abort: Arc<AtomicBool>,
+    ) -> Self {
+        let summary = Summary {
+            planned: plan.planned,
+            ..Summary::default()
+        };
+        Self {
+            settings: plan.settings,
             control,
             store,
             progress,
             abort,
-            plans,
+            plans: plan.spheres,
             next_motion: 1,
             samples: Vec::with_capacity(8192),
             summary,
             pose_attempts: HashMap::new(),
             contact_failures: [0; 3],
             centre: Vector3::zeros(),
+            at: ([0.0; 3], 0.0),
             last_state: RobotState::default(),
-        })
+        }
     }
 
     /// Runs the campaign to its end (or an abort) and returns its summary.
@@ -464,6 +496,7 @@ impl<'a, B: Backend> Campaign<'a, B> {
                     None,
                 );
                 let result = self.run_motion(kind, limits, true)?;
+                self.store.stream(sphere, "settle", &self.samples)?;
                 match result.outcome {
                     Outcome::Done => {
                         let tail =
@@ -472,6 +505,8 @@ impl<'a, B: Backend> Campaign<'a, B> {
                             tail.iter().map(|s| s.joints[j]).sum::<f64>() / tail.len().max(1) as f64
                         });
                         self.centre = self.settings.model.tcp_position(&mean);
+                        // Coupled at the approach orientation and arm angle 0.
+                        self.at = ([0.0; 3], 0.0);
                         self.contact_failures[sphere] = 0;
                         match self.next_pose(sphere, 0)? {
                             Some(pose) => State::Move { sphere, pose },
@@ -486,23 +521,62 @@ impl<'a, B: Backend> Campaign<'a, B> {
             }
             State::Move { sphere, pose } => {
                 let (sweep_pose, _) = self.plans[sphere].poses[pose];
-                let orientation = sweep_pose.orientation(&self.plans[sphere].approach);
-                let target = Pose::from_parts(Translation3::from(self.centre), orientation);
-                let kind = MotionKind::Cartesian {
-                    pose: target,
-                    arm_angle: sweep_pose.arm_angle,
-                    impedance: impedance(Vector3::repeat(process.move_stiffness), &process),
-                    linear_mm_s: process.free_velocity_mm_s,
-                    angular_rad_s: process.sweep_angular_velocity,
-                };
-                // Generous: a full-range reorientation at the sweep speed, plus settling.
-                let time =
-                    2.0 * (80f64.to_radians() / process.sweep_angular_velocity) + TIME_MARGIN_S;
-                let limits = self.limits(time, COUPLED_TRAVEL_MM, Some(self.centre));
-                let result = self.run_motion(kind, limits, false)?;
-                match result.outcome {
+                let plan = &self.plans[sphere];
+                let target_point = (sweep_pose.rotation, sweep_pose.arm_angle);
+                let waypoints = sweep::path(
+                    &self.settings.model,
+                    &self.centre,
+                    &plan.approach,
+                    plan.config,
+                    self.at,
+                    target_point,
+                );
+                let approach = plan.approach;
+                let mut outcome = Outcome::Done;
+                let mut last_state = self.last_state;
+                for point in waypoints {
+                    let orientation = rotation_xyz(point.0[0], point.0[1], point.0[2]) * approach;
+                    let target = Pose::from_parts(Translation3::from(self.centre), orientation);
+                    let kind = MotionKind::Cartesian {
+                        pose: target,
+                        arm_angle: Some(point.1),
+                        impedance: impedance(Vector3::repeat(process.move_stiffness), &process),
+                        linear_mm_s: process.free_velocity_mm_s,
+                        angular_rad_s: process.sweep_angular_velocity,
+                    };
+                    // Generous: a full-range reorientation at the sweep speed, plus settling.
+                    let time =
+                        2.0 * (80f64.to_radians() / process.sweep_angular_velocity) + TIME_MARGIN_S;
+                    let limits = self.limits(time, COUPLED_TRAVEL_MM, Some(self.centre));
+                    let result = self.run_motion(kind, limits, false)?;
+                    last_state = result.state;
+                    outcome = result.outcome;
+                    if outcome != Outcome::Done {
+                        break;
+                    }
+                    self.at = point;
+                }
+                let orientation = sweep_pose.orientation(&approach);
+                match outcome {
                     Outcome::Done => State::Record { sphere, pose },
-                    outcome => self.pose_failed(sphere, pose, "move", outcome)?,
+                    outcome => {
+                        let q = last_state.measured_joints;
+                        let model = &self.settings.model;
+                        let tcp = model.tcp(&q);
+                        let orientation_error =
+                            crate::model::rotation_vector(&(orientation * tcp.rotation.inverse()))
+                                .norm();
+                        let arm_error = model
+                            .arm_angle(&q)
+                            .map_or(f64::NAN, |(psi, _)| psi - sweep_pose.arm_angle);
+                        let what = format!(
+                            "move (orientation {:.2} deg and arm angle {:.2} deg from the target, TCP {:.2} mm from the centre)",
+                            orientation_error.to_degrees(),
+                            arm_error.to_degrees(),
+                            (tcp.translation.vector - self.centre).norm()
+                        );
+                        self.pose_failed(sphere, pose, &what, outcome)?
+                    }
                 }
             }
             State::Record { sphere, pose } => {
@@ -612,6 +686,7 @@ impl<'a, B: Backend> Campaign<'a, B> {
             return self.next_sphere(sphere + 1);
         }
         self.summary.recoveries += 1;
+        self.wait_for_stop_to_clear()?;
         self.retreat(sphere)?;
         Ok(State::Contact { sphere })
     }
@@ -624,6 +699,7 @@ impl<'a, B: Backend> Campaign<'a, B> {
         self.contact_failures[sphere] += 1;
         if self.contact_failures[sphere] > self.settings.process.max_retries {
             self.summary.recoveries += 1;
+            self.wait_for_stop_to_clear()?;
             self.decouple_and_retreat(sphere, "decouple before skipping the sphere")?;
             self.skip_sphere(
                 sphere,
@@ -677,13 +753,15 @@ impl<'a, B: Backend> Campaign<'a, B> {
         self.retreat(sphere)
     }
 
-    /// Back to the approach frame of `sphere` under a free-space impedance.
+    /// Back to the approach frame of `sphere`: along a straight line under a free-space
+    /// impedance, then a joint move onto the approach posture, which also restores the arm's
+    /// configuration if a fault left it in another one.
     fn retreat(&mut self, sphere: usize) -> Result<(), CampaignError> {
         let process = self.settings.process.clone();
         let target = self.approach_pose(sphere);
         let kind = MotionKind::Cartesian {
             pose: target,
-            arm_angle: 0.0,
+            arm_angle: None,
             impedance: Impedance::uniform(
                 FREE_STIFFNESS,
                 FREE_ROTATIONAL_STIFFNESS,
@@ -697,26 +775,41 @@ impl<'a, B: Backend> Campaign<'a, B> {
         if result.outcome != Outcome::Done {
             self.fault(sphere, None, "retreat", result.outcome)?;
         }
+        let config = self.plans[sphere].config;
+        if let Ok(q) = self.settings.model.inverse(&target, 0.0, config) {
+            let result = self.joint_move(q)?;
+            if result.outcome != Outcome::Done {
+                self.fault(sphere, None, "move to the approach posture", result.outcome)?;
+            }
+        }
         Ok(())
     }
 
+    /// Before recovering: holds until a protective stop has cleared and the external force
+    /// (a push, a collision) has fallen below half the force limit, for at most 10 s.
     fn wait_for_stop_to_clear(&mut self) -> Result<(), CampaignError> {
-        if self.last_state.safety != SafetyState::ProtectiveStop {
+        let threshold = 0.5 * self.settings.process.force_limit_n;
+        let blocked = |state: &RobotState| {
+            state.safety == SafetyState::ProtectiveStop || state.external_force.norm() > threshold
+        };
+        if !blocked(&self.last_state) {
             return Ok(());
         }
         let limits = self.limits(STOP_WAIT_S + 1.0, f64::INFINITY, None);
+        let limits = MotionLimits {
+            force_n: f64::INFINITY,
+            ..limits
+        };
         let kind = MotionKind::Hold {
             duration_s: 0.05,
             impedance: Impedance::uniform(
-                FREE_STIFFNESS,
-                FREE_ROTATIONAL_STIFFNESS,
+                self.settings.process.settle_stiffness,
+                self.settings.process.rotational_stiffness,
                 self.settings.process.damping_ratio,
             ),
         };
         let start = self.last_state.time;
-        while self.last_state.safety == SafetyState::ProtectiveStop
-            && self.last_state.time - start < STOP_WAIT_S
-        {
+        while blocked(&self.last_state) && self.last_state.time - start < STOP_WAIT_S {
             self.run_motion(kind, limits, false)?;
         }
         Ok(())
@@ -747,6 +840,28 @@ impl<'a, B: Backend> Campaign<'a, B> {
             limits,
             record,
         };
+        // The stiffness schedule, for the record.
+        let detail = match kind {
+            MotionKind::Joint { .. } => "joint move".to_owned(),
+            MotionKind::Cartesian { impedance, .. }
+            | MotionKind::UntilForce { impedance, .. }
+            | MotionKind::Hold { impedance, .. }
+            | MotionKind::Decouple { impedance, .. } => {
+                let k = impedance.translational;
+                let name = match kind {
+                    MotionKind::Cartesian { .. } => "cartesian move",
+                    MotionKind::UntilForce { .. } => "move until force",
+                    MotionKind::Hold { .. } => "hold",
+                    _ => "decouple",
+                };
+                format!(
+                    "{name}: stiffness {} {} {} N/m, {} Nm/rad, damping {}",
+                    k.x, k.y, k.z, impedance.rotational, impedance.damping_ratio
+                )
+            }
+        };
+        self.store
+            .event(self.last_state.time, "motion", None, &detail)?;
         let mut request = Request::Start(motion);
         loop {
             match self.control.requests.push(request) {

@@ -38,39 +38,72 @@ impl SweepPose {
     }
 }
 
-/// The grid in serpentine order; with `limit`, that many poses spread evenly along it.
+/// Per-axis sizes of a sub-grid with at least `limit` poses: as even as the grid allows, the
+/// rotations filled before the arm angle (27 is 3 x 3 x 3 x 1).
+fn reduced_sizes(full: [usize; 4], limit: usize) -> [usize; 4] {
+    let mut sizes = [1usize; 4];
+    while sizes.iter().product::<usize>() < limit {
+        // Grow the smallest axis that can still grow, rotations first.
+        let Some(axis) = (0..4)
+            .filter(|&a| sizes[a] < full[a])
+            .min_by_key(|&a| (sizes[a], a == 3))
+        else {
+            break;
+        };
+        sizes[axis] += 1;
+    }
+    sizes
+}
+
+/// `count` of the indices `0..len`, evenly spread and including both ends (the middle one for 1).
+fn spread(len: usize, count: usize) -> Vec<usize> {
+    if count <= 1 {
+        return vec![len / 2];
+    }
+    (0..count)
+        .map(|i| ((i * (len - 1)) as f64 / (count - 1) as f64).round() as usize)
+        .collect()
+}
+
+/// The grid in serpentine order. With `limit`, an evenly spread sub-grid of at least that many
+/// poses (whole steps of the grid, so consecutive poses stay close), cut to `limit` evenly.
 pub fn ordered(grid: &SweepGrid, limit: Option<usize>) -> Vec<SweepPose> {
-    let sizes = [
-        grid.rotation_x.len(),
-        grid.rotation_y.len(),
-        grid.rotation_z.len(),
-        grid.arm_angle.len(),
+    let axes: [&[f64]; 4] = [
+        &grid.rotation_x,
+        &grid.rotation_y,
+        &grid.rotation_z,
+        &grid.arm_angle,
     ];
+    let full = axes.map(<[f64]>::len);
+    let chosen: [Vec<usize>; 4] = match limit {
+        Some(n) if n > 0 && n < grid.len() => {
+            let sizes = reduced_sizes(full, n);
+            std::array::from_fn(|a| spread(full[a], sizes[a]))
+        }
+        _ => std::array::from_fn(|a| (0..full[a]).collect()),
+    };
     let mut poses = Vec::with_capacity(grid.len());
     let mut forward = [true; 4];
-    for a in 0..sizes[0] {
-        for b_step in 0..sizes[1] {
-            let b = if forward[1] {
-                b_step
-            } else {
-                sizes[1] - 1 - b_step
-            };
-            for c_step in 0..sizes[2] {
-                let c = if forward[2] {
-                    c_step
-                } else {
-                    sizes[2] - 1 - c_step
-                };
-                for d_step in 0..sizes[3] {
-                    let d = if forward[3] {
-                        d_step
-                    } else {
-                        sizes[3] - 1 - d_step
-                    };
+    let pick = |axis: usize, step: usize, forward: bool| {
+        let values = &chosen[axis];
+        if forward {
+            values[step]
+        } else {
+            values[values.len() - 1 - step]
+        }
+    };
+    for a_step in 0..chosen[0].len() {
+        let a = pick(0, a_step, true);
+        for b_step in 0..chosen[1].len() {
+            let b = pick(1, b_step, forward[1]);
+            for c_step in 0..chosen[2].len() {
+                let c = pick(2, c_step, forward[2]);
+                for d_step in 0..chosen[3].len() {
+                    let d = pick(3, d_step, forward[3]);
                     poses.push(SweepPose {
-                        index: ((a * sizes[1] + b) * sizes[2] + c) * sizes[3] + d,
-                        rotation: [grid.rotation_x[a], grid.rotation_y[b], grid.rotation_z[c]],
-                        arm_angle: grid.arm_angle[d],
+                        index: ((a * full[1] + b) * full[2] + c) * full[3] + d,
+                        rotation: [axes[0][a], axes[1][b], axes[2][c]],
+                        arm_angle: axes[3][d],
                     });
                 }
                 forward[3] = !forward[3];
@@ -80,7 +113,7 @@ pub fn ordered(grid: &SweepGrid, limit: Option<usize>) -> Vec<SweepPose> {
         forward[1] = !forward[1];
     }
     match limit {
-        Some(n) if n < poses.len() && n > 0 => {
+        Some(n) if n > 0 && n < poses.len() => {
             let total = poses.len();
             (0..n).map(|i| poses[i * total / n]).collect()
         }
@@ -173,6 +206,106 @@ pub fn approach_orientation(
         }
     }
     best.map(|(_, orientation)| orientation)
+}
+
+/// A point of a sweep path: rotations about the base axes and arm angle [rad].
+pub type SweepPoint = ([f64; 3], f64);
+
+/// Whether the straight move the control loop makes from `from` to `to` (the shortest
+/// rotation, the arm angle linear) stays clear of singularities and joint limits: checked at
+/// 16 points, each reachable in `config` with |q2|, |q4|, |q6| at least half the margin and no
+/// joint moving more than 15 deg between two of them (a jump means a branch switch).
+pub fn leg_is_safe(
+    model: &RobotModel,
+    centre: &Vector3<f64>,
+    approach: &Rotation3<f64>,
+    config: ArmConfig,
+    from: SweepPoint,
+    to: SweepPoint,
+) -> bool {
+    const POINTS: usize = 16;
+    const MAX_STEP: f64 = 15.0 * std::f64::consts::PI / 180.0;
+    let orientation = |p: &SweepPoint| rotation_xyz(p.0[0], p.0[1], p.0[2]) * approach;
+    let start = orientation(&from);
+    let turn = crate::model::rotation_vector(&(orientation(&to) * start.inverse()));
+    let mut previous: Option<JointVector> = None;
+    for i in 0..=POINTS {
+        let s = i as f64 / POINTS as f64;
+        let rotation = Rotation3::new(turn * s) * start;
+        let psi = from.1 + (to.1 - from.1) * s;
+        let pose = Pose::from_parts(Translation3::from(*centre), rotation);
+        let Ok(q) = model.inverse(&pose, psi, config) else {
+            return false;
+        };
+        if [1, 3, 5]
+            .iter()
+            .any(|&j| q[j].abs() < 0.5 * SINGULARITY_MARGIN)
+        {
+            return false;
+        }
+        if previous.is_some_and(|p| (q - p).amax() > MAX_STEP) {
+            return false;
+        }
+        previous = Some(q);
+    }
+    true
+}
+
+/// Waypoints from `from` to `to` (ending with `to`): the straight move when it is safe, else
+/// a staircase that changes one coordinate at a time, in the first order of the coordinates
+/// whose every leg is safe; the straight move when none is.
+pub fn path(
+    model: &RobotModel,
+    centre: &Vector3<f64>,
+    approach: &Rotation3<f64>,
+    config: ArmConfig,
+    from: SweepPoint,
+    to: SweepPoint,
+) -> Vec<SweepPoint> {
+    if leg_is_safe(model, centre, approach, config, from, to) {
+        return vec![to];
+    }
+    let mut orders = Vec::with_capacity(24);
+    for a in 0..4 {
+        for b in 0..4 {
+            for c in 0..4 {
+                for d in 0..4 {
+                    let order = [a, b, c, d];
+                    let mut seen = [false; 4];
+                    order.iter().for_each(|&k| seen[k] = true);
+                    if seen.iter().all(|&x| x) {
+                        orders.push(order);
+                    }
+                }
+            }
+        }
+    }
+    for order in orders {
+        let mut waypoints = Vec::with_capacity(4);
+        let mut point = from;
+        let mut safe = true;
+        for &coordinate in &order {
+            let mut next = point;
+            if coordinate < 3 {
+                next.0[coordinate] = to.0[coordinate];
+            } else {
+                next.1 = to.1;
+            }
+            if next == point {
+                continue;
+            }
+            if !leg_is_safe(model, centre, approach, config, point, next) {
+                safe = false;
+                break;
+            }
+            waypoints.push(next);
+            point = next;
+        }
+        if safe {
+            return waypoints;
+        }
+    }
+    vec![to]
 }
 
 #[cfg(test)]

@@ -99,10 +99,12 @@ pub struct LoopSettings {
     pub max_lost_cycles: u32,
     /// How long `receive` waits for a state [s], as a multiple of the period.
     pub receive_timeout_periods: f64,
-    /// Virtual clock: when the event ring is full, wait for the supervisor instead of dropping
-    /// (the robot's time does not run meanwhile). In real time a full ring drops the sample
+    /// Virtual clock: the robot's time runs only while a motion does, so a run is the same
+    /// whatever the machine's pace. With no motion the loop waits for the next request, and
+    /// when the event ring is full it waits for the supervisor instead of dropping. In real
+    /// time the robot never waits: idle cycles hold position, and a full ring drops the sample
     /// and counts it.
-    pub wait_when_full: bool,
+    pub virtual_clock: bool,
 }
 
 /// Capacity of the event ring: several seconds of samples at 1 kHz.
@@ -188,6 +190,11 @@ impl<B: Backend> ControlLoop<B> {
 
     pub fn run(&mut self) {
         while !self.shutdown {
+            if self.settings.virtual_clock && self.have_state && self.active.is_none() {
+                while self.requests.is_empty() {
+                    std::thread::yield_now();
+                }
+            }
             self.cycle();
         }
     }
@@ -343,7 +350,7 @@ impl<B: Backend> ControlLoop<B> {
             match self.events.push(event) {
                 Ok(()) => return,
                 Err(rtrb::PushError::Full(back)) => {
-                    if !self.settings.wait_when_full {
+                    if !self.settings.virtual_clock {
                         self.stats.dropped_events += 1;
                         return;
                     }

@@ -21,10 +21,11 @@ pub enum MotionKind {
     },
     /// A task-space move of the setpoint to `pose` and `arm_angle` along a straight line and
     /// the shortest rotation, under `impedance`; a pose with the same position as the current
-    /// setpoint rotates about a fixed TCP.
+    /// setpoint rotates about a fixed TCP. `arm_angle: None` keeps the current one and does
+    /// not wait for it.
     Cartesian {
         pose: Pose,
-        arm_angle: f64,
+        arm_angle: Option<f64>,
         impedance: Impedance,
         linear_mm_s: f64,
         angular_rad_s: f64,
@@ -193,6 +194,7 @@ impl Active {
             } => {
                 let translation = pose.translation.vector - start_pose.translation.vector;
                 let rotation = rotation_vector(&(pose.rotation * start_pose.rotation.inverse()));
+                let arm_angle = arm_angle.unwrap_or(start_arm_angle);
                 let turn = rotation.norm().max((arm_angle - start_arm_angle).abs());
                 let time = (translation.norm() / linear_mm_s).max(turn / angular_rad_s);
                 if !time.is_finite() {
@@ -285,16 +287,19 @@ impl Active {
                     }
                     _ => {
                         command.pose = pose;
-                        command.arm_angle = arm_angle;
+                        command.arm_angle = arm_angle.unwrap_or(self.start_arm_angle);
                         0.0
                     }
                 };
                 command.mode = CommandMode::CartesianImpedance;
                 command.impedance = impedance;
                 let error = rotation_vector(&(pose.rotation * tcp.rotation.inverse())).norm();
-                let arm_error = model
-                    .arm_angle(&q)
-                    .map_or(f64::INFINITY, |(psi, _)| (psi - arm_angle).abs());
+                let arm_error = match arm_angle {
+                    Some(target) => model
+                        .arm_angle(&q)
+                        .map_or(f64::INFINITY, |(psi, _)| (psi - target).abs()),
+                    None => 0.0,
+                };
                 if t >= duration && error < REACHED_ORIENTATION && arm_error < REACHED_ORIENTATION {
                     self.settled_cycles += 1;
                 } else {

@@ -130,6 +130,7 @@ pub struct Simulator {
     coupling: CouplingState,
     /// The null-space target and the setpoint (pose, arm angle) it was solved for.
     reference: Option<(Pose, f64, JointVector)>,
+    reference_config: Option<ArmConfig>,
     /// Joint setpoint while no command is active (where the robot was when it lost it).
     hold_joints: JointVector,
     last_mode: CommandMode,
@@ -253,6 +254,7 @@ impl Simulator {
             sequence: 0,
             coupling: CouplingState::Free,
             reference: None,
+            reference_config: None,
             hold_joints: start,
             last_mode: CommandMode::None,
             last_stiffness: f64::INFINITY,
@@ -319,6 +321,7 @@ impl Simulator {
         self.qd = JointVector::zeros();
         self.coupling = CouplingState::Free;
         self.reference = None;
+        self.reference_config = None;
         self.hold_joints = q;
         self.measure(&Vector6::zeros(), &Vector6::zeros());
     }
@@ -361,8 +364,12 @@ impl Simulator {
             self.hold_joints = self.q;
             (Vector6::zeros(), Vector6::zeros())
         } else {
-            if command.mode != self.last_mode && command.mode == CommandMode::None {
-                self.hold_joints = self.q;
+            if command.mode != self.last_mode {
+                if command.mode == CommandMode::None {
+                    self.hold_joints = self.q;
+                }
+                self.reference = None;
+                self.reference_config = None;
             }
             match command.mode {
                 CommandMode::CartesianImpedance => self.impedance_step(command, dt),
@@ -455,7 +462,12 @@ impl Simulator {
                 self.counters.pull_offs += 1;
             }
         }
-        (Vector6::zeros(), Vector6::zeros())
+        // A push on a position-controlled arm moves nothing but shows in the force estimate.
+        let mut external = Vector6::zeros();
+        external
+            .fixed_rows_mut::<3>(0)
+            .copy_from(&self.spike_at(self.time));
+        (Vector6::zeros(), external)
     }
 
     /// The null-space target: the nominal joints of the commanded pose and arm angle, in the
@@ -467,16 +479,27 @@ impl Simulator {
         {
             return q;
         }
-        let config = self
-            .cell
-            .nominal
-            .arm_angle(&self.q)
-            .map_or(ArmConfig::ALL[0], |(_, config)| config);
+        // The configuration is fixed when Cartesian commanding starts, as a real controller
+        // keeps its status bits: passing near a singularity must not switch the solution.
+        let config = match self.reference_config {
+            Some(config) => config,
+            None => {
+                let config = self
+                    .cell
+                    .nominal
+                    .arm_angle(&self.q)
+                    .map_or(ArmConfig::ALL[0], |(_, config)| config);
+                self.reference_config = Some(config);
+                config
+            }
+        };
+        // A setpoint without a solution keeps the last reference (or the arm where it is).
+        let fallback = self.reference.map_or(self.q, |(_, _, q)| q);
         let q = self
             .cell
             .nominal
             .inverse(&command.pose, command.arm_angle, config)
-            .unwrap_or(self.q);
+            .unwrap_or(fallback);
         self.reference = Some((command.pose, command.arm_angle, q));
         q
     }

@@ -416,7 +416,7 @@ impl Store {
             .map_err(|e| self.sqlite(e))
     }
 
-    /// Keeps a contact move's samples.
+    /// Keeps the samples of a contact move or a settle.
     pub fn stream(
         &mut self,
         sphere: usize,
@@ -485,14 +485,14 @@ impl Store {
         .transpose()
     }
 
-    /// The contact streams of a sphere, in order.
-    pub fn streams(&self, sphere: usize) -> Result<Vec<Vec<Sample>>, StoreError> {
+    /// The streams (`contact`, `settle`) of a sphere, in order.
+    pub fn streams(&self, sphere: usize, kind: &str) -> Result<Vec<Vec<Sample>>, StoreError> {
         let mut query = self
             .connection
-            .prepare("SELECT data FROM streams WHERE sphere = ?1 ORDER BY id")
+            .prepare("SELECT data FROM streams WHERE sphere = ?1 AND kind = ?2 ORDER BY id")
             .map_err(|e| self.sqlite(e))?;
         let blobs = query
-            .query_map(params![sphere as i64], |row| row.get::<_, Vec<u8>>(0))
+            .query_map(params![sphere as i64, kind], |row| row.get::<_, Vec<u8>>(0))
             .map_err(|e| self.sqlite(e))?
             .collect::<Result<Vec<_>, _>>()
             .map_err(|e| self.sqlite(e))?;
@@ -505,6 +505,18 @@ impl Store {
                 })
             })
             .collect()
+    }
+
+    /// Details of the events of one kind, in order.
+    pub fn events(&self, kind: &str) -> Result<Vec<String>, StoreError> {
+        let mut query = self
+            .connection
+            .prepare("SELECT detail FROM events WHERE kind = ?1 ORDER BY id")
+            .map_err(|e| self.sqlite(e))?;
+        let rows = query
+            .query_map(params![kind], |row| row.get(0))
+            .map_err(|e| self.sqlite(e))?;
+        rows.collect::<Result<_, _>>().map_err(|e| self.sqlite(e))
     }
 
     /// Counts of events by kind.
