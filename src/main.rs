@@ -415,11 +415,26 @@ fn dry_run(out: &mut impl Write, args: DryRunArgs) -> Result<ExitCode> {
     let compute = &report.stats.compute;
     writeln!(
         out,
-        "  cycle compute   p50 {:.1} us, p99 {:.1} us, max {:.1} us over {} cycles",
+        "  cycle compute   p50 {:.1} us, p99 {:.1} us, p99.9 {:.1} us, max {:.1} us over {} cycles",
         compute.quantile(0.5) * 1e6,
         compute.quantile(0.99) * 1e6,
+        compute.quantile(0.999) * 1e6,
         compute.max() * 1e6,
         compute.count()
+    )?;
+    let jitter = &report.stats.jitter;
+    writeln!(
+        out,
+        "  wake jitter     p50 {:.1} us, p99 {:.1} us, p99.9 {:.1} us, max {:.1} us",
+        jitter.quantile(0.5) * 1e6,
+        jitter.quantile(0.99) * 1e6,
+        jitter.quantile(0.999) * 1e6,
+        jitter.max() * 1e6
+    )?;
+    writeln!(
+        out,
+        "  lost cycles     {} (timeouts {})",
+        report.stats.lost_cycles, report.stats.timeouts
     )?;
     writeln!(out, "  store           {}", report.store_path.display())?;
     writeln!(

@@ -25,7 +25,7 @@ pub mod coupling;
 pub mod scenario;
 
 use nalgebra::{Cholesky, Matrix6, Rotation3, SMatrix, Vector3, Vector6};
-use rand::rngs::SmallRng as StdRng;
+use rand::rngs::SmallRng;
 use rand::{RngExt, SeedableRng};
 use rand_distr::{Distribution, StandardNormal};
 
@@ -144,9 +144,9 @@ pub struct Simulator {
     state: RobotState,
     /// The last nominal Jacobian, linear rows in m/rad: maps wrenches to joint torques.
     torque_jacobian: SMatrix<f64, 6, JOINTS>,
-    rng: StdRng,
-    delivery_rng: StdRng,
-    tracker_rng: StdRng,
+    rng: SmallRng,
+    delivery_rng: SmallRng,
+    tracker_rng: SmallRng,
 }
 
 /// The paper's Table 6, or the chain the scenario asks for.
@@ -159,7 +159,7 @@ fn true_chain(nominal: &MdhChain, model: &TrueModel) -> MdhChain {
             length_mm,
             angle_rad,
         } => {
-            let mut rng = StdRng::seed_from_u64(*seed);
+            let mut rng = SmallRng::seed_from_u64(*seed);
             let mut normal = || -> f64 { StandardNormal.sample(&mut rng) };
             let rows: [MdhRow; JOINTS] = std::array::from_fn(|i| {
                 let row = nominal.rows()[i];
@@ -217,7 +217,7 @@ impl Cell {
     }
 }
 
-fn normal(rng: &mut StdRng) -> f64 {
+fn normal(rng: &mut SmallRng) -> f64 {
     StandardNormal.sample(rng)
 }
 
@@ -267,9 +267,9 @@ impl Simulator {
             state: RobotState::default(),
             // Separate streams, so turning on the tracker or a delivery fault never changes the
             // robot's own noise.
-            rng: StdRng::seed_from_u64(seed),
-            delivery_rng: StdRng::seed_from_u64(seed ^ 0x5eed_de11_7e4e_0001),
-            tracker_rng: StdRng::seed_from_u64(seed ^ 0x7ac6_e400_0000_0002),
+            rng: SmallRng::seed_from_u64(seed),
+            delivery_rng: SmallRng::seed_from_u64(seed ^ 0x5eed_de11_7e4e_0001),
+            tracker_rng: SmallRng::seed_from_u64(seed ^ 0x7ac6_e400_0000_0002),
             cell,
             scenario,
         };
