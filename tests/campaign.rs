@@ -216,6 +216,29 @@ fn fault_coupling_slip_is_detected_and_the_pose_resumed_once() {
     );
     // Two seatings on sphere 1: the first and the re-coupling.
     assert!(report.simulator.counters().seatings >= 4);
+    // Detected within a bounded number of cycles: the slip comes 200 ms into the third
+    // recording hold (the fourth hold of the run, after the settle); the fault follows within
+    // 250 cycles.
+    let holds: Vec<f64> = store
+        .timed_events("motion")
+        .unwrap()
+        .into_iter()
+        .filter(|(_, d)| d.starts_with("hold: stiffness 5 5 5"))
+        .map(|(t, _)| t)
+        .collect();
+    let slip_at = holds[3] + 0.2;
+    let (detected_at, _) = store
+        .timed_events("fault")
+        .unwrap()
+        .into_iter()
+        .find(|(t, _)| *t >= slip_at)
+        .expect("the slip was detected");
+    let cycles = ((detected_at - slip_at) * 1e3).round();
+    println!("slip detected after {cycles} cycles");
+    assert!(
+        (0.0..=250.0).contains(&cycles),
+        "detected {cycles} cycles after the slip"
+    );
 }
 
 #[test]

@@ -46,7 +46,7 @@ fn reduced_sizes(full: [usize; 4], limit: usize) -> [usize; 4] {
         // Grow the smallest axis that can still grow, rotations first.
         let Some(axis) = (0..4)
             .filter(|&a| sizes[a] < full[a])
-            .min_by_key(|&a| (sizes[a], a == 3))
+            .min_by_key(|&a| (a == 3, sizes[a]))
         else {
             break;
         };
@@ -213,7 +213,7 @@ pub type SweepPoint = ([f64; 3], f64);
 
 /// Whether the straight move the control loop makes from `from` to `to` (the shortest
 /// rotation, the arm angle linear) stays clear of singularities and joint limits: checked at
-/// 16 points, each reachable in `config` with |q2|, |q4|, |q6| at least half the margin and no
+/// 16 points, each reachable in `config` with |q2|, |q4|, |q6| at least the margin and no
 /// joint moving more than 15 deg between two of them (a jump means a branch switch).
 pub fn leg_is_safe(
     model: &RobotModel,
@@ -237,10 +237,7 @@ pub fn leg_is_safe(
         let Ok(q) = model.inverse(&pose, psi, config) else {
             return false;
         };
-        if [1, 3, 5]
-            .iter()
-            .any(|&j| q[j].abs() < 0.5 * SINGULARITY_MARGIN)
-        {
+        if [1, 3, 5].iter().any(|&j| q[j].abs() < SINGULARITY_MARGIN) {
             return false;
         }
         if previous.is_some_and(|p| (q - p).amax() > MAX_STEP) {
@@ -343,10 +340,21 @@ mod tests {
     fn a_reduced_sweep_spreads_over_the_grid() {
         let poses = ordered(&grid(), Some(27));
         assert_eq!(poses.len(), 27);
-        let xs: std::collections::BTreeSet<i64> = poses
-            .iter()
-            .map(|p| (p.rotation[0] * 10.0).round() as i64)
-            .collect();
-        assert_eq!(xs.len(), 5, "every x rotation appears");
+        let values = |axis: usize| -> std::collections::BTreeSet<i64> {
+            poses
+                .iter()
+                .map(|p| (p.rotation[axis] * 10.0).round() as i64)
+                .collect()
+        };
+        // 3 x 3 x 3 rotations at the ends and the middle of each range, at arm angle 0.
+        for axis in 0..3 {
+            assert_eq!(values(axis), [-2, 0, 2].into_iter().collect());
+        }
+        assert!(poses.iter().all(|p| p.arm_angle == 0.0));
+        let mut indices: Vec<usize> = poses.iter().map(|p| p.index).collect();
+        indices.sort_unstable();
+        indices.dedup();
+        assert_eq!(indices.len(), 27);
+        assert_eq!(ordered(&grid(), Some(4)).len(), 4);
     }
 }

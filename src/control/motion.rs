@@ -114,6 +114,10 @@ pub(super) struct Active {
     start_pose: Pose,
     start_arm_angle: f64,
     anchor: Vector3<f64>,
+    /// The arm's configuration when the motion started, kept for the command's joints.
+    config: Option<crate::model::ArmConfig>,
+    /// The setpoint whose joints `command.joints` holds.
+    solved: Option<(Pose, f64)>,
     plan: Plan,
 }
 
@@ -223,6 +227,8 @@ impl Active {
             start_pose,
             start_arm_angle,
             anchor: motion.limits.anchor.unwrap_or(tcp.translation.vector),
+            config: model.arm_angle(&q).ok().map(|(_, config)| config),
+            solved: None,
             plan,
         })
     }
@@ -372,6 +378,19 @@ impl Active {
             }
             _ => Some(Outcome::PlanFailed),
         };
+        if command.mode == CommandMode::CartesianImpedance {
+            // The joints of the Cartesian setpoint, for backends that take joint positions and
+            // for the record; a setpoint without a solution keeps the last ones.
+            // Solved only when the setpoint moves: a hold costs nothing.
+            let moved = self.solved != Some((command.pose, command.arm_angle));
+            if moved
+                && let Some(config) = self.config
+                && let Ok(joints) = model.inverse(&command.pose, command.arm_angle, config)
+            {
+                command.joints = joints;
+                self.solved = Some((command.pose, command.arm_angle));
+            }
+        }
         if outcome.is_some() {
             return outcome;
         }

@@ -519,6 +519,18 @@ impl Store {
         rows.collect::<Result<_, _>>().map_err(|e| self.sqlite(e))
     }
 
+    /// The robot time and detail of the events of one kind, in order.
+    pub fn timed_events(&self, kind: &str) -> Result<Vec<(f64, String)>, StoreError> {
+        let mut query = self
+            .connection
+            .prepare("SELECT robot_time, detail FROM events WHERE kind = ?1 ORDER BY id")
+            .map_err(|e| self.sqlite(e))?;
+        let rows = query
+            .query_map(params![kind], |row| Ok((row.get(0)?, row.get(1)?)))
+            .map_err(|e| self.sqlite(e))?;
+        rows.collect::<Result<_, _>>().map_err(|e| self.sqlite(e))
+    }
+
     /// Counts of events by kind.
     pub fn event_count(&self, kind: &str) -> Result<u64, StoreError> {
         self.connection
