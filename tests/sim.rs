@@ -67,20 +67,27 @@ fn a_setpoint_step_gives_the_damped_spring_response() {
     assert!(end.norm() < 0.01, "settled {end:?} from the setpoint");
 }
 
-/// Joints with the coupling pointing down `height` mm above sphere `sphere`'s configured centre
-/// plus `offset` (nominal view), arm angle 0, in the home posture's configuration.
-fn above_sphere(
-    sim: &Simulator,
-    sphere: usize,
-    offset: Vector3<f64>,
-    height: f64,
-) -> (JointVector, Pose) {
+/// The campaign's approach orientation for sphere `sphere` (the cup's axis tilted so that the
+/// whole sweep stays clear of singularities).
+fn approach_orientation(sim: &Simulator, sphere: usize) -> nalgebra::Rotation3<f64> {
     let config = config();
-    let centre = config.cell.sphere_centres[sphere] + offset + Vector3::new(0.0, 0.0, height);
-    let pose = Pose::from_parts(
-        Translation3::from(centre),
-        rotation_xyz(0.0, std::f64::consts::PI, 0.0),
-    );
+    let model = &sim.cell().nominal;
+    let (_, arm) = model.arm_angle(&config.process.home_joints).unwrap();
+    let grid = selfcal::campaign::sweep::ordered(&config.process.sweep, None);
+    let centre = config.cell.sphere_centres[sphere];
+    selfcal::campaign::sweep::approach_orientation(model, &centre, 40.0, &grid, arm)
+        .expect("sphere 1 has an approach")
+}
+
+/// Joints with the coupling `height` mm back along its axis from sphere `sphere`'s configured
+/// centre, `lateral` mm off the axis along the tool x axis (nominal view), arm angle 0, in the
+/// home posture's configuration.
+fn above_sphere(sim: &Simulator, sphere: usize, lateral: f64, height: f64) -> (JointVector, Pose) {
+    let config = config();
+    let rotation = approach_orientation(sim, sphere);
+    let centre =
+        config.cell.sphere_centres[sphere] + rotation * Vector3::new(lateral, 0.0, -height);
+    let pose = Pose::from_parts(Translation3::from(centre), rotation);
     let model = &sim.cell().nominal;
     let (_, arm) = model.arm_angle(&config.process.home_joints).unwrap();
     (
@@ -95,36 +102,38 @@ fn above_sphere(
 const FORCE_WINDOW: usize = 20;
 
 struct Approach {
-    /// Setpoint travel past the TCP's position at the first touch when the averaged force crossed the trigger [mm].
+    /// Setpoint travel past the TCP's position at the first touch when the averaged force
+    /// crossed the trigger [mm].
     setpoint_penetration: f64,
     /// Setpoint at the crossing.
     setpoint: Pose,
 }
 
-/// Descends at `speed` mm/s with stiffness (50, 50, 100) until the averaged upward force
-/// exceeds `trigger` N.
+/// Moves along the cup's axis at `speed` mm/s with stiffness (50, 50, 100) until the averaged
+/// force against the motion exceeds `trigger` N.
 fn approach(sim: &mut Simulator, start: Pose, psi: f64, speed: f64, trigger: f64) -> Approach {
     let impedance = Impedance {
         translational: Vector3::new(50.0, 50.0, 100.0),
         rotational: 150.0,
         damping_ratio: 0.7,
     };
+    let axis = start.rotation * Vector3::z();
     let mut window = std::collections::VecDeque::new();
     let mut touch: Option<f64> = None;
     let dt = sim.cell().step_s;
     for cycle in 0..20_000 {
-        let setpoint = Translation3::new(0.0, 0.0, -speed * dt * cycle as f64) * start;
+        let setpoint = Translation3::from(axis * (speed * dt * cycle as f64)) * start;
         sim.step(&cartesian(setpoint, psi, impedance));
         let truth = sim.ground_truth();
         let centre = truth.spheres[0].unwrap();
-        if touch.is_none() && sim.state().external_force.z.abs() > 0.0 {
-            let axial = (truth.tcp.translation.vector - centre).z;
-            if axial <= 0.0 || truth.coupling != CouplingState::Free {
+        if touch.is_none() && sim.state().external_force.norm() > 0.0 {
+            let ahead = (centre - truth.tcp.translation.vector).dot(&axis);
+            if ahead <= 0.0 || truth.coupling != CouplingState::Free {
                 // Where the controller sees its TCP when the cup meets the sphere.
-                touch = Some(nominal_tcp(sim).translation.z);
+                touch = Some(nominal_tcp(sim).translation.vector.dot(&axis));
             }
         }
-        window.push_back(sim.state().external_force.z);
+        window.push_back(-sim.state().external_force.dot(&axis));
         if window.len() > FORCE_WINDOW {
             window.pop_front();
         }
@@ -132,7 +141,7 @@ fn approach(sim: &mut Simulator, start: Pose, psi: f64, speed: f64, trigger: f64
         if mean > trigger {
             let touch = touch.expect("the force rose before any contact");
             return Approach {
-                setpoint_penetration: touch - setpoint.translation.z,
+                setpoint_penetration: setpoint.translation.vector.dot(&axis) - touch,
                 setpoint,
             };
         }
@@ -143,7 +152,7 @@ fn approach(sim: &mut Simulator, start: Pose, psi: f64, speed: f64, trigger: f64
 #[test]
 fn the_contact_force_crosses_the_trigger_when_the_spring_predicts() {
     let mut sim = simulator(Scenario::default());
-    let (q, start) = above_sphere(&sim, 0, Vector3::zeros(), 40.0);
+    let (q, start) = above_sphere(&sim, 0, 0.0, 40.0);
     sim.place(q);
     let result = approach(&mut sim, start, 0.0, 25.0, 7.5);
     let predicted = 100.0 * result.setpoint_penetration * 1e-3;
@@ -160,7 +169,7 @@ fn the_contact_force_crosses_the_trigger_when_the_spring_predicts() {
 #[test]
 fn a_five_millimetre_approach_error_self_centres() {
     let mut sim = simulator(Scenario::default());
-    let (q, start) = above_sphere(&sim, 0, Vector3::new(5.0, 0.0, 0.0), 40.0);
+    let (q, start) = above_sphere(&sim, 0, 5.0, 40.0);
     sim.place(q);
     let result = approach(&mut sim, start, 0.0, 25.0, 7.5);
     let settle = cartesian(result.setpoint, 0.0, Impedance::uniform(5.0, 150.0, 0.7));
@@ -176,7 +185,7 @@ fn a_five_millimetre_approach_error_self_centres() {
 
 /// Seats the coupling on sphere 1 (approach, trigger, 5 s settle) and returns the setpoint.
 fn seated(sim: &mut Simulator) -> Pose {
-    let (q, start) = above_sphere(sim, 0, Vector3::zeros(), 40.0);
+    let (q, start) = above_sphere(sim, 0, 0.0, 40.0);
     sim.place(q);
     let result = approach(sim, start, 0.0, 25.0, 7.5);
     let settle = cartesian(result.setpoint, 0.0, Impedance::uniform(5.0, 150.0, 0.7));
@@ -402,7 +411,7 @@ fn fault_sphere_missing_gives_no_contact() {
     let mut sim = simulator(scenario(
         "[[fault]]\nkind = \"sphere_missing\"\nsphere = 1\n",
     ));
-    let (q, start) = above_sphere(&sim, 0, Vector3::zeros(), 40.0);
+    let (q, start) = above_sphere(&sim, 0, 0.0, 40.0);
     sim.place(q);
     let impedance = Impedance {
         translational: Vector3::new(50.0, 50.0, 100.0),
