@@ -24,68 +24,74 @@ fn dry_run(folder: &std::path::Path, resume: bool) -> Command {
     command
 }
 
+/// Recorded poses in the store, if it can be read yet.
+fn recorded_count(folder: &std::path::Path) -> Option<usize> {
+    let path = folder.join("campaign.sqlite");
+    if !path.is_file() {
+        return None;
+    }
+    let store = Store::open(&path).ok()?;
+    let rows = store.poses().ok()?;
+    Some(rows.iter().filter(|r| r.status == "recorded").count())
+}
+
 #[test]
 fn killed_at_random_instants_and_resumed_the_store_holds_every_pose_once() {
     let dir = tempfile::tempdir().unwrap();
     let folder = dir.path().join("campaign");
     let mut rng = rand::rngs::StdRng::seed_from_u64(10);
     let mut kills = 0;
-    let mut finished = false;
     let mut first = true;
-    let mut mid_campaign = 0;
-    // Kill at least ten times; the run is a second or two, so the instants are drawn from
-    // its first part, where there is always something in progress to lose.
+    // Each run is killed a random 0-60 ms after it has recorded a new pose, so every kill lands
+    // mid-campaign, at a random point of the pose in progress, whatever the machine's pace.
     while kills < 10 {
-        let started = Instant::now();
+        let before = recorded_count(&folder).unwrap_or(0);
         let mut child = dry_run(&folder, !first).spawn().expect("start selfcal");
         first = false;
-        let delay = Duration::from_millis(rng.random_range(20..400));
+        let started = Instant::now();
+        let mut progressed_at = None;
+        let delay = Duration::from_millis(rng.random_range(0..60));
         loop {
             if let Some(status) = child.try_wait().unwrap() {
                 assert!(status.success(), "the dry-run failed on its own: {status}");
-                finished = true;
                 break;
             }
-            if started.elapsed() >= delay {
+            if progressed_at.is_none() && recorded_count(&folder).is_some_and(|n| n > before) {
+                progressed_at = Some(Instant::now());
+            }
+            if progressed_at.is_some_and(|t| t.elapsed() >= delay) {
                 child.kill().unwrap();
                 child.wait().unwrap();
                 kills += 1;
-                // What survived the kill: whole poses only.
-                if let Ok(store) = Store::open(&folder.join("campaign.sqlite")) {
-                    let rows = store.poses().unwrap_or_default();
-                    let recorded = rows.iter().filter(|r| r.status == "recorded").count();
-                    if recorded > 0 && recorded < rows.len() {
-                        mid_campaign += 1;
-                    }
-                    assert_eq!(
-                        store.sample_rows().unwrap() as usize,
-                        recorded,
-                        "a half-written pose"
-                    );
-                }
+                let store = Store::open(&folder.join("campaign.sqlite")).unwrap();
+                let recorded = store
+                    .poses()
+                    .unwrap()
+                    .iter()
+                    .filter(|r| r.status == "recorded")
+                    .count();
+                assert_eq!(
+                    store.sample_rows().unwrap() as usize,
+                    recorded,
+                    "a half-written pose"
+                );
                 break;
             }
-            std::thread::sleep(Duration::from_millis(2));
+            assert!(
+                started.elapsed() < Duration::from_secs(120),
+                "the dry-run hangs"
+            );
+            std::thread::sleep(Duration::from_millis(1));
         }
-        if finished {
-            // It finished before the kill: start over in a new folder so every kill counts.
-            finished = false;
+        if recorded_count(&folder) == Some(27) {
+            // It finished before the kill: start over so every kill counts.
             std::fs::remove_dir_all(&folder).unwrap();
             first = true;
         }
     }
-    assert!(
-        mid_campaign >= 5,
-        "only {mid_campaign} kills landed mid-campaign"
-    );
     // Let the last resume run to its end.
-    if folder.join("campaign.sqlite").is_file() {
-        let status = dry_run(&folder, true).status().unwrap();
-        assert!(status.success());
-    } else {
-        let status = dry_run(&folder, false).status().unwrap();
-        assert!(status.success());
-    }
+    let status = dry_run(&folder, !first).status().unwrap();
+    assert!(status.success());
     let store = Store::open(&folder.join("campaign.sqlite")).unwrap();
     let rows = store.poses().unwrap();
     assert_eq!(

@@ -67,7 +67,7 @@ impl Default for Dynamics {
         Self {
             mass_kg: 3.0,
             inertia_kg_m2: 0.05,
-            null_space_rad_s: 10.0,
+            null_space_rad_s: 30.0,
         }
     }
 }
