@@ -423,14 +423,17 @@ fn dry_run(out: &mut impl Write, args: DryRunArgs) -> Result<ExitCode> {
         compute.count()
     )?;
     let jitter = &report.stats.jitter;
-    writeln!(
-        out,
-        "  wake jitter     p50 {:.1} us, p99 {:.1} us, p99.9 {:.1} us, max {:.1} us",
-        jitter.quantile(0.5) * 1e6,
-        jitter.quantile(0.99) * 1e6,
-        jitter.quantile(0.999) * 1e6,
-        jitter.max() * 1e6
-    )?;
+    // On the virtual clock the loop never waits for the robot: there is no wake-up to time.
+    if options.realtime {
+        writeln!(
+            out,
+            "  wake jitter     p50 {:.1} us, p99 {:.1} us, p99.9 {:.1} us, max {:.1} us",
+            jitter.quantile(0.5) * 1e6,
+            jitter.quantile(0.99) * 1e6,
+            jitter.quantile(0.999) * 1e6,
+            jitter.max() * 1e6
+        )?;
+    }
     writeln!(
         out,
         "  lost cycles     {} (timeouts {})",

@@ -299,14 +299,18 @@ impl Active {
                 };
                 command.mode = CommandMode::CartesianImpedance;
                 command.impedance = impedance;
-                let error = rotation_vector(&(pose.rotation * tcp.rotation.inverse())).norm();
-                let arm_error = match arm_angle {
-                    Some(target) => model
-                        .arm_angle(&q)
-                        .map_or(f64::INFINITY, |(psi, _)| (psi - target).abs()),
-                    None => 0.0,
+                // Whether the arm has settled on the target, once the setpoint is there.
+                let settled = t >= duration && {
+                    let error = rotation_vector(&(pose.rotation * tcp.rotation.inverse())).norm();
+                    let arm_error = match arm_angle {
+                        Some(target) => model
+                            .arm_angle(&q)
+                            .map_or(f64::INFINITY, |(psi, _)| (psi - target).abs()),
+                        None => 0.0,
+                    };
+                    error < REACHED_ORIENTATION && arm_error < REACHED_ORIENTATION
                 };
-                if t >= duration && error < REACHED_ORIENTATION && arm_error < REACHED_ORIENTATION {
+                if settled {
                     self.settled_cycles += 1;
                 } else {
                     self.settled_cycles = 0;

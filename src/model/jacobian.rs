@@ -130,7 +130,12 @@ impl RobotModel {
 
     /// Frames `F1..F7` in the world frame.
     pub fn world_frames(&self, q: &JointVector) -> [Pose; JOINTS] {
-        self.chain.frames(q).map(|frame| self.base * frame)
+        // In place: an array `map` of poses costs a copy of the whole array.
+        let mut frames = self.chain.frames(q);
+        for frame in &mut frames {
+            *frame = self.base * *frame;
+        }
+        frames
     }
 }
 

@@ -152,10 +152,23 @@ CREATE TABLE IF NOT EXISTS events (
 );
 ";
 
+/// An event waiting for the next transaction.
+struct PendingEvent {
+    robot_time: f64,
+    kind: String,
+    pose: Option<PoseKey>,
+    detail: String,
+}
+
 /// The open store of one campaign.
+///
+/// Events are buffered and written in the next transaction (a pose, a skip, a status change,
+/// a stream) or when the store is dropped, so the log costs no synchronous write of its own; a
+/// kill loses at most the events since the last pose, with the pose in progress.
 pub struct Store {
     connection: Connection,
     path: String,
+    pending: Vec<PendingEvent>,
 }
 
 fn wrap(path: &str) -> impl Fn(rusqlite::Error) -> StoreError {
@@ -201,6 +214,7 @@ impl Store {
         Ok(Self {
             connection,
             path: name,
+            pending: Vec::new(),
         })
     }
 
@@ -349,6 +363,7 @@ impl Store {
                 reason: format!("pose {key:?} was never planned"),
             });
         }
+        Self::write_events(&mut self.pending, &tx, &err)?;
         tx.commit().map_err(&err)
     }
 
@@ -359,14 +374,15 @@ impl Store {
         attempts: u32,
         reason: &str,
     ) -> Result<(), StoreError> {
-        self.connection
-            .execute(
+        self.in_transaction(|tx, err| {
+            tx.execute(
                 "UPDATE poses SET status = 'skipped', attempts = ?3, reason = ?4
                  WHERE sphere = ?1 AND pose_index = ?2",
                 params![key.sphere as i64, key.index as i64, attempts, reason],
             )
             .map(|_| ())
-            .map_err(|e| self.sqlite(e))
+            .map_err(err)
+        })
     }
 
     pub fn set_sphere(
@@ -375,25 +391,28 @@ impl Store {
         status: &str,
         reason: Option<&str>,
     ) -> Result<(), StoreError> {
-        self.connection
-            .execute(
+        self.in_transaction(|tx, err| {
+            tx.execute(
                 "UPDATE spheres SET status = ?2, reason = ?3 WHERE sphere = ?1",
                 params![sphere as i64, status, reason],
             )
             .map(|_| ())
-            .map_err(|e| self.sqlite(e))
+            .map_err(err)
+        })
     }
 
     pub fn set_status(&mut self, status: &str) -> Result<(), StoreError> {
-        self.connection
-            .execute(
+        self.in_transaction(|tx, err| {
+            tx.execute(
                 "UPDATE campaign SET status = ?1 WHERE id = 1",
                 params![status],
             )
             .map(|_| ())
-            .map_err(|e| self.sqlite(e))
+            .map_err(err)
+        })
     }
 
+    /// Logs an event; written with the next transaction.
     pub fn event(
         &mut self,
         robot_time: f64,
@@ -401,19 +420,61 @@ impl Store {
         pose: Option<PoseKey>,
         detail: &str,
     ) -> Result<(), StoreError> {
-        self.connection
-            .execute(
+        self.pending.push(PendingEvent {
+            robot_time,
+            kind: kind.to_owned(),
+            pose,
+            detail: detail.to_owned(),
+        });
+        Ok(())
+    }
+
+    /// Writes the buffered events inside `tx`.
+    fn write_events(
+        pending: &mut Vec<PendingEvent>,
+        tx: &rusqlite::Transaction<'_>,
+        err: &dyn Fn(rusqlite::Error) -> StoreError,
+    ) -> Result<(), StoreError> {
+        if pending.is_empty() {
+            return Ok(());
+        }
+        let mut insert = tx
+            .prepare_cached(
                 "INSERT INTO events (robot_time, kind, sphere, pose_index, detail) VALUES (?1, ?2, ?3, ?4, ?5)",
-                params![
-                    robot_time,
-                    kind,
-                    pose.map(|p| p.sphere as i64),
-                    pose.map(|p| p.index as i64),
-                    detail
-                ],
             )
-            .map(|_| ())
-            .map_err(|e| self.sqlite(e))
+            .map_err(err)?;
+        for event in pending.drain(..) {
+            insert
+                .execute(params![
+                    event.robot_time,
+                    event.kind,
+                    event.pose.map(|p| p.sphere as i64),
+                    event.pose.map(|p| p.index as i64),
+                    event.detail
+                ])
+                .map_err(err)?;
+        }
+        Ok(())
+    }
+
+    /// Writes the buffered events now.
+    pub fn flush(&mut self) -> Result<(), StoreError> {
+        self.in_transaction(|_, _| Ok(()))
+    }
+
+    /// Runs `work` in one transaction with the buffered events.
+    fn in_transaction(
+        &mut self,
+        work: impl FnOnce(
+            &rusqlite::Transaction<'_>,
+            &dyn Fn(rusqlite::Error) -> StoreError,
+        ) -> Result<(), StoreError>,
+    ) -> Result<(), StoreError> {
+        let err = wrap(&self.path);
+        let tx = self.connection.transaction().map_err(&err)?;
+        Self::write_events(&mut self.pending, &tx, &err)?;
+        work(&tx, &err)?;
+        tx.commit().map_err(&err)
     }
 
     /// Keeps the samples of a contact move or a settle.
@@ -427,13 +488,14 @@ impl Store {
             path: self.path.clone(),
             source,
         })?;
-        self.connection
-            .execute(
+        self.in_transaction(|tx, err| {
+            tx.execute(
                 "INSERT INTO streams (sphere, kind, count, data) VALUES (?1, ?2, ?3, ?4)",
                 params![sphere as i64, kind, samples.len() as i64, blob],
             )
             .map(|_| ())
-            .map_err(|e| self.sqlite(e))
+            .map_err(err)
+        })
     }
 
     /// Every pose with its status.
@@ -551,5 +613,12 @@ impl Store {
             })
             .map(|n| n as u64)
             .map_err(|e| self.sqlite(e))
+    }
+}
+
+impl Drop for Store {
+    fn drop(&mut self) {
+        // Best effort: a store that cannot be written to now has already reported why.
+        let _ = self.flush();
     }
 }
