@@ -67,8 +67,8 @@ struct DryRunArgs {
     /// Seed of every noise source (default: the configuration's).
     #[arg(long)]
     seed: Option<u64>,
-    /// A simulated cell and its faults (a file in sim/).
-    #[arg(long)]
+    /// A simulated cell and its faults (a file in sim/). A resumed campaign keeps its own.
+    #[arg(long, conflicts_with = "resume")]
     scenario: Option<PathBuf>,
     /// The campaign folder to create (default: <store path>/dry-run-<unix time>).
     #[arg(long, conflicts_with = "resume")]
@@ -320,6 +320,10 @@ impl Bar {
 }
 
 impl selfcal::campaign::Progress for Bar {
+    fn planned(&mut self, poses: usize, finished: usize) {
+        self.bar.set_length(poses as u64);
+        self.bar.set_position(finished as u64);
+    }
     fn sphere_started(&mut self, sphere: usize, _poses: usize) {
         self.sphere = sphere;
         self.show();

@@ -119,6 +119,38 @@ fn dry_run_prints_its_summary_and_resume_needs_a_store() {
     assert!(stdout.contains("recorded        6"), "{stdout}");
     assert!(stdout.contains("speed-up"), "{stdout}");
     assert!(out.join("campaign.sqlite").is_file());
+    // A resumed campaign keeps its own sweep and scenario.
+    let output = selfcal(&[
+        "dry-run",
+        "--resume",
+        out.to_str().unwrap(),
+        "--poses-per-sphere",
+        "3",
+    ]);
+    let stderr = String::from_utf8_lossy(&output.stderr);
+    assert!(!output.status.success());
+    assert!(
+        stderr.contains("holds a campaign of 2 poses per sphere, not 3"),
+        "{stderr}"
+    );
+    let output = selfcal(&["dry-run", "--resume", out.to_str().unwrap()]);
+    let stdout = String::from_utf8_lossy(&output.stdout);
+    assert!(output.status.success(), "{stdout}");
+    assert!(
+        stdout.contains("recorded        6"),
+        "nothing repeated, nothing added: {stdout}"
+    );
+    let output = selfcal(&[
+        "dry-run",
+        "--resume",
+        out.to_str().unwrap(),
+        "--scenario",
+        "sim/paper.toml",
+    ]);
+    assert!(
+        !output.status.success(),
+        "--scenario cannot change a resumed campaign's cell"
+    );
     let missing = dir.path().join("nothing-here");
     let output = selfcal(&["dry-run", "--resume", missing.to_str().unwrap()]);
     let stderr = String::from_utf8_lossy(&output.stderr);

@@ -35,63 +35,9 @@ fn recorded_count(folder: &std::path::Path) -> Option<usize> {
     Some(rows.iter().filter(|r| r.status == "recorded").count())
 }
 
-#[test]
-fn killed_at_random_instants_and_resumed_the_store_holds_every_pose_once() {
-    let dir = tempfile::tempdir().unwrap();
-    let folder = dir.path().join("campaign");
-    let mut rng = rand::rngs::StdRng::seed_from_u64(10);
-    let mut kills = 0;
-    let mut first = true;
-    // Each run is killed a random 0-60 ms after it has recorded a new pose, so every kill lands
-    // mid-campaign, at a random point of the pose in progress, whatever the machine's pace.
-    while kills < 10 {
-        let before = recorded_count(&folder).unwrap_or(0);
-        let mut child = dry_run(&folder, !first).spawn().expect("start selfcal");
-        first = false;
-        let started = Instant::now();
-        let mut progressed_at = None;
-        let delay = Duration::from_millis(rng.random_range(0..60));
-        loop {
-            if let Some(status) = child.try_wait().unwrap() {
-                assert!(status.success(), "the dry-run failed on its own: {status}");
-                break;
-            }
-            if progressed_at.is_none() && recorded_count(&folder).is_some_and(|n| n > before) {
-                progressed_at = Some(Instant::now());
-            }
-            if progressed_at.is_some_and(|t| t.elapsed() >= delay) {
-                child.kill().unwrap();
-                child.wait().unwrap();
-                kills += 1;
-                let store = Store::open(&folder.join("campaign.sqlite")).unwrap();
-                let recorded = store
-                    .poses()
-                    .unwrap()
-                    .iter()
-                    .filter(|r| r.status == "recorded")
-                    .count();
-                assert_eq!(
-                    store.sample_rows().unwrap() as usize,
-                    recorded,
-                    "a half-written pose"
-                );
-                break;
-            }
-            assert!(
-                started.elapsed() < Duration::from_secs(120),
-                "the dry-run hangs"
-            );
-            std::thread::sleep(Duration::from_millis(1));
-        }
-        if recorded_count(&folder) == Some(27) {
-            // It finished before the kill: start over so every kill counts.
-            std::fs::remove_dir_all(&folder).unwrap();
-            first = true;
-        }
-    }
-    // Let the last resume run to its end.
-    let status = dry_run(&folder, !first).status().unwrap();
-    assert!(status.success());
+/// Checks the store of a finished campaign: every planned pose once, finished, each recorded
+/// one complete, no samples of anything else.
+fn check_finished(folder: &std::path::Path) {
     let store = Store::open(&folder.join("campaign.sqlite")).unwrap();
     let rows = store.poses().unwrap();
     assert_eq!(
@@ -99,12 +45,12 @@ fn killed_at_random_instants_and_resumed_the_store_holds_every_pose_once() {
         27,
         "every planned pose once (the key is unique)"
     );
-    let recorded: Vec<_> = rows.iter().filter(|r| r.status == "recorded").collect();
     assert!(
         rows.iter()
             .all(|r| r.status == "recorded" || r.status == "skipped"),
         "every pose finished"
     );
+    let recorded: Vec<_> = rows.iter().filter(|r| r.status == "recorded").collect();
     assert!(recorded.len() >= 25, "{} recorded", recorded.len());
     for row in &recorded {
         let samples = store
@@ -118,4 +64,56 @@ fn killed_at_random_instants_and_resumed_the_store_holds_every_pose_once() {
         recorded.len(),
         "no samples of an unrecorded pose"
     );
+}
+
+#[test]
+fn killed_at_random_instants_and_resumed_the_store_holds_every_pose_once() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut rng = rand::rngs::StdRng::seed_from_u64(10);
+    // Ten campaigns, each killed a random 0-60 ms after it has recorded a random number of
+    // poses (so at a random point of the pose in progress, whatever the machine's pace), then
+    // resumed to its end.
+    for trial in 0..10 {
+        let folder = dir.path().join(format!("campaign-{trial}"));
+        let target = rng.random_range(1..20);
+        let delay = Duration::from_millis(rng.random_range(0..60));
+        let mut child = dry_run(&folder, false).spawn().expect("start selfcal");
+        let started = Instant::now();
+        let mut reached_at = None;
+        loop {
+            if let Some(status) = child.try_wait().unwrap() {
+                panic!("trial {trial}: the dry-run ended ({status}) before the kill");
+            }
+            if reached_at.is_none() && recorded_count(&folder).is_some_and(|n| n >= target) {
+                reached_at = Some(Instant::now());
+            }
+            if reached_at.is_some_and(|t| t.elapsed() >= delay) {
+                break;
+            }
+            assert!(
+                started.elapsed() < Duration::from_secs(120),
+                "the dry-run hangs"
+            );
+            std::thread::sleep(Duration::from_millis(1));
+        }
+        child.kill().unwrap();
+        child.wait().unwrap();
+        let store = Store::open(&folder.join("campaign.sqlite")).unwrap();
+        let recorded = store
+            .poses()
+            .unwrap()
+            .iter()
+            .filter(|r| r.status == "recorded")
+            .count();
+        assert!(recorded < 27, "trial {trial}: killed mid-campaign");
+        assert_eq!(
+            store.sample_rows().unwrap() as usize,
+            recorded,
+            "a half-written pose"
+        );
+        drop(store);
+        let status = dry_run(&folder, true).status().unwrap();
+        assert!(status.success(), "trial {trial}: --resume failed");
+        check_finished(&folder);
+    }
 }

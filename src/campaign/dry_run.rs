@@ -35,6 +35,14 @@ pub enum DryRunError {
     #[error("cannot start the control thread: {0}")]
     Thread(std::io::Error),
     #[error(
+        "{path} holds a campaign of {stored} poses per sphere, not {requested}: resume it without --poses-per-sphere, or start a new one"
+    )]
+    PosesMismatch {
+        path: PathBuf,
+        stored: String,
+        requested: usize,
+    },
+    #[error(
         "{path} holds a campaign started with seed {stored}, not {requested}: resume it without --seed, or start a new one"
     )]
     SeedMismatch {
@@ -125,19 +133,29 @@ pub fn run(
         (None, Some(requested)) => requested,
         (None, None) => configured_seed,
     };
-    // A resumed campaign runs in the cell it was started in.
-    let stored_scenario = if stored_seed.is_some() {
-        store.campaign_scenario()?
+    // A resumed campaign runs in the cell it was started in, with its own sweep.
+    let (stored_scenario, poses_per_sphere) = if stored_seed.is_some() {
+        let stored = store.campaign_poses_per_sphere()?;
+        if let Some(requested) = options.poses_per_sphere
+            && stored != Some(requested)
+        {
+            return Err(DryRunError::PosesMismatch {
+                path: store_path,
+                stored: stored.map_or_else(|| "the full grid's".to_owned(), |n| n.to_string()),
+                requested,
+            });
+        }
+        (store.campaign_scenario()?, stored)
     } else {
-        None
+        (None, options.poses_per_sphere)
     };
     let (scenario, scenario_text) = load_scenario(options.scenario.as_deref(), stored_scenario)?;
     let centres = config.cell.sphere_centres.map(|c| [c.x, c.y, c.z]);
     let effective = format!("{:#?}", config.process);
-    store.begin_campaign(seed, &scenario_text, &effective, &centres)?;
+    store.begin_campaign(seed, poses_per_sphere, &scenario_text, &effective, &centres)?;
 
     let mut settings = CampaignSettings::from_config(config);
-    settings.poses_per_sphere = options.poses_per_sphere;
+    settings.poses_per_sphere = poses_per_sphere;
     for sphere in 0..3 {
         if let Some(offset) = scenario.approach_offset(sphere) {
             settings.approach_offsets[sphere] = Vector3::from(offset);

@@ -70,6 +70,8 @@ pub enum CampaignError {
 
 /// What a campaign reports as it goes.
 pub trait Progress {
+    /// The campaign's size, and how much of it a resumed store already holds.
+    fn planned(&mut self, _poses: usize, _finished: usize) {}
     fn sphere_started(&mut self, _sphere: usize, _poses: usize) {}
     fn pose_finished(&mut self, _key: PoseKey, _recorded: bool) {}
     fn fault(&mut self, _what: &str) {}
@@ -282,6 +284,7 @@ impl<'a, B: Backend> Campaign<'a, B> {
     /// Runs the campaign to its end (or an abort) and returns its summary.
     pub fn run(mut self) -> Result<Summary, CampaignError> {
         let finished = self.store.finished()?;
+        self.progress.planned(self.summary.planned, finished.len());
         // Unreachable poses are skipped before the robot moves.
         for sphere in 0..3 {
             for (pose, reach) in &self.plans[sphere].poses {

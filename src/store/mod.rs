@@ -101,6 +101,7 @@ CREATE TABLE IF NOT EXISTS campaign (
     id INTEGER PRIMARY KEY CHECK (id = 1),
     created TEXT NOT NULL,
     seed INTEGER NOT NULL,
+    poses_per_sphere INTEGER,
     scenario TEXT NOT NULL,
     config TEXT NOT NULL,
     status TEXT NOT NULL
@@ -229,6 +230,7 @@ impl Store {
     pub fn begin_campaign(
         &mut self,
         seed: u64,
+        poses_per_sphere: Option<usize>,
         scenario: &str,
         config: &str,
         spheres: &[[f64; 3]; 3],
@@ -237,9 +239,9 @@ impl Store {
         let created = format!("{:?}", std::time::SystemTime::now());
         let tx = self.connection.transaction().map_err(&err)?;
         tx.execute(
-            "INSERT OR IGNORE INTO campaign (id, created, seed, scenario, config, status)
-             VALUES (1, ?1, ?2, ?3, ?4, 'running')",
-            params![created, seed as i64, scenario, config],
+            "INSERT OR IGNORE INTO campaign (id, created, seed, poses_per_sphere, scenario, config, status)
+             VALUES (1, ?1, ?2, ?3, ?4, ?5, 'running')",
+            params![created, seed as i64, poses_per_sphere.map(|n| n as i64), scenario, config],
         )
         .map_err(&err)?;
         for (i, c) in spheres.iter().enumerate() {
@@ -261,6 +263,19 @@ impl Store {
             })
             .optional()
             .map(|seed| seed.map(|s| s as u64))
+            .map_err(|e| self.sqlite(e))
+    }
+
+    /// The sweep reduction the campaign was started with (`None`: the full grid).
+    pub fn campaign_poses_per_sphere(&self) -> Result<Option<usize>, StoreError> {
+        self.connection
+            .query_row(
+                "SELECT poses_per_sphere FROM campaign WHERE id = 1",
+                [],
+                |row| row.get::<_, Option<i64>>(0),
+            )
+            .optional()
+            .map(|n| n.flatten().map(|n| n as usize))
             .map_err(|e| self.sqlite(e))
     }
 
