@@ -3,10 +3,11 @@
 
 use criterion::{Criterion, criterion_group, criterion_main};
 use nalgebra::{Translation3, Vector3};
+use selfcal::campaign::sweep;
 use selfcal::config::Config;
 use selfcal::hal::{Command, CommandMode, Impedance};
 use selfcal::model::Pose;
-use selfcal::sim::{Cell, CouplingState, Scenario, Simulator, rotation_xyz};
+use selfcal::sim::{Cell, Scenario, Simulator, rotation_xyz};
 
 fn command(pose: Pose, arm_angle: f64, impedance: Impedance) -> Command {
     Command {
@@ -25,45 +26,22 @@ fn seated() -> (Simulator, Pose) {
     let cell = Cell::new(&config, &scenario);
     let home = config.process.home_joints;
     let mut sim = Simulator::new(cell, scenario, 1, home).expect("home is inside the limits");
-    let above = config.cell.sphere_centres[0] + Vector3::new(0.0, 0.0, 40.0);
-    let start = Pose::from_parts(
-        Translation3::from(above),
-        rotation_xyz(0.0, std::f64::consts::PI, 0.0),
-    );
     let (_, arm) = sim
         .cell()
         .nominal
         .arm_angle(&home)
         .expect("home is regular");
-    let q = sim
-        .cell()
-        .nominal
-        .inverse(&start, 0.0, arm)
-        .expect("reachable");
-    sim.place(q);
-    let contact = Impedance {
-        translational: Vector3::new(50.0, 50.0, 100.0),
-        rotational: 150.0,
-        damping_ratio: 0.7,
-    };
-    let mut setpoint = start;
-    for cycle in 0..10_000 {
-        setpoint = Translation3::new(0.0, 0.0, -0.025 * cycle as f64) * start;
-        sim.step(&command(setpoint, 0.0, contact));
-        if sim.state().external_force.z > 7.5 {
-            break;
-        }
-    }
-    let settle = command(setpoint, 0.0, Impedance::uniform(5.0, 150.0, 0.7));
-    for _ in 0..5000 {
-        sim.step(&settle);
-    }
-    assert_eq!(
-        sim.ground_truth().coupling,
-        CouplingState::Seated { sphere: 0 }
+    // The campaign's approach to sphere 1: the cup's axis tilted clear of the wrist singularity.
+    let grid = sweep::ordered(&config.process.sweep, None);
+    let centre = config.cell.sphere_centres[0];
+    let approach = sweep::approach_orientation(&sim.cell().nominal, &centre, 40.0, &grid, arm)
+        .expect("sphere 1 has an approach");
+    let start = Pose::from_parts(
+        Translation3::from(centre - approach * Vector3::z() * 40.0),
+        approach,
     );
-    let tcp = sim.cell().nominal.tcp(&sim.ground_truth().joints);
-    (sim, Pose::from_parts(tcp.translation, setpoint.rotation))
+    let coupled = sim.seat_scripted(start, arm).expect("the coupling seats");
+    (sim, coupled)
 }
 
 fn bench(c: &mut Criterion) {

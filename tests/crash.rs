@@ -9,6 +9,11 @@ use selfcal::store::Store;
 
 const POSES_PER_SPHERE: &str = "9";
 
+/// The dry-run's stderr goes to a file beside the campaign, read back when it fails.
+fn stderr_file(folder: &std::path::Path) -> std::path::PathBuf {
+    folder.with_extension("stderr.txt")
+}
+
 fn dry_run(folder: &std::path::Path, resume: bool) -> Command {
     let mut command = Command::new(env!("CARGO_BIN_EXE_selfcal"));
     command
@@ -20,7 +25,8 @@ fn dry_run(folder: &std::path::Path, resume: bool) -> Command {
     } else {
         command.arg("--out").arg(folder).arg("--seed").arg("5");
     }
-    command.stdout(Stdio::null()).stderr(Stdio::null());
+    let stderr = std::fs::File::create(stderr_file(folder)).expect("create the stderr file");
+    command.stdout(Stdio::null()).stderr(Stdio::from(stderr));
     command
 }
 
@@ -82,7 +88,8 @@ fn killed_at_random_instants_and_resumed_the_store_holds_every_pose_once() {
         let mut reached_at = None;
         loop {
             if let Some(status) = child.try_wait().unwrap() {
-                panic!("trial {trial}: the dry-run ended ({status}) before the kill");
+                let stderr = std::fs::read_to_string(stderr_file(&folder)).unwrap_or_default();
+                panic!("trial {trial}: the dry-run ended ({status}) before the kill: {stderr}");
             }
             if reached_at.is_none() && recorded_count(&folder).is_some_and(|n| n >= target) {
                 reached_at = Some(Instant::now());
@@ -113,7 +120,8 @@ fn killed_at_random_instants_and_resumed_the_store_holds_every_pose_once() {
         );
         drop(store);
         let status = dry_run(&folder, true).status().unwrap();
-        assert!(status.success(), "trial {trial}: --resume failed");
+        let stderr = std::fs::read_to_string(stderr_file(&folder)).unwrap_or_default();
+        assert!(status.success(), "trial {trial}: --resume failed: {stderr}");
         check_finished(&folder);
     }
 }

@@ -526,14 +526,13 @@ impl<'a, B: Backend> Campaign<'a, B> {
                 let (sweep_pose, _) = self.plans[sphere].poses[pose];
                 let plan = &self.plans[sphere];
                 let target_point = (sweep_pose.rotation, sweep_pose.arm_angle);
-                let waypoints = sweep::path(
-                    &self.settings.model,
-                    &self.centre,
-                    &plan.approach,
-                    plan.config,
-                    self.at,
-                    target_point,
-                );
+                let coupled = sweep::Coupled {
+                    model: &self.settings.model,
+                    centre: &self.centre,
+                    approach: &plan.approach,
+                    config: plan.config,
+                };
+                let waypoints = coupled.path(self.at, target_point);
                 let approach = plan.approach;
                 let mut outcome = Outcome::Done;
                 let mut last_state = self.last_state;

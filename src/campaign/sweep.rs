@@ -211,98 +211,95 @@ pub fn approach_orientation(
 /// A point of a sweep path: rotations about the base axes and arm angle [rad].
 pub type SweepPoint = ([f64; 3], f64);
 
-/// Whether the straight move the control loop makes from `from` to `to` (the shortest
-/// rotation, the arm angle linear) stays clear of singularities and joint limits: checked at
-/// 16 points, each reachable in `config` with |q2|, |q4|, |q6| at least the margin and no
-/// joint moving more than 15 deg between two of them (a jump means a branch switch).
-pub fn leg_is_safe(
-    model: &RobotModel,
-    centre: &Vector3<f64>,
-    approach: &Rotation3<f64>,
-    config: ArmConfig,
-    from: SweepPoint,
-    to: SweepPoint,
-) -> bool {
-    const POINTS: usize = 16;
-    const MAX_STEP: f64 = 15.0 * std::f64::consts::PI / 180.0;
-    let orientation = |p: &SweepPoint| rotation_xyz(p.0[0], p.0[1], p.0[2]) * approach;
-    let start = orientation(&from);
-    let turn = crate::model::rotation_vector(&(orientation(&to) * start.inverse()));
-    let mut previous: Option<JointVector> = None;
-    for i in 0..=POINTS {
-        let s = i as f64 / POINTS as f64;
-        let rotation = Rotation3::new(turn * s) * start;
-        let psi = from.1 + (to.1 - from.1) * s;
-        let pose = Pose::from_parts(Translation3::from(*centre), rotation);
-        let Ok(q) = model.inverse(&pose, psi, config) else {
-            return false;
-        };
-        if [1, 3, 5].iter().any(|&j| q[j].abs() < SINGULARITY_MARGIN) {
-            return false;
-        }
-        if previous.is_some_and(|p| (q - p).amax() > MAX_STEP) {
-            return false;
-        }
-        previous = Some(q);
-    }
-    true
+/// What a coupled move on one sphere is checked against: the daemon's model, the coupled
+/// centre, the approach orientation and the arm's configuration.
+#[derive(Clone, Copy)]
+pub struct Coupled<'a> {
+    pub model: &'a RobotModel,
+    pub centre: &'a Vector3<f64>,
+    pub approach: &'a Rotation3<f64>,
+    pub config: ArmConfig,
 }
 
-/// Waypoints from `from` to `to` (ending with `to`): the straight move when it is safe, else
-/// a staircase that changes one coordinate at a time, in the first order of the coordinates
-/// whose every leg is safe; the straight move when none is.
-pub fn path(
-    model: &RobotModel,
-    centre: &Vector3<f64>,
-    approach: &Rotation3<f64>,
-    config: ArmConfig,
-    from: SweepPoint,
-    to: SweepPoint,
-) -> Vec<SweepPoint> {
-    if leg_is_safe(model, centre, approach, config, from, to) {
-        return vec![to];
+impl Coupled<'_> {
+    /// Whether the straight move the control loop makes from `from` to `to` (the shortest
+    /// rotation, the arm angle linear) stays clear of singularities and joint limits: checked
+    /// at 16 points, each reachable in `config` with |q2|, |q4|, |q6| at least the margin and no
+    /// joint moving more than 15 deg between two of them (a jump means a branch switch).
+    pub fn leg_is_safe(&self, from: SweepPoint, to: SweepPoint) -> bool {
+        const POINTS: usize = 16;
+        const MAX_STEP: f64 = 15.0 * std::f64::consts::PI / 180.0;
+        let orientation = |p: &SweepPoint| rotation_xyz(p.0[0], p.0[1], p.0[2]) * self.approach;
+        let start = orientation(&from);
+        let turn = crate::model::rotation_vector(&(orientation(&to) * start.inverse()));
+        let mut previous: Option<JointVector> = None;
+        for i in 0..=POINTS {
+            let s = i as f64 / POINTS as f64;
+            let rotation = Rotation3::new(turn * s) * start;
+            let psi = from.1 + (to.1 - from.1) * s;
+            let pose = Pose::from_parts(Translation3::from(*self.centre), rotation);
+            let Ok(q) = self.model.inverse(&pose, psi, self.config) else {
+                return false;
+            };
+            if [1, 3, 5].iter().any(|&j| q[j].abs() < SINGULARITY_MARGIN) {
+                return false;
+            }
+            if previous.is_some_and(|p| (q - p).amax() > MAX_STEP) {
+                return false;
+            }
+            previous = Some(q);
+        }
+        true
     }
+
+    /// Waypoints from `from` to `to` (ending with `to`): the straight move when it is safe,
+    /// else a staircase that changes one coordinate at a time, in the first order of the
+    /// coordinates whose every leg is safe; the straight move when none is.
+    pub fn path(&self, from: SweepPoint, to: SweepPoint) -> Vec<SweepPoint> {
+        if self.leg_is_safe(from, to) {
+            return vec![to];
+        }
+        for order in orders_of_four() {
+            let mut waypoints = Vec::with_capacity(4);
+            let mut point = from;
+            let mut safe = true;
+            for &coordinate in &order {
+                let mut next = point;
+                if coordinate < 3 {
+                    next.0[coordinate] = to.0[coordinate];
+                } else {
+                    next.1 = to.1;
+                }
+                if next == point {
+                    continue;
+                }
+                if !self.leg_is_safe(point, next) {
+                    safe = false;
+                    break;
+                }
+                waypoints.push(next);
+                point = next;
+            }
+            if safe {
+                return waypoints;
+            }
+        }
+        vec![to]
+    }
+}
+
+/// The 24 orders of the four sweep coordinates.
+fn orders_of_four() -> Vec<[usize; 4]> {
     let mut orders = Vec::with_capacity(24);
     for a in 0..4 {
-        for b in 0..4 {
-            for c in 0..4 {
-                for d in 0..4 {
-                    let order = [a, b, c, d];
-                    let mut seen = [false; 4];
-                    order.iter().for_each(|&k| seen[k] = true);
-                    if seen.iter().all(|&x| x) {
-                        orders.push(order);
-                    }
-                }
+        for b in (0..4).filter(|&b| b != a) {
+            for c in (0..4).filter(|&c| c != a && c != b) {
+                let d = 6 - a - b - c;
+                orders.push([a, b, c, d]);
             }
         }
     }
-    for order in orders {
-        let mut waypoints = Vec::with_capacity(4);
-        let mut point = from;
-        let mut safe = true;
-        for &coordinate in &order {
-            let mut next = point;
-            if coordinate < 3 {
-                next.0[coordinate] = to.0[coordinate];
-            } else {
-                next.1 = to.1;
-            }
-            if next == point {
-                continue;
-            }
-            if !leg_is_safe(model, centre, approach, config, point, next) {
-                safe = false;
-                break;
-            }
-            waypoints.push(next);
-            point = next;
-        }
-        if safe {
-            return waypoints;
-        }
-    }
-    vec![to]
+    orders
 }
 
 #[cfg(test)]
@@ -334,6 +331,20 @@ mod tests {
                 + ((a.arm_angle - b.arm_angle).abs() / 0.1).round() as u32;
             assert_eq!(steps, 1, "{a:?} -> {b:?}");
         }
+    }
+
+    #[test]
+    fn there_are_24_orders_of_the_four_coordinates() {
+        let mut orders = orders_of_four();
+        assert_eq!(orders.len(), 24);
+        for order in &orders {
+            let mut sorted = *order;
+            sorted.sort_unstable();
+            assert_eq!(sorted, [0, 1, 2, 3]);
+        }
+        orders.sort_unstable();
+        orders.dedup();
+        assert_eq!(orders.len(), 24);
     }
 
     #[test]

@@ -722,6 +722,49 @@ fn jacobian_in_metres(jacobian: &SMatrix<f64, 6, JOINTS>) -> SMatrix<f64, 6, JOI
     scaled
 }
 
+impl Simulator {
+    /// Scripted seating for benchmarks and demos (not the daemon's way, which is the campaign):
+    /// places the arm at `start` (the coupling on its axis before a sphere), moves along the
+    /// cup axis at 25 mm/s with (50, 50, 100) N/m until the force against the motion exceeds
+    /// 7.5 N, then settles 5 s at 5 N/m. Returns the coupled setpoint (the controller's TCP
+    /// position, the approach orientation), or `None` when no coupling seated.
+    pub fn seat_scripted(&mut self, start: Pose, arm: ArmConfig) -> Option<Pose> {
+        let q = self.cell.nominal.inverse(&start, 0.0, arm).ok()?;
+        self.place(q);
+        let axis = start.rotation * Vector3::z();
+        let contact = crate::hal::Impedance {
+            translational: Vector3::new(50.0, 50.0, 100.0),
+            rotational: 150.0,
+            damping_ratio: 0.7,
+        };
+        let command = |pose: Pose, impedance| Command {
+            mode: CommandMode::CartesianImpedance,
+            pose,
+            arm_angle: 0.0,
+            impedance,
+            ..Command::default()
+        };
+        let step_mm = 25.0 * self.cell.step_s;
+        let mut setpoint = start;
+        for cycle in 0..20_000 {
+            setpoint = nalgebra::Translation3::from(axis * (step_mm * cycle as f64)) * start;
+            self.step(&command(setpoint, contact));
+            if -self.state.external_force.dot(&axis) > 7.5 {
+                break;
+            }
+        }
+        let settle = command(setpoint, crate::hal::Impedance::uniform(5.0, 150.0, 0.7));
+        for _ in 0..5000 {
+            self.step(&settle);
+        }
+        if self.coupling == CouplingState::Free {
+            return None;
+        }
+        let tcp = self.cell.nominal.tcp(&self.q);
+        Some(Pose::from_parts(tcp.translation, setpoint.rotation))
+    }
+}
+
 /// Rotation of a setpoint about the world axes, for tests and the campaign's sweep.
 pub fn rotation_xyz(x: f64, y: f64, z: f64) -> Rotation3<f64> {
     Rotation3::from_axis_angle(&Vector3::z_axis(), z)

@@ -205,6 +205,11 @@ impl Store {
             source,
         };
         let connection = Connection::open(path).map_err(sqlite)?;
+        // Readers (an export, a monitoring tool) may hold the file for a moment: wait for them
+        // rather than fail a pose.
+        connection
+            .busy_timeout(std::time::Duration::from_secs(30))
+            .map_err(sqlite)?;
         connection
             .pragma_update(None, "journal_mode", "WAL")
             .map_err(sqlite)?;
@@ -216,6 +221,20 @@ impl Store {
             connection,
             path: name,
             pending: Vec::new(),
+        })
+    }
+
+    fn encode(&self, samples: &[Sample]) -> Result<Vec<u8>, StoreError> {
+        postcard::to_allocvec(samples).map_err(|source| StoreError::Encoding {
+            path: self.path.clone(),
+            source,
+        })
+    }
+
+    fn decode(&self, blob: &[u8]) -> Result<Vec<Sample>, StoreError> {
+        postcard::from_bytes(blob).map_err(|source| StoreError::Encoding {
+            path: self.path.clone(),
+            source,
         })
     }
 
@@ -340,10 +359,7 @@ impl Store {
         attempts: u32,
         samples: &[Sample],
     ) -> Result<(), StoreError> {
-        let blob = postcard::to_allocvec(samples).map_err(|source| StoreError::Encoding {
-            path: self.path.clone(),
-            source,
-        })?;
+        let blob = self.encode(samples)?;
         let summary = PoseSummary::of(samples);
         let err = wrap(&self.path);
         let tx = self.connection.transaction().map_err(&err)?;
@@ -499,10 +515,7 @@ impl Store {
         kind: &str,
         samples: &[Sample],
     ) -> Result<(), StoreError> {
-        let blob = postcard::to_allocvec(samples).map_err(|source| StoreError::Encoding {
-            path: self.path.clone(),
-            source,
-        })?;
+        let blob = self.encode(samples)?;
         self.in_transaction(|tx, err| {
             tx.execute(
                 "INSERT INTO streams (sphere, kind, count, data) VALUES (?1, ?2, ?3, ?4)",
@@ -553,13 +566,7 @@ impl Store {
             )
             .optional()
             .map_err(|e| self.sqlite(e))?;
-        blob.map(|b| {
-            postcard::from_bytes(&b).map_err(|source| StoreError::Encoding {
-                path: self.path.clone(),
-                source,
-            })
-        })
-        .transpose()
+        blob.map(|b| self.decode(&b)).transpose()
     }
 
     /// The streams (`contact`, `settle`) of a sphere, in order.
@@ -573,15 +580,7 @@ impl Store {
             .map_err(|e| self.sqlite(e))?
             .collect::<Result<Vec<_>, _>>()
             .map_err(|e| self.sqlite(e))?;
-        blobs
-            .iter()
-            .map(|b| {
-                postcard::from_bytes(b).map_err(|source| StoreError::Encoding {
-                    path: self.path.clone(),
-                    source,
-                })
-            })
-            .collect()
+        blobs.iter().map(|b| self.decode(b)).collect()
     }
 
     /// Details of the events of one kind, in order.
