@@ -159,16 +159,37 @@ impl MdhChain {
     }
 
     /// Poses of the frames `F1..F7` in the base frame: `frames[i]` is the frame of joint `i + 1`.
+    ///
+    /// The same column updates as [`MdhChain::flange`], each intermediate frame kept.
     pub fn frames(&self, q: &JointVector) -> [Pose; JOINTS] {
+        use wide::f64x4;
         let joint_sin_cos = self.joint_sin_cos(q);
         let mut frames = [Pose::identity(); JOINTS];
-        let mut current = Pose::identity();
+        let mut x = f64x4::from([1.0, 0.0, 0.0, 0.0]);
+        let mut y = f64x4::from([0.0, 1.0, 0.0, 0.0]);
+        let mut z = f64x4::from([0.0, 0.0, 1.0, 0.0]);
+        let mut origin = f64x4::ZERO;
+        let three = |v: f64x4| {
+            let [a, b, c, _] = v.to_array();
+            Vector3::new(a, b, c)
+        };
         for (index, frame) in frames.iter_mut().enumerate() {
             let row = &self.rows[index];
             let (sa, ca) = self.twist_sin_cos[index];
             let (st, ct) = joint_sin_cos[index];
-            current *= link_transform(sa, ca, st, ct, row.a, row.d);
-            *frame = current;
+            origin += f64x4::splat(row.a) * x;
+            let (sa, ca) = (f64x4::splat(sa), f64x4::splat(ca));
+            let y_twisted = ca * y + sa * z;
+            z = ca * z - sa * y;
+            let (st, ct) = (f64x4::splat(st), f64x4::splat(ct));
+            let x_turned = ct * x + st * y_twisted;
+            y = ct * y_twisted - st * x;
+            x = x_turned;
+            origin += f64x4::splat(row.d) * z;
+            *frame = super::pose_from_parts(
+                Matrix3::from_columns(&[three(x), three(y), three(z)]),
+                three(origin),
+            );
         }
         frames
     }

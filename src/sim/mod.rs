@@ -511,10 +511,17 @@ impl Simulator {
         let impedance = command.impedance;
         self.track_holds(impedance.translational.max());
 
-        let frames = self.cell.nominal.world_frames(&self.q);
-        let flange = frames[JOINTS - 1];
-        let tcp = flange * nalgebra::Point3::from(self.cell.nominal.tool);
-        let jacobian = crate::model::jacobian::geometric_jacobian(&frames, &tcp.coords);
+        // Kinematics in the base frame, turned into the world frame once: cheaper than moving
+        // every link frame into the world.
+        let base = self.cell.nominal.base;
+        let frames = self.cell.nominal.chain.frames(&self.q);
+        let tcp_in_base = frames[JOINTS - 1] * nalgebra::Point3::from(self.cell.nominal.tool);
+        let flange = base * frames[JOINTS - 1];
+        let tcp = base * tcp_in_base;
+        let jacobian = to_world(
+            &base,
+            &crate::model::jacobian::geometric_jacobian(&frames, &tcp_in_base.coords),
+        );
         let velocity = jacobian * self.qd;
         let linear_velocity = velocity.fixed_rows::<3>(0).into_owned();
         let angular_velocity = velocity.fixed_rows::<3>(3).into_owned();
@@ -536,10 +543,12 @@ impl Simulator {
         let moment = impedance.rotational * rotation_error - rotational_damping * angular_velocity;
 
         // The environment, on the true arm.
-        let true_frames = self.cell.true_robot.world_frames(&self.q);
-        let true_flange = true_frames[JOINTS - 1];
-        let true_position =
-            (true_flange * nalgebra::Point3::from(self.cell.true_robot.tool)).coords;
+        let true_base = self.cell.true_robot.base;
+        let true_frames = self.cell.true_robot.chain.frames(&self.q);
+        let true_tcp_in_base =
+            true_frames[JOINTS - 1] * nalgebra::Point3::from(self.cell.true_robot.tool);
+        let true_flange = true_base * true_frames[JOINTS - 1];
+        let true_position = (true_base * true_tcp_in_base).coords;
         let true_rotation = true_flange.rotation;
         let mut external_force = self.spike_at(self.time);
         let mut external_moment = Vector3::zeros();
@@ -622,10 +631,9 @@ impl Simulator {
         let mut jacobian = jacobian;
         if let CouplingState::Seated { .. } = self.coupling {
             let true_jacobian =
-                crate::model::jacobian::geometric_jacobian(&true_frames, &true_position);
-            jacobian
-                .fixed_rows_mut::<3>(0)
-                .copy_from(&true_jacobian.fixed_rows::<3>(0));
+                crate::model::jacobian::geometric_jacobian(&true_frames, &true_tcp_in_base.coords);
+            let linear = true_base.rotation.matrix() * true_jacobian.fixed_rows::<3>(0);
+            jacobian.fixed_rows_mut::<3>(0).copy_from(&linear);
         }
         // Null space: a damped spring towards the arm angle's joint vector.
         let reference = self.null_space_reference(command);
@@ -699,12 +707,12 @@ impl Simulator {
         for i in 0..JOINTS {
             state.measured_joints[i] = self.q[i] + noise.encoder_rad * normal(rng);
         }
+        // The external torque is estimated as the measured torque minus the controller's own,
+        // so it carries the same sensor noise.
         for i in 0..JOINTS {
-            state.measured_torque[i] =
-                commanded[i] + external_torque[i] + noise.torque_nm * normal(rng);
-        }
-        for i in 0..JOINTS {
-            state.external_torque[i] = external_torque[i] + noise.torque_nm * normal(rng);
+            let sensor = noise.torque_nm * normal(rng);
+            state.measured_torque[i] = commanded[i] + external_torque[i] + sensor;
+            state.external_torque[i] = external_torque[i] + sensor;
         }
         for i in 0..3 {
             state.external_force[i] = external[i] + noise.force_n * normal(rng);
@@ -713,6 +721,19 @@ impl Simulator {
             state.external_moment[i] = external[3 + i] + noise.moment_nm * normal(rng);
         }
     }
+}
+
+/// A base-frame geometric Jacobian in the world frame.
+fn to_world(base: &Pose, jacobian: &SMatrix<f64, 6, JOINTS>) -> SMatrix<f64, 6, JOINTS> {
+    let rotation = base.rotation.matrix();
+    let mut world = SMatrix::<f64, 6, JOINTS>::zeros();
+    world
+        .fixed_rows_mut::<3>(0)
+        .copy_from(&(rotation * jacobian.fixed_rows::<3>(0)));
+    world
+        .fixed_rows_mut::<3>(3)
+        .copy_from(&(rotation * jacobian.fixed_rows::<3>(3)));
+    world
 }
 
 /// The Jacobian with its linear rows in m/rad, so its transpose maps N and Nm to joint Nm.
