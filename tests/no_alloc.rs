@@ -254,6 +254,7 @@ fn the_control_cycle_allocates_nothing_in_any_motion() {
             },
             trigger_n: 7.5,
         },
+        MotionKind::SetImpedance { impedance: soft },
         MotionKind::Hold {
             duration_s: 5.0,
             impedance: soft,
@@ -342,6 +343,7 @@ fn the_control_cycle_allocates_nothing_in_any_motion() {
         [
             Outcome::Done,
             Outcome::Triggered,
+            Outcome::Done,
             Outcome::Done,
             Outcome::Done,
             Outcome::Done,

@@ -848,12 +848,14 @@ impl<'a, B: Backend> Campaign<'a, B> {
             MotionKind::Cartesian { impedance, .. }
             | MotionKind::UntilForce { impedance, .. }
             | MotionKind::Hold { impedance, .. }
-            | MotionKind::Decouple { impedance, .. } => {
+            | MotionKind::Decouple { impedance, .. }
+            | MotionKind::SetImpedance { impedance } => {
                 let k = impedance.translational;
                 let name = match kind {
                     MotionKind::Cartesian { .. } => "cartesian move",
                     MotionKind::UntilForce { .. } => "move until force",
                     MotionKind::Hold { .. } => "hold",
+                    MotionKind::SetImpedance { .. } => "set impedance",
                     _ => "decouple",
                 };
                 format!(

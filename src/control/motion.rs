@@ -43,6 +43,8 @@ pub enum MotionKind {
         duration_s: f64,
         impedance: Impedance,
     },
+    /// Changes the impedance of the setpoint being held, per axis, and ends at once.
+    SetImpedance { impedance: Impedance },
     /// Pulls the coupling off: the setpoint moves `distance_mm` back along the tool axis at
     /// `speed_mm_s` under `impedance` (stiff enough to beat the magnet); done once the TCP has
     /// followed at least half way.
@@ -217,7 +219,8 @@ impl Active {
             }
             MotionKind::UntilForce { .. }
             | MotionKind::Hold { .. }
-            | MotionKind::Decouple { .. } => Plan::Fixed,
+            | MotionKind::Decouple { .. }
+            | MotionKind::SetImpedance { .. } => Plan::Fixed,
         };
         Ok(Self {
             motion,
@@ -361,6 +364,13 @@ impl Active {
                 command.arm_angle = self.start_arm_angle;
                 let cycles = (duration_s / period).round() as u64;
                 (self.cycles >= cycles).then_some(Outcome::Done)
+            }
+            (_, MotionKind::SetImpedance { impedance }) => {
+                command.mode = CommandMode::CartesianImpedance;
+                command.impedance = impedance;
+                command.pose = self.start_pose;
+                command.arm_angle = self.start_arm_angle;
+                Some(Outcome::Done)
             }
             (
                 _,

@@ -102,7 +102,7 @@ impl MdhChain {
     /// SIMD `sin_cos`, within 2.2e-16 of the standard library's): the sines are two thirds of a
     /// forward-kinematics call when taken one by one.
     #[inline]
-    fn joint_sin_cos(&self, q: &JointVector) -> [(f64, f64); JOINTS] {
+    pub fn joint_sin_cos(&self, q: &JointVector) -> [(f64, f64); JOINTS] {
         let angle = |i: usize| self.rows[i].theta + q[i];
         let (low_sin, low_cos) =
             wide::f64x4::from([angle(0), angle(1), angle(2), angle(3)]).sin_cos();
@@ -162,8 +162,14 @@ impl MdhChain {
     ///
     /// The same column updates as [`MdhChain::flange`], each intermediate frame kept.
     pub fn frames(&self, q: &JointVector) -> [Pose; JOINTS] {
+        self.frames_from_sin_cos(&self.joint_sin_cos(q))
+    }
+
+    /// [`MdhChain::frames`] from the joints' `(sin, cos)` of [`MdhChain::joint_sin_cos`] (or of
+    /// another chain's, turned by the difference of the offsets: two arms at the same joints
+    /// then share one set of sines).
+    pub fn frames_from_sin_cos(&self, joint_sin_cos: &[(f64, f64); JOINTS]) -> [Pose; JOINTS] {
         use wide::f64x4;
-        let joint_sin_cos = self.joint_sin_cos(q);
         let mut frames = [Pose::identity(); JOINTS];
         let mut x = f64x4::from([1.0, 0.0, 0.0, 0.0]);
         let mut y = f64x4::from([0.0, 1.0, 0.0, 0.0]);

@@ -144,6 +144,8 @@ pub struct Simulator {
     state: RobotState,
     /// The last nominal Jacobian, linear rows in m/rad: maps wrenches to joint torques.
     torque_jacobian: SMatrix<f64, 6, JOINTS>,
+    /// `(sin, cos)` of the true chain's joint offsets minus the nominal one's.
+    theta_shift: [(f64, f64); JOINTS],
     rng: SmallRng,
     delivery_rng: SmallRng,
     tracker_rng: SmallRng,
@@ -245,8 +247,12 @@ impl Simulator {
             scenario.dynamics.mass_kg,
         );
         let torque_jacobian = jacobian_in_metres(&cell.nominal.joint_jacobian(&start));
+        let theta_shift = std::array::from_fn(|i| {
+            (cell.true_robot.chain.rows()[i].theta - cell.nominal.chain.rows()[i].theta).sin_cos()
+        });
         let mut simulator = Self {
             torque_jacobian,
+            theta_shift,
             cup,
             q: start,
             qd: JointVector::zeros(),
@@ -514,7 +520,12 @@ impl Simulator {
         // Kinematics in the base frame, turned into the world frame once: cheaper than moving
         // every link frame into the world.
         let base = self.cell.nominal.base;
-        let frames = self.cell.nominal.chain.frames(&self.q);
+        let nominal_sin_cos = self.cell.nominal.chain.joint_sin_cos(&self.q);
+        let frames = self
+            .cell
+            .nominal
+            .chain
+            .frames_from_sin_cos(&nominal_sin_cos);
         let tcp_in_base = frames[JOINTS - 1] * nalgebra::Point3::from(self.cell.nominal.tool);
         let flange = base * frames[JOINTS - 1];
         let tcp = base * tcp_in_base;
@@ -544,7 +555,17 @@ impl Simulator {
 
         // The environment, on the true arm.
         let true_base = self.cell.true_robot.base;
-        let true_frames = self.cell.true_robot.chain.frames(&self.q);
+        // The true arm's joint sines are the nominal ones turned by the offsets' difference.
+        let true_sin_cos: [(f64, f64); JOINTS] = std::array::from_fn(|i| {
+            let (s, c) = nominal_sin_cos[i];
+            let (sd, cd) = self.theta_shift[i];
+            (s * cd + c * sd, c * cd - s * sd)
+        });
+        let true_frames = self
+            .cell
+            .true_robot
+            .chain
+            .frames_from_sin_cos(&true_sin_cos);
         let true_tcp_in_base =
             true_frames[JOINTS - 1] * nalgebra::Point3::from(self.cell.true_robot.tool);
         let true_flange = true_base * true_frames[JOINTS - 1];
