@@ -635,7 +635,17 @@ impl<'a, B: Backend> Campaign<'a, B> {
             State::Release { sphere } => {
                 self.decouple_and_retreat(sphere, "decouple")?;
                 self.store.set_sphere(sphere, "done", None)?;
-                self.next_sphere(sphere + 1)?
+                match self.next_sphere(sphere + 1)? {
+                    // Algorithm 2 starts and ends every sphere at the safe home frame.
+                    next @ State::Approach { .. } => {
+                        let result = self.joint_move(process.home_joints)?;
+                        if result.outcome != Outcome::Done {
+                            self.fault(sphere, None, "return home", result.outcome)?;
+                        }
+                        next
+                    }
+                    next => next,
+                }
             }
             State::Home => {
                 let home = process.home_joints;
