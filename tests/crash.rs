@@ -36,7 +36,7 @@ fn recorded_count(folder: &std::path::Path) -> Option<usize> {
     if !path.is_file() {
         return None;
     }
-    let store = Store::open(&path).ok()?;
+    let store = Store::open_read_only(&path).ok()?;
     let rows = store.poses().ok()?;
     Some(rows.iter().filter(|r| r.status == "recorded").count())
 }

@@ -224,6 +224,29 @@ impl Store {
         })
     }
 
+    /// Opens an existing store for reading only (a monitor, an export): it never takes a write
+    /// lock, so it cannot hold up a running campaign.
+    pub fn open_read_only(path: &Path) -> Result<Self, StoreError> {
+        let name = path.display().to_string();
+        let sqlite = |source| StoreError::Sqlite {
+            path: name.clone(),
+            source,
+        };
+        let connection = Connection::open_with_flags(
+            path,
+            rusqlite::OpenFlags::SQLITE_OPEN_READ_ONLY | rusqlite::OpenFlags::SQLITE_OPEN_NO_MUTEX,
+        )
+        .map_err(sqlite)?;
+        connection
+            .busy_timeout(std::time::Duration::from_secs(30))
+            .map_err(sqlite)?;
+        Ok(Self {
+            connection,
+            path: name,
+            pending: Vec::new(),
+        })
+    }
+
     fn encode(&self, samples: &[Sample]) -> Result<Vec<u8>, StoreError> {
         postcard::to_allocvec(samples).map_err(|source| StoreError::Encoding {
             path: self.path.clone(),
@@ -256,7 +279,10 @@ impl Store {
     ) -> Result<(), StoreError> {
         let err = wrap(&self.path);
         let created = format!("{:?}", std::time::SystemTime::now());
-        let tx = self.connection.transaction().map_err(&err)?;
+        let tx = self
+            .connection
+            .transaction_with_behavior(rusqlite::TransactionBehavior::Immediate)
+            .map_err(&err)?;
         tx.execute(
             "INSERT OR IGNORE INTO campaign (id, created, seed, poses_per_sphere, scenario, config, status)
              VALUES (1, ?1, ?2, ?3, ?4, ?5, 'running')",
@@ -311,7 +337,10 @@ impl Store {
     /// Adds the planned poses that are not in the store yet.
     pub fn plan(&mut self, poses: &[PlannedPose]) -> Result<(), StoreError> {
         let err = wrap(&self.path);
-        let tx = self.connection.transaction().map_err(&err)?;
+        let tx = self
+            .connection
+            .transaction_with_behavior(rusqlite::TransactionBehavior::Immediate)
+            .map_err(&err)?;
         {
             let mut insert = tx
                 .prepare(
@@ -362,7 +391,10 @@ impl Store {
         let blob = self.encode(samples)?;
         let summary = PoseSummary::of(samples);
         let err = wrap(&self.path);
-        let tx = self.connection.transaction().map_err(&err)?;
+        let tx = self
+            .connection
+            .transaction_with_behavior(rusqlite::TransactionBehavior::Immediate)
+            .map_err(&err)?;
         let (sphere, index) = (key.sphere as i64, key.index as i64);
         tx.execute(
             "INSERT OR REPLACE INTO samples (sphere, pose_index, count, data) VALUES (?1, ?2, ?3, ?4)",
@@ -490,6 +522,9 @@ impl Store {
 
     /// Writes the buffered events now.
     pub fn flush(&mut self) -> Result<(), StoreError> {
+        if self.pending.is_empty() {
+            return Ok(());
+        }
         self.in_transaction(|_, _| Ok(()))
     }
 
@@ -502,7 +537,10 @@ impl Store {
         ) -> Result<(), StoreError>,
     ) -> Result<(), StoreError> {
         let err = wrap(&self.path);
-        let tx = self.connection.transaction().map_err(&err)?;
+        let tx = self
+            .connection
+            .transaction_with_behavior(rusqlite::TransactionBehavior::Immediate)
+            .map_err(&err)?;
         Self::write_events(&mut self.pending, &tx, &err)?;
         work(&tx, &err)?;
         tx.commit().map_err(&err)
@@ -633,6 +671,8 @@ impl Store {
 impl Drop for Store {
     fn drop(&mut self) {
         // Best effort: a store that cannot be written to now has already reported why.
-        let _ = self.flush();
+        if !self.pending.is_empty() {
+            let _ = self.flush();
+        }
     }
 }
