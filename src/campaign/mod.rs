@@ -308,14 +308,11 @@ impl<'a, B: Backend> Campaign<'a, B> {
                 self.store
                     .event(self.last_state.time, "abort", None, "abort requested")?;
                 state = match state {
-                    State::Settle { sphere }
+                    State::Approach { sphere }
+                    | State::Contact { sphere }
+                    | State::Settle { sphere }
                     | State::Move { sphere, .. }
-                    | State::Record { sphere, .. } => State::Recover {
-                        sphere,
-                        coupled: true,
-                    },
-                    State::Contact { sphere }
-                    | State::Approach { sphere }
+                    | State::Record { sphere, .. }
                     | State::Release { sphere } => State::Recover {
                         sphere,
                         coupled: true,
@@ -325,7 +322,6 @@ impl<'a, B: Backend> Campaign<'a, B> {
             }
             state = self.step(state)?;
         }
-        let finished = self.store.finished()?;
         let poses = self.store.poses()?;
         self.summary.recorded = poses.iter().filter(|p| p.status == "recorded").count();
         self.summary.skipped = poses.iter().filter(|p| p.status == "skipped").count();
@@ -333,7 +329,6 @@ impl<'a, B: Backend> Campaign<'a, B> {
             .iter()
             .filter(|p| p.status == "recorded" && p.attempts > 1)
             .count();
-        debug_assert!(finished.len() <= self.summary.planned);
         self.summary.robot_time_s = self.last_state.time;
         let status = if self.summary.aborted {
             "aborted"

@@ -123,31 +123,39 @@ pub(super) struct Active {
     plan: Plan,
 }
 
+/// Symmetric limits: `velocity`, and acceleration and jerk in proportion to it.
+fn proportional_limits(
+    velocity: f64,
+    acceleration_per_velocity: f64,
+    jerk_per_velocity: f64,
+) -> PositionLimits {
+    PositionLimits {
+        max_velocity: velocity,
+        min_velocity: -velocity,
+        acceleration: AccelerationLimits {
+            max: acceleration_per_velocity * velocity,
+            min: -acceleration_per_velocity * velocity,
+            jerk: jerk_per_velocity * velocity,
+        },
+    }
+}
+
 fn joint_limits(model: &RobotModel, fraction: f64) -> [PositionLimits; JOINTS] {
     std::array::from_fn(|i| {
-        let velocity = fraction * model.limits.velocity[i];
-        PositionLimits {
-            max_velocity: velocity,
-            min_velocity: -velocity,
-            acceleration: AccelerationLimits {
-                max: JOINT_ACCELERATION_PER_VELOCITY * velocity,
-                min: -JOINT_ACCELERATION_PER_VELOCITY * velocity,
-                jerk: JOINT_JERK_PER_VELOCITY * velocity,
-            },
-        }
+        proportional_limits(
+            fraction * model.limits.velocity[i],
+            JOINT_ACCELERATION_PER_VELOCITY,
+            JOINT_JERK_PER_VELOCITY,
+        )
     })
 }
 
 fn path_plan(velocity: f64) -> Result<Trajectory<1>, Outcome> {
-    let limits = PositionLimits {
-        max_velocity: velocity,
-        min_velocity: -velocity,
-        acceleration: AccelerationLimits {
-            max: PATH_ACCELERATION_PER_VELOCITY * velocity,
-            min: -PATH_ACCELERATION_PER_VELOCITY * velocity,
-            jerk: PATH_JERK_PER_VELOCITY * velocity,
-        },
-    };
+    let limits = proportional_limits(
+        velocity,
+        PATH_ACCELERATION_PER_VELOCITY,
+        PATH_JERK_PER_VELOCITY,
+    );
     plan_position(&PositionInput {
         current: [DofState::new(0.0, 0.0, 0.0)],
         target: [DofState::new(1.0, 0.0, 0.0)],

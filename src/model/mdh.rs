@@ -126,36 +126,16 @@ impl MdhChain {
     #[inline]
     pub fn flange(&self, q: &JointVector) -> Pose {
         let joint_sin_cos = self.joint_sin_cos(q);
-        // The running frame's axes and origin as four-lane vectors (the fourth lane idle), so
-        // each update is two SIMD products and a sum instead of three scalar ones.
-        use wide::f64x4;
-        let mut x = f64x4::from([1.0, 0.0, 0.0, 0.0]);
-        let mut y = f64x4::from([0.0, 1.0, 0.0, 0.0]);
-        let mut z = f64x4::from([0.0, 0.0, 1.0, 0.0]);
-        let mut origin = f64x4::ZERO;
-        for ((row, &(sa, ca)), &(st, ct)) in self
+        let mut frame = RunningFrame::BASE;
+        let links = self
             .rows
             .iter()
             .zip(&self.twist_sin_cos)
-            .zip(&joint_sin_cos)
-        {
-            // RotX(alpha): x stays; TransX(a) moves along it.
-            origin += f64x4::splat(row.a) * x;
-            let (sa, ca) = (f64x4::splat(sa), f64x4::splat(ca));
-            let y_twisted = ca * y + sa * z;
-            z = ca * z - sa * y;
-            // RotZ(theta + q): z stays; TransZ(d) moves along it.
-            let (st, ct) = (f64x4::splat(st), f64x4::splat(ct));
-            let x_turned = ct * x + st * y_twisted;
-            y = ct * y_twisted - st * x;
-            x = x_turned;
-            origin += f64x4::splat(row.d) * z;
+            .zip(&joint_sin_cos);
+        for ((row, &twist), &joint) in links {
+            frame.advance(row, twist, joint);
         }
-        let [x, y, z, origin] = [x, y, z, origin].map(|v| {
-            let [a, b, c, _] = v.to_array();
-            Vector3::new(a, b, c)
-        });
-        super::pose_from_parts(Matrix3::from_columns(&[x, y, z]), origin)
+        frame.pose()
     }
 
     /// Poses of the frames `F1..F7` in the base frame: `frames[i]` is the frame of joint `i + 1`.
@@ -169,35 +149,64 @@ impl MdhChain {
     /// another chain's, turned by the difference of the offsets: two arms at the same joints
     /// then share one set of sines).
     pub fn frames_from_sin_cos(&self, joint_sin_cos: &[(f64, f64); JOINTS]) -> [Pose; JOINTS] {
-        use wide::f64x4;
         let mut frames = [Pose::identity(); JOINTS];
-        let mut x = f64x4::from([1.0, 0.0, 0.0, 0.0]);
-        let mut y = f64x4::from([0.0, 1.0, 0.0, 0.0]);
-        let mut z = f64x4::from([0.0, 0.0, 1.0, 0.0]);
-        let mut origin = f64x4::ZERO;
-        let three = |v: f64x4| {
+        let mut frame = RunningFrame::BASE;
+        for (index, pose) in frames.iter_mut().enumerate() {
+            frame.advance(
+                &self.rows[index],
+                self.twist_sin_cos[index],
+                joint_sin_cos[index],
+            );
+            *pose = frame.pose();
+        }
+        frames
+    }
+}
+
+/// The running frame of the forward kinematics: its axes and origin as four-lane vectors (the
+/// fourth lane idle), so each update is two SIMD products and a sum instead of three scalar ones.
+struct RunningFrame {
+    x: wide::f64x4,
+    y: wide::f64x4,
+    z: wide::f64x4,
+    origin: wide::f64x4,
+}
+
+impl RunningFrame {
+    const BASE: Self = Self {
+        x: wide::f64x4::new([1.0, 0.0, 0.0, 0.0]),
+        y: wide::f64x4::new([0.0, 1.0, 0.0, 0.0]),
+        z: wide::f64x4::new([0.0, 0.0, 1.0, 0.0]),
+        origin: wide::f64x4::ZERO,
+    };
+
+    /// Moves on through one link, given `(sin, cos)` of its twist and of its joint angle.
+    #[inline(always)]
+    fn advance(&mut self, row: &MdhRow, (sa, ca): (f64, f64), (st, ct): (f64, f64)) {
+        use wide::f64x4;
+        // RotX(alpha): x stays; TransX(a) moves along it.
+        self.origin += f64x4::splat(row.a) * self.x;
+        let (sa, ca) = (f64x4::splat(sa), f64x4::splat(ca));
+        let y_twisted = ca * self.y + sa * self.z;
+        self.z = ca * self.z - sa * self.y;
+        // RotZ(theta + q): z stays; TransZ(d) moves along it.
+        let (st, ct) = (f64x4::splat(st), f64x4::splat(ct));
+        let x_turned = ct * self.x + st * y_twisted;
+        self.y = ct * y_twisted - st * self.x;
+        self.x = x_turned;
+        self.origin += f64x4::splat(row.d) * self.z;
+    }
+
+    #[inline(always)]
+    fn pose(&self) -> Pose {
+        let three = |v: wide::f64x4| {
             let [a, b, c, _] = v.to_array();
             Vector3::new(a, b, c)
         };
-        for (index, frame) in frames.iter_mut().enumerate() {
-            let row = &self.rows[index];
-            let (sa, ca) = self.twist_sin_cos[index];
-            let (st, ct) = joint_sin_cos[index];
-            origin += f64x4::splat(row.a) * x;
-            let (sa, ca) = (f64x4::splat(sa), f64x4::splat(ca));
-            let y_twisted = ca * y + sa * z;
-            z = ca * z - sa * y;
-            let (st, ct) = (f64x4::splat(st), f64x4::splat(ct));
-            let x_turned = ct * x + st * y_twisted;
-            y = ct * y_twisted - st * x;
-            x = x_turned;
-            origin += f64x4::splat(row.d) * z;
-            *frame = super::pose_from_parts(
-                Matrix3::from_columns(&[three(x), three(y), three(z)]),
-                three(origin),
-            );
-        }
-        frames
+        super::pose_from_parts(
+            Matrix3::from_columns(&[three(self.x), three(self.y), three(self.z)]),
+            three(self.origin),
+        )
     }
 }
 
