@@ -3,6 +3,7 @@
 //!
 //! See `ARCHITECTURE.md` for the bird's-eye view and the invariants.
 
+pub mod calib;
 pub mod campaign;
 pub mod config;
 pub mod control;

@@ -7,6 +7,8 @@ use std::process::ExitCode;
 use anyhow::{Context, Result, bail};
 use clap::{Parser, Subcommand};
 use nalgebra::{Rotation3, Translation3};
+use selfcal::calib::fit::FitOptions;
+use selfcal::calib::pipeline;
 use selfcal::config::{Config, DEFAULT_CONFIG_NAME, DEFAULT_CONFIG_TOML};
 use selfcal::model::{ArmConfig, JOINTS, JointVector, Pose, Sign};
 
@@ -33,16 +35,35 @@ enum Command {
     /// The robot side of the FRI-style UDP protocol, simulated.
     SimRobot,
     /// Calibrate a kinematic model from a campaign's recordings.
-    Calibrate {
+    Calibrate(CalibrateArgs),
+    /// Which kinematic parameters a pose set identifies: Algorithm 1 and the observability
+    /// indices, for the paper's 29 configurations and for a campaign's (or a planned sweep's)
+    /// poses.
+    Identify {
+        /// A campaign folder whose recorded poses to analyse (default: the configured sweep,
+        /// planned on the nominal model, as a campaign would record it).
         #[arg(long)]
-        store: PathBuf,
+        store: Option<PathBuf>,
+        /// Cell configuration (default: the one stored with the campaign, else the built-in
+        /// paper cell).
+        #[arg(long)]
+        config: Option<PathBuf>,
+        /// Configurations of the Algorithm 1 run (the paper used 29).
+        #[arg(long, default_value_t = 29)]
+        configurations: usize,
     },
     /// Compare models against tracker measurements (Table 5 statistics).
     Validate {
+        /// A calibrated model file (as `selfcal calibrate` writes it).
         #[arg(long)]
         model: PathBuf,
+        /// Tracker measurements: CSV with columns q1_rad..q7_rad, x_mm, y_mm, z_mm (world frame).
         #[arg(long)]
         measurements: PathBuf,
+        /// Cell configuration whose base and tool frames the comparison shares (default: the
+        /// built-in paper cell).
+        #[arg(long)]
+        config: Option<PathBuf>,
     },
     /// Export recordings for other tools.
     Export,
@@ -79,6 +100,49 @@ struct DryRunArgs {
     /// Cell configuration (default: the built-in paper cell).
     #[arg(long)]
     config: Option<PathBuf>,
+    /// Run the campaign only: no calibration and validation at its end.
+    #[arg(long)]
+    no_calibrate: bool,
+}
+
+#[derive(clap::Args)]
+struct CalibrateArgs {
+    /// The campaign folder (holding campaign.sqlite).
+    #[arg(long)]
+    store: PathBuf,
+    /// Cell configuration (default: the one stored with the campaign).
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// Solver: Levenberg-Marquardt (default), the paper's Nelder-Mead, or both on the same
+    /// poses, side by side.
+    #[arg(long, value_enum, default_value_t = SolverArg::Lm)]
+    solver: SolverArg,
+    /// Loss on the per-pose deviations.
+    #[arg(long, value_enum, default_value_t = LossArg::Huber)]
+    loss: LossArg,
+    /// Use at most this many poses per sphere, spread over the sweep (the paper used 100).
+    #[arg(long)]
+    sample_per_sphere: Option<usize>,
+    /// Also fit the tool translation's x and y.
+    #[arg(long)]
+    fit_tool: bool,
+    /// Tracker measurements to validate against (default: validation.csv in the campaign
+    /// folder, when there is one).
+    #[arg(long)]
+    measurements: Option<PathBuf>,
+}
+
+#[derive(Clone, Copy, clap::ValueEnum)]
+enum SolverArg {
+    Lm,
+    NelderMead,
+    Both,
+}
+
+#[derive(Clone, Copy, clap::ValueEnum)]
+enum LossArg {
+    Huber,
+    Squared,
 }
 
 #[derive(Subcommand)]
@@ -146,8 +210,17 @@ fn run(out: &mut impl Write, command: Command) -> Result<ExitCode> {
         Command::DryRun(args) => dry_run(out, args),
         Command::Run { .. } => not_yet("run", 8),
         Command::SimRobot => not_yet("sim-robot", 7),
-        Command::Calibrate { .. } => not_yet("calibrate", 6),
-        Command::Validate { .. } => not_yet("validate", 6),
+        Command::Calibrate(args) => calibrate(out, args),
+        Command::Identify {
+            store,
+            config,
+            configurations,
+        } => identify(out, store.as_deref(), config.as_deref(), configurations),
+        Command::Validate {
+            model,
+            measurements,
+            config,
+        } => validate(out, &model, &measurements, config.as_deref()),
         Command::Export => not_yet("export", 8),
         Command::Ctl => not_yet("ctl", 8),
         Command::Config(ConfigCommand::Check { file }) => config_check(out, &file),
@@ -370,7 +443,7 @@ fn dry_run(out: &mut impl Write, args: DryRunArgs) -> Result<ExitCode> {
         poses_per_sphere: args.poses_per_sphere,
         realtime: args.realtime,
         seed: args.seed,
-        scenario: args.scenario,
+        scenario: args.scenario.clone(),
         folder,
     };
     let abort = Arc::new(AtomicBool::new(false));
@@ -444,9 +517,269 @@ fn dry_run(out: &mut impl Write, args: DryRunArgs) -> Result<ExitCode> {
         report.stats.lost_cycles, report.stats.timeouts
     )?;
     writeln!(out, "  store           {}", report.store_path.display())?;
+    if s.aborted {
+        writeln!(
+            out,
+            "calibration skipped: the campaign is unfinished (finish it with --resume, then run selfcal calibrate)"
+        )?;
+        return Ok(ExitCode::SUCCESS);
+    }
+    if args.no_calibrate {
+        return Ok(ExitCode::SUCCESS);
+    }
+    let folder = report
+        .store_path
+        .parent()
+        .map(Path::to_owned)
+        .unwrap_or_default();
+    let calibration = pipeline::calibrate_store(&folder, None, &FitOptions::default(), None)
+        .with_context(|| {
+            format!(
+                "the campaign's recordings are kept in {}, but its calibration failed",
+                report.store_path.display()
+            )
+        })?;
+    writeln!(out)?;
+    print_fit(out, &calibration)?;
+    let scenario = report.simulator.scenario().clone();
+    let (validation, plots) =
+        pipeline::validate_in_simulator(&calibration, &scenario, report.seed, VALIDATION_POSES)
+            .context("validation failed")?;
+    writeln!(out)?;
     writeln!(
         out,
-        "calibration and validation: not implemented yet (tracked in issue 6)"
+        "validation: the simulated laser tracker (+/-49 um) at {VALIDATION_POSES} configurations spread like Table 4 ({})",
+        folder.join(pipeline::MEASUREMENTS_FILE).display()
     )?;
+    write!(out, "{}", validation.table)?;
+    writeln!(out, "model  {}", calibration.model_path.display())?;
+    for plot in calibration.plots.iter().chain(&plots) {
+        writeln!(out, "plot   {}", plot.display())?;
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
+/// Configurations the simulated tracker measures, as the paper's validation (Table 4).
+const VALIDATION_POSES: usize = 125;
+
+fn print_fit(out: &mut impl Write, calibration: &pipeline::StoreCalibration) -> Result<()> {
+    use selfcal::model::jacobian::parameter_name;
+    let fit = &calibration.fit;
+    let per_sphere = calibration.set.per_sphere();
+    writeln!(
+        out,
+        "calibration ({}, {} poses: {} / {} / {} per sphere)",
+        fit.solver.name(),
+        fit.poses,
+        per_sphere[0],
+        per_sphere[1],
+        per_sphere[2]
+    )?;
+    writeln!(
+        out,
+        "  Eq. 11 fitness  {:.6e} mm^2 (nominal {:.6e}), {} evaluations, {:.3} s ({})",
+        fit.fitness, fit.initial_fitness, fit.evaluations, fit.wall_time_s, fit.termination
+    )?;
+    writeln!(
+        out,
+        "  residuals       RMS {:.2} um from the sphere centres; sphere distances off by {:+.2} / {:+.2} / {:+.2} um",
+        fit.rms_deviation() * 1e3,
+        fit.distance_errors[0] * 1e3,
+        fit.distance_errors[1] * 1e3,
+        fit.distance_errors[2] * 1e3
+    )?;
+    writeln!(
+        out,
+        "  identification  rank {} of {} unknowns, condition number {:.3e}",
+        fit.rank,
+        fit.columns.len() + 3,
+        fit.condition
+    )?;
+    writeln!(out, "  outliers        {}", fit.outliers.len())?;
+    for outlier in &fit.outliers {
+        writeln!(
+            out,
+            "    sphere {} pose {}: {:.1} um from the centre ({:.1} robust sigmas)",
+            outlier.key.sphere + 1,
+            outlier.key.index,
+            outlier.deviation_mm * 1e3,
+            outlier.sigmas
+        )?;
+    }
+    let residuals = calibration.registration.residuals_mm;
+    writeln!(
+        out,
+        "  base frame      registered to Table 1, residuals {:.2} / {:.2} / {:.2} um",
+        residuals[0] * 1e3,
+        residuals[1] * 1e3,
+        residuals[2] * 1e3
+    )?;
+    writeln!(out, "  parameter        value          std dev")?;
+    for ((column, value), std) in fit.columns.iter().zip(&fit.values).zip(&fit.std_devs) {
+        writeln!(
+            out,
+            "  {:<10} {value:>15.9} {std:>12.3e}",
+            parameter_name(*column)
+        )?;
+    }
+    Ok(())
+}
+
+fn calibrate(out: &mut impl Write, args: CalibrateArgs) -> Result<ExitCode> {
+    use selfcal::calib::fit::{Loss, Solver};
+    let config = args.config.as_deref().map(Config::load).transpose()?;
+    let mut options = FitOptions {
+        loss: match args.loss {
+            LossArg::Huber => Loss::Huber,
+            LossArg::Squared => Loss::Squared,
+        },
+        ..FitOptions::default()
+    };
+    if args.fit_tool {
+        options = options.with_tool();
+    }
+    let solvers: &[Solver] = match args.solver {
+        SolverArg::Lm => &[Solver::LevenbergMarquardt],
+        SolverArg::NelderMead => &[Solver::NelderMead],
+        // The reference first, so the model file left behind is the default solver's.
+        SolverArg::Both => &[Solver::NelderMead, Solver::LevenbergMarquardt],
+    };
+    let (store, store_path) = pipeline::open_store(&args.store)?;
+    let folder = store_path.parent().map(Path::to_owned).unwrap_or_default();
+    let config = match config {
+        Some(config) => config,
+        None => pipeline::stored_config(&store, &folder)?,
+    };
+    drop(store);
+    let measurements_path = args
+        .measurements
+        .clone()
+        .or_else(|| Some(folder.join(pipeline::MEASUREMENTS_FILE)).filter(|p| p.is_file()));
+    let measurements = measurements_path
+        .as_deref()
+        .map(selfcal::calib::validate::read_measurements)
+        .transpose()?;
+    let mut table = selfcal::calib::validate::Table5::default();
+    if let Some(m) = &measurements {
+        table.push(
+            pipeline::NOMINAL,
+            &selfcal::calib::validate::errors(&config.nominal_model(), m),
+        );
+    }
+    for &solver in solvers {
+        let options = FitOptions {
+            solver,
+            ..options.clone()
+        };
+        let calibration = pipeline::calibrate_store(
+            &folder,
+            Some(config.clone()),
+            &options,
+            args.sample_per_sphere,
+        )?;
+        print_fit(out, &calibration)?;
+        if let Some(m) = &measurements {
+            let shared = selfcal::calib::validate::errors(&calibration.shared_frames_model(), m);
+            let own = selfcal::calib::validate::errors(&calibration.own_frames_model(), m);
+            table.push(&format!("{}, configured frames", solver.name()), &shared);
+            table.push(&format!("{}, own frames", solver.name()), &own);
+        }
+        writeln!(out, "model  {}", calibration.model_path.display())?;
+        for plot in &calibration.plots {
+            writeln!(out, "plot   {}", plot.display())?;
+        }
+        writeln!(out)?;
+    }
+    if let Some(path) = &measurements_path {
+        writeln!(out, "validation against {}", path.display())?;
+        write!(out, "{table}")?;
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
+fn identify(
+    out: &mut impl Write,
+    store: Option<&Path>,
+    config: Option<&Path>,
+    configurations: usize,
+) -> Result<ExitCode> {
+    use selfcal::calib::fit::Problem;
+    use selfcal::calib::identify::{
+        flange_model, halton_configurations, observability_of, paper_candidates,
+        redundant_parameters,
+    };
+    use selfcal::model::jacobian::BASE_ROTATION_COLUMN;
+    let (config, set) = match store {
+        Some(folder) => {
+            let (opened, path) = pipeline::open_store(folder)?;
+            let folder = path.parent().map(Path::to_owned).unwrap_or_default();
+            let config = match config {
+                Some(file) => Config::load(file)?,
+                None => pipeline::stored_config(&opened, &folder)?,
+            };
+            let set = selfcal::calib::PoseSet::from_store(&opened, config.cell.sphere_centres)?;
+            (config, set)
+        }
+        None => {
+            let config = load_or_default(config)?;
+            let set = selfcal::calib::ideal_sweep(&config, &config.nominal_model(), None)?;
+            (config, set)
+        }
+    };
+    let nominal = config.nominal_model();
+    for (what, model) in [
+        ("TCP at the flange, as the paper", flange_model(&nominal)),
+        ("the configured tool", nominal.clone()),
+    ] {
+        let q = halton_configurations(&model, configurations);
+        let result = redundant_parameters(&model, &q, &paper_candidates())?;
+        writeln!(
+            out,
+            "Algorithm 1, {configurations} Halton configurations, {what}: rank {} of {}, condition {:.4e} -> {:.4e}; redundant: {}",
+            result.rank,
+            paper_candidates().len(),
+            result.initial_condition,
+            result.condition,
+            result.redundant_names().join(", ")
+        )?;
+    }
+    let per_sphere = set.per_sphere();
+    writeln!(
+        out,
+        "\nrelative-distance identification Jacobian of {} {} poses ({} / {} / {} per sphere), the paper's 21 parameters and the world's rotation:",
+        set.poses.len(),
+        if store.is_some() {
+            "recorded"
+        } else {
+            "planned"
+        },
+        per_sphere[0],
+        per_sphere[1],
+        per_sphere[2]
+    )?;
+    let columns = FitOptions::default().columns;
+    let problem = Problem::new(&nominal, &set, &columns)?;
+    let mut unknowns = columns;
+    unknowns.extend(BASE_ROTATION_COLUMN..BASE_ROTATION_COLUMN + 3);
+    let report = observability_of(
+        &problem.jacobian(&problem.start_point()),
+        set.poses.len(),
+        &unknowns,
+    );
+    write!(out, "{report}")?;
+    Ok(ExitCode::SUCCESS)
+}
+
+fn validate(
+    out: &mut impl Write,
+    model: &Path,
+    measurements: &Path,
+    config: Option<&Path>,
+) -> Result<ExitCode> {
+    let config = load_or_default(config)?;
+    let model = selfcal::config::CalibratedModel::load(model)?;
+    let measurements = selfcal::calib::validate::read_measurements(measurements)?;
+    let validation = pipeline::validate_models(&config, &model, &measurements);
+    write!(out, "{}", validation.table)?;
     Ok(ExitCode::SUCCESS)
 }

@@ -53,7 +53,6 @@ fn open_subcommands_say_so_and_fail() {
     for (args, issue) in [
         (vec!["run", "--config", "x.toml"], 8),
         (vec!["sim-robot"], 7),
-        (vec!["calibrate", "--store", "x"], 6),
     ] {
         let output = selfcal(&args);
         let stderr = String::from_utf8_lossy(&output.stderr);
@@ -104,6 +103,7 @@ fn dry_run_prints_its_summary_and_resume_needs_a_store() {
     let out = dir.path().join("c");
     let output = selfcal(&[
         "dry-run",
+        "--no-calibrate",
         "--poses-per-sphere",
         "2",
         "--out",
@@ -133,13 +133,25 @@ fn dry_run_prints_its_summary_and_resume_needs_a_store() {
         stderr.contains("holds a campaign of 2 poses per sphere, not 3"),
         "{stderr}"
     );
-    let output = selfcal(&["dry-run", "--resume", out.to_str().unwrap()]);
+    let output = selfcal(&[
+        "dry-run",
+        "--no-calibrate",
+        "--resume",
+        out.to_str().unwrap(),
+    ]);
     let stdout = String::from_utf8_lossy(&output.stdout);
     assert!(output.status.success(), "{stdout}");
     assert!(
         stdout.contains("recorded        6"),
         "nothing repeated, nothing added: {stdout}"
     );
+    // Two poses per sphere cannot determine 24 unknowns: the calibration says so, and the
+    // recordings stay.
+    let output = selfcal(&["calibrate", "--store", out.to_str().unwrap()]);
+    let stderr = String::from_utf8_lossy(&output.stderr);
+    assert!(!output.status.success());
+    assert!(stderr.contains("degenerate pose set"), "{stderr}");
+    assert!(!out.join("calibrated.toml").exists());
     let output = selfcal(&[
         "dry-run",
         "--resume",

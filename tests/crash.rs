@@ -18,6 +18,7 @@ fn dry_run(folder: &std::path::Path, resume: bool) -> Command {
     let mut command = Command::new(env!("CARGO_BIN_EXE_selfcal"));
     command
         .arg("dry-run")
+        .arg("--no-calibrate")
         .arg("--poses-per-sphere")
         .arg(POSES_PER_SPHERE);
     if resume {

@@ -69,6 +69,8 @@ pub struct DryRunOptions {
 /// What happened.
 pub struct DryRunReport {
     pub summary: Summary,
+    /// The campaign's seed (stored with it; a resumed campaign keeps its own).
+    pub seed: u64,
     pub store_path: PathBuf,
     pub wall_time_s: f64,
     pub stats: LoopStats,
@@ -151,8 +153,13 @@ pub fn run(
     };
     let (scenario, scenario_text) = load_scenario(options.scenario.as_deref(), stored_scenario)?;
     let centres = config.cell.sphere_centres.map(|c| [c.x, c.y, c.z]);
-    let effective = format!("{:#?}", config.process);
-    store.begin_campaign(seed, poses_per_sphere, &scenario_text, &effective, &centres)?;
+    store.begin_campaign(
+        seed,
+        poses_per_sphere,
+        &scenario_text,
+        &config.text,
+        &centres,
+    )?;
 
     let mut settings = CampaignSettings::from_config(config);
     settings.poses_per_sphere = poses_per_sphere;
@@ -179,6 +186,7 @@ pub fn run(
     let summary = outcome?;
     Ok(DryRunReport {
         summary,
+        seed,
         store_path,
         wall_time_s: started.elapsed().as_secs_f64(),
         stats,

@@ -48,6 +48,9 @@ pub enum ConfigError {
 pub struct Config {
     /// The file it came from (or [`DEFAULT_CONFIG_NAME`]).
     pub source: PathBuf,
+    /// The text it was parsed from: what a campaign's store keeps, so the recordings can be
+    /// calibrated later in the cell they were made in.
+    pub text: String,
     pub robot: RobotConfig,
     pub tool: ToolConfig,
     pub cell: CellConfig,
@@ -255,6 +258,7 @@ impl Config {
         };
         Ok(Self {
             source: source.name.clone(),
+            text: source.text.to_owned(),
             robot,
             tool,
             cell,
@@ -368,25 +372,41 @@ fn load_calibrated(
             ),
         )
     })?;
-    let model_source = Source::new(&file, &text);
-    let raw: RawCalibratedModel = model_source.deserialize()?;
-    let chain = model_source.mdh(&raw.mdh, "mdh")?;
-    let tool = match &raw.tool_translation_mm {
-        None => None,
-        Some(t) => Some(Vector3::from(
-            model_source.finite_array(t, "tool_translation_mm")?,
-        )),
-    };
-    let base = match &raw.base {
-        None => None,
-        Some(placement) => Some(model_source.placement(placement, "base")?),
-    };
-    Ok(CalibratedModel {
-        source: file,
-        chain,
-        tool,
-        base,
-    })
+    CalibratedModel::parse(&file, &text)
+}
+
+impl CalibratedModel {
+    /// Loads a calibrated model file (as `selfcal calibrate` writes it).
+    pub fn load(file: &Path) -> Result<Self, ConfigError> {
+        let text = std::fs::read_to_string(file).map_err(|source| ConfigError::Read {
+            path: file.to_owned(),
+            source,
+        })?;
+        Self::parse(file, &text)
+    }
+
+    /// Parses a calibrated model's text; errors name `file`, line, column and key.
+    pub fn parse(file: &Path, text: &str) -> Result<Self, ConfigError> {
+        let model_source = Source::new(file, text);
+        let raw: RawCalibratedModel = model_source.deserialize()?;
+        let chain = model_source.mdh(&raw.mdh, "mdh")?;
+        let tool = match &raw.tool_translation_mm {
+            None => None,
+            Some(t) => Some(Vector3::from(
+                model_source.finite_array(t, "tool_translation_mm")?,
+            )),
+        };
+        let base = match &raw.base {
+            None => None,
+            Some(placement) => Some(model_source.placement(placement, "base")?),
+        };
+        Ok(CalibratedModel {
+            source: file.to_owned(),
+            chain,
+            tool,
+            base,
+        })
+    }
 }
 
 fn resolve_cell(raw: &RawConfig, source: &Source) -> Result<CellConfig, ConfigError> {

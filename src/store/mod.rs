@@ -334,6 +334,16 @@ impl Store {
             .map_err(|e| self.sqlite(e))
     }
 
+    /// The configuration text the campaign was started with.
+    pub fn campaign_config(&self) -> Result<Option<String>, StoreError> {
+        self.connection
+            .query_row("SELECT config FROM campaign WHERE id = 1", [], |row| {
+                row.get(0)
+            })
+            .optional()
+            .map_err(|e| self.sqlite(e))
+    }
+
     /// Adds the planned poses that are not in the store yet.
     pub fn plan(&mut self, poses: &[PlannedPose]) -> Result<(), StoreError> {
         let err = wrap(&self.path);
@@ -591,6 +601,60 @@ impl Store {
             })
             .map_err(|e| self.sqlite(e))?;
         rows.collect::<Result<_, _>>().map_err(|e| self.sqlite(e))
+    }
+
+    /// The summary of every recorded pose, in sphere and pose order.
+    pub fn summaries(&self) -> Result<Vec<(PoseKey, PoseSummary)>, StoreError> {
+        let mut query = self
+            .connection
+            .prepare(
+                "SELECT s.sphere, s.pose_index, s.mean_q, s.std_q, s.mean_tau
+                 FROM summaries s JOIN poses p
+                   ON p.sphere = s.sphere AND p.pose_index = s.pose_index
+                 WHERE p.status = 'recorded'
+                 ORDER BY s.sphere, s.pose_index",
+            )
+            .map_err(|e| self.sqlite(e))?;
+        let rows = query
+            .query_map([], |row| {
+                Ok((
+                    row.get::<_, i64>(0)?,
+                    row.get::<_, i64>(1)?,
+                    row.get::<_, Vec<u8>>(2)?,
+                    row.get::<_, Vec<u8>>(3)?,
+                    row.get::<_, Vec<u8>>(4)?,
+                ))
+            })
+            .map_err(|e| self.sqlite(e))?
+            .collect::<Result<Vec<_>, _>>()
+            .map_err(|e| self.sqlite(e))?;
+        rows.into_iter()
+            .map(|(sphere, index, mean, std, torque)| {
+                let key = PoseKey {
+                    sphere: sphere as usize,
+                    index: index as usize,
+                };
+                let decode = |blob: &[u8]| {
+                    blob_floats(blob).ok_or_else(|| StoreError::NotACampaign {
+                        path: self.path.clone(),
+                        reason: format!(
+                            "the summary of sphere {} pose {} is {} bytes, not 56",
+                            sphere + 1,
+                            index,
+                            blob.len()
+                        ),
+                    })
+                };
+                Ok((
+                    key,
+                    PoseSummary {
+                        mean_joints: decode(&mean)?,
+                        std_joints: decode(&std)?,
+                        mean_torque: decode(&torque)?,
+                    },
+                ))
+            })
+            .collect()
     }
 
     /// The raw samples of a recorded pose.

@@ -1,0 +1,857 @@
+//! The relative-distance fit of Eq. 9-11: kinematic parameters that make the TCP differences
+//! between coupled poses equal the differences between the spheres they were coupled to.
+//!
+//! Eq. 11 sums `|D_sphere(i,j) - D_TCP(i,j)|^2` over pose pairs. Two things make it practical:
+//!
+//! - **The world's orientation is a nuisance.** `D_sphere` is known in the world frame (Table 1),
+//!   `D_TCP` in the robot's base frame; comparing them needs the rotation between the two, which
+//!   a self-calibration does not know yet (the base is identified afterwards, from the fitted
+//!   centres: [`super::frames`]). So the rotation is fitted with the parameters, as a rotation
+//!   vector about an initial estimate; translation cancels in every difference.
+//! - **All pairs in linear time.** For pairs within a sphere `D_sphere = 0`; summed over all of
+//!   them, and over the pairs between spheres, the objective splits exactly into per-pose
+//!   deviations from each sphere's centroid and one term per pair of spheres:
+//!   `f = N sum_i |P_i - C_s(i)|^2 + sum_{a<b} n_a n_b |D_ab - R (C_a - C_b)|^2`
+//!   (`C_s` the centroid of sphere `s`'s TCP positions, `N` all poses). The residual vector
+//!   behind it has `3N + 9` rows, so Levenberg-Marquardt on 1875 poses is a matter of
+//!   milliseconds, and the literal pair sum ([`Problem::pairwise_fitness`]) checks it in tests.
+//!
+//! Solvers: Levenberg-Marquardt on analytic Jacobians (the default) and the paper's Nelder-Mead,
+//! set up as MATLAB's `fminsearch` is by default (the reference the paper used). A Huber loss
+//! on the per-pose deviations, by iteratively reweighted least squares, keeps a slipped coupling
+//! or a bad recording from pulling the model; poses far outside the noise are reported.
+
+use std::time::Instant;
+
+use argmin::core::{CostFunction, Executor, State};
+use argmin::solver::neldermead::NelderMead;
+use levenberg_marquardt::{LeastSquaresProblem, LevenbergMarquardt};
+use nalgebra::storage::Owned;
+use nalgebra::{DMatrix, DVector, Dyn, Matrix3, Rotation3, Vector3};
+
+use super::identify::{observability_of, paper_parameters};
+use super::{CalibError, PoseSet};
+use crate::model::jacobian::{BASE_ROTATION_COLUMN, MDH_PARAMETERS, TOOL_COLUMN, parameter_name};
+use crate::model::{MdhChain, MdhRow, Pose, RobotModel};
+use crate::store::PoseKey;
+
+/// Pairs of spheres, in residual order.
+const SPHERE_PAIRS: [(usize, usize); 3] = [(0, 1), (0, 2), (1, 2)];
+
+/// Which solver minimises the objective.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Solver {
+    /// Levenberg-Marquardt with analytic Jacobians (the `levenberg-marquardt` crate).
+    LevenbergMarquardt,
+    /// Nelder-Mead (argmin), set up as `fminsearch`'s defaults: the paper's solver.
+    NelderMead,
+}
+
+impl Solver {
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::LevenbergMarquardt => "Levenberg-Marquardt",
+            Self::NelderMead => "Nelder-Mead",
+        }
+    }
+}
+
+/// The loss on the per-pose deviations.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Loss {
+    /// Plain least squares, as Eq. 11.
+    Squared,
+    /// Huber's loss (by reweighting): quadratic within 3 robust standard deviations of the
+    /// deviation's norm, linear beyond.
+    Huber,
+}
+
+/// What to fit and how.
+#[derive(Clone, Debug)]
+pub struct FitOptions {
+    pub solver: Solver,
+    pub loss: Loss,
+    /// Parameter columns to fit (see [`crate::model::jacobian`]): MDH and tool columns only.
+    /// Default: the paper's 21 (Table 2).
+    pub columns: Vec<usize>,
+    /// Iteration limit of Nelder-Mead; `None` is `fminsearch`'s `200 * parameters`.
+    pub nelder_mead_iterations: Option<u64>,
+}
+
+impl Default for FitOptions {
+    fn default() -> Self {
+        Self {
+            solver: Solver::LevenbergMarquardt,
+            loss: Loss::Huber,
+            columns: paper_parameters(),
+            nelder_mead_iterations: None,
+        }
+    }
+}
+
+impl FitOptions {
+    /// The paper's 21 parameters plus the tool's x and y (its z is `d7`'s direction, so the two
+    /// cannot be told apart; `d7` stays).
+    pub fn with_tool(mut self) -> Self {
+        self.columns.extend([TOOL_COLUMN, TOOL_COLUMN + 1]);
+        self
+    }
+}
+
+/// Largest change of a length parameter a calibration may make [mm].
+pub const PLAUSIBLE_LENGTH_CHANGE_MM: f64 = 5.0;
+/// Largest change of an angle parameter a calibration may make [rad] (about 0.57 deg).
+pub const PLAUSIBLE_ANGLE_CHANGE_RAD: f64 = 0.01;
+/// Largest RMS deviation of the poses from their centres, and largest sphere-distance error,
+/// of a plausible fit [mm]: the coupling repeats to a few micrometres.
+pub const PLAUSIBLE_RESIDUAL_MM: f64 = 0.05;
+
+/// A pose the robust loss found far outside the noise.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Outlier {
+    pub key: PoseKey,
+    /// Distance of the pose's TCP from its sphere's fitted centre [mm].
+    pub deviation_mm: f64,
+    /// The same in robust standard deviations of the deviations.
+    pub sigmas: f64,
+}
+
+/// A fitted model and everything known about how well it fits.
+#[derive(Clone, Debug)]
+pub struct Fit {
+    pub solver: Solver,
+    pub chain: MdhChain,
+    /// Tool translation (fitted when the columns include it, else the starting model's).
+    pub tool: Vector3<f64>,
+    /// The fitted columns, their values and standard deviations (from the covariance).
+    pub columns: Vec<usize>,
+    pub values: Vec<f64>,
+    pub std_devs: Vec<f64>,
+    /// Orientation of the world frame in the base frame's terms: `world = R * base`.
+    pub world_rotation: Rotation3<f64>,
+    /// Fitted sphere centres in the base frame: the centroid of each sphere's TCP positions.
+    pub centres_base: [Vector3<f64>; 3],
+    /// Eq. 11 over all pairs of the poses used, at the start and at the end [mm^2].
+    pub initial_fitness: f64,
+    pub fitness: f64,
+    /// Per pose: distance of its TCP from its sphere's centre [mm], in the set's order.
+    pub deviations: Vec<(PoseKey, f64)>,
+    /// Per sphere pair (1-2, 1-3, 2-3): fitted minus true distance [mm].
+    pub distance_errors: [f64; 3],
+    pub outliers: Vec<Outlier>,
+    /// Rank and condition number of the identification Jacobian at the solution.
+    pub rank: usize,
+    pub condition: f64,
+    pub poses: usize,
+    pub evaluations: usize,
+    /// Why the (last) solve stopped, in the solver's words.
+    pub termination: String,
+    pub wall_time_s: f64,
+}
+
+impl Fit {
+    /// RMS of the per-pose deviations [mm].
+    pub fn rms_deviation(&self) -> f64 {
+        let n = self.deviations.len().max(1) as f64;
+        (self.deviations.iter().map(|(_, d)| d * d).sum::<f64>() / n).sqrt()
+    }
+
+    /// What makes this fit implausible as a calibration of the robot it started from (empty
+    /// when nothing does): parameters far from `start`'s (more than
+    /// [`PLAUSIBLE_LENGTH_CHANGE_MM`] or [`PLAUSIBLE_ANGLE_CHANGE_RAD`]: a real iiwa is within
+    /// a millimetre and a few hundredths of a degree of its data sheet), or poses that no
+    /// kinematic model of the chain can put on their spheres (deviations or sphere distances
+    /// above [`PLAUSIBLE_RESIDUAL_MM`]): a sphere off its Table 1 position, a slipped coupling
+    /// on many poses, the wrong cell configuration.
+    pub fn implausibilities(&self, start: &RobotModel) -> Vec<String> {
+        let mut problems = Vec::new();
+        let rows = start.chain.rows().map(MdhRow::to_array);
+        for (&column, &value) in self.columns.iter().zip(&self.values) {
+            let (nominal, is_angle) = if column < MDH_PARAMETERS {
+                (rows[column / 4][column % 4], column % 2 == 0)
+            } else {
+                (start.tool[column - TOOL_COLUMN], false)
+            };
+            let change = value - nominal;
+            let limit = if is_angle {
+                PLAUSIBLE_ANGLE_CHANGE_RAD
+            } else {
+                PLAUSIBLE_LENGTH_CHANGE_MM
+            };
+            if !change.is_finite() || change.abs() > limit {
+                problems.push(format!(
+                    "{} moved {change:+.6} {} from its starting value (plausible: within {limit} {})",
+                    parameter_name(column),
+                    if is_angle { "rad" } else { "mm" },
+                    if is_angle { "rad" } else { "mm" },
+                ));
+            }
+        }
+        let rms = self.rms_deviation();
+        if rms.is_nan() || rms > PLAUSIBLE_RESIDUAL_MM {
+            problems.push(format!(
+                "the poses stay {:.1} um (RMS) from their spheres' fitted centres (plausible: below {:.0} um)",
+                rms * 1e3,
+                PLAUSIBLE_RESIDUAL_MM * 1e3
+            ));
+        }
+        for (k, &(a, b)) in SPHERE_PAIRS.iter().enumerate() {
+            let error = self.distance_errors[k];
+            if error.is_nan() || error.abs() > PLAUSIBLE_RESIDUAL_MM {
+                problems.push(format!(
+                    "the fitted distance between spheres {} and {} is {:+.1} um off Table 1's",
+                    a + 1,
+                    b + 1,
+                    error * 1e3
+                ));
+            }
+        }
+        problems
+    }
+
+    /// The fitted model, placed as `placement` (its base; tool from the fit).
+    pub fn model(&self, placement: &RobotModel) -> RobotModel {
+        let mut model = placement.with_chain(self.chain.clone());
+        model.tool = self.tool;
+        model
+    }
+}
+
+/// The relative-distance problem over a pose set.
+#[derive(Clone, Debug)]
+pub struct Problem {
+    /// Model at the start: chain and tool (its base is never used).
+    start: RobotModel,
+    spheres: [Vector3<f64>; 3],
+    keys: Vec<PoseKey>,
+    spheres_of: Vec<usize>,
+    joints: Vec<crate::model::JointVector>,
+    columns: Vec<usize>,
+    /// Per-pose weights of the robust loss (1 for plain least squares).
+    weights: Vec<f64>,
+    /// Initial estimate of the world's orientation; the fit's rotation vector is about it.
+    rotation0: Rotation3<f64>,
+}
+
+impl Problem {
+    /// The problem of fitting `columns` of `start` to `set`.
+    pub fn new(start: &RobotModel, set: &PoseSet, columns: &[usize]) -> Result<Self, CalibError> {
+        set.check()?;
+        if columns.is_empty() {
+            return Err(CalibError::Data("no parameters to fit".into()));
+        }
+        if let Some(&column) = columns.iter().find(|&&c| c >= TOOL_COLUMN + 3) {
+            return Err(CalibError::Data(format!(
+                "parameter {} cannot be fitted by relative distances (the base is identified from the fitted centres)",
+                parameter_name(column)
+            )));
+        }
+        let mut unique = columns.to_vec();
+        unique.sort_unstable();
+        unique.dedup();
+        if unique.len() != columns.len() {
+            return Err(CalibError::Data("a parameter is listed twice".into()));
+        }
+        let mut start = start.clone();
+        start.base = Pose::identity();
+        let mut problem = Self {
+            start,
+            spheres: set.spheres,
+            keys: set.poses.iter().map(|p| p.key).collect(),
+            spheres_of: set.poses.iter().map(|p| p.key.sphere).collect(),
+            joints: set.poses.iter().map(|p| p.joints).collect(),
+            columns: columns.to_vec(),
+            weights: vec![1.0; set.poses.len()],
+            rotation0: Rotation3::identity(),
+        };
+        let centres =
+            problem.centroids(&problem.positions(&problem.start.chain, &problem.start.tool));
+        problem.rotation0 = super::frames::register(&centres, &set.spheres)
+            .map_err(|e| CalibError::Data(format!("the spheres cannot be registered: {e}")))?
+            .rotation;
+        Ok(problem)
+    }
+
+    /// Number of unknowns: the fitted columns and the world's rotation vector.
+    pub fn dimension(&self) -> usize {
+        self.columns.len() + 3
+    }
+
+    /// Chain and tool at parameter vector `x` (deltas from the start, then the rotation).
+    pub fn chain_and_tool(&self, x: &DVector<f64>) -> (MdhChain, Vector3<f64>) {
+        let mut rows = self.start.chain.rows().map(MdhRow::to_array);
+        let mut tool = self.start.tool;
+        for (&column, &delta) in self.columns.iter().zip(x.iter()) {
+            if column < MDH_PARAMETERS {
+                rows[column / 4][column % 4] += delta;
+            } else {
+                tool[column - TOOL_COLUMN] += delta;
+            }
+        }
+        (MdhChain::new(rows.map(MdhRow::from_array)), tool)
+    }
+
+    fn rotation(&self, x: &DVector<f64>) -> Rotation3<f64> {
+        let k = self.columns.len();
+        let omega = Vector3::new(x[k], x[k + 1], x[k + 2]);
+        Rotation3::new(omega) * self.rotation0
+    }
+
+    /// TCP positions in the base frame.
+    fn positions(&self, chain: &MdhChain, tool: &Vector3<f64>) -> Vec<Vector3<f64>> {
+        self.joints
+            .iter()
+            .map(|q| (chain.flange(q) * nalgebra::Point3::from(*tool)).coords)
+            .collect()
+    }
+
+    fn weight_sums(&self, weights: &[f64]) -> [f64; 3] {
+        let mut sums = [0.0; 3];
+        for (&s, &w) in self.spheres_of.iter().zip(weights) {
+            sums[s] += w;
+        }
+        sums
+    }
+
+    /// Weighted centroid of each sphere's positions.
+    fn weighted_centroids(&self, positions: &[Vector3<f64>], weights: &[f64]) -> [Vector3<f64>; 3] {
+        let sums = self.weight_sums(weights);
+        let mut centres = [Vector3::zeros(); 3];
+        for ((&s, p), &w) in self.spheres_of.iter().zip(positions).zip(weights) {
+            centres[s] += p * (w / sums[s]);
+        }
+        centres
+    }
+
+    fn centroids(&self, positions: &[Vector3<f64>]) -> [Vector3<f64>; 3] {
+        self.weighted_centroids(positions, &vec![1.0; positions.len()])
+    }
+
+    /// The residual vector of the weighted objective (its squared norm is the weighted Eq. 11
+    /// over all pairs).
+    pub fn residuals(&self, x: &DVector<f64>) -> DVector<f64> {
+        let (chain, tool) = self.chain_and_tool(x);
+        let positions = self.positions(&chain, &tool);
+        self.residuals_at(&positions, &self.rotation(x), &self.weights)
+    }
+
+    fn residuals_at(
+        &self,
+        positions: &[Vector3<f64>],
+        rotation: &Rotation3<f64>,
+        weights: &[f64],
+    ) -> DVector<f64> {
+        let n = positions.len();
+        let sums = self.weight_sums(weights);
+        let total: f64 = sums.iter().sum();
+        let centres = self.weighted_centroids(positions, weights);
+        let mut r = DVector::zeros(3 * n + 9);
+        for (i, ((&s, p), &w)) in self
+            .spheres_of
+            .iter()
+            .zip(positions)
+            .zip(weights)
+            .enumerate()
+        {
+            let row = (total * w).sqrt() * (p - centres[s]);
+            r.fixed_rows_mut::<3>(3 * i).copy_from(&row);
+        }
+        for (k, &(a, b)) in SPHERE_PAIRS.iter().enumerate() {
+            let row = (sums[a] * sums[b]).sqrt()
+                * ((self.spheres[a] - self.spheres[b]) - rotation * (centres[a] - centres[b]));
+            r.fixed_rows_mut::<3>(3 * n + 3 * k).copy_from(&row);
+        }
+        r
+    }
+
+    /// Eq. 11 over all pairs of the set's poses, unweighted, through the centroid split [mm^2].
+    pub fn fitness(&self, x: &DVector<f64>) -> f64 {
+        let (chain, tool) = self.chain_and_tool(x);
+        let positions = self.positions(&chain, &tool);
+        self.residuals_at(&positions, &self.rotation(x), &vec![1.0; positions.len()])
+            .norm_squared()
+    }
+
+    /// Eq. 11 summed literally over every pair of poses: `O(N^2)`, to check [`Problem::fitness`].
+    pub fn pairwise_fitness(&self, x: &DVector<f64>) -> f64 {
+        let (chain, tool) = self.chain_and_tool(x);
+        let positions = self.positions(&chain, &tool);
+        let rotation = self.rotation(x);
+        let mut sum = 0.0;
+        for i in 0..positions.len() {
+            for j in i + 1..positions.len() {
+                let d_sphere = self.spheres[self.spheres_of[i]] - self.spheres[self.spheres_of[j]];
+                let d_tcp = rotation * (positions[i] - positions[j]);
+                sum += (d_sphere - d_tcp).norm_squared();
+            }
+        }
+        sum
+    }
+
+    /// Analytic Jacobian of [`Problem::residuals`].
+    pub fn jacobian(&self, x: &DVector<f64>) -> DMatrix<f64> {
+        let (chain, tool) = self.chain_and_tool(x);
+        let mut model = self.start.with_chain(chain.clone());
+        model.tool = tool;
+        let positions = self.positions(&chain, &tool);
+        let k = self.columns.len();
+        let n = positions.len();
+        let sums = self.weight_sums(&self.weights);
+        let total: f64 = sums.iter().sum();
+        let centres = self.weighted_centroids(&positions, &self.weights);
+        // Per pose: d P_i / d parameters, 3 x k; and each sphere's weighted mean of them.
+        let mut per_pose = DMatrix::zeros(3 * n, k);
+        let mut mean = [
+            DMatrix::zeros(3, k),
+            DMatrix::zeros(3, k),
+            DMatrix::zeros(3, k),
+        ];
+        for (i, q) in self.joints.iter().enumerate() {
+            let full = model.parameter_jacobian(q);
+            let s = self.spheres_of[i];
+            let w = self.weights[i] / sums[s];
+            for (c, &column) in self.columns.iter().enumerate() {
+                for r in 0..3 {
+                    per_pose[(3 * i + r, c)] = full[(r, column)];
+                    mean[s][(r, c)] += w * full[(r, column)];
+                }
+            }
+        }
+        let mut jacobian = DMatrix::zeros(3 * n + 9, k + 3);
+        for i in 0..n {
+            let s = self.spheres_of[i];
+            let scale = (total * self.weights[i]).sqrt();
+            let block = (per_pose.rows(3 * i, 3) - &mean[s]) * scale;
+            jacobian.view_mut((3 * i, 0), (3, k)).copy_from(&block);
+        }
+        let rotation = self.rotation(x);
+        let omega = Vector3::new(x[k], x[k + 1], x[k + 2]);
+        let left_jacobian = so3_left_jacobian(&omega);
+        for (p, &(a, b)) in SPHERE_PAIRS.iter().enumerate() {
+            let scale = (sums[a] * sums[b]).sqrt();
+            let row = 3 * n + 3 * p;
+            let rotation_matrix = DMatrix::from_iterator(3, 3, rotation.matrix().iter().copied());
+            let block = -(rotation_matrix * (&mean[a] - &mean[b])) * scale;
+            jacobian.view_mut((row, 0), (3, k)).copy_from(&block);
+            let turned = rotation * (centres[a] - centres[b]);
+            // d(exp(w) u)/dw = -[exp(w) u]x J_l(w), and the residual carries a minus sign.
+            let block = turned.cross_matrix() * left_jacobian * scale;
+            jacobian.fixed_view_mut::<3, 3>(row, k).copy_from(&block);
+        }
+        jacobian
+    }
+
+    /// The unknowns at the start: no change, no extra rotation.
+    pub fn start_point(&self) -> DVector<f64> {
+        DVector::zeros(self.dimension())
+    }
+}
+
+/// Left Jacobian of SO(3) at rotation vector `omega`.
+fn so3_left_jacobian(omega: &Vector3<f64>) -> Matrix3<f64> {
+    let angle = omega.norm();
+    let skew = omega.cross_matrix();
+    if angle < 1e-8 {
+        return Matrix3::identity() + 0.5 * skew;
+    }
+    let a = (1.0 - angle.cos()) / (angle * angle);
+    let b = (angle - angle.sin()) / (angle * angle * angle);
+    Matrix3::identity() + a * skew + b * skew * skew
+}
+
+/// Levenberg-Marquardt's view of the problem.
+struct LmProblem<'a> {
+    problem: &'a Problem,
+    x: DVector<f64>,
+}
+
+impl LeastSquaresProblem<f64, Dyn, Dyn> for LmProblem<'_> {
+    type ResidualStorage = Owned<f64, Dyn>;
+    type JacobianStorage = Owned<f64, Dyn, Dyn>;
+    type ParameterStorage = Owned<f64, Dyn>;
+
+    fn set_params(&mut self, x: &DVector<f64>) {
+        self.x.copy_from(x);
+    }
+
+    fn params(&self) -> DVector<f64> {
+        self.x.clone()
+    }
+
+    fn residuals(&self) -> Option<DVector<f64>> {
+        let r = self.problem.residuals(&self.x);
+        r.iter().all(|v| v.is_finite()).then_some(r)
+    }
+
+    fn jacobian(&self) -> Option<DMatrix<f64>> {
+        let j = self.problem.jacobian(&self.x);
+        j.iter().all(|v| v.is_finite()).then_some(j)
+    }
+}
+
+/// Nelder-Mead's view: the weighted objective as a cost.
+struct NmCost<'a> {
+    problem: &'a Problem,
+}
+
+impl CostFunction for NmCost<'_> {
+    type Param = DVector<f64>;
+    type Output = f64;
+
+    fn cost(&self, x: &Self::Param) -> Result<f64, argmin::core::Error> {
+        let cost = self.problem.residuals(x).norm_squared();
+        Ok(if cost.is_finite() { cost } else { f64::MAX })
+    }
+}
+
+/// What one solve ended with.
+struct Solved {
+    x: DVector<f64>,
+    evaluations: usize,
+    termination: String,
+}
+
+/// One solve from `x0` with the problem's current weights.
+fn solve(problem: &Problem, x0: &DVector<f64>, options: &FitOptions) -> Result<Solved, CalibError> {
+    match options.solver {
+        Solver::LevenbergMarquardt => {
+            let (solved, report) = LevenbergMarquardt::new().minimize(LmProblem {
+                problem,
+                x: x0.clone(),
+            });
+            if report.termination.was_usage_issue() {
+                return Err(CalibError::Solver {
+                    solver: Solver::LevenbergMarquardt.name(),
+                    message: format!("{:?}", report.termination),
+                });
+            }
+            Ok(Solved {
+                x: solved.x,
+                evaluations: report.number_of_evaluations,
+                termination: format!("{:?}", report.termination),
+            })
+        }
+        Solver::NelderMead => {
+            let n = x0.len();
+            // fminsearch's initial simplex: 5% of each nonzero value, 0.00025 where it is zero,
+            // here on the parameters' values (not their changes), as the paper started from the
+            // nominal model.
+            let values = parameter_values(problem, x0);
+            let mut vertices = vec![x0.clone()];
+            for i in 0..n {
+                let mut vertex = x0.clone();
+                vertex[i] += if values[i] != 0.0 {
+                    0.05 * values[i]
+                } else {
+                    0.00025
+                };
+                vertices.push(vertex);
+            }
+            let iterations = options.nelder_mead_iterations.unwrap_or(200 * n as u64);
+            let solver = NelderMead::new(vertices)
+                .with_sd_tolerance(1e-4)
+                .map_err(|e| nm_error(&e))?;
+            let result = Executor::new(NmCost { problem }, solver)
+                .configure(|state| state.max_iters(iterations).counting(true))
+                .run()
+                .map_err(|e| nm_error(&e))?;
+            let state = result.state();
+            let best = state
+                .get_best_param()
+                .cloned()
+                .unwrap_or_else(|| x0.clone());
+            let evaluations = state
+                .get_func_counts()
+                .get("cost_count")
+                .copied()
+                .unwrap_or(0) as usize;
+            Ok(Solved {
+                x: best,
+                evaluations,
+                termination: format!(
+                    "{} after {} iterations",
+                    state.get_termination_status(),
+                    state.get_iter()
+                ),
+            })
+        }
+    }
+}
+
+fn nm_error(error: &argmin::core::Error) -> CalibError {
+    CalibError::Solver {
+        solver: Solver::NelderMead.name(),
+        message: error.to_string(),
+    }
+}
+
+/// The value each unknown stands for at `x`: the parameter (start plus change), or the
+/// rotation vector's component.
+fn parameter_values(problem: &Problem, x: &DVector<f64>) -> Vec<f64> {
+    let (chain, tool) = problem.chain_and_tool(x);
+    let rows = chain.rows().map(MdhRow::to_array);
+    let mut values: Vec<f64> = problem
+        .columns
+        .iter()
+        .map(|&c| {
+            if c < MDH_PARAMETERS {
+                rows[c / 4][c % 4]
+            } else {
+                tool[c - TOOL_COLUMN]
+            }
+        })
+        .collect();
+    let k = problem.columns.len();
+    values.extend([x[k], x[k + 1], x[k + 2]]);
+    values
+}
+
+/// Robust scale of 3-D deviations: the median norm over the median of a chi(3) variable.
+fn robust_sigma(deviations: &[f64]) -> f64 {
+    let mut sorted = deviations.to_vec();
+    sorted.sort_by(f64::total_cmp);
+    let median = sorted.get(sorted.len() / 2).copied().unwrap_or(0.0);
+    median / 1.5382
+}
+
+/// Beyond this many robust standard deviations a pose is reported as an outlier.
+const OUTLIER_SIGMAS: f64 = 6.0;
+/// Huber's threshold in robust standard deviations.
+const HUBER_SIGMAS: f64 = 3.0;
+const MAX_REWEIGHTS: usize = 10;
+
+/// Fits `options.columns` of `start` to `set`.
+///
+/// Errors on a set that cannot support the fit ([`PoseSet::check`]) and on a rank-deficient
+/// identification Jacobian at the start (the poses cannot tell the parameters apart: say which).
+pub fn fit(start: &RobotModel, set: &PoseSet, options: &FitOptions) -> Result<Fit, CalibError> {
+    let began = Instant::now();
+    let mut problem = Problem::new(start, set, &options.columns)?;
+    let x0 = problem.start_point();
+    // The world's rotation is the base's: name its unknowns so.
+    let mut unknowns = options.columns.clone();
+    unknowns.extend(BASE_ROTATION_COLUMN..BASE_ROTATION_COLUMN + 3);
+    let report = observability_of(&problem.jacobian(&x0), set.poses.len(), &unknowns);
+    if report.rank < problem.dimension() {
+        let weakest: Vec<String> = report.pivot_order[report.rank..]
+            .iter()
+            .map(|&c| parameter_name(c))
+            .collect();
+        return Err(CalibError::Degenerate(format!(
+            "the identification Jacobian has rank {} for {} unknowns; the poses cannot tell apart {} (vary the orientations and arm angles, or fit fewer parameters)",
+            report.rank,
+            problem.dimension(),
+            weakest.join(", ")
+        )));
+    }
+    let initial_fitness = problem.fitness(&x0);
+    let first = solve(&problem, &x0, options)?;
+    let (mut x, mut evaluations, mut termination) = (first.x, first.evaluations, first.termination);
+    let deviations_at = |problem: &Problem, x: &DVector<f64>| {
+        let (chain, tool) = problem.chain_and_tool(x);
+        let positions = problem.positions(&chain, &tool);
+        let centres = problem.weighted_centroids(&positions, &problem.weights);
+        positions
+            .iter()
+            .zip(&problem.spheres_of)
+            .map(|(p, &s)| (p - centres[s]).norm())
+            .collect::<Vec<f64>>()
+    };
+    if options.loss == Loss::Huber {
+        for _ in 0..MAX_REWEIGHTS {
+            let deviations = deviations_at(&problem, &x);
+            let sigma = robust_sigma(&deviations);
+            if sigma <= 0.0 {
+                break;
+            }
+            let threshold = HUBER_SIGMAS * sigma;
+            let weights: Vec<f64> = deviations
+                .iter()
+                .map(|&d| if d <= threshold { 1.0 } else { threshold / d })
+                .collect();
+            let change = weights
+                .iter()
+                .zip(&problem.weights)
+                .map(|(a, b)| (a - b).abs())
+                .fold(0.0, f64::max);
+            problem.weights = weights;
+            if change < 1e-3 {
+                break;
+            }
+            let next = solve(&problem, &x, options)?;
+            x = next.x;
+            evaluations += next.evaluations;
+            termination = next.termination;
+        }
+    }
+    let deviations = deviations_at(&problem, &x);
+    let sigma = robust_sigma(&deviations);
+    let outliers = problem
+        .keys
+        .iter()
+        .zip(&deviations)
+        .filter(|&(_, &d)| sigma > 0.0 && d > OUTLIER_SIGMAS * sigma)
+        .map(|(&key, &d)| Outlier {
+            key,
+            deviation_mm: d,
+            sigmas: d / sigma,
+        })
+        .collect();
+
+    // Covariance: s^2 (J^T J)^-1, with s^2 from the residuals over the degrees of freedom
+    // (rows less unknowns less the three centroids each sphere's rows determine).
+    let jacobian = problem.jacobian(&x);
+    let residuals = problem.residuals(&x);
+    let rows = residuals.len();
+    let dof = rows.saturating_sub(problem.dimension() + 9).max(1);
+    let variance = residuals.norm_squared() / dof as f64;
+    let normal = jacobian.transpose() * &jacobian;
+    let covariance = normal
+        .pseudo_inverse(1e-300)
+        .map_err(|e| CalibError::Degenerate(e.to_owned()))?
+        * variance;
+    let k = problem.columns.len();
+    let std_devs = (0..k).map(|i| covariance[(i, i)].max(0.0).sqrt()).collect();
+    let solution_report = observability_of(&jacobian, set.poses.len(), &unknowns);
+
+    let (chain, tool) = problem.chain_and_tool(&x);
+    let positions = problem.positions(&chain, &tool);
+    let centres_base = problem.weighted_centroids(&positions, &problem.weights);
+    let rotation = problem.rotation(&x);
+    let distance_errors = SPHERE_PAIRS.map(|(a, b)| {
+        (centres_base[a] - centres_base[b]).norm() - (set.spheres[a] - set.spheres[b]).norm()
+    });
+    let values = parameter_values(&problem, &x)[..k].to_vec();
+    Ok(Fit {
+        solver: options.solver,
+        fitness: problem.fitness(&x),
+        initial_fitness,
+        chain,
+        tool,
+        columns: problem.columns.clone(),
+        values,
+        std_devs,
+        world_rotation: rotation,
+        centres_base,
+        deviations: problem.keys.iter().copied().zip(deviations).collect(),
+        distance_errors,
+        outliers,
+        rank: solution_report.rank,
+        condition: solution_report.condition,
+        poses: set.poses.len(),
+        evaluations,
+        termination,
+        wall_time_s: began.elapsed().as_secs_f64(),
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::calib::RecordedPose;
+    use crate::model::IIWA7_PAPER_TABLE6;
+
+    fn synthetic_set(truth: &RobotModel, per_sphere: usize) -> PoseSet {
+        let spheres = [
+            Vector3::new(0.0, 0.0, 0.0),
+            Vector3::new(300.0, 0.0, 0.0),
+            Vector3::new(150.0, 260.0, 0.0),
+        ];
+        // Poses are random joint vectors whose TCP is made to hit the sphere through IK of
+        // the true model: the fit sees joints only.
+        let mut poses = Vec::new();
+        for (s, centre) in spheres.iter().enumerate() {
+            for index in 0..per_sphere {
+                let f = index as f64 / per_sphere as f64;
+                let rotation =
+                    crate::sim::rotation_xyz(
+                        0.35 * (6.0 * f).sin(),
+                        0.35 * (5.0 * f + 1.0).cos(),
+                        0.35 * (7.0 * f).sin(),
+                    ) * Rotation3::from_axis_angle(&Vector3::y_axis(), std::f64::consts::PI);
+                let pose = Pose::from_parts((*centre).into(), rotation);
+                let psi = 0.35 * (3.0 * f).cos();
+                let solution = crate::model::ArmConfig::ALL
+                    .iter()
+                    .find_map(|&config| truth.inverse(&pose, psi, config).ok());
+                if let Some(q) = solution {
+                    poses.push(RecordedPose {
+                        key: PoseKey { sphere: s, index },
+                        joints: q,
+                    });
+                }
+            }
+        }
+        PoseSet { poses, spheres }
+    }
+
+    fn truth() -> RobotModel {
+        let mut nominal = RobotModel::iiwa7_nominal();
+        nominal.base = Pose::translation(-350.0, 130.0, 150.0);
+        nominal.tool = Vector3::new(35.0, 0.0, 95.0);
+        nominal.with_chain(MdhChain::new(IIWA7_PAPER_TABLE6))
+    }
+
+    #[test]
+    fn the_centroid_split_equals_the_pair_sum() {
+        let truth = truth();
+        let set = synthetic_set(&truth, 12);
+        let mut start = truth.clone();
+        start.chain = MdhChain::iiwa7_nominal();
+        let problem = Problem::new(&start, &set, &paper_parameters()).unwrap();
+        let mut x = problem.start_point();
+        x[3] = 0.3;
+        x[20] = 1e-3;
+        let split = problem.fitness(&x);
+        let pairs = problem.pairwise_fitness(&x);
+        assert!((split - pairs).abs() <= 1e-9 * pairs, "{split} vs {pairs}");
+    }
+
+    #[test]
+    fn the_jacobian_matches_central_differences() {
+        let truth = truth();
+        let set = synthetic_set(&truth, 6);
+        let start = truth.with_chain(MdhChain::iiwa7_nominal());
+        let mut problem =
+            Problem::new(&start, &set, &FitOptions::default().with_tool().columns).unwrap();
+        problem.weights = (0..set.poses.len())
+            .map(|i| 0.5 + (i % 3) as f64 * 0.25)
+            .collect();
+        let mut x = problem.start_point();
+        for i in 0..x.len() {
+            x[i] = 1e-3 * ((i as f64) * 0.7).sin();
+        }
+        let analytic = problem.jacobian(&x);
+        for c in 0..x.len() {
+            let h = 1e-6;
+            let mut plus = x.clone();
+            plus[c] += h;
+            let mut minus = x.clone();
+            minus[c] -= h;
+            let numeric = (problem.residuals(&plus) - problem.residuals(&minus)) / (2.0 * h);
+            let error = (analytic.column(c) - &numeric).norm();
+            assert!(
+                error <= 1e-5 * numeric.norm().max(1.0),
+                "column {c}: {error}"
+            );
+        }
+    }
+
+    #[test]
+    fn noise_free_poses_recover_the_true_chain() {
+        let truth = truth();
+        let set = synthetic_set(&truth, 40);
+        let start = truth.with_chain(MdhChain::iiwa7_nominal());
+        let fit = fit(&start, &set, &FitOptions::default()).unwrap();
+        let true_rows = truth.chain.rows().map(MdhRow::to_array);
+        for (&c, &value) in fit.columns.iter().zip(&fit.values) {
+            let expected = true_rows[c / 4][c % 4];
+            assert!(
+                (value - expected).abs() < 1e-6,
+                "{}: {value} vs {expected}",
+                parameter_name(c)
+            );
+        }
+        assert!(fit.fitness < 1e-9 * fit.initial_fitness);
+    }
+}

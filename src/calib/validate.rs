@@ -1,0 +1,296 @@
+//! Validation against a laser tracker: Table 5's statistics of the absolute position error
+//! `|P_measured - P_TCP(q)|` (Eq. 13), for any model.
+//!
+//! Measurements are a CSV file with a header row and these columns, in any order (other
+//! columns are ignored):
+//!
+//! | column | unit | meaning |
+//! |---|---|---|
+//! | `q1_rad` .. `q7_rad` | rad | measured joint angles of the configuration |
+//! | `x_mm`, `y_mm`, `z_mm` | mm | the tracker's TCP position in the **world** frame |
+//!
+//! In a dry-run, [`simulated_measurements`] produces the file: the simulator's arm is placed at
+//! 125 configurations spread over the workspace like the paper's Table 4 and its virtual
+//! tracker (the hidden true model, +/-49 um) reads each one.
+
+use std::path::Path;
+
+use nalgebra::Vector3;
+use rand::rngs::SmallRng;
+use rand::{RngExt, SeedableRng};
+
+use super::CalibError;
+use crate::model::{JOINTS, JointVector, RobotModel};
+use crate::sim::{Cell, Simulator};
+
+/// One tracker measurement.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Measurement {
+    pub joints: JointVector,
+    /// TCP position in the world frame [mm].
+    pub position: Vector3<f64>,
+}
+
+const JOINT_COLUMNS: [&str; JOINTS] = [
+    "q1_rad", "q2_rad", "q3_rad", "q4_rad", "q5_rad", "q6_rad", "q7_rad",
+];
+const POSITION_COLUMNS: [&str; 3] = ["x_mm", "y_mm", "z_mm"];
+
+/// Reads a measurements file (columns in the module documentation).
+pub fn read_measurements(path: &Path) -> Result<Vec<Measurement>, CalibError> {
+    let name = path.display().to_string();
+    let error = |message: String| CalibError::Measurements {
+        path: name.clone(),
+        message,
+    };
+    let mut reader = csv::ReaderBuilder::new()
+        .trim(csv::Trim::All)
+        .comment(Some(b'#'))
+        .from_path(path)
+        .map_err(|e| error(e.to_string()))?;
+    let headers = reader.headers().map_err(|e| error(e.to_string()))?.clone();
+    let index_of = |column: &str| {
+        headers.iter().position(|h| h == column).ok_or_else(|| {
+            error(format!(
+                "missing column `{column}` (the header must name q1_rad..q7_rad, x_mm, y_mm, z_mm)"
+            ))
+        })
+    };
+    let mut indices = [0usize; JOINTS + 3];
+    for (slot, column) in indices
+        .iter_mut()
+        .zip(JOINT_COLUMNS.iter().chain(&POSITION_COLUMNS))
+    {
+        *slot = index_of(column)?;
+    }
+    let mut measurements = Vec::new();
+    for record in reader.records() {
+        let record = record.map_err(|e| error(e.to_string()))?;
+        let line = record.position().map_or(0, |p| p.line());
+        let mut values = [0.0; JOINTS + 3];
+        for (k, &index) in indices.iter().enumerate() {
+            let column = JOINT_COLUMNS
+                .iter()
+                .chain(&POSITION_COLUMNS)
+                .nth(k)
+                .copied()
+                .unwrap_or("?");
+            let text = record
+                .get(index)
+                .ok_or_else(|| error(format!("line {line}: no value for `{column}`")))?;
+            let value: f64 = text
+                .parse()
+                .map_err(|_| error(format!("line {line}: `{column}` is `{text}`, not a number")))?;
+            if !value.is_finite() {
+                return Err(error(format!(
+                    "line {line}: `{column}` is {value}: every value must be finite"
+                )));
+            }
+            values[k] = value;
+        }
+        measurements.push(Measurement {
+            joints: JointVector::from_fn(|j, _| values[j]),
+            position: Vector3::new(values[JOINTS], values[JOINTS + 1], values[JOINTS + 2]),
+        });
+    }
+    if measurements.is_empty() {
+        return Err(error("no measurements (only a header)".into()));
+    }
+    Ok(measurements)
+}
+
+/// Writes measurements in the format [`read_measurements`] reads.
+pub fn write_measurements(path: &Path, measurements: &[Measurement]) -> Result<(), CalibError> {
+    let io = |source: std::io::Error| CalibError::Io {
+        path: path.display().to_string(),
+        source,
+    };
+    let mut writer = csv::Writer::from_path(path).map_err(|e| io(e.into()))?;
+    writer
+        .write_record(JOINT_COLUMNS.iter().chain(&POSITION_COLUMNS))
+        .map_err(|e| io(e.into()))?;
+    for m in measurements {
+        let fields: Vec<String> = m
+            .joints
+            .iter()
+            .chain(m.position.iter())
+            .map(|v| format!("{v:.17e}"))
+            .collect();
+        writer.write_record(&fields).map_err(|e| io(e.into()))?;
+    }
+    writer.flush().map_err(io)
+}
+
+/// Mean, standard deviation, minimum and maximum of a set of errors [mm] (Table 5's columns;
+/// the standard deviation is the population's, as NumPy's default).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct ErrorStats {
+    pub count: usize,
+    pub mean: f64,
+    pub std: f64,
+    pub min: f64,
+    pub max: f64,
+}
+
+impl ErrorStats {
+    pub fn of(errors: &[f64]) -> Self {
+        let n = errors.len().max(1) as f64;
+        let mean = errors.iter().sum::<f64>() / n;
+        let variance = errors.iter().map(|e| (e - mean).powi(2)).sum::<f64>() / n;
+        Self {
+            count: errors.len(),
+            mean,
+            std: variance.sqrt(),
+            min: errors.iter().copied().fold(f64::INFINITY, f64::min),
+            max: errors.iter().copied().fold(f64::NEG_INFINITY, f64::max),
+        }
+    }
+}
+
+/// Per measurement: `|P_measured - P_TCP(q)|` for `model` [mm] (Eq. 13).
+pub fn errors(model: &RobotModel, measurements: &[Measurement]) -> Vec<f64> {
+    measurements
+        .iter()
+        .map(|m| (m.position - model.tcp_position(&m.joints)).norm())
+        .collect()
+}
+
+/// The paper's Table 5 [mm]: mean, std, min, max.
+pub const PAPER_TABLE5: [(&str, [f64; 4]); 3] = [
+    ("laser (paper)", [0.645, 0.192, 0.168, 0.932]),
+    ("sphere (paper)", [0.677, 0.206, 0.225, 0.990]),
+    ("nominal (paper)", [1.403, 0.392, 0.325, 2.381]),
+];
+
+/// A Table 5-style comparison: named rows of statistics.
+#[derive(Clone, Debug, Default)]
+pub struct Table5 {
+    pub rows: Vec<(String, ErrorStats)>,
+}
+
+impl Table5 {
+    pub fn push(&mut self, name: &str, errors: &[f64]) {
+        self.rows.push((name.to_owned(), ErrorStats::of(errors)));
+    }
+
+    pub fn get(&self, name: &str) -> Option<&ErrorStats> {
+        self.rows.iter().find(|(n, _)| n == name).map(|(_, s)| s)
+    }
+}
+
+impl std::fmt::Display for Table5 {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let width = self
+            .rows
+            .iter()
+            .map(|(n, _)| n.len())
+            .chain(PAPER_TABLE5.iter().map(|(n, _)| n.len()))
+            .max()
+            .unwrap_or(8);
+        writeln!(
+            f,
+            "{:width$}  {:>9} {:>9} {:>9} {:>9}  (mm, {} measurements)",
+            "model",
+            "mean",
+            "std",
+            "min",
+            "max",
+            self.rows.first().map_or(0, |(_, s)| s.count)
+        )?;
+        for (name, s) in &self.rows {
+            writeln!(
+                f,
+                "{name:width$}  {:9.3} {:9.3} {:9.3} {:9.3}",
+                s.mean, s.std, s.min, s.max
+            )?;
+        }
+        for (name, [mean, std, min, max]) in PAPER_TABLE5 {
+            writeln!(f, "{name:width$}  {mean:9.3} {std:9.3} {min:9.3} {max:9.3}")?;
+        }
+        Ok(())
+    }
+}
+
+/// Table 4's box of validation TCP positions in the base frame [mm]: min and max per axis.
+pub const TABLE4_BOX: [[f64; 2]; 3] =
+    [[-24.214, 995.460], [-578.336, 523.221], [137.178, 1135.052]];
+
+/// Joint vectors for validation: uniform within 90% of the joint limits, kept when the TCP (of
+/// `model`, in its base frame) lies in Table 4's box, so the spread resembles the paper's.
+pub fn validation_configurations(model: &RobotModel, count: usize, seed: u64) -> Vec<JointVector> {
+    let mut rng = SmallRng::seed_from_u64(seed);
+    let mut configurations = Vec::with_capacity(count);
+    // The box holds a large share of the joint space: the bound is a guard, never reached.
+    for _ in 0..count * 10_000 {
+        if configurations.len() == count {
+            break;
+        }
+        let q = JointVector::from_fn(|j, _| {
+            let limit = 0.9 * model.limits.position[j];
+            rng.random_range(-limit..=limit)
+        });
+        let tcp = model.base.inverse() * nalgebra::Point3::from(model.tcp_position(&q));
+        if tcp
+            .iter()
+            .zip(&TABLE4_BOX)
+            .all(|(x, [lo, hi])| lo <= x && x <= hi)
+        {
+            configurations.push(q);
+        }
+    }
+    configurations
+}
+
+/// The simulator's tracker campaign: the arm placed at each of `count` validation
+/// configurations, its measured joints and the tracker's reading of its true TCP.
+pub fn simulated_measurements(
+    cell: Cell,
+    scenario: crate::sim::Scenario,
+    count: usize,
+    seed: u64,
+) -> Result<Vec<Measurement>, CalibError> {
+    let configurations = validation_configurations(&cell.true_robot, count, seed);
+    let Some(&start) = configurations.first() else {
+        return Err(CalibError::Data(
+            "no validation configuration found inside Table 4's box".into(),
+        ));
+    };
+    let mut simulator = Simulator::new(cell, scenario, seed ^ 0x7a11_da7e, start)
+        .map_err(|e| CalibError::Data(format!("the simulator cannot start: {e}")))?;
+    Ok(configurations
+        .iter()
+        .map(|&q| {
+            simulator.place(q);
+            let joints = simulator.state().measured_joints;
+            Measurement {
+                joints,
+                position: simulator.tracker_measurement(),
+            }
+        })
+        .collect())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn statistics_are_numpys() {
+        let s = ErrorStats::of(&[1.0, 2.0, 3.0, 4.0]);
+        assert_eq!(s.mean, 2.5);
+        assert!((s.std - 1.118_033_988_749_895).abs() < 1e-15);
+        assert_eq!((s.min, s.max, s.count), (1.0, 4.0, 4));
+    }
+
+    #[test]
+    fn measurements_round_trip_through_csv() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("m.csv");
+        let m = vec![Measurement {
+            joints: JointVector::from_fn(|j, _| 0.1 * j as f64 - 0.3),
+            position: Vector3::new(1.5, -2.25, 1e-3),
+        }];
+        write_measurements(&path, &m).unwrap();
+        assert_eq!(read_measurements(&path).unwrap(), m);
+    }
+}
