@@ -838,6 +838,61 @@ mod tests {
     }
 
     #[test]
+    fn a_slipped_pose_is_reported_and_the_huber_fit_ignores_it() {
+        let truth = truth();
+        let mut set = synthetic_set(&truth, 40);
+        // Encoder-level noise on every pose, and one pose whose coupling slipped: its joints
+        // put the TCP 0.3 mm off the sphere (joint 1 turned by 0.3 mm over its lever).
+        let mut state = 12345u64;
+        let mut noise = || {
+            state = state
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            ((state >> 11) as f64 / (1u64 << 53) as f64 - 0.5) * 4e-6
+        };
+        for pose in &mut set.poses {
+            for q in pose.joints.iter_mut() {
+                *q += noise();
+            }
+        }
+        let slipped = set.poses[17].key;
+        set.poses[17].joints[0] += 0.3 / 450.0;
+        let start = truth.with_chain(MdhChain::iiwa7_nominal());
+        let huber = fit(&start, &set, &FitOptions::default()).unwrap();
+        assert_eq!(huber.outliers.len(), 1, "{:?}", huber.outliers);
+        assert_eq!(huber.outliers[0].key, slipped);
+        assert!(huber.outliers[0].sigmas > 6.0);
+        let squared = fit(
+            &start,
+            &set,
+            &FitOptions {
+                loss: Loss::Squared,
+                ..FitOptions::default()
+            },
+        )
+        .unwrap();
+        // The robust fit's model is the better one: compare the TCP over the poses' joints.
+        let error = |fit: &Fit| {
+            let model = fit.model(&truth);
+            set.poses
+                .iter()
+                .map(|p| {
+                    let predicted =
+                        model.chain.flange(&p.joints) * nalgebra::Point3::from(model.tool);
+                    let actual = truth.chain.flange(&p.joints) * nalgebra::Point3::from(truth.tool);
+                    (predicted - actual).norm()
+                })
+                .fold(0.0, f64::max)
+        };
+        assert!(
+            error(&huber) < 0.5 * error(&squared),
+            "{} vs {}",
+            error(&huber),
+            error(&squared)
+        );
+    }
+
+    #[test]
     fn noise_free_poses_recover_the_true_chain() {
         let truth = truth();
         let set = synthetic_set(&truth, 40);

@@ -348,6 +348,27 @@ mod tests {
     }
 
     #[test]
+    fn observability_indices_of_known_singular_values() {
+        // Orthogonal columns of norms 4, 2, 1: the singular values themselves.
+        let mut m = DMatrix::zeros(6, 3);
+        m[(0, 0)] = 4.0;
+        m[(1, 1)] = 2.0;
+        m[(2, 2)] = 1.0;
+        let report = observability_of(&m, 2, &[10, 11, 12]);
+        assert_eq!(report.singular_values, vec![4.0, 2.0, 1.0]);
+        assert_eq!(report.rank, 3);
+        let close = |a: f64, b: f64| (a - b).abs() < 1e-12;
+        assert!(close(report.condition, 4.0));
+        assert!(close(report.o1, 2.0 / 2f64.sqrt()), "{}", report.o1);
+        assert!(close(report.o2, 0.25));
+        assert!(close(report.o3, 1.0));
+        assert!(close(report.o4, 0.25));
+        assert!(close(report.o5, 1.0 / 1.75));
+        // Pivoted QR takes the strongest column first.
+        assert_eq!(report.pivot_order, vec![10, 11, 12]);
+    }
+
+    #[test]
     fn too_few_configurations_is_an_error() {
         let model = RobotModel::iiwa7_nominal();
         let q = uniform_configurations(&model, 5, 1);

@@ -215,8 +215,14 @@ impl std::fmt::Display for Table5 {
 pub const TABLE4_BOX: [[f64; 2]; 3] =
     [[-24.214, 995.460], [-578.336, 523.221], [137.178, 1135.052]];
 
+/// Table 4's mean and standard deviation of the validation TCP positions per axis [mm].
+pub const TABLE4_MEAN_STD: [[f64; 2]; 3] =
+    [[501.986, 211.902], [-7.856, 252.262], [750.930, 227.457]];
+
 /// Joint vectors for validation: uniform within 90% of the joint limits, kept when the TCP (of
-/// `model`, in its base frame) lies in Table 4's box, so the spread resembles the paper's.
+/// `model`, in its base frame) lies in Table 4's box, and then with a probability shaped like
+/// Table 4's normal spread on each axis, so the set's mean and spread resemble the paper's
+/// (the joint-space draw alone puts the TCP nearer the base than the paper's measurements).
 pub fn validation_configurations(model: &RobotModel, count: usize, seed: u64) -> Vec<JointVector> {
     let mut rng = SmallRng::seed_from_u64(seed);
     let mut configurations = Vec::with_capacity(count);
@@ -230,11 +236,22 @@ pub fn validation_configurations(model: &RobotModel, count: usize, seed: u64) ->
             rng.random_range(-limit..=limit)
         });
         let tcp = model.base.inverse() * nalgebra::Point3::from(model.tcp_position(&q));
-        if tcp
+        if !tcp
             .iter()
             .zip(&TABLE4_BOX)
             .all(|(x, [lo, hi])| lo <= x && x <= hi)
         {
+            continue;
+        }
+        // The joint-space draw is itself spread: a target shape wider than Table 4's leaves
+        // the product about as wide as Table 4.
+        const WIDEN: f64 = 1.3;
+        let shape: f64 = tcp
+            .iter()
+            .zip(&TABLE4_MEAN_STD)
+            .map(|(x, [mean, std])| (-0.5 * ((x - mean) / (WIDEN * std)).powi(2)).exp())
+            .product();
+        if rng.random::<f64>() < shape {
             configurations.push(q);
         }
     }
@@ -280,6 +297,30 @@ mod tests {
         assert_eq!(s.mean, 2.5);
         assert!((s.std - 1.118_033_988_749_895).abs() < 1e-15);
         assert_eq!((s.min, s.max, s.count), (1.0, 4.0, 4));
+    }
+
+    #[test]
+    fn validation_configurations_spread_like_table_4() {
+        let mut model = RobotModel::iiwa7_nominal();
+        model.tool = Vector3::new(35.0, 0.0, 95.0);
+        let q = validation_configurations(&model, 125, 11);
+        assert_eq!(q.len(), 125);
+        for (axis, [mean, std]) in TABLE4_MEAN_STD.iter().enumerate() {
+            let values: Vec<f64> = q.iter().map(|q| model.tcp_position(q)[axis]).collect();
+            let stats = ErrorStats::of(&values);
+            println!(
+                "axis {axis}: mean {:.1} std {:.1} (Table 4: {mean} {std})",
+                stats.mean, stats.std
+            );
+            assert!(
+                (stats.mean - mean).abs() < 0.3 * std,
+                "axis {axis}: {stats:?}"
+            );
+            assert!(
+                (stats.std - std).abs() < 0.3 * std,
+                "axis {axis}: {stats:?}"
+            );
+        }
     }
 
     #[test]
