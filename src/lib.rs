@@ -12,3 +12,4 @@ pub mod model;
 pub mod planner;
 pub mod sim;
 pub mod store;
+pub mod wire;

@@ -32,8 +32,8 @@ enum Command {
         #[arg(long)]
         config: PathBuf,
     },
-    /// The robot side of the FRI-style UDP protocol, simulated.
-    SimRobot,
+    /// The robot side of the FRI-style UDP protocol, served by the simulator (docs/PROTOCOL.md).
+    SimRobot(SimRobotArgs),
     /// Calibrate a kinematic model from a campaign's recordings.
     Calibrate(CalibrateArgs),
     /// Which kinematic parameters a pose set identifies: Algorithm 1 and the observability
@@ -103,6 +103,41 @@ struct DryRunArgs {
     /// Run the campaign only: no calibration and validation at its end.
     #[arg(long)]
     no_calibrate: bool,
+    /// Where the simulated robot runs: in this process, or as `selfcal sim-robot` in its own
+    /// process over the FRI-style UDP protocol (real time, loopback).
+    #[arg(long, value_enum, default_value_t = BackendArg::Sim)]
+    backend: BackendArg,
+}
+
+#[derive(Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+enum BackendArg {
+    Sim,
+    FriUdp,
+}
+
+#[derive(clap::Args)]
+struct SimRobotArgs {
+    /// Address to listen on (port 0: any free port; the first line printed names it).
+    #[arg(long, default_value = "0.0.0.0:30200")]
+    listen: std::net::SocketAddr,
+    /// The client's address: the only one whose datagrams are accepted.
+    #[arg(long)]
+    peer: std::net::SocketAddr,
+    /// A simulated cell and its faults (a file in sim/).
+    #[arg(long)]
+    scenario: Option<PathBuf>,
+    /// Cell configuration (default: the built-in paper cell).
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// Seed of every noise source (default: the configuration's).
+    #[arg(long)]
+    seed: Option<u64>,
+    /// Answers missed in a row after which commanding ends.
+    #[arg(long, default_value_t = 20)]
+    max_missed: u32,
+    /// Also stop when standard input closes (for a parent process that owns this one).
+    #[arg(long)]
+    stop_on_stdin_close: bool,
 }
 
 #[derive(clap::Args)]
@@ -209,7 +244,7 @@ fn run(out: &mut impl Write, command: Command) -> Result<ExitCode> {
     match command {
         Command::DryRun(args) => dry_run(out, args),
         Command::Run { .. } => not_yet("run", 8),
-        Command::SimRobot => not_yet("sim-robot", 7),
+        Command::SimRobot(args) => sim_robot(out, args),
         Command::Calibrate(args) => calibrate(out, args),
         Command::Identify {
             store,
@@ -445,6 +480,14 @@ fn dry_run(out: &mut impl Write, args: DryRunArgs) -> Result<ExitCode> {
         seed: args.seed,
         scenario: args.scenario.clone(),
         folder,
+        robot: match args.backend {
+            BackendArg::Sim => dry_run::RobotSide::InProcess,
+            BackendArg::FriUdp => dry_run::RobotSide::Udp {
+                executable: std::env::current_exe()
+                    .context("cannot find this executable to start sim-robot")?,
+                relay: None,
+            },
+        },
     };
     let abort = Arc::new(AtomicBool::new(false));
     for signal in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
@@ -516,6 +559,26 @@ fn dry_run(out: &mut impl Write, args: DryRunArgs) -> Result<ExitCode> {
         "  lost cycles     {} (timeouts {})",
         report.stats.lost_cycles, report.stats.timeouts
     )?;
+    if let Some(link) = &report.link {
+        let c = &link.client;
+        writeln!(
+            out,
+            "  link (client)   accepted {} superseded {} stale {} foreign {} corrupt {} malformed {} timeouts {} sent {} send errors {}",
+            c.accepted,
+            c.superseded,
+            c.stale,
+            c.foreign,
+            c.corrupt,
+            c.malformed,
+            c.timeouts,
+            c.sent,
+            c.send_errors
+        )?;
+        writeln!(out, "  link (robot)    {}", link.robot_side)?;
+        if let Some(p) = &link.proxy {
+            writeln!(out, "  link (proxy)    {p:?}")?;
+        }
+    }
     writeln!(out, "  store           {}", report.store_path.display())?;
     if s.aborted {
         writeln!(
@@ -541,7 +604,7 @@ fn dry_run(out: &mut impl Write, args: DryRunArgs) -> Result<ExitCode> {
         })?;
     writeln!(out)?;
     print_fit(out, &calibration)?;
-    let scenario = report.simulator.scenario().clone();
+    let scenario = report.scenario.clone();
     let (validation, plots) =
         pipeline::validate_in_simulator(&calibration, &scenario, report.seed, VALIDATION_POSES)
             .context("validation failed")?;
@@ -561,6 +624,58 @@ fn dry_run(out: &mut impl Write, args: DryRunArgs) -> Result<ExitCode> {
 
 /// Configurations the simulated tracker measures, as the paper's validation (Table 4).
 const VALIDATION_POSES: usize = 125;
+
+fn sim_robot(out: &mut impl Write, args: SimRobotArgs) -> Result<ExitCode> {
+    use selfcal::sim::fri_server::{FriServer, ServerSettings};
+    use selfcal::sim::{Cell, Scenario, Simulator};
+    use std::sync::Arc;
+    use std::sync::atomic::{AtomicBool, Ordering};
+
+    let config = load_or_default(args.config.as_deref())?;
+    let scenario = match &args.scenario {
+        Some(path) => Scenario::load(path)?,
+        None => Scenario::default(),
+    };
+    let seed = args.seed.unwrap_or(match &config.backend {
+        selfcal::config::BackendConfig::Sim(sim) => sim.seed,
+        selfcal::config::BackendConfig::FriUdp(_) => 1,
+    });
+    let cell = Cell::new(&config, &scenario);
+    let simulator = Simulator::new(cell, scenario, seed, config.process.home_joints)?;
+    let mut settings = ServerSettings::new(args.listen, args.peer);
+    settings.max_missed_in_a_row = args.max_missed;
+    let mut server = FriServer::bind(settings, simulator)
+        .with_context(|| format!("cannot listen on {}", args.listen))?;
+    let stop = Arc::new(AtomicBool::new(false));
+    for signal in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
+        signal_hook::flag::register(signal, Arc::clone(&stop))
+            .context("cannot install the signal handlers")?;
+    }
+    if args.stop_on_stdin_close {
+        let flag = Arc::clone(&stop);
+        std::thread::spawn(move || {
+            let mut sink = Vec::new();
+            let _ = std::io::Read::read_to_end(&mut std::io::stdin(), &mut sink);
+            flag.store(true, Ordering::Relaxed);
+        });
+    }
+    writeln!(
+        out,
+        "{}{} period {}",
+        selfcal::campaign::udp_robot::LISTENING,
+        server.local_addr()?,
+        server.simulator().cell().step_s
+    )?;
+    out.flush()?;
+    server.serve(&stop)?;
+    writeln!(
+        out,
+        "{}{}",
+        selfcal::campaign::udp_robot::STOPPED,
+        server.stats()
+    )?;
+    Ok(ExitCode::SUCCESS)
+}
 
 fn print_fit(out: &mut impl Write, calibration: &pipeline::StoreCalibration) -> Result<()> {
     use selfcal::model::jacobian::parameter_name;

@@ -85,6 +85,7 @@ fn campaign(poses: Option<usize>, scenario: Option<&str>, name: &str) -> PathBuf
         seed: Some(11),
         scenario,
         folder: folder.join("campaign"),
+        robot: dry_run::RobotSide::InProcess,
     };
     let report = dry_run::run(&options, &mut Quiet, Arc::new(AtomicBool::new(false)))
         .unwrap_or_else(|e| panic!("{e}"));

@@ -25,6 +25,7 @@ fn options(poses: usize, scenario: Option<&str>, folder: &std::path::Path) -> Dr
         seed: Some(3),
         scenario,
         folder: folder.join("campaign"),
+        robot: dry_run::RobotSide::InProcess,
     }
 }
 
@@ -44,7 +45,11 @@ fn mean_joints(samples: &[selfcal::control::Sample]) -> JointVector {
 /// TCP at the mean joints on the true centre of its sphere. Returns the recorded keys.
 fn check_recordings(report: &DryRunReport) -> Vec<PoseKey> {
     let store = Store::open(&report.store_path).unwrap();
-    let cell = report.simulator.cell();
+    let cell = report
+        .simulator
+        .as_ref()
+        .expect("in-process simulator")
+        .cell();
     let mut recorded = Vec::new();
     for row in store.poses().unwrap() {
         if row.status != "recorded" {
@@ -55,11 +60,17 @@ fn check_recordings(report: &DryRunReport) -> Vec<PoseKey> {
             .samples(key)
             .unwrap()
             .expect("a recorded pose has samples");
-        assert_eq!(samples.len(), 1000, "{key:?}");
+        // Up to 10% of a recording's cycles may be lost on the way; none is duplicated.
+        assert!(
+            (900..=1000).contains(&samples.len()),
+            "{key:?}: {} samples",
+            samples.len()
+        );
         for pair in samples.windows(2) {
+            let cycles = (pair[1].time - pair[0].time) / 1e-3;
             assert!(
-                ((pair[1].time - pair[0].time) - 1e-3).abs() < 1e-9,
-                "{key:?}: samples 1 ms apart"
+                cycles > 0.999 && (cycles - cycles.round()).abs() < 1e-6,
+                "{key:?}: samples on the 1 ms grid"
             );
         }
         assert!(
@@ -194,7 +205,7 @@ fn fault_coupling_slip_is_detected_and_the_pose_resumed_once() {
         dir.path(),
     );
     let s = &report.summary;
-    assert_eq!(report.simulator.counters().slips, 1);
+    assert_eq!(report.simulator.as_ref().unwrap().counters().slips, 1);
     assert!(s.faults >= 1 && s.recoveries >= 1, "{s:?}");
     let recorded = check_recordings(&report);
     let mut unique = recorded.clone();
@@ -215,7 +226,7 @@ fn fault_coupling_slip_is_detected_and_the_pose_resumed_once() {
         "the slip shows as the TCP leaving the centre: {faults:?}"
     );
     // Two seatings on sphere 1: the first and the re-coupling.
-    assert!(report.simulator.counters().seatings >= 4);
+    assert!(report.simulator.as_ref().unwrap().counters().seatings >= 4);
     // Detected within a bounded number of cycles: the slip comes 200 ms into the third
     // recording hold (the fourth hold of the run, after the settle); the fault follows within
     // 250 cycles.
@@ -283,7 +294,15 @@ fn fault_protective_stop_is_waited_out_and_recovered() {
     let dir = tempfile::tempdir().unwrap();
     let text = "[[fault]]\nkind = \"protective_stop\"\nat_s = 17.0\nduration_s = 2.0\n";
     let report = run(6, Some(text), dir.path());
-    assert_eq!(report.simulator.counters().protective_stops, 1);
+    assert_eq!(
+        report
+            .simulator
+            .as_ref()
+            .unwrap()
+            .counters()
+            .protective_stops,
+        1
+    );
     let store = Store::open(&report.store_path).unwrap();
     let faults = store.events("fault").unwrap();
     assert!(
@@ -299,9 +318,9 @@ fn fault_dropped_cycles_cost_no_recording() {
     let dir = tempfile::tempdir().unwrap();
     let text = "[[fault]]\nkind = \"dropped_cycles\"\nprobability = 0.0001\n";
     let report = run(4, Some(text), dir.path());
-    assert!(report.simulator.counters().dropped_cycles > 0);
+    assert!(report.simulator.as_ref().unwrap().counters().dropped_cycles > 0);
     assert!(report.stats.timeouts > 0);
-    // A recording with a lost cycle is retried, so every stored one is complete.
+    // A recording that lost a cycle keeps the rest (on the 1 ms grid, nothing duplicated).
     let recorded = check_recordings(&report);
     assert!(recorded.len() >= 11, "{:?}", report.summary);
 }
@@ -337,7 +356,7 @@ fn an_abort_request_decouples_and_goes_home() {
     let report = dry_run::run(&options, &mut progress, flag).unwrap();
     assert!(report.summary.aborted);
     assert_eq!(report.summary.recorded, 2);
-    let truth = report.simulator.ground_truth();
+    let truth = report.simulator.as_ref().unwrap().ground_truth();
     assert_eq!(truth.coupling, selfcal::sim::CouplingState::Free);
     let home = Config::paper_default().unwrap().process.home_joints;
     assert!(

@@ -50,10 +50,7 @@ fn config_check_rejects_a_bad_file_with_its_location() {
 
 #[test]
 fn open_subcommands_say_so_and_fail() {
-    for (args, issue) in [
-        (vec!["run", "--config", "x.toml"], 8),
-        (vec!["sim-robot"], 7),
-    ] {
+    for (args, issue) in [(vec!["run", "--config", "x.toml"], 8), (vec!["export"], 8)] {
         let output = selfcal(&args);
         let stderr = String::from_utf8_lossy(&output.stderr);
         assert_eq!(output.status.code(), Some(3), "{args:?}: {stderr}");

@@ -354,3 +354,48 @@ fn the_control_cycle_allocates_nothing_in_any_motion() {
     );
     assert!(control.stats().cycles >= 100_000);
 }
+
+#[test]
+fn the_udp_backend_and_the_wire_allocate_nothing() {
+    use selfcal::hal::fri_udp::FriUdpBackend;
+    use selfcal::hal::{Backend, Command, RobotState};
+    use selfcal::wire::{self, Header, MAX_DATAGRAM, Message, Monitoring, Payload};
+    use std::net::UdpSocket;
+    use std::time::Duration;
+
+    let robot = UdpSocket::bind("127.0.0.1:0").unwrap();
+    let mut client = FriUdpBackend::bind(
+        "127.0.0.1:0".parse().unwrap(),
+        robot.local_addr().unwrap(),
+        1e-3,
+    )
+    .unwrap();
+    let client_address = client.local_addr().unwrap();
+    let mut buffer = [0u8; MAX_DATAGRAM];
+    let mut answer = [0u8; MAX_DATAGRAM];
+    for sequence in 1..200u32 {
+        let message = Message {
+            header: Header::new(sequence, 0, Duration::from_millis(u64::from(sequence))),
+            payload: Payload::Monitoring(Monitoring::of(&RobotState::default())),
+        };
+        let length = wire::encode(&message, &mut buffer).unwrap();
+        robot.send_to(&buffer[..length], client_address).unwrap();
+        // Receiving the state, decoding it, and answering with a command: all without the heap.
+        let allocations = count_allocations(|| {
+            let state = client.receive(Duration::from_millis(50)).unwrap();
+            assert_eq!(state.sequence, u64::from(sequence));
+            client.send(&Command::default()).unwrap();
+        });
+        assert_eq!(allocations, 0, "cycle {sequence}");
+        let (length, _) = robot.recv_from(&mut answer).unwrap();
+        let allocations = count_allocations(|| {
+            assert!(wire::decode(&answer[..length]).is_ok());
+        });
+        assert_eq!(allocations, 0);
+    }
+    // A timeout allocates nothing either.
+    assert_eq!(
+        count_allocations(|| assert!(client.receive(Duration::from_millis(2)).is_err())),
+        0
+    );
+}

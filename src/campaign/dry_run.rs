@@ -32,6 +32,8 @@ pub enum DryRunError {
         path: PathBuf,
         source: std::io::Error,
     },
+    #[error("cannot start the robot side: {0}")]
+    Robot(String),
     #[error("cannot start the control thread: {0}")]
     Thread(std::io::Error),
     #[error(
@@ -52,6 +54,20 @@ pub enum DryRunError {
     },
 }
 
+/// Where the simulated robot runs.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub enum RobotSide {
+    /// In this process, behind the simulator backend (a virtual clock unless `realtime`).
+    #[default]
+    InProcess,
+    /// In its own process (`selfcal sim-robot`, started from `executable`), over the FRI-style
+    /// UDP protocol on loopback, in real time. `relay` puts a fault proxy between the two.
+    Udp {
+        executable: PathBuf,
+        relay: Option<crate::hal::fault_proxy::Faults>,
+    },
+}
+
 /// What to run.
 #[derive(Clone, Debug)]
 pub struct DryRunOptions {
@@ -64,6 +80,7 @@ pub struct DryRunOptions {
     pub scenario: Option<PathBuf>,
     /// The campaign folder (created) holding the store.
     pub folder: PathBuf,
+    pub robot: RobotSide,
 }
 
 /// What happened.
@@ -74,8 +91,22 @@ pub struct DryRunReport {
     pub store_path: PathBuf,
     pub wall_time_s: f64,
     pub stats: LoopStats,
-    /// The simulator at the end, with its hidden truth (for validation and tests).
-    pub simulator: Simulator,
+    /// The simulator at the end, with its hidden truth (for validation and tests), when it
+    /// ran in this process.
+    pub simulator: Option<Simulator>,
+    /// The simulated cell's scenario.
+    pub scenario: Scenario,
+    /// Over UDP: the client's link counters, the robot side's report, and the proxy's.
+    pub link: Option<LinkReport>,
+}
+
+/// What the UDP link saw, both ends.
+#[derive(Clone, Debug)]
+pub struct LinkReport {
+    pub client: crate::hal::fri_udp::LinkStats,
+    /// The robot side's statistics line (`selfcal sim-robot` prints it when it stops).
+    pub robot_side: String,
+    pub proxy: Option<crate::hal::fault_proxy::ProxyStats>,
 }
 
 impl DryRunReport {
@@ -168,28 +199,70 @@ pub fn run(
             settings.approach_offsets[sphere] = Vector3::from(offset);
         }
     }
-    let cell = Cell::new(config, &scenario);
-    let simulator = Simulator::new(cell, scenario, seed, config.process.home_joints)?;
-    let backend = SimBackend::new(simulator, options.realtime);
     let loop_settings = LoopSettings {
         model: config.robot_model(),
-        max_lost_cycles: 20,
+        max_lost_cycles: match options.robot {
+            RobotSide::InProcess => 20,
+            RobotSide::Udp { .. } => super::udp_robot::MAX_MISSED,
+        },
         receive_timeout_periods: 2.0,
-        virtual_clock: !options.realtime,
+        virtual_clock: !options.realtime && options.robot == RobotSide::InProcess,
     };
     let started = Instant::now();
     // Planned before the robot's clock starts.
     let plan = Plan::new(settings, &mut store)?;
-    let mut control = control::spawn(backend, loop_settings).map_err(DryRunError::Thread)?;
-    let outcome = Campaign::new(plan, &mut control, &mut store, progress, abort).run();
-    let (backend, stats) = super::shutdown(control)?;
-    let summary = outcome?;
+    let (summary, stats, simulator, link) = match &options.robot {
+        RobotSide::InProcess => {
+            let cell = Cell::new(config, &scenario);
+            let simulator =
+                Simulator::new(cell, scenario.clone(), seed, config.process.home_joints)?;
+            let backend = SimBackend::new(simulator, options.realtime);
+            let mut control =
+                control::spawn(backend, loop_settings).map_err(DryRunError::Thread)?;
+            let outcome = Campaign::new(plan, &mut control, &mut store, progress, abort).run();
+            let (backend, stats) = super::shutdown(control)?;
+            (outcome?, stats, Some(backend.into_simulator()), None)
+        }
+        RobotSide::Udp { executable, relay } => {
+            let mut robot = super::udp_robot::RobotProcess::start(
+                executable,
+                config,
+                &scenario_text,
+                seed,
+                &options.folder,
+                relay.clone(),
+            )?;
+            let socket = robot
+                .client_socket
+                .take()
+                .ok_or_else(|| DryRunError::Robot("the client socket is gone".into()))?;
+            let backend = crate::hal::fri_udp::FriUdpBackend::from_socket(
+                socket,
+                robot.robot_address,
+                robot.period_s,
+            )
+            .map_err(DryRunError::Thread)?;
+            let mut control =
+                control::spawn(backend, loop_settings).map_err(DryRunError::Thread)?;
+            let outcome = Campaign::new(plan, &mut control, &mut store, progress, abort).run();
+            let (backend, stats) = super::shutdown(control)?;
+            let (robot_side, proxy) = robot.stop()?;
+            let link = LinkReport {
+                client: backend.stats(),
+                robot_side,
+                proxy,
+            };
+            (outcome?, stats, None, Some(link))
+        }
+    };
     Ok(DryRunReport {
         summary,
         seed,
         store_path,
         wall_time_s: started.elapsed().as_secs_f64(),
         stats,
-        simulator: backend.into_simulator(),
+        simulator,
+        scenario,
+        link,
     })
 }

@@ -21,6 +21,7 @@
 
 pub mod dry_run;
 pub mod sweep;
+pub mod udp_robot;
 
 use std::collections::HashMap;
 use std::sync::Arc;
@@ -33,7 +34,7 @@ use crate::config::{Config, ProcessConfig};
 use crate::control::{
     ControlHandle, Event, Motion, MotionKind, MotionLimits, Outcome, Request, Sample,
 };
-use crate::hal::{Backend, Impedance, RobotState, SafetyState};
+use crate::hal::{Backend, Impedance, RobotState, SafetyState, SessionState};
 use crate::model::{ArmConfig, JointVector, Pose, RobotModel};
 use crate::sim::{self, rotation_xyz};
 use crate::store::{PlannedPose, PoseKey, Store, StoreError};
@@ -55,8 +56,16 @@ const COUPLED_TRAVEL_MM: f64 = 2.5;
 const TIME_MARGIN_S: f64 = 5.0;
 /// Samples at the end of the settle averaged for the coupled centre.
 const CENTRE_SAMPLES: usize = 500;
-/// How long to wait for a protective stop to clear before recovering anyway [s].
+/// How long to wait for a protective stop (or the commanding session) to clear before
+/// recovering anyway [s].
 const STOP_WAIT_S: f64 = 10.0;
+/// Share of a recording's cycles that must arrive for the pose to be kept: a link that loses
+/// a datagram now and then (UDP) costs samples, not poses; the mean of the rest is as good.
+const RECORDING_MIN_FRACTION: f64 = 0.9;
+/// Wall time a recovery waits for a lost link (or commanding session) to return.
+const LINK_WAIT: Duration = Duration::from_secs(10);
+/// Hold attempts after which that wait gives up when no states arrive to clock it.
+const STOP_WAIT_ATTEMPTS: u32 = 2_000;
 
 #[derive(Debug, thiserror::Error)]
 pub enum CampaignError {
@@ -594,7 +603,10 @@ impl<'a, B: Backend> Campaign<'a, B> {
                 };
                 match result.outcome {
                     Outcome::Done
-                        if self.samples.len() == expected && contiguous(&self.samples) =>
+                        if self.samples.len() as f64
+                            >= RECORDING_MIN_FRACTION * expected as f64
+                            && self.samples.len() <= expected
+                            && on_the_cycle_grid(&self.samples) =>
                     {
                         let attempts = self.pose_attempts.get(&key).copied().unwrap_or(0) + 1;
                         self.store.record_pose(key, attempts, &self.samples)?;
@@ -615,6 +627,7 @@ impl<'a, B: Backend> Campaign<'a, B> {
             }
             State::Recover { sphere, coupled } => {
                 self.summary.recoveries += 1;
+                self.wait_for_the_link()?;
                 self.wait_for_stop_to_clear()?;
                 if coupled {
                     self.decouple_and_retreat(sphere, "decouple during recovery")?;
@@ -796,8 +809,11 @@ impl<'a, B: Backend> Campaign<'a, B> {
     /// (a push, a collision) has fallen below half the force limit, for at most 10 s.
     fn wait_for_stop_to_clear(&mut self) -> Result<(), CampaignError> {
         let threshold = 0.5 * self.settings.process.force_limit_n;
+        // A stop, a push, or a robot that is not (yet) back in its commanding session.
         let blocked = |state: &RobotState| {
-            state.safety == SafetyState::ProtectiveStop || state.external_force.norm() > threshold
+            state.safety == SafetyState::ProtectiveStop
+                || state.session != SessionState::CommandingActive
+                || state.external_force.norm() > threshold
         };
         if !blocked(&self.last_state) {
             return Ok(());
@@ -807,19 +823,55 @@ impl<'a, B: Backend> Campaign<'a, B> {
             force_n: f64::INFINITY,
             ..limits
         };
-        let kind = MotionKind::Hold {
+        let kind = self.short_hold();
+        let start = self.last_state.time;
+        // The robot's clock bounds the wait while states arrive; the count bounds it when
+        // none do (a silent link: each attempt then ends after the loop's lost-cycle limit).
+        let mut attempts = 0;
+        while blocked(&self.last_state)
+            && self.last_state.time - start < STOP_WAIT_S
+            && attempts < STOP_WAIT_ATTEMPTS
+        {
+            attempts += 1;
+            self.run_motion(kind, limits, false)?;
+        }
+        Ok(())
+    }
+
+    /// A 50 ms hold at the settle stiffness: what waiting for a stop, a push or the link does.
+    fn short_hold(&self) -> MotionKind {
+        MotionKind::Hold {
             duration_s: 0.05,
             impedance: Impedance::uniform(
                 self.settings.process.settle_stiffness,
                 self.settings.process.rotational_stiffness,
                 self.settings.process.damping_ratio,
             ),
-        };
-        let start = self.last_state.time;
-        while blocked(&self.last_state) && self.last_state.time - start < STOP_WAIT_S {
-            self.run_motion(kind, limits, false)?;
         }
-        Ok(())
+    }
+
+    /// Holds until a motion gets through the link again (states arriving, the session
+    /// commanding), for at most [`LINK_WAIT`] of wall time: while the link is down every
+    /// motion ends on its first cycle, and recovering then would spend every retry at once.
+    fn wait_for_the_link(&mut self) -> Result<(), CampaignError> {
+        let kind = self.short_hold();
+        let limits = MotionLimits {
+            force_n: f64::INFINITY,
+            ..self.limits(1.0, f64::INFINITY, None)
+        };
+        let began = std::time::Instant::now();
+        loop {
+            let result = self.run_motion(kind, limits, false)?;
+            if !matches!(
+                result.outcome,
+                Outcome::CommunicationLost | Outcome::SessionLost
+            ) || began.elapsed() > LINK_WAIT
+            {
+                return Ok(());
+            }
+            // The robot's clock is not running for us: wait on the wall clock.
+            std::thread::sleep(Duration::from_millis(1));
+        }
     }
 
     fn joint_move(&mut self, target: JointVector) -> Result<MotionResult, CampaignError> {
@@ -912,11 +964,21 @@ impl<'a, B: Backend> Campaign<'a, B> {
 }
 
 /// Whether samples are one robot cycle apart throughout (no lost cycle inside a recording).
-fn contiguous(samples: &[Sample]) -> bool {
-    samples.windows(2).all(|pair| {
-        let dt = pair[1].time - pair[0].time;
-        (dt - (samples[1].time - samples[0].time)).abs() < 1e-6
-    })
+/// Whether the samples are in time order, one per robot cycle at most, each a whole number of
+/// cycles after the one before (a lost cycle leaves a gap, never a duplicate or a reordering).
+fn on_the_cycle_grid(samples: &[Sample]) -> bool {
+    let Some(period) = samples
+        .windows(2)
+        .map(|pair| pair[1].time - pair[0].time)
+        .reduce(f64::min)
+    else {
+        return true;
+    };
+    period > 0.0
+        && samples.windows(2).all(|pair| {
+            let cycles = (pair[1].time - pair[0].time) / period;
+            cycles >= 1.0 - 1e-6 && (cycles - cycles.round()).abs() < 1e-3
+        })
 }
 
 /// Stops the loop and waits for its thread.

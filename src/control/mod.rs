@@ -17,7 +17,9 @@ use std::time::{Duration, Instant};
 
 use nalgebra::Vector3;
 
-use crate::hal::{Backend, BackendError, Command, CommandMode, Impedance, RobotState, SafetyState};
+use crate::hal::{
+    Backend, BackendError, Command, CommandMode, Impedance, RobotState, SafetyState, SessionState,
+};
 use crate::model::{JointVector, RobotModel};
 
 use motion::Active;
@@ -43,6 +45,9 @@ pub enum Outcome {
     ProtectiveStop,
     /// Too many cycles in a row were lost.
     CommunicationLost,
+    /// The robot left its commanding session (the link's quality fell, too many answers were
+    /// missed): it holds where it is until commanding resumes.
+    SessionLost,
     /// The motion could not be planned.
     PlanFailed,
     /// The supervisor stopped it.
@@ -300,6 +305,8 @@ impl<B: Backend> ControlLoop<B> {
             Some(Outcome::CommunicationLost)
         } else if self.state.safety == SafetyState::ProtectiveStop {
             Some(Outcome::ProtectiveStop)
+        } else if self.state.session != SessionState::CommandingActive {
+            Some(Outcome::SessionLost)
         } else {
             let filtered = self.filtered_force();
             let outcome = active.step(
@@ -322,7 +329,10 @@ impl<B: Backend> ControlLoop<B> {
             Some(outcome) => {
                 if matches!(
                     outcome,
-                    Outcome::ProtectiveStop | Outcome::CommunicationLost | Outcome::ForceLimit
+                    Outcome::ProtectiveStop
+                        | Outcome::CommunicationLost
+                        | Outcome::SessionLost
+                        | Outcome::ForceLimit
                 ) {
                     // Hold where the robot is, at the motion's own impedance.
                     let impedance = self.command.impedance;

@@ -5,6 +5,8 @@
 //! period later. The types are plain data, libfranka-style: a [`RobotState`] in, a [`Command`]
 //! out, so the same loop drives the built-in simulator and the FRI-style UDP bridge.
 
+pub mod fault_proxy;
+pub mod fri_udp;
 pub mod sim;
 
 use std::time::Duration;
@@ -36,6 +38,29 @@ pub enum SessionState {
     CommandingActive,
 }
 
+/// How well the link between the robot and the client performs, rated by the robot side over
+/// a sliding window (latency, jitter, missed answers). Commanding needs [`ConnectionQuality::Good`]
+/// or better.
+#[derive(
+    Clone,
+    Copy,
+    Debug,
+    Default,
+    PartialEq,
+    Eq,
+    PartialOrd,
+    Ord,
+    serde::Serialize,
+    serde::Deserialize,
+)]
+pub enum ConnectionQuality {
+    #[default]
+    Poor,
+    Fair,
+    Good,
+    Excellent,
+}
+
 /// The robot's safety controller.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 pub enum SafetyState {
@@ -53,6 +78,8 @@ pub struct RobotState {
     /// The robot's message counter; a gap means cycles were lost.
     pub sequence: u64,
     pub session: SessionState,
+    /// The link's quality as the robot rates it (an in-process backend: excellent).
+    pub quality: ConnectionQuality,
     pub safety: SafetyState,
     /// The mode of the command the robot is executing.
     pub mode: CommandMode,

@@ -22,6 +22,7 @@
 //! the hidden truth. They exist for validation and tests; the daemon's backend never calls them.
 
 pub mod coupling;
+pub mod fri_server;
 pub mod scenario;
 
 use nalgebra::{Cholesky, Matrix6, Rotation3, SMatrix, Vector3, Vector6};
@@ -30,7 +31,7 @@ use rand::{RngExt, SeedableRng};
 use rand_distr::{Distribution, StandardNormal};
 
 use crate::config::Config;
-use crate::hal::{Command, CommandMode, RobotState, SafetyState, SessionState};
+use crate::hal::{Command, CommandMode, ConnectionQuality, RobotState, SafetyState, SessionState};
 use crate::model::{
     ArmConfig, IIWA7_PAPER_TABLE6, JOINTS, JointVector, MdhChain, MdhRow, Pose, RobotModel,
     rotation_vector,
@@ -720,6 +721,7 @@ impl Simulator {
         state.time = self.time;
         state.sequence = self.sequence;
         state.session = SessionState::CommandingActive;
+        state.quality = ConnectionQuality::Excellent;
         state.safety = if self.stopped {
             SafetyState::ProtectiveStop
         } else {

@@ -1,0 +1,224 @@
+//! The FRI-style UDP backend: the client side of [`crate::wire`]'s protocol.
+//!
+//! The robot side sends a monitoring message every send period; this backend blocks for it
+//! (up to the loop's deadline), drains whatever else has arrived so the newest state wins, and
+//! answers with one command at once. Datagrams from anyone but the configured robot address
+//! are dropped and counted, as are corrupted, malformed, stale and duplicated ones. Nothing
+//! here allocates once the socket is open: both buffers are fixed arrays.
+
+use std::io::ErrorKind;
+use std::net::{SocketAddr, UdpSocket};
+use std::time::{Duration, Instant};
+
+use super::{Backend, BackendError, Command, RobotState};
+use crate::wire::{self, CommandMessage, Header, MAX_DATAGRAM, Message, Monitoring, Payload};
+
+/// What the link saw, for the operator and the tests.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct LinkStats {
+    /// Monitoring messages accepted (the newest of each receive).
+    pub accepted: u64,
+    /// Valid monitoring messages passed over because a newer one arrived in the same receive.
+    pub superseded: u64,
+    /// Messages no newer than the last accepted one (duplicates, late reorderings).
+    pub stale: u64,
+    /// Datagrams from an address other than the robot's.
+    pub foreign: u64,
+    /// Datagrams whose checksum failed.
+    pub corrupt: u64,
+    /// Datagrams that were not a valid message of this protocol version.
+    pub malformed: u64,
+    /// Receives that ended at the deadline with nothing new.
+    pub timeouts: u64,
+    /// Commands sent, and sends the operating system refused.
+    pub sent: u64,
+    pub send_errors: u64,
+}
+
+/// The client's socket and counters.
+pub struct FriUdpBackend {
+    socket: UdpSocket,
+    robot: SocketAddr,
+    period_s: f64,
+    clock: Instant,
+    receive_buffer: [u8; MAX_DATAGRAM],
+    send_buffer: [u8; MAX_DATAGRAM],
+    sequence: u32,
+    /// The robot's counter of the last accepted monitoring message.
+    last_accepted: Option<u32>,
+    stats: LinkStats,
+}
+
+/// Waits until `socket` has a datagram or `timeout` passes; `true` when one is there.
+///
+/// `ppoll` with a nanosecond timeout, not the socket's read timeout: Linux rounds socket
+/// timeouts up to the scheduler tick (4 ms at 250 Hz), four periods of a 1 kHz link.
+pub(crate) fn wait_readable(socket: &UdpSocket, timeout: Duration) -> std::io::Result<bool> {
+    use rustix::event::{PollFd, PollFlags, Timespec, poll};
+    let mut fds = [PollFd::new(socket, PollFlags::IN)];
+    let timeout = Timespec {
+        tv_sec: timeout.as_secs() as _,
+        tv_nsec: timeout.subsec_nanos() as _,
+    };
+    match poll(&mut fds, Some(&timeout)) {
+        Ok(ready) => Ok(ready > 0),
+        Err(rustix::io::Errno::INTR) => Ok(false),
+        Err(e) => Err(e.into()),
+    }
+}
+
+/// Whether counter `a` is after `b`, across the 32-bit wrap.
+fn is_newer(a: u32, b: u32) -> bool {
+    (a.wrapping_sub(b) as i32) > 0
+}
+
+impl FriUdpBackend {
+    /// Binds `local` and talks to the robot side at `robot`, whose send period is `period_s`.
+    pub fn bind(local: SocketAddr, robot: SocketAddr, period_s: f64) -> std::io::Result<Self> {
+        Self::from_socket(UdpSocket::bind(local)?, robot, period_s)
+    }
+
+    /// The backend on an already bound socket.
+    pub fn from_socket(
+        socket: UdpSocket,
+        robot: SocketAddr,
+        period_s: f64,
+    ) -> std::io::Result<Self> {
+        // Never blocking in a receive: waits are `ppoll`'s (see `wait_readable`).
+        socket.set_nonblocking(true)?;
+        Ok(Self {
+            socket,
+            robot,
+            period_s,
+            clock: Instant::now(),
+            receive_buffer: [0; MAX_DATAGRAM],
+            send_buffer: [0; MAX_DATAGRAM],
+            sequence: 0,
+            last_accepted: None,
+            stats: LinkStats::default(),
+        })
+    }
+
+    pub fn local_addr(&self) -> std::io::Result<SocketAddr> {
+        self.socket.local_addr()
+    }
+
+    pub fn stats(&self) -> LinkStats {
+        self.stats
+    }
+
+    /// Sorts one datagram: the monitoring message it carries when it is valid, from the robot
+    /// and newer than anything accepted or kept so far.
+    fn sort(
+        &mut self,
+        length: usize,
+        from: SocketAddr,
+        newest: Option<(u32, Monitoring)>,
+    ) -> Option<(u32, Monitoring)> {
+        if from != self.robot {
+            self.stats.foreign += 1;
+            return None;
+        }
+        let message = match wire::decode(&self.receive_buffer[..length]) {
+            Ok(message) => message,
+            Err(wire::DecodeError::Checksum) => {
+                self.stats.corrupt += 1;
+                return None;
+            }
+            Err(_) => {
+                self.stats.malformed += 1;
+                return None;
+            }
+        };
+        let Payload::Monitoring(monitoring) = message.payload else {
+            self.stats.malformed += 1;
+            return None;
+        };
+        let sequence = message.header.sequence;
+        let floor = newest.map(|(s, _)| s).or(self.last_accepted);
+        if floor.is_some_and(|floor| !is_newer(sequence, floor)) {
+            self.stats.stale += 1;
+            return None;
+        }
+        if newest.is_some() {
+            self.stats.superseded += 1;
+        }
+        Some((sequence, monitoring))
+    }
+}
+
+impl Backend for FriUdpBackend {
+    fn receive(&mut self, deadline: Duration) -> Result<RobotState, BackendError> {
+        let until = Instant::now() + deadline;
+        let mut newest: Option<(u32, Monitoring)> = None;
+        loop {
+            // Everything already queued, so the newest state wins.
+            loop {
+                match self.socket.recv_from(&mut self.receive_buffer) {
+                    Ok((length, from)) => {
+                        if let Some(found) = self.sort(length, from, newest) {
+                            newest = Some(found);
+                        }
+                    }
+                    Err(e) if e.kind() == ErrorKind::WouldBlock => break,
+                    // ICMP port unreachable from an earlier send shows up here on Linux: the
+                    // robot side is not listening (yet); keep waiting until the deadline.
+                    Err(e) if e.kind() == ErrorKind::ConnectionRefused => continue,
+                    Err(e) => return Err(BackendError::Closed(e.to_string())),
+                }
+            }
+            let remaining = until.saturating_duration_since(Instant::now());
+            if newest.is_some() || remaining.is_zero() {
+                break;
+            }
+            wait_readable(&self.socket, remaining)
+                .map_err(|e| BackendError::Closed(e.to_string()))?;
+        }
+        let Some((sequence, monitoring)) = newest else {
+            self.stats.timeouts += 1;
+            return Err(BackendError::Timeout(deadline));
+        };
+        self.stats.accepted += 1;
+        self.last_accepted = Some(sequence);
+        Ok(monitoring.state(u64::from(sequence)))
+    }
+
+    fn send(&mut self, command: &Command) -> Result<(), BackendError> {
+        self.sequence = self.sequence.wrapping_add(1);
+        let message = Message {
+            header: Header::new(
+                self.sequence,
+                self.last_accepted.unwrap_or(0),
+                self.clock.elapsed(),
+            ),
+            payload: Payload::Command(CommandMessage::of(command)),
+        };
+        let length = wire::encode(&message, &mut self.send_buffer)
+            .map_err(|e| BackendError::Closed(e.to_string()))?;
+        match self.socket.send_to(&self.send_buffer[..length], self.robot) {
+            Ok(_) => self.stats.sent += 1,
+            // A refused or dropped send costs the robot one answer, which it counts; the next
+            // cycle tries again.
+            Err(_) => self.stats.send_errors += 1,
+        }
+        Ok(())
+    }
+
+    fn period(&self) -> f64 {
+        self.period_s
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn counters_compare_across_the_wrap() {
+        assert!(is_newer(5, 4));
+        assert!(!is_newer(4, 4));
+        assert!(!is_newer(3, 4));
+        assert!(is_newer(2, u32::MAX - 1));
+        assert!(!is_newer(u32::MAX - 1, 2));
+    }
+}
