@@ -1,8 +1,16 @@
-//! The FRI-style UDP backend end to end: reduced campaigns against `selfcal sim-robot` in its
-//! own process, in real time over loopback, directly and through the fault proxy.
+//! The FRI-style UDP backend end to end.
 //!
-//! Each campaign takes about 80 s of robot time, so they run one at a time (two robot sides
-//! and two control loops on a 2-core machine would be testing the scheduler).
+//! In CI: the link alone for a few seconds (the robot side in a thread, the fault proxy between
+//! it and the client): commanding reached and followed, bad datagrams rejected and counted, a
+//! silence ending the session and commanding earned back.
+//!
+//! `#[ignore]`d, run by hand and reported in docs/PERFORMANCE.md (`cargo test --release --test
+//! fri_udp -- --ignored --test-threads 1`, about 5 minutes): reduced campaigns against
+//! `selfcal sim-robot` in its own process, in real time, directly and through the proxy. They
+//! are real-time runs on whatever machine runs them, one at a time (two robot sides and two
+//! control loops on a 2-core machine would be testing the scheduler), which is why they are
+//! not in the CI suite: a shared CI host that stalls a process for 50 ms fails a campaign's
+//! sphere, not the code.
 
 use std::path::Path;
 use std::sync::atomic::AtomicBool;
@@ -84,6 +92,7 @@ fn robot_counter(report: &DryRunReport, name: &str) -> u64 {
 }
 
 #[test]
+#[ignore = "a real-time campaign of about a minute; run by hand"]
 fn a_campaign_over_udp_records_what_the_in_process_one_does() {
     let _guard = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
     let dir = tempfile::tempdir().unwrap();
@@ -124,6 +133,8 @@ fn lossy_campaign(loss: f64) -> DryRunReport {
         duplicate: 0.01,
         reorder: 0.01,
         corrupt: 0.005,
+        delay: 0.01,
+        delay_ms: 3.0,
         foreign_every: Some(500),
         seed: 9,
         ..Faults::default()
@@ -140,7 +151,7 @@ fn lossy_campaign(loss: f64) -> DryRunReport {
         link.robot_side
     );
     assert!(proxy.dropped > 0 && proxy.duplicated > 0 && proxy.reordered > 0);
-    assert!(proxy.corrupted > 0);
+    assert!(proxy.corrupted > 0 && proxy.delayed > 0);
     // Corruption is caught by the checksum at both ends, strangers are dropped and counted.
     assert!(link.client.corrupt + robot_counter(&report, "corrupt") > 0);
     assert!(link.client.foreign > 0 && link.client.foreign <= proxy.foreign_sent);
@@ -152,18 +163,21 @@ fn lossy_campaign(loss: f64) -> DryRunReport {
 }
 
 #[test]
+#[ignore = "a real-time campaign of about a minute; run by hand"]
 fn one_percent_loss_each_way_with_duplicates_reordering_corruption_and_strangers() {
     let _guard = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
     lossy_campaign(0.01);
 }
 
 #[test]
+#[ignore = "a real-time campaign of about a minute; run by hand"]
 fn five_percent_loss_each_way_with_duplicates_reordering_corruption_and_strangers() {
     let _guard = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
     lossy_campaign(0.05);
 }
 
 #[test]
+#[ignore = "a real-time campaign of about a minute; run by hand"]
 fn a_200_ms_silence_makes_the_robot_hold_and_the_campaign_recover() {
     let _guard = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
     let dir = tempfile::tempdir().unwrap();
@@ -201,5 +215,153 @@ fn a_200_ms_silence_makes_the_robot_hold_and_the_campaign_recover() {
         detected.0 <= silence_at + 0.2 + 0.1,
         "detected {:.3} s after the silence began",
         detected.0 - silence_at
+    );
+}
+
+/// A client that answers every state with a joint-position command towards `target`, for
+/// `seconds`, through `faults`; returns the client's counters, the sessions it saw, the last
+/// state, and the robot side's statistics.
+fn drive_link(
+    faults: Faults,
+    seconds: f64,
+    target: selfcal::model::JointVector,
+) -> (
+    selfcal::hal::fri_udp::LinkStats,
+    Vec<selfcal::hal::SessionState>,
+    selfcal::hal::RobotState,
+    selfcal::sim::fri_server::ServerStats,
+) {
+    use selfcal::hal::fault_proxy::FaultProxy;
+    use selfcal::hal::fri_udp::FriUdpBackend;
+    use selfcal::hal::{Backend, Command, CommandMode};
+    use selfcal::sim::fri_server::{FriServer, ServerSettings};
+    use selfcal::sim::{Cell, Scenario, Simulator};
+    use std::net::{SocketAddr, UdpSocket};
+    use std::sync::atomic::Ordering;
+    use std::time::{Duration, Instant};
+
+    let config = Config::paper_default().unwrap();
+    let scenario = Scenario::default();
+    let cell = Cell::new(&config, &scenario);
+    let simulator = Simulator::new(cell, scenario, SEED, config.process.home_joints).unwrap();
+    let loopback: SocketAddr = ([127, 0, 0, 1], 0).into();
+    let client_socket = UdpSocket::bind(loopback).unwrap();
+    let client_address = client_socket.local_addr().unwrap();
+    let proxy_socket = UdpSocket::bind(loopback).unwrap();
+    let proxy_address = proxy_socket.local_addr().unwrap();
+    let mut server =
+        FriServer::bind(ServerSettings::new(loopback, proxy_address), simulator).unwrap();
+    let robot_address = server.local_addr().unwrap();
+    let proxy = FaultProxy::start(proxy_socket, client_address, robot_address, faults).unwrap();
+    let stop = Arc::new(AtomicBool::new(false));
+    let flag = Arc::clone(&stop);
+    let robot = std::thread::spawn(move || {
+        server.serve(&flag).unwrap();
+        server.stats().clone()
+    });
+    let mut client = FriUdpBackend::from_socket(client_socket, proxy_address, 1e-3).unwrap();
+    let mut sessions = Vec::new();
+    let mut last = selfcal::hal::RobotState::default();
+    let started = Instant::now();
+    while started.elapsed().as_secs_f64() < seconds {
+        if let Ok(state) = client.receive(Duration::from_millis(2)) {
+            if sessions.last() != Some(&state.session) {
+                sessions.push(state.session);
+            }
+            last = state;
+        }
+        client
+            .send(&Command {
+                mode: CommandMode::JointPosition,
+                joints: target,
+                ..Command::default()
+            })
+            .unwrap();
+    }
+    stop.store(true, Ordering::Relaxed);
+    let stats = robot.join().unwrap();
+    proxy.stop();
+    (client.stats(), sessions, last, stats)
+}
+
+#[test]
+fn the_link_commands_the_arm_and_rejects_bad_datagrams_under_loss() {
+    use selfcal::hal::SessionState;
+    let _guard = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    let home = Config::paper_default().unwrap().process.home_joints;
+    let mut target = home;
+    target[0] += 0.05;
+    let faults = Faults {
+        loss: 0.05,
+        duplicate: 0.02,
+        reorder: 0.02,
+        corrupt: 0.02,
+        delay: 0.02,
+        delay_ms: 3.0,
+        foreign_every: Some(100),
+        seed: 5,
+        ..Faults::default()
+    };
+    let (client, sessions, last, robot) = drive_link(faults, 3.0, target);
+    println!("client {client:?}\nsessions {sessions:?}\nrobot side {robot}");
+    assert!(
+        sessions.contains(&SessionState::CommandingActive),
+        "{sessions:?}"
+    );
+    // The arm followed the joint command: joint 1 reached its target.
+    assert!(
+        (last.measured_joints[0] - target[0]).abs() < 1e-3,
+        "{last:?}"
+    );
+    // Corrupted datagrams fail the checksum at both ends; strangers and stale ones are
+    // dropped; every drop is counted.
+    assert!(
+        client.corrupt > 0 && robot.corrupt > 0,
+        "{client:?} {robot}"
+    );
+    assert!(client.foreign > 0);
+    assert!(client.stale > 0 && robot.stale > 0);
+    assert_eq!(client.malformed, 0);
+    // About 5% + 5% lost, 2% corrupted, 2% delayed past the period, 2% held back: most
+    // cycles are still answered.
+    assert!(
+        robot.missed > 0 && robot.answered > robot.missed * 3,
+        "{robot}"
+    );
+}
+
+#[test]
+fn a_silence_ends_the_session_and_commanding_is_earned_back() {
+    use selfcal::hal::SessionState;
+    let _guard = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    let home = Config::paper_default().unwrap().process.home_joints;
+    let faults = Faults {
+        silence: Some((1.0, 0.2)),
+        seed: 6,
+        ..Faults::default()
+    };
+    let (client, sessions, _, robot) = drive_link(faults, 2.5, home);
+    println!("client {client:?}\nsessions {sessions:?}\nrobot side {robot}");
+    assert!(
+        client.timeouts >= 50,
+        "the client saw the silence: {client:?}"
+    );
+    assert!(
+        robot.dropouts >= 1,
+        "the robot side left commanding: {robot}"
+    );
+    // Commanding, then holding outside it, then commanding again.
+    let first = sessions
+        .iter()
+        .position(|s| *s == SessionState::CommandingActive)
+        .expect("commanding reached");
+    let left = sessions[first..]
+        .iter()
+        .position(|s| *s != SessionState::CommandingActive)
+        .map(|i| i + first)
+        .expect("commanding left after the silence");
+    assert!(
+        sessions[left..].contains(&SessionState::CommandingActive),
+        "commanding resumed: {sessions:?}"
     );
 }

@@ -1,6 +1,6 @@
 //! A loopback UDP relay that misbehaves on purpose: it forwards datagrams between a client and
-//! a robot side and drops, duplicates, reorders and corrupts them at set rates, and can go
-//! silent for a time. The tests put it between the FRI-style backend and `selfcal sim-robot`.
+//! a robot side and drops, delays, duplicates, reorders and corrupts them at set rates, and can
+//! go silent for a time. The tests put it between the FRI-style backend and `selfcal sim-robot`.
 
 use std::net::{SocketAddr, UdpSocket};
 use std::sync::Arc;
@@ -24,6 +24,9 @@ pub struct Faults {
     pub reorder: f64,
     /// Probability that one byte of a datagram is flipped.
     pub corrupt: f64,
+    /// Probability that a datagram is delayed, and by how long [ms].
+    pub delay: f64,
+    pub delay_ms: f64,
     /// Everything is dropped from `start_s` (after the relay starts) for `duration_s`.
     pub silence: Option<(f64, f64)>,
     /// Every this many datagrams to the client, a copy also goes to it from another address
@@ -40,6 +43,7 @@ pub struct ProxyStats {
     pub duplicated: u64,
     pub reordered: u64,
     pub corrupted: u64,
+    pub delayed: u64,
     pub silenced: u64,
     /// Datagrams from neither end.
     pub strangers: u64,
@@ -63,7 +67,7 @@ impl FaultProxy {
         faults: Faults,
     ) -> std::io::Result<Self> {
         let address = socket.local_addr()?;
-        socket.set_read_timeout(Some(Duration::from_millis(1)))?;
+        socket.set_nonblocking(true)?;
         let stranger = UdpSocket::bind(SocketAddr::from(([127, 0, 0, 1], 0)))?;
         let stop = Arc::new(AtomicBool::new(false));
         let flag = Arc::clone(&stop);
@@ -96,10 +100,32 @@ fn relay(
     let mut buffer = [0u8; MAX_DATAGRAM];
     // One held-back datagram per direction (to the robot, to the client).
     let mut held: [Option<Vec<u8>>; 2] = [None, None];
+    // Delayed datagrams and when they are due.
+    let mut late: Vec<(Instant, SocketAddr, Vec<u8>)> = Vec::new();
     let started = Instant::now();
     while !stop.load(Ordering::Relaxed) {
-        let Ok((length, from)) = socket.recv_from(&mut buffer) else {
-            continue;
+        let now = Instant::now();
+        late.retain(|(due, to, datagram)| {
+            if *due > now {
+                return true;
+            }
+            if socket.send_to(datagram, *to).is_ok() {
+                stats.forwarded += 1;
+            }
+            false
+        });
+        let (length, from) = match socket.recv_from(&mut buffer) {
+            Ok(received) => received,
+            Err(_) => {
+                let next_due = late.iter().map(|(due, _, _)| *due).min();
+                let wait = next_due
+                    .map_or(Duration::from_millis(1), |due| {
+                        due.saturating_duration_since(now)
+                    })
+                    .min(Duration::from_millis(1));
+                let _ = super::fri_udp::wait_readable(socket, wait);
+                continue;
+            }
         };
         let (direction, to) = if from == client {
             (0, robot)
@@ -133,6 +159,12 @@ fn relay(
         } else {
             1
         };
+        if rng.random::<f64>() < faults.delay {
+            stats.delayed += 1;
+            let due = Instant::now() + Duration::from_secs_f64(faults.delay_ms * 1e-3);
+            late.push((due, to, datagram));
+            continue;
+        }
         if held[direction].is_none() && rng.random::<f64>() < faults.reorder {
             stats.reordered += 1;
             held[direction] = Some(datagram);
