@@ -535,24 +535,12 @@ fn dry_run(out: &mut impl Write, args: DryRunArgs) -> Result<ExitCode> {
     let compute = &report.stats.compute;
     writeln!(
         out,
-        "  cycle compute   p50 {:.1} us, p99 {:.1} us, p99.9 {:.1} us, max {:.1} us over {} cycles",
-        compute.quantile(0.5) * 1e6,
-        compute.quantile(0.99) * 1e6,
-        compute.quantile(0.999) * 1e6,
-        compute.max() * 1e6,
+        "  cycle compute   {compute} over {} cycles",
         compute.count()
     )?;
-    let jitter = &report.stats.jitter;
     // On the virtual clock the loop never waits for the robot: there is no wake-up to time.
     if options.realtime {
-        writeln!(
-            out,
-            "  wake jitter     p50 {:.1} us, p99 {:.1} us, p99.9 {:.1} us, max {:.1} us",
-            jitter.quantile(0.5) * 1e6,
-            jitter.quantile(0.99) * 1e6,
-            jitter.quantile(0.999) * 1e6,
-            jitter.max() * 1e6
-        )?;
+        writeln!(out, "  wake jitter     {}", report.stats.jitter)?;
     }
     writeln!(
         out,

@@ -168,8 +168,9 @@ impl PoseSet {
 
 /// The poses a perfect campaign in `config`'s cell would record on an arm whose kinematics are
 /// `truth`: the sweep grid (at most `limit` poses per sphere, as the campaign reduces it) on
-/// each sphere through the approach orientation the campaign plans with, each pose's joints
-/// from `truth`'s inverse kinematics with the TCP exactly on the sphere's centre.
+/// each sphere planned as the campaign plans it ([`crate::campaign::sweep::plan_sphere`]),
+/// each pose's joints from `truth`'s inverse kinematics with the TCP exactly on the sphere's
+/// centre.
 ///
 /// For planning (the identifiability of a grid before a campaign is run) and benchmarks;
 /// unreachable poses are left out, as the campaign skips them.
@@ -187,29 +188,17 @@ pub fn ideal_sweep(
     let grid = sweep::ordered(&config.process.sweep, limit);
     let mut poses = Vec::new();
     for (sphere, centre) in config.cell.sphere_centres.iter().enumerate() {
-        let Some(approach) = sweep::approach_orientation(
+        let (approach, reach) = sweep::plan_sphere(
             &planner_model,
             centre,
             config.process.approach_height_mm,
+            &grid,
             &full_grid,
             arm_config,
-        ) else {
-            continue;
-        };
-        for pose in &grid {
-            let orientation = pose.orientation(&approach);
-            if sweep::unreachable_reason(
-                &planner_model,
-                centre,
-                &orientation,
-                pose.arm_angle,
-                arm_config,
-            )
-            .is_err()
-            {
-                continue;
-            }
-            let target = crate::model::Pose::from_parts((*centre).into(), orientation);
+        );
+        for (pose, _) in reach.iter().filter(|(_, reach)| reach.is_ok()) {
+            let target =
+                crate::model::Pose::from_parts((*centre).into(), pose.orientation(&approach));
             if let Ok(joints) = truth.inverse(&target, pose.arm_angle, arm_config) {
                 poses.push(RecordedPose {
                     key: PoseKey {

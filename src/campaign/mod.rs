@@ -36,7 +36,7 @@ use crate::control::{
 };
 use crate::hal::{Backend, Impedance, RobotState, SafetyState, SessionState};
 use crate::model::{ArmConfig, JointVector, Pose, RobotModel};
-use crate::sim::{self, rotation_xyz};
+use crate::sim::rotation_xyz;
 use crate::store::{PlannedPose, PoseKey, Store, StoreError};
 use sweep::SweepPose;
 
@@ -202,29 +202,21 @@ impl Plan {
             .arm_angle(&settings.process.home_joints)
             .map_err(|e| CampaignError::Home(e.to_string()))?;
         let grid_poses = sweep::ordered(&settings.process.sweep, settings.poses_per_sphere);
-        // The approach orientation is chosen on the full grid, so a reduced campaign couples
-        // the way the full one does.
         let full_grid = sweep::ordered(&settings.process.sweep, None);
         let mut spheres = Vec::with_capacity(3);
         let mut planned = Vec::new();
         for (sphere, centre) in settings.spheres.iter().enumerate() {
-            let height = settings.process.approach_height_mm;
-            let approach =
-                sweep::approach_orientation(&settings.model, centre, height, &full_grid, config)
-                    .unwrap_or_else(|| sim::rotation_xyz(0.0, std::f64::consts::PI, 0.0));
-            let poses: Vec<_> = grid_poses
-                .iter()
-                .map(|pose| {
-                    let reach = sweep::unreachable_reason(
-                        &settings.model,
-                        centre,
-                        &pose.orientation(&approach),
-                        pose.arm_angle,
-                        config,
-                    )
-                    .map(|_| ());
-                    (*pose, reach)
-                })
+            let (approach, reach) = sweep::plan_sphere(
+                &settings.model,
+                centre,
+                settings.process.approach_height_mm,
+                &grid_poses,
+                &full_grid,
+                config,
+            );
+            let poses: Vec<_> = reach
+                .into_iter()
+                .map(|(pose, reach)| (pose, reach.map(|_| ())))
                 .collect();
             for (pose, _) in &poses {
                 planned.push(PlannedPose {

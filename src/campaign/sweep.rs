@@ -208,6 +208,39 @@ pub fn approach_orientation(
     best.map(|(_, orientation)| orientation)
 }
 
+/// A pose of a sweep and the joints that sweep it, or why it cannot be swept.
+pub type PoseReach = (SweepPose, Result<JointVector, String>);
+
+/// One sphere's sweep as the campaign plans it: the approach orientation, chosen on
+/// `full_grid` so a reduced campaign couples the way the full one does (straight down when no
+/// orientation reaches its approach frame), and for each pose of `grid` the joints that sweep
+/// it or why it cannot be swept.
+pub fn plan_sphere(
+    model: &RobotModel,
+    centre: &Vector3<f64>,
+    height: f64,
+    grid: &[SweepPose],
+    full_grid: &[SweepPose],
+    config: ArmConfig,
+) -> (Rotation3<f64>, Vec<PoseReach>) {
+    let approach = approach_orientation(model, centre, height, full_grid, config)
+        .unwrap_or_else(|| rotation_xyz(0.0, std::f64::consts::PI, 0.0));
+    let poses = grid
+        .iter()
+        .map(|pose| {
+            let reach = unreachable_reason(
+                model,
+                centre,
+                &pose.orientation(&approach),
+                pose.arm_angle,
+                config,
+            );
+            (*pose, reach)
+        })
+        .collect();
+    (approach, poses)
+}
+
 /// A point of a sweep path: rotations about the base axes and arm angle [rad].
 pub type SweepPoint = ([f64; 3], f64);
 

@@ -62,6 +62,20 @@ impl Histogram {
     }
 }
 
+/// `p50 X us, p99 X us, p99.9 X us, max X us`: how every histogram is reported.
+impl std::fmt::Display for Histogram {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(
+            f,
+            "p50 {:.1} us, p99 {:.1} us, p99.9 {:.1} us, max {:.1} us",
+            self.quantile(0.5) * 1e6,
+            self.quantile(0.99) * 1e6,
+            self.quantile(0.999) * 1e6,
+            self.max() * 1e6
+        )
+    }
+}
+
 /// What the loop measured about itself.
 #[derive(Clone, Debug, Default)]
 pub struct LoopStats {

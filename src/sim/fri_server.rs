@@ -71,7 +71,7 @@ impl std::fmt::Display for ServerStats {
         let [poor, fair, good, excellent] = self.quality_cycles;
         write!(
             f,
-            "cycles {} answered {} missed {} foreign {} corrupt {} malformed {} stale {} dropouts {} transitions {} overruns {}; quality poor {poor} fair {fair} good {good} excellent {excellent}; latency p50 {:.1} us p99 {:.1} us p99.9 {:.1} us max {:.1} us",
+            "cycles {} answered {} missed {} foreign {} corrupt {} malformed {} stale {} dropouts {} transitions {} overruns {}; quality poor {poor} fair {fair} good {good} excellent {excellent}; latency {}",
             self.cycles,
             self.answered,
             self.missed,
@@ -82,10 +82,7 @@ impl std::fmt::Display for ServerStats {
             self.dropouts,
             self.transitions,
             self.overruns,
-            self.latency.quantile(0.5) * 1e6,
-            self.latency.quantile(0.99) * 1e6,
-            self.latency.quantile(0.999) * 1e6,
-            self.latency.max() * 1e6
+            self.latency
         )
     }
 }
