@@ -27,7 +27,9 @@ struct Cli {
 enum Command {
     /// The full paper campaign against the built-in simulator, on a virtual clock by default.
     DryRun(DryRunArgs),
-    /// The daemon beside a cell.
+    /// The daemon beside a cell: the configured backend, the gRPC API, one campaign at a time
+    /// on request (`selfcal ctl start`) or at start (`service.autostart`). SIGTERM stops it
+    /// safely; see the README's "Running as a service".
     Run {
         #[arg(long)]
         config: PathBuf,
@@ -65,16 +67,85 @@ enum Command {
         #[arg(long)]
         config: Option<PathBuf>,
     },
-    /// Export recordings for other tools.
-    Export,
+    /// Export a campaign's recordings for other tools.
+    Export(ExportArgs),
     /// Command-line client of a running daemon.
-    Ctl,
+    Ctl(CtlArgs),
     /// Cell configuration files.
     #[command(subcommand)]
     Config(ConfigCommand),
     /// Kinematics of the configured robot, for checking poses by hand.
     #[command(subcommand)]
     Model(ModelCommand),
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+enum ExportFormat {
+    /// poses.csv (one row per finished pose) and samples.csv (one row per raw sample).
+    Csv,
+    /// One MCAP file: joint states, torques, wrench and pose events as JSON with JSON schemas.
+    Mcap,
+}
+
+#[derive(clap::Args)]
+struct ExportArgs {
+    /// The campaign folder (holding campaign.sqlite).
+    #[arg(long)]
+    store: PathBuf,
+    #[arg(long, value_enum)]
+    format: ExportFormat,
+    /// Where to write: a folder for CSV (default `<store>/export-csv`), a file for MCAP
+    /// (default `<store>/campaign.mcap`).
+    #[arg(long)]
+    out: Option<PathBuf>,
+}
+
+#[derive(clap::Args)]
+struct CtlArgs {
+    /// The daemon's API.
+    #[arg(long, default_value = "http://127.0.0.1:50051")]
+    address: String,
+    /// A file holding the bearer token (first line), when the daemon has one.
+    #[arg(long)]
+    token_file: Option<PathBuf>,
+    #[command(subcommand)]
+    command: CtlSubcommand,
+}
+
+#[derive(Subcommand)]
+enum CtlSubcommand {
+    /// The daemon's state and the current campaign's progress.
+    Status,
+    /// Start a campaign, or resume the last unfinished one.
+    Start {
+        /// Start a new campaign even if the last one is unfinished.
+        #[arg(long)]
+        new: bool,
+        /// A reduced sweep of this many poses per sphere (new campaigns only).
+        #[arg(long)]
+        poses_per_sphere: Option<u32>,
+    },
+    /// Abort the running campaign safely (the recorded poses stay; `start` resumes it).
+    Abort,
+    /// Print every status change.
+    Watch,
+    /// Print the finished poses as JSON lines, following a running campaign to its end.
+    Poses {
+        /// The campaign (default: the current or last one).
+        #[arg(long, default_value = "")]
+        campaign: String,
+        /// The first sequence number to print (a reconnecting reader gives its last + 1).
+        #[arg(long, default_value_t = 1)]
+        from: u64,
+        /// Include every raw sample of each recorded pose.
+        #[arg(long)]
+        samples: bool,
+    },
+    /// Print a campaign's calibrated model file.
+    Calibration {
+        #[arg(long, default_value = "")]
+        campaign: String,
+    },
 }
 
 #[derive(clap::Args)]
@@ -232,18 +303,13 @@ fn is_broken_pipe(error: &anyhow::Error) -> bool {
         .is_some_and(|e| e.kind() == std::io::ErrorKind::BrokenPipe)
 }
 
-/// Exit status of a subcommand whose issue is still open.
-const NOT_IMPLEMENTED: u8 = 3;
-
-fn not_yet(what: &str, issue: u32) -> Result<ExitCode> {
-    eprintln!("selfcal {what}: not implemented yet (tracked in issue {issue}); nothing was done.");
-    Ok(ExitCode::from(NOT_IMPLEMENTED))
-}
-
 fn run(out: &mut impl Write, command: Command) -> Result<ExitCode> {
     match command {
         Command::DryRun(args) => dry_run(out, args),
-        Command::Run { .. } => not_yet("run", 8),
+        Command::Run { config } => {
+            selfcal::service::run(&config)?;
+            Ok(ExitCode::SUCCESS)
+        }
         Command::SimRobot(args) => sim_robot(out, args),
         Command::Calibrate(args) => calibrate(out, args),
         Command::Identify {
@@ -256,8 +322,8 @@ fn run(out: &mut impl Write, command: Command) -> Result<ExitCode> {
             measurements,
             config,
         } => validate(out, &model, &measurements, config.as_deref()),
-        Command::Export => not_yet("export", 8),
-        Command::Ctl => not_yet("ctl", 8),
+        Command::Export(args) => export(out, args),
+        Command::Ctl(args) => ctl(out, args),
         Command::Config(ConfigCommand::Check { file }) => config_check(out, &file),
         Command::Config(ConfigCommand::Default) => {
             write!(out, "{DEFAULT_CONFIG_TOML}")?;
@@ -272,6 +338,74 @@ fn run(out: &mut impl Write, command: Command) -> Result<ExitCode> {
             config,
         }) => model_ik(out, &tcp, arm_angle_deg, config.as_deref()),
     }
+}
+
+fn export(out: &mut impl Write, args: ExportArgs) -> Result<ExitCode> {
+    use selfcal::campaign::dry_run::STORE_FILE;
+    let path = args.store.join(STORE_FILE);
+    if !path.is_file() {
+        bail!(
+            "{} holds no campaign ({STORE_FILE} is missing)",
+            args.store.display()
+        );
+    }
+    let store = selfcal::store::Store::open_read_only(&path)?;
+    let campaign = args
+        .store
+        .file_name()
+        .map(|name| name.to_string_lossy().into_owned())
+        .unwrap_or_default();
+    let report = match args.format {
+        ExportFormat::Csv => {
+            let folder = args.out.unwrap_or_else(|| args.store.join("export-csv"));
+            selfcal::emit::write_csv(&store, &campaign, &folder)?
+        }
+        ExportFormat::Mcap => {
+            let file = args.out.unwrap_or_else(|| args.store.join("campaign.mcap"));
+            selfcal::emit::write_mcap(&store, &campaign, &file)?
+        }
+    };
+    writeln!(
+        out,
+        "exported {} poses and {} samples of campaign {campaign}:",
+        report.poses, report.samples
+    )?;
+    for file in &report.files {
+        writeln!(out, "  {}", file.display())?;
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
+fn ctl(out: &mut impl Write, args: CtlArgs) -> Result<ExitCode> {
+    use selfcal::service::client::{self, BearerToken, CtlCommand};
+    let token = match &args.token_file {
+        Some(path) => BearerToken::from_file(path)?,
+        None => BearerToken::new(None)?,
+    };
+    let command = match args.command {
+        CtlSubcommand::Status => CtlCommand::Status,
+        CtlSubcommand::Start {
+            new,
+            poses_per_sphere,
+        } => CtlCommand::Start {
+            new_campaign: new,
+            poses_per_sphere,
+        },
+        CtlSubcommand::Abort => CtlCommand::Abort,
+        CtlSubcommand::Watch => CtlCommand::Watch,
+        CtlSubcommand::Poses {
+            campaign,
+            from,
+            samples,
+        } => CtlCommand::Poses {
+            campaign,
+            from_sequence: from,
+            include_samples: samples,
+        },
+        CtlSubcommand::Calibration { campaign } => CtlCommand::Calibration { campaign },
+    };
+    client::run(&args.address, token, command, out)?;
+    Ok(ExitCode::SUCCESS)
 }
 
 fn config_check(out: &mut impl Write, file: &Path) -> Result<ExitCode> {

@@ -343,6 +343,54 @@ impl Progress for AbortAfter {
     }
 }
 
+/// The simulated coupling is free and the arm at home (the end of every abort).
+fn assert_decoupled_at_home(report: &DryRunReport) {
+    let truth = report.simulator.as_ref().unwrap().ground_truth();
+    assert_eq!(truth.coupling, selfcal::sim::CouplingState::Free);
+    let home = Config::paper_default().unwrap().process.home_joints;
+    assert!(
+        (truth.joints - home).amax() < 2e-3,
+        "at home: {:?}",
+        truth.joints
+    );
+}
+
+/// Aborts when the contact move on sphere `sphere` (0-based) triggers: mid-settle, with the
+/// contact move's setpoint still held deep in the sphere.
+struct AbortOnContact {
+    flag: Arc<AtomicBool>,
+    sphere: usize,
+}
+
+impl Progress for AbortOnContact {
+    fn contact(&mut self, sphere: usize) {
+        if sphere == self.sphere {
+            self.flag.store(true, Ordering::Relaxed);
+        }
+    }
+}
+
+#[test]
+fn an_abort_during_the_settle_pulls_the_coupling_off_and_goes_home() {
+    let dir = tempfile::tempdir().unwrap();
+    let options = options(4, None, dir.path());
+    let flag = Arc::new(AtomicBool::new(false));
+    let mut progress = AbortOnContact {
+        flag: Arc::clone(&flag),
+        sphere: 1,
+    };
+    let report = dry_run::run(&options, &mut progress, flag).unwrap();
+    assert!(report.summary.aborted);
+    assert_eq!(report.summary.recorded, 4, "sphere 1 only");
+    let store = Store::open_read_only(&report.store_path).unwrap();
+    let faults = store.events("fault").unwrap();
+    assert!(
+        faults.is_empty(),
+        "the pull-off and the way home run clean: {faults:?}"
+    );
+    assert_decoupled_at_home(&report);
+}
+
 #[test]
 fn an_abort_request_decouples_and_goes_home() {
     let dir = tempfile::tempdir().unwrap();
@@ -356,14 +404,7 @@ fn an_abort_request_decouples_and_goes_home() {
     let report = dry_run::run(&options, &mut progress, flag).unwrap();
     assert!(report.summary.aborted);
     assert_eq!(report.summary.recorded, 2);
-    let truth = report.simulator.as_ref().unwrap().ground_truth();
-    assert_eq!(truth.coupling, selfcal::sim::CouplingState::Free);
-    let home = Config::paper_default().unwrap().process.home_joints;
-    assert!(
-        (truth.joints - home).amax() < 2e-3,
-        "at home: {:?}",
-        truth.joints
-    );
+    assert_decoupled_at_home(&report);
     // And a resumed run finishes the rest without repeating a pose.
     let report = dry_run::run(&options, &mut Quiet, Arc::new(AtomicBool::new(false))).unwrap();
     assert!(!report.summary.aborted);

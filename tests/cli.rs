@@ -49,16 +49,22 @@ fn config_check_rejects_a_bad_file_with_its_location() {
 }
 
 #[test]
-fn open_subcommands_say_so_and_fail() {
-    for (args, issue) in [(vec!["run", "--config", "x.toml"], 8), (vec!["export"], 8)] {
-        let output = selfcal(&args);
-        let stderr = String::from_utf8_lossy(&output.stderr);
-        assert_eq!(output.status.code(), Some(3), "{args:?}: {stderr}");
-        assert!(
-            stderr.contains(&format!("not implemented yet (tracked in issue {issue})")),
-            "{stderr}"
-        );
-    }
+fn run_and_export_refuse_what_is_not_there() {
+    let output = selfcal(&["run", "--config", "no-such-cell.toml"]);
+    let stderr = String::from_utf8_lossy(&output.stderr);
+    assert!(!output.status.success(), "{stderr}");
+    assert!(stderr.contains("no-such-cell.toml"), "{stderr}");
+    let folder = tempfile::tempdir().unwrap();
+    let output = selfcal(&[
+        "export",
+        "--store",
+        folder.path().to_str().unwrap(),
+        "--format",
+        "csv",
+    ]);
+    let stderr = String::from_utf8_lossy(&output.stderr);
+    assert!(!output.status.success(), "{stderr}");
+    assert!(stderr.contains("holds no campaign"), "{stderr}");
 }
 
 #[test]

@@ -364,3 +364,61 @@ fn invalid_toml_syntax() {
     assert_eq!(file, &path);
     assert_eq!(*line, position_of(&text, "seed = = 1").0, "{error}");
 }
+
+#[test]
+fn a_public_api_address_without_a_token() {
+    let (result, path, text, _dir) =
+        load_with("# [service]\n", "[service]\nlisten = \"0.0.0.0:50051\"\n");
+    check(
+        result,
+        &path,
+        &text,
+        "\"0.0.0.0:50051\"",
+        "service.listen",
+        "set service.token_file",
+    );
+    // With a token file it is fine; the defaults are the documented ones.
+    let (result, ..) = load_with(
+        "# [service]\n",
+        "[service]\nlisten = \"0.0.0.0:50051\"\ntoken_file = \"api-token\"\n",
+    );
+    let service = result.unwrap().service;
+    assert!(service.token_file.unwrap().ends_with("api-token"));
+    assert_eq!(service.realtime.priority, 80);
+    assert!(service.calibrate);
+}
+
+#[test]
+fn out_of_range_service_settings() {
+    let (result, path, text, _dir) = load_with(
+        "# [service.realtime]\n",
+        "[service.realtime]\npriority = 321\n",
+    );
+    check(
+        result,
+        &path,
+        &text,
+        "321",
+        "service.realtime.priority",
+        "expected 1 to 99",
+    );
+    let (result, path, text, _dir) = load_with("# speed = 1.0", "speed = -2.5");
+    check(
+        result,
+        &path,
+        &text,
+        "-2.5",
+        "backend.sim.speed",
+        "out of range",
+    );
+    let (result, path, text, _dir) =
+        load_with("# [service]\n", "[service]\nautostart = \"sometimes\"\n");
+    check(
+        result,
+        &path,
+        &text,
+        "\"sometimes\"",
+        "service.autostart",
+        "unknown variant",
+    );
+}

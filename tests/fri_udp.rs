@@ -365,3 +365,79 @@ fn a_silence_ends_the_session_and_commanding_is_earned_back() {
         "commanding resumed: {sessions:?}"
     );
 }
+
+#[test]
+fn a_restarted_robot_side_is_followed_although_it_counts_from_one_again() {
+    use selfcal::hal::fri_udp::FriUdpBackend;
+    use selfcal::hal::{Backend, Command, CommandMode, SessionState};
+    use selfcal::sim::fri_server::{FriServer, ServerSettings};
+    use selfcal::sim::{Cell, Scenario, Simulator};
+    use std::net::{SocketAddr, UdpSocket};
+    use std::sync::atomic::Ordering;
+    use std::time::{Duration, Instant};
+
+    let _guard = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    let config = Config::paper_default().unwrap();
+    let home = config.process.home_joints;
+    let loopback: SocketAddr = ([127, 0, 0, 1], 0).into();
+    let client_socket = UdpSocket::bind(loopback).unwrap();
+    let client_address = client_socket.local_addr().unwrap();
+    // The robot side's port, taken by the first robot side and then by its successor.
+    let robot_address = UdpSocket::bind(loopback).unwrap().local_addr().unwrap();
+    let robot_side = || {
+        let scenario = Scenario::default();
+        let cell = Cell::new(&config, &scenario);
+        let simulator = Simulator::new(cell, scenario, SEED, home).unwrap();
+        let mut server = FriServer::bind(
+            ServerSettings::new(robot_address, client_address),
+            simulator,
+        )
+        .unwrap();
+        let stop = Arc::new(AtomicBool::new(false));
+        let flag = Arc::clone(&stop);
+        let thread = std::thread::spawn(move || server.serve(&flag).unwrap());
+        (stop, thread)
+    };
+    let mut client = FriUdpBackend::from_socket(client_socket, robot_address, 1e-3).unwrap();
+    let hold = Command {
+        mode: CommandMode::JointPosition,
+        joints: home,
+        ..Command::default()
+    };
+    // Runs the client for `seconds`; the sessions it saw.
+    let mut drive = |seconds: f64| {
+        let mut sessions = Vec::new();
+        let started = Instant::now();
+        while started.elapsed().as_secs_f64() < seconds {
+            if let Ok(state) = client.receive(Duration::from_millis(2))
+                && sessions.last() != Some(&state.session)
+            {
+                sessions.push(state.session);
+            }
+            client.send(&hold).unwrap();
+        }
+        sessions
+    };
+    let (stop, first) = robot_side();
+    let before = drive(1.5);
+    stop.store(true, Ordering::Relaxed);
+    first.join().unwrap();
+    assert!(
+        before.contains(&SessionState::CommandingActive),
+        "{before:?}"
+    );
+    // The robot side is gone for a moment, then a new one starts counting from 1.
+    let gone = drive(0.3);
+    assert!(gone.is_empty(), "{gone:?}");
+    let (stop, second) = robot_side();
+    let after = drive(1.5);
+    stop.store(true, Ordering::Relaxed);
+    second.join().unwrap();
+    let stats = client.stats();
+    println!("before {before:?}, after {after:?}; {stats:?}");
+    assert!(
+        after.contains(&SessionState::CommandingActive),
+        "commanding again with the new robot side: {after:?}; {stats:?}"
+    );
+    assert_eq!(stats.new_sessions, 1, "{stats:?}");
+}

@@ -136,25 +136,38 @@ fn load_scenario(
     }
 }
 
-/// Runs (or resumes) a campaign in `options.folder` against the simulator.
-pub fn run(
-    options: &DryRunOptions,
-    progress: &mut dyn Progress,
-    abort: Arc<AtomicBool>,
-) -> Result<DryRunReport, DryRunError> {
-    std::fs::create_dir_all(&options.folder).map_err(|source| DryRunError::Folder {
-        path: options.folder.clone(),
+/// A campaign folder opened for running: its store, its plan, and the cell and seed it was
+/// started with (a resumed campaign keeps its own, whatever is asked now).
+pub struct OpenCampaign {
+    pub store: Store,
+    pub store_path: PathBuf,
+    pub plan: Plan,
+    pub seed: u64,
+    pub scenario: Scenario,
+    pub scenario_text: String,
+}
+
+/// Opens (creating it if needed) the campaign in `folder` and plans it: `poses_per_sphere`,
+/// `seed` and `scenario` apply to a new campaign; resuming one with other values is an error.
+pub fn open_campaign(
+    folder: &Path,
+    config: &Config,
+    poses_per_sphere: Option<usize>,
+    seed: Option<u64>,
+    scenario: Option<&Path>,
+) -> Result<OpenCampaign, DryRunError> {
+    std::fs::create_dir_all(folder).map_err(|source| DryRunError::Folder {
+        path: folder.to_owned(),
         source,
     })?;
-    let store_path = options.folder.join(STORE_FILE);
+    let store_path = folder.join(STORE_FILE);
     let mut store = Store::open(&store_path)?;
     let stored_seed = store.campaign_seed()?;
-    let config = &options.config;
     let configured_seed = match &config.backend {
         crate::config::BackendConfig::Sim(sim) => sim.seed,
         crate::config::BackendConfig::FriUdp(_) => 1,
     };
-    let seed = match (stored_seed, options.seed) {
+    let seed = match (stored_seed, seed) {
         (Some(stored), Some(requested)) if stored != requested => {
             return Err(DryRunError::SeedMismatch {
                 path: store_path,
@@ -169,7 +182,7 @@ pub fn run(
     // A resumed campaign runs in the cell it was started in, with its own sweep.
     let (stored_scenario, poses_per_sphere) = if stored_seed.is_some() {
         let stored = store.campaign_poses_per_sphere()?;
-        if let Some(requested) = options.poses_per_sphere
+        if let Some(requested) = poses_per_sphere
             && stored != Some(requested)
         {
             return Err(DryRunError::PosesMismatch {
@@ -180,9 +193,9 @@ pub fn run(
         }
         (store.campaign_scenario()?, stored)
     } else {
-        (None, options.poses_per_sphere)
+        (None, poses_per_sphere)
     };
-    let (scenario, scenario_text) = load_scenario(options.scenario.as_deref(), stored_scenario)?;
+    let (scenario, scenario_text) = load_scenario(scenario, stored_scenario)?;
     let centres = config.cell.sphere_centres.map(|c| [c.x, c.y, c.z]);
     store.begin_campaign(
         seed,
@@ -199,6 +212,40 @@ pub fn run(
             settings.approach_offsets[sphere] = Vector3::from(offset);
         }
     }
+    let plan = Plan::new(settings, &mut store)?;
+    Ok(OpenCampaign {
+        store,
+        store_path,
+        plan,
+        seed,
+        scenario,
+        scenario_text,
+    })
+}
+
+/// Runs (or resumes) a campaign in `options.folder` against the simulator.
+pub fn run(
+    options: &DryRunOptions,
+    progress: &mut dyn Progress,
+    abort: Arc<AtomicBool>,
+) -> Result<DryRunReport, DryRunError> {
+    let config = &options.config;
+    let started = Instant::now();
+    // Planned before the robot's clock starts.
+    let OpenCampaign {
+        mut store,
+        store_path,
+        plan,
+        seed,
+        scenario,
+        scenario_text,
+    } = open_campaign(
+        &options.folder,
+        config,
+        options.poses_per_sphere,
+        options.seed,
+        options.scenario.as_deref(),
+    )?;
     let loop_settings = LoopSettings {
         model: config.robot_model(),
         max_lost_cycles: match options.robot {
@@ -208,9 +255,6 @@ pub fn run(
         receive_timeout_periods: 2.0,
         virtual_clock: !options.realtime && options.robot == RobotSide::InProcess,
     };
-    let started = Instant::now();
-    // Planned before the robot's clock starts.
-    let plan = Plan::new(settings, &mut store)?;
     let (summary, stats, simulator, link) = match &options.robot {
         RobotSide::InProcess => {
             let cell = Cell::new(config, &scenario);

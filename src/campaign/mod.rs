@@ -82,6 +82,8 @@ pub trait Progress {
     /// The campaign's size, and how much of it a resumed store already holds.
     fn planned(&mut self, _poses: usize, _finished: usize) {}
     fn sphere_started(&mut self, _sphere: usize, _poses: usize) {}
+    /// The contact move reached the trigger force: the coupling is seating.
+    fn contact(&mut self, _sphere: usize) {}
     fn pose_finished(&mut self, _key: PoseKey, _recorded: bool) {}
     fn fault(&mut self, _what: &str) {}
 }
@@ -467,6 +469,7 @@ impl<'a, B: Backend> Campaign<'a, B> {
                             None,
                             &format!("sphere {}: contact force reached", sphere + 1),
                         )?;
+                        self.progress.contact(sphere);
                         State::Settle { sphere }
                     }
                     Outcome::TravelLimit => {

@@ -17,7 +17,7 @@ use nalgebra::{Rotation3, Translation3, Vector3};
 use toml::Spanned;
 
 use crate::model::{JOINTS, JointLimits, JointVector, MdhChain, MdhRow, Pose, RobotModel, SrsArm};
-pub use raw::BackendKind;
+pub use raw::{Autostart, BackendKind};
 use raw::{RawCalibratedModel, RawConfig, RawPlacement};
 
 /// The paper's cell, as shipped in `config/default.toml`.
@@ -57,6 +57,7 @@ pub struct Config {
     pub process: ProcessConfig,
     pub backend: BackendConfig,
     pub store: StoreConfig,
+    pub service: ServiceConfig,
 }
 
 #[derive(Clone, Debug)]
@@ -171,6 +172,10 @@ pub struct SimConfig {
     /// [s]
     pub step_s: f64,
     pub realtime: bool,
+    /// Robot seconds per wall second in real time.
+    pub speed: f64,
+    /// The simulated cell's scenario file, for `selfcal run`.
+    pub scenario: Option<PathBuf>,
 }
 
 #[derive(Clone, Debug, PartialEq)]
@@ -185,6 +190,38 @@ pub struct FriUdpConfig {
 pub struct StoreConfig {
     pub path: PathBuf,
 }
+
+/// `selfcal run`'s settings (`[service]`).
+#[derive(Clone, Debug, PartialEq)]
+pub struct ServiceConfig {
+    /// Where the gRPC API listens. Default `127.0.0.1:50051`.
+    pub listen: SocketAddr,
+    /// A file holding the bearer token every call must carry. Required on any address but
+    /// loopback.
+    pub token_file: Option<PathBuf>,
+    pub autostart: Autostart,
+    /// Poses per sphere of the campaigns the daemon starts by itself (`None`: the full grid).
+    pub poses_per_sphere: Option<usize>,
+    /// Calibrate a campaign when it completes. Default true.
+    pub calibrate: bool,
+    /// How long a safe stop (SIGTERM) may take before the daemon gives up and exits non-zero [s].
+    pub stop_timeout_s: f64,
+    pub realtime: RealtimeConfig,
+}
+
+/// Real-time set-up of the control thread (`[service.realtime]`).
+#[derive(Clone, Debug, PartialEq)]
+pub struct RealtimeConfig {
+    /// SCHED_FIFO priority, 1 to 99; 0 leaves the thread to the normal scheduler. Default 80.
+    pub priority: u32,
+    /// `mlockall` the process, so no page fault stalls the loop. Default true.
+    pub lock_memory: bool,
+    /// Pin the control thread to this CPU. Default: not pinned.
+    pub cpu: Option<usize>,
+}
+
+/// The API's default address: loopback only, where no token is needed.
+pub const DEFAULT_LISTEN: &str = "127.0.0.1:50051";
 
 /// Stiffness range of the iiwa's Cartesian impedance controller [N/m].
 const TRANSLATIONAL_STIFFNESS_RANGE: (f64, f64) = (0.0, 5000.0);
@@ -248,7 +285,7 @@ impl Config {
         };
         let cell = resolve_cell(raw, source)?;
         let process = resolve_process(raw, source, &robot.limits)?;
-        let backend = resolve_backend(raw, source)?;
+        let backend = resolve_backend(raw, source, base_dir)?;
         let store_path = &raw.store.path;
         if store_path.get_ref().trim().is_empty() {
             return Err(source.invalid(store_path, "store.path", "must name a folder"));
@@ -256,6 +293,7 @@ impl Config {
         let store = StoreConfig {
             path: base_dir.join(store_path.get_ref()),
         };
+        let service = resolve_service(raw, source, base_dir)?;
         Ok(Self {
             source: source.name.clone(),
             text: source.text.to_owned(),
@@ -265,6 +303,7 @@ impl Config {
             process,
             backend,
             store,
+            service,
         })
     }
 
@@ -643,7 +682,137 @@ fn resolve_process(
     })
 }
 
-fn resolve_backend(raw: &RawConfig, source: &Source) -> Result<BackendConfig, ConfigError> {
+fn resolve_service(
+    raw: &RawConfig,
+    source: &Source,
+    base_dir: &Path,
+) -> Result<ServiceConfig, ConfigError> {
+    let defaults = raw::RawService {
+        listen: None,
+        token_file: None,
+        autostart: None,
+        poses_per_sphere: None,
+        calibrate: None,
+        stop_timeout_s: None,
+        realtime: None,
+    };
+    let service = raw.service.as_ref().unwrap_or(&defaults);
+    let listen = match &service.listen {
+        Some(value) => value.get_ref().parse::<SocketAddr>().map_err(|e| {
+            source.invalid(
+                value,
+                "service.listen",
+                format!(
+                    "{:?} is not an IP address and port such as \"{DEFAULT_LISTEN}\": {e}",
+                    value.get_ref()
+                ),
+            )
+        })?,
+        None => DEFAULT_LISTEN
+            .parse()
+            .map_err(|_| source.invalid_at(0..0, "service.listen", "bad built-in default"))?,
+    };
+    let token_file = match &service.token_file {
+        Some(value) if value.get_ref().trim().is_empty() => {
+            return Err(source.invalid(value, "service.token_file", "must name a file"));
+        }
+        Some(value) => Some(base_dir.join(value.get_ref())),
+        None => None,
+    };
+    if !listen.ip().is_loopback() && token_file.is_none() {
+        let message = format!(
+            "{listen} is reachable from other machines: set service.token_file to a file holding \
+             the bearer token every call must carry, or listen on 127.0.0.1"
+        );
+        return Err(match &service.listen {
+            Some(value) => source.invalid(value, "service.listen", message),
+            None => source.invalid_at(0..0, "service.listen", message),
+        });
+    }
+    let poses_per_sphere = match &service.poses_per_sphere {
+        Some(value) if *value.get_ref() == 0 => {
+            return Err(source.invalid(
+                value,
+                "service.poses_per_sphere",
+                "0 poses: expected at least 1 (leave the key out for the full grid)",
+            ));
+        }
+        Some(value) => Some(*value.get_ref() as usize),
+        None => None,
+    };
+    let stop_timeout_s = match &service.stop_timeout_s {
+        Some(value) => source.in_range(
+            value,
+            "service.stop_timeout_s",
+            0.0,
+            3600.0,
+            "above 0 and at most 3600 s",
+        )?,
+        None => 120.0,
+    };
+    let realtime = match &service.realtime {
+        None => RealtimeConfig {
+            priority: 80,
+            lock_memory: true,
+            cpu: None,
+        },
+        Some(rt) => {
+            let priority = match &rt.priority {
+                Some(value) if *value.get_ref() > 99 => {
+                    return Err(source.invalid(
+                        value,
+                        "service.realtime.priority",
+                        format!(
+                            "{} is out of range: expected 1 to 99 (SCHED_FIFO), or 0 for the normal scheduler",
+                            value.get_ref()
+                        ),
+                    ));
+                }
+                Some(value) => *value.get_ref(),
+                None => 80,
+            };
+            // CPU_SETSIZE; whether the CPU exists on this machine is checked when the daemon
+            // pins the thread (a configuration may be checked on another machine).
+            let cpu = match &rt.cpu {
+                Some(value) if *value.get_ref() >= 1024 => {
+                    return Err(source.invalid(
+                        value,
+                        "service.realtime.cpu",
+                        format!(
+                            "CPU {} is out of range: expected 0 to 1023",
+                            value.get_ref()
+                        ),
+                    ));
+                }
+                Some(value) => Some(*value.get_ref() as usize),
+                None => None,
+            };
+            RealtimeConfig {
+                priority,
+                lock_memory: rt.lock_memory.unwrap_or(true),
+                cpu,
+            }
+        }
+    };
+    Ok(ServiceConfig {
+        listen,
+        token_file,
+        autostart: service
+            .autostart
+            .as_ref()
+            .map_or(Autostart::Never, |a| *a.get_ref()),
+        poses_per_sphere,
+        calibrate: service.calibrate.unwrap_or(true),
+        stop_timeout_s,
+        realtime,
+    })
+}
+
+fn resolve_backend(
+    raw: &RawConfig,
+    source: &Source,
+    base_dir: &Path,
+) -> Result<BackendConfig, ConfigError> {
     let backend = &raw.backend;
     match backend.kind.get_ref() {
         BackendKind::Sim => {
@@ -662,10 +831,29 @@ fn resolve_backend(raw: &RawConfig, source: &Source) -> Result<BackendConfig, Co
                 100.0,
                 "a step above 0 and at most 100 ms",
             )?;
+            let speed = match &sim_ref.speed {
+                Some(value) => source.in_range(
+                    value,
+                    "backend.sim.speed",
+                    0.0,
+                    1000.0,
+                    "above 0 and at most 1000 robot seconds per wall second",
+                )?,
+                None => 1.0,
+            };
+            let scenario = match &sim_ref.scenario {
+                Some(value) if value.get_ref().trim().is_empty() => {
+                    return Err(source.invalid(value, "backend.sim.scenario", "must name a file"));
+                }
+                Some(value) => Some(base_dir.join(value.get_ref())),
+                None => None,
+            };
             Ok(BackendConfig::Sim(SimConfig {
                 seed: sim_ref.seed,
                 step_s: step_ms * 1e-3,
                 realtime: sim_ref.realtime,
+                speed,
+                scenario,
             }))
         }
         BackendKind::FriUdp => {

@@ -17,6 +17,9 @@ pub struct RawConfig {
     pub process: RawProcess,
     pub backend: RawBackend,
     pub store: RawStore,
+    /// `selfcal run`'s settings; every key has a default.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub service: Option<RawService>,
 }
 
 #[derive(Debug, Deserialize, Serialize)]
@@ -118,6 +121,13 @@ pub struct RawSim {
     pub seed: u64,
     pub step_ms: Spanned<f64>,
     pub realtime: bool,
+    /// Robot seconds per wall second when the simulator runs in real time (the daemon always
+    /// does): 1 is the robot's pace; more is for rehearsals and tests.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub speed: Option<Spanned<f64>>,
+    /// A simulated cell and its faults (a file in `sim/`) for `selfcal run`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub scenario: Option<Spanned<String>>,
 }
 
 #[derive(Debug, Deserialize, Serialize)]
@@ -126,6 +136,47 @@ pub struct RawFriUdp {
     pub robot_address: Spanned<String>,
     pub local_address: Spanned<String>,
     pub send_period_ms: Spanned<u32>,
+}
+
+#[derive(Debug, Deserialize, Serialize, Clone, Copy, PartialEq, Eq)]
+#[serde(rename_all = "snake_case")]
+pub enum Autostart {
+    /// Wait for a StartCampaign call.
+    Never,
+    /// Resume the last campaign if it is unfinished; otherwise wait.
+    Resume,
+    /// Resume the last unfinished campaign, or start a new one.
+    Always,
+}
+
+#[derive(Debug, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct RawService {
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub listen: Option<Spanned<String>>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub token_file: Option<Spanned<String>>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub autostart: Option<Spanned<Autostart>>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub poses_per_sphere: Option<Spanned<u32>>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub calibrate: Option<bool>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub stop_timeout_s: Option<Spanned<f64>>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub realtime: Option<RawRealtime>,
+}
+
+#[derive(Debug, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct RawRealtime {
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub priority: Option<Spanned<u32>>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub lock_memory: Option<bool>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub cpu: Option<Spanned<u32>>,
 }
 
 #[derive(Debug, Deserialize, Serialize)]

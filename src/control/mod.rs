@@ -12,6 +12,8 @@
 mod motion;
 pub mod stats;
 
+use std::sync::Arc;
+use std::sync::atomic::{AtomicU8, AtomicU64, Ordering};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
@@ -124,6 +126,66 @@ pub struct ControlHandle<B: Backend> {
     pub requests: rtrb::Producer<Request>,
     pub events: rtrb::Consumer<Event>,
     pub thread: JoinHandle<(B, LoopStats)>,
+    /// What the loop shows of itself to other threads (a watchdog, a status API).
+    pub telemetry: Arc<Telemetry>,
+}
+
+/// Published by the loop every cycle with relaxed atomic stores (no lock, no allocation);
+/// read by anyone. Values are each consistent, not with each other.
+#[derive(Debug, Default)]
+pub struct Telemetry {
+    /// Cycles run, waits for the supervisor included (a watchdog's proof of life): it stops
+    /// when the loop stalls.
+    heartbeat: AtomicU64,
+    /// The robot's clock at the last state received [s], as `f64` bits.
+    robot_time: AtomicU64,
+    /// The averaged external force's magnitude [N], as `f64` bits.
+    external_force: AtomicU64,
+    /// The last state's session, as [`SessionState`]'s index.
+    session: AtomicU8,
+}
+
+impl Telemetry {
+    pub fn heartbeat(&self) -> u64 {
+        self.heartbeat.load(Ordering::Relaxed)
+    }
+
+    pub fn robot_time(&self) -> f64 {
+        f64::from_bits(self.robot_time.load(Ordering::Relaxed))
+    }
+
+    pub fn external_force(&self) -> f64 {
+        f64::from_bits(self.external_force.load(Ordering::Relaxed))
+    }
+
+    pub fn session(&self) -> SessionState {
+        match self.session.load(Ordering::Relaxed) {
+            1 => SessionState::MonitoringWait,
+            2 => SessionState::MonitoringReady,
+            3 => SessionState::CommandingWait,
+            4 => SessionState::CommandingActive,
+            _ => SessionState::Idle,
+        }
+    }
+
+    fn beat(&self) {
+        self.heartbeat.fetch_add(1, Ordering::Relaxed);
+    }
+
+    fn publish(&self, state: &RobotState, external_force: f64) {
+        let session = match state.session {
+            SessionState::Idle => 0,
+            SessionState::MonitoringWait => 1,
+            SessionState::MonitoringReady => 2,
+            SessionState::CommandingWait => 3,
+            SessionState::CommandingActive => 4,
+        };
+        self.robot_time
+            .store(state.time.to_bits(), Ordering::Relaxed);
+        self.external_force
+            .store(external_force.to_bits(), Ordering::Relaxed);
+        self.session.store(session, Ordering::Relaxed);
+    }
 }
 
 /// Starts the loop on its own thread. It holds the robot where it is until the first motion.
@@ -133,10 +195,13 @@ pub fn spawn<B: Backend + 'static>(
 ) -> std::io::Result<ControlHandle<B>> {
     let (requests, request_consumer) = rtrb::RingBuffer::new(REQUEST_CAPACITY);
     let (event_producer, events) = rtrb::RingBuffer::new(EVENT_CAPACITY);
+    let telemetry = Arc::new(Telemetry::default());
+    let loop_telemetry = Arc::clone(&telemetry);
     let thread = std::thread::Builder::new()
         .name("selfcal-control".into())
         .spawn(move || {
             let mut control = ControlLoop::new(backend, settings, request_consumer, event_producer);
+            control.telemetry = loop_telemetry;
             control.run();
             (control.backend, control.stats)
         })?;
@@ -144,6 +209,7 @@ pub fn spawn<B: Backend + 'static>(
         requests,
         events,
         thread,
+        telemetry,
     })
 }
 
@@ -165,6 +231,7 @@ pub struct ControlLoop<B: Backend> {
     stats: LoopStats,
     last_wake: Option<Instant>,
     shutdown: bool,
+    telemetry: Arc<Telemetry>,
 }
 
 impl<B: Backend> ControlLoop<B> {
@@ -190,6 +257,7 @@ impl<B: Backend> ControlLoop<B> {
             stats: LoopStats::default(),
             last_wake: None,
             shutdown: false,
+            telemetry: Arc::new(Telemetry::default()),
         }
     }
 
@@ -197,6 +265,8 @@ impl<B: Backend> ControlLoop<B> {
         while !self.shutdown {
             if self.settings.virtual_clock && self.have_state && self.active.is_none() {
                 while self.requests.is_empty() {
+                    // Waiting on the supervisor is being alive, too.
+                    self.telemetry.beat();
                     std::thread::yield_now();
                 }
             }
@@ -224,6 +294,7 @@ impl<B: Backend> ControlLoop<B> {
         }
         self.last_wake = Some(wake);
         self.stats.cycles += 1;
+        self.telemetry.beat();
         match received {
             Ok(state) => {
                 self.lost_in_a_row = 0;
@@ -236,6 +307,8 @@ impl<B: Backend> ControlLoop<B> {
                     self.command = hold_here(&self.settings.model, &state);
                 }
                 self.filter_force();
+                self.telemetry
+                    .publish(&self.state, self.filtered_force().norm());
             }
             Err(BackendError::Timeout(_)) => {
                 self.lost_in_a_row += 1;

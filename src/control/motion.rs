@@ -175,11 +175,17 @@ impl Active {
     ) -> Result<Self, Outcome> {
         let q = state.measured_joints;
         let tcp = model.tcp(&q);
-        // Continue from the setpoint being held, so a new motion never jumps it.
-        let (start_pose, start_arm_angle) = if command.mode == CommandMode::CartesianImpedance {
-            (command.pose, command.arm_angle)
-        } else {
-            (tcp, model.arm_angle(&q).map_or(0.0, |(psi, _)| psi))
+        // Continue from the setpoint being held, so a new motion never jumps it; except a
+        // pull-off, which stiffens the impedance a hundredfold: from a setpoint held deep in the
+        // sphere (a contact move's, during the settle) that would push, not pull. It starts
+        // where the TCP is, with the held orientation.
+        let (start_pose, start_arm_angle) = match (command.mode, motion.kind) {
+            (CommandMode::CartesianImpedance, MotionKind::Decouple { .. }) => (
+                Pose::from_parts(tcp.translation, command.pose.rotation),
+                command.arm_angle,
+            ),
+            (CommandMode::CartesianImpedance, _) => (command.pose, command.arm_angle),
+            _ => (tcp, model.arm_angle(&q).map_or(0.0, |(psi, _)| psi)),
         };
         let plan = match motion.kind {
             MotionKind::Joint {

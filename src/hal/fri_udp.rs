@@ -33,7 +33,17 @@ pub struct LinkStats {
     /// Commands sent, and sends the operating system refused.
     pub sent: u64,
     pub send_errors: u64,
+    /// Times the robot side was silent long enough to be taken for a new session on its return
+    /// (a restarted robot side counts from 1 again).
+    pub new_sessions: u64,
 }
+
+/// Receives in a row with nothing new (100 ms at 1 kHz with the loop's 2-period deadline)
+/// after which the next state is accepted whatever its sequence number: a robot side that
+/// restarted counts from 1 again, and "newer than the last accepted" would otherwise refuse
+/// it for as long as the old session had run. No datagram of the old session survives that
+/// long in a queue, so nothing stale gets through.
+const NEW_SESSION_AFTER_SILENT_RECEIVES: u32 = 50;
 
 /// The client's socket and counters.
 pub struct FriUdpBackend {
@@ -46,6 +56,8 @@ pub struct FriUdpBackend {
     sequence: u32,
     /// The robot's counter of the last accepted monitoring message.
     last_accepted: Option<u32>,
+    /// Receives in a row that ended with nothing new.
+    silent_receives: u32,
     stats: LinkStats,
 }
 
@@ -95,6 +107,7 @@ impl FriUdpBackend {
             send_buffer: [0; MAX_DATAGRAM],
             sequence: 0,
             last_accepted: None,
+            silent_receives: 0,
             stats: LinkStats::default(),
         })
     }
@@ -176,8 +189,15 @@ impl Backend for FriUdpBackend {
         }
         let Some((sequence, monitoring)) = newest else {
             self.stats.timeouts += 1;
+            self.silent_receives = self.silent_receives.saturating_add(1);
+            if self.silent_receives == NEW_SESSION_AFTER_SILENT_RECEIVES
+                && self.last_accepted.take().is_some()
+            {
+                self.stats.new_sessions += 1;
+            }
             return Err(BackendError::Timeout(deadline));
         };
+        self.silent_receives = 0;
         self.stats.accepted += 1;
         self.last_accepted = Some(sequence);
         Ok(monitoring.state(u64::from(sequence)))

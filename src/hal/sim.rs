@@ -11,6 +11,8 @@ pub struct SimBackend {
     simulator: Simulator,
     command: Command,
     realtime: bool,
+    /// Robot seconds per wall second in real-time mode.
+    speed: f64,
     /// Wall-clock instant of the next cycle in real-time mode.
     next_cycle: Option<Instant>,
 }
@@ -21,8 +23,18 @@ impl SimBackend {
             simulator,
             command: Command::default(),
             realtime,
+            speed: 1.0,
             next_cycle: None,
         }
+    }
+
+    /// Runs the real-time clock `speed` times faster than the robot's (a rehearsal, a test);
+    /// values that are not finite and positive keep the robot's pace.
+    pub fn with_speed(mut self, speed: f64) -> Self {
+        if speed.is_finite() && speed > 0.0 {
+            self.speed = speed;
+        }
+        self
     }
 
     pub fn simulator(&self) -> &Simulator {
@@ -41,10 +53,10 @@ impl SimBackend {
         if !self.realtime {
             return;
         }
-        let period = Duration::from_secs_f64(self.simulator.cell().step_s);
+        let period = Duration::from_secs_f64(self.simulator.cell().step_s / self.speed);
         let next = self.next_cycle.unwrap_or_else(Instant::now) + period;
         self.next_cycle = Some(next);
-        let due = next + Duration::from_secs_f64(extra);
+        let due = next + Duration::from_secs_f64(extra / self.speed);
         let now = Instant::now();
         if due > now {
             std::thread::sleep(due - now);
@@ -66,6 +78,10 @@ impl Backend for SimBackend {
                 }
                 self.wait_for_cycle(delay);
             }
+            Delivery::Hang => loop {
+                // A hung driver: only killing the process ends this.
+                std::thread::sleep(Duration::from_secs(3600));
+            },
             Delivery::Dropped => {
                 self.wait_for_cycle(deadline.as_secs_f64().min(self.period()));
                 return Err(BackendError::Timeout(deadline));

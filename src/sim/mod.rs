@@ -92,6 +92,8 @@ pub enum Delivery {
     Dropped,
     /// Delivered this many seconds late.
     Late(f64),
+    /// Never delivered: the driver hangs (a [`Fault::Stall`]).
+    Hang,
 }
 
 /// Counters of what the simulator did, for reports and tests.
@@ -337,6 +339,7 @@ impl Simulator {
     pub fn delivery(&mut self) -> Delivery {
         for fault in &self.scenario.faults {
             match *fault {
+                Fault::Stall { at_s } if self.time >= at_s => return Delivery::Hang,
                 // Each delivery fault draws once per cycle, in file order.
                 Fault::DroppedCycles { probability }
                     if self.delivery_rng.random::<f64>() < probability =>

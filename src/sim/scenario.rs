@@ -131,6 +131,9 @@ pub enum Fault {
     DroppedCycles { probability: f64 },
     /// Each cycle's state arrives `delay_ms` late with this probability.
     LateCycles { probability: f64, delay_ms: f64 },
+    /// From `at_s` on the robot's driver hangs: the backend's receive never returns, so the
+    /// control loop stalls (what a service's watchdog must notice).
+    Stall { at_s: f64 },
 }
 
 /// A simulated cell: its hidden truth, its sensors, its faults.
@@ -280,6 +283,7 @@ impl Scenario {
                     }
                     positive(*limit_deg, "fault.limit_deg")?;
                 }
+                Fault::Stall { at_s } => non_negative(*at_s, "fault.at_s")?,
                 Fault::ProtectiveStop { at_s, duration_s } => {
                     non_negative(*at_s, "fault.at_s")?;
                     positive(*duration_s, "fault.duration_s")?;

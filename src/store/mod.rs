@@ -87,6 +87,16 @@ impl PoseSummary {
     }
 }
 
+/// A finished pose in the order poses finished: what live subscribers and exports read.
+#[derive(Clone, Debug, PartialEq)]
+pub struct FinishedPose {
+    /// 1, 2, 3, ... in the order the poses finished (recorded or skipped).
+    pub sequence: u64,
+    pub row: PoseRow,
+    /// Recorded poses only.
+    pub summary: Option<PoseSummary>,
+}
+
 /// A pose's status in the store.
 #[derive(Clone, Debug, PartialEq)]
 pub struct PoseRow {
@@ -142,6 +152,12 @@ CREATE TABLE IF NOT EXISTS streams (
     kind TEXT NOT NULL,
     count INTEGER NOT NULL,
     data BLOB NOT NULL
+);
+CREATE TABLE IF NOT EXISTS pose_log (
+    sequence INTEGER PRIMARY KEY AUTOINCREMENT,
+    sphere INTEGER NOT NULL,
+    pose_index INTEGER NOT NULL,
+    UNIQUE (sphere, pose_index)
 );
 CREATE TABLE IF NOT EXISTS events (
     id INTEGER PRIMARY KEY AUTOINCREMENT,
@@ -436,6 +452,7 @@ impl Store {
                 reason: format!("pose {key:?} was never planned"),
             });
         }
+        Self::log_finished(&tx, key, &err)?;
         Self::write_events(&mut self.pending, &tx, &err)?;
         tx.commit().map_err(&err)
     }
@@ -453,9 +470,122 @@ impl Store {
                  WHERE sphere = ?1 AND pose_index = ?2",
                 params![key.sphere as i64, key.index as i64, attempts, reason],
             )
+            .map_err(err)?;
+            Self::log_finished(tx, key, err)
+        })
+    }
+
+    /// Gives a pose the next sequence number the first time it finishes (a pose finishes once:
+    /// a resumed campaign never repeats it).
+    fn log_finished(
+        tx: &rusqlite::Transaction<'_>,
+        key: PoseKey,
+        err: &dyn Fn(rusqlite::Error) -> StoreError,
+    ) -> Result<(), StoreError> {
+        tx.prepare_cached("INSERT OR IGNORE INTO pose_log (sphere, pose_index) VALUES (?1, ?2)")
+            .and_then(|mut insert| insert.execute(params![key.sphere as i64, key.index as i64]))
             .map(|_| ())
             .map_err(err)
+    }
+
+    /// The sequence number of the last finished pose (0 before the first).
+    pub fn last_sequence(&self) -> Result<u64, StoreError> {
+        self.connection
+            .query_row(
+                "SELECT COALESCE(MAX(sequence), 0) FROM pose_log",
+                [],
+                |row| row.get::<_, i64>(0),
+            )
+            .map(|n| n as u64)
+            .map_err(|e| self.sqlite(e))
+    }
+
+    /// Up to `limit` finished poses from sequence `from` on, in order, with their summaries.
+    pub fn finished_since(&self, from: u64, limit: usize) -> Result<Vec<FinishedPose>, StoreError> {
+        let mut query = self
+            .connection
+            .prepare_cached(
+                "SELECT l.sequence, p.sphere, p.pose_index, p.rx, p.ry, p.rz, p.arm_angle,
+                        p.status, p.attempts, p.reason, s.mean_q, s.std_q, s.mean_tau
+                 FROM pose_log l
+                 JOIN poses p ON p.sphere = l.sphere AND p.pose_index = l.pose_index
+                 LEFT JOIN summaries s ON s.sphere = l.sphere AND s.pose_index = l.pose_index
+                 WHERE l.sequence >= ?1
+                 ORDER BY l.sequence
+                 LIMIT ?2",
+            )
+            .map_err(|e| self.sqlite(e))?;
+        type Raw = (i64, PoseRow, Option<[Vec<u8>; 3]>);
+        let rows: Vec<Raw> = query
+            .query_map(params![from as i64, limit as i64], |row| {
+                let blobs = match (
+                    row.get::<_, Option<Vec<u8>>>(10)?,
+                    row.get::<_, Option<Vec<u8>>>(11)?,
+                    row.get::<_, Option<Vec<u8>>>(12)?,
+                ) {
+                    (Some(mean), Some(std), Some(torque)) => Some([mean, std, torque]),
+                    _ => None,
+                };
+                Ok((
+                    row.get(0)?,
+                    PoseRow {
+                        planned: PlannedPose {
+                            key: PoseKey {
+                                sphere: row.get::<_, i64>(1)? as usize,
+                                index: row.get::<_, i64>(2)? as usize,
+                            },
+                            rotation: [row.get(3)?, row.get(4)?, row.get(5)?],
+                            arm_angle: row.get(6)?,
+                        },
+                        status: row.get(7)?,
+                        attempts: row.get(8)?,
+                        reason: row.get(9)?,
+                    },
+                    blobs,
+                ))
+            })
+            .map_err(|e| self.sqlite(e))?
+            .collect::<Result<_, _>>()
+            .map_err(|e| self.sqlite(e))?;
+        rows.into_iter()
+            .map(|(sequence, row, blobs)| {
+                let summary = match blobs.filter(|_| row.status == "recorded") {
+                    Some([mean, std, torque]) => Some(PoseSummary {
+                        mean_joints: self.summary_floats(&mean, row.planned.key)?,
+                        std_joints: self.summary_floats(&std, row.planned.key)?,
+                        mean_torque: self.summary_floats(&torque, row.planned.key)?,
+                    }),
+                    None => None,
+                };
+                Ok(FinishedPose {
+                    sequence: sequence as u64,
+                    row,
+                    summary,
+                })
+            })
+            .collect()
+    }
+
+    fn summary_floats(&self, blob: &[u8], key: PoseKey) -> Result<[f64; 7], StoreError> {
+        blob_floats(blob).ok_or_else(|| StoreError::NotACampaign {
+            path: self.path.clone(),
+            reason: format!(
+                "the summary of sphere {} pose {} is {} bytes, not 56",
+                key.sphere + 1,
+                key.index,
+                blob.len()
+            ),
         })
+    }
+
+    /// The campaign's status (`running`, `complete`, `aborted`), if it was begun.
+    pub fn campaign_status(&self) -> Result<Option<String>, StoreError> {
+        self.connection
+            .query_row("SELECT status FROM campaign WHERE id = 1", [], |row| {
+                row.get(0)
+            })
+            .optional()
+            .map_err(|e| self.sqlite(e))
     }
 
     pub fn set_sphere(
@@ -634,17 +764,7 @@ impl Store {
                     sphere: sphere as usize,
                     index: index as usize,
                 };
-                let decode = |blob: &[u8]| {
-                    blob_floats(blob).ok_or_else(|| StoreError::NotACampaign {
-                        path: self.path.clone(),
-                        reason: format!(
-                            "the summary of sphere {} pose {} is {} bytes, not 56",
-                            sphere + 1,
-                            index,
-                            blob.len()
-                        ),
-                    })
-                };
+                let decode = |blob: &[u8]| self.summary_floats(blob, key);
                 Ok((
                     key,
                     PoseSummary {

@@ -1,0 +1,364 @@
+//! The cell's gRPC API (`proto/selfcal.proto`), served with tonic.
+//!
+//! Pose streams read the campaign's store read-only, from the subscriber's sequence number on,
+//! and then follow it as poses commit: what a subscriber receives is always what the store
+//! holds, in its order, so a reconnect with the last sequence + 1 misses nothing and repeats
+//! nothing, whether it was away a second or the daemon restarted.
+
+use std::future::Future;
+use std::net::SocketAddr;
+use std::pin::Pin;
+use std::sync::Arc;
+use std::sync::atomic::Ordering;
+use std::time::Duration;
+
+use tokio::sync::mpsc;
+use tokio_stream::Stream;
+use tokio_stream::wrappers::{ReceiverStream, TcpListenerStream};
+use tonic::{Request, Response, Status as RpcStatus};
+
+use super::daemon::{ServiceError, Shared, StartRequest};
+use super::notify;
+use super::proto::cell_server::{Cell, CellServer};
+use super::proto::{
+    AbortCampaignReply, AbortCampaignRequest, Calibration, DaemonState, GetCalibrationRequest,
+    GetStatusRequest, PoseRecord, Sample as WireSample, StartCampaignReply, StartCampaignRequest,
+    Status, StreamPosesRequest,
+};
+use crate::calib::pipeline::{MODEL_FILE, REJECTED_MODEL_FILE};
+use crate::campaign::dry_run::STORE_FILE;
+use crate::control::Sample;
+use crate::store::{FinishedPose, Store};
+
+/// Poses read from the store per query while catching up.
+const BATCH: usize = 64;
+/// How often a caught-up pose stream looks for new poses.
+const FOLLOW_PERIOD: Duration = Duration::from_millis(50);
+/// Least time between two status messages of a watch.
+const WATCH_MIN_PERIOD: Duration = Duration::from_millis(50);
+/// A watch repeats the status this often even when nothing changed (the heartbeat moves).
+const WATCH_REFRESH: Duration = Duration::from_secs(1);
+
+type ResponseStream<T> = Pin<Box<dyn Stream<Item = Result<T, RpcStatus>> + Send>>;
+
+/// Binds `listen`, tells systemd the daemon is ready, and serves until `shutdown` resolves.
+pub(crate) async fn serve(
+    listen: SocketAddr,
+    shared: Arc<Shared>,
+    shutdown: impl Future<Output = ()> + Send,
+) -> Result<(), ServiceError> {
+    let listener = tokio::net::TcpListener::bind(listen)
+        .await
+        .map_err(|source| ServiceError::Listen {
+            address: listen,
+            source,
+        })?;
+    let local = listener.local_addr().unwrap_or(listen);
+    eprintln!("selfcal: API listening on {local}");
+    notify::ready(&format!("idle; API on {local}"));
+    let auth = Arc::clone(&shared);
+    let service =
+        CellServer::with_interceptor(Api { shared }, move |request| authenticate(&auth, request));
+    tonic::transport::Server::builder()
+        .add_service(service)
+        .serve_with_incoming_shutdown(TcpListenerStream::new(listener), shutdown)
+        .await
+        .map_err(|e| ServiceError::Api(e.to_string()))
+}
+
+/// Every call carries `authorization: Bearer <token>` when the daemon has a token.
+fn authenticate(shared: &Shared, request: Request<()>) -> Result<Request<()>, RpcStatus> {
+    let expected = match shared.token.read() {
+        Ok(token) => token.clone(),
+        Err(_) => return Err(RpcStatus::internal("the token store is unusable")),
+    };
+    let Some(expected) = expected else {
+        return Ok(request);
+    };
+    let given = request
+        .metadata()
+        .get("authorization")
+        .and_then(|value| value.to_str().ok())
+        .and_then(|value| value.strip_prefix("Bearer "));
+    match given {
+        Some(token) if same_secret(token.as_bytes(), expected.as_bytes()) => Ok(request),
+        Some(_) => Err(RpcStatus::unauthenticated(
+            "the bearer token is not this daemon's",
+        )),
+        None => Err(RpcStatus::unauthenticated(
+            "this daemon needs a bearer token: send the metadata `authorization: Bearer <token>` \
+             (selfcal ctl --token-file FILE)",
+        )),
+    }
+}
+
+/// Compares without stopping at the first difference, so timing tells nothing of the token.
+fn same_secret(a: &[u8], b: &[u8]) -> bool {
+    a.len() == b.len() && a.iter().zip(b).fold(0u8, |acc, (x, y)| acc | (x ^ y)) == 0
+}
+
+struct Api {
+    shared: Arc<Shared>,
+}
+
+#[tonic::async_trait]
+impl Cell for Api {
+    async fn start_campaign(
+        &self,
+        request: Request<StartCampaignRequest>,
+    ) -> Result<Response<StartCampaignReply>, RpcStatus> {
+        let request = request.into_inner();
+        if self.shared.stopping.load(Ordering::Relaxed) {
+            return Err(RpcStatus::failed_precondition("the daemon is stopping"));
+        }
+        if self
+            .shared
+            .busy
+            .compare_exchange(false, true, Ordering::AcqRel, Ordering::Acquire)
+            .is_err()
+        {
+            let campaign = self.shared.status.borrow().campaign.clone();
+            return Err(RpcStatus::failed_precondition(format!(
+                "campaign {campaign} is running: abort it first (AbortCampaign, selfcal ctl abort)"
+            )));
+        }
+        let (reply, answer) = tokio::sync::oneshot::channel();
+        let start = StartRequest {
+            new_campaign: request.new_campaign,
+            poses_per_sphere: (request.poses_per_sphere > 0)
+                .then_some(request.poses_per_sphere as usize),
+            reply: Some(reply),
+        };
+        let sent = match self.shared.starts.lock() {
+            Ok(starts) => starts.send(start).is_ok(),
+            Err(_) => false,
+        };
+        if !sent {
+            self.shared.busy.store(false, Ordering::Release);
+            return Err(RpcStatus::unavailable("the supervisor is gone"));
+        }
+        match answer.await {
+            Ok(Ok((campaign, resumed))) => {
+                Ok(Response::new(StartCampaignReply { campaign, resumed }))
+            }
+            Ok(Err(message)) => Err(RpcStatus::failed_precondition(message)),
+            Err(_) => Err(RpcStatus::unavailable("the supervisor stopped")),
+        }
+    }
+
+    async fn abort_campaign(
+        &self,
+        _request: Request<AbortCampaignRequest>,
+    ) -> Result<Response<AbortCampaignReply>, RpcStatus> {
+        let aborting = self.shared.busy.load(Ordering::Acquire);
+        if aborting {
+            self.shared.abort.store(true, Ordering::Relaxed);
+            self.shared.status.send_modify(|s| {
+                if s.state == DaemonState::Running as i32 {
+                    s.state = DaemonState::Aborting as i32;
+                }
+            });
+        }
+        Ok(Response::new(AbortCampaignReply { aborting }))
+    }
+
+    async fn get_status(
+        &self,
+        _request: Request<GetStatusRequest>,
+    ) -> Result<Response<Status>, RpcStatus> {
+        Ok(Response::new(self.shared.status_now()))
+    }
+
+    type WatchStatusStream = ResponseStream<Status>;
+
+    async fn watch_status(
+        &self,
+        _request: Request<GetStatusRequest>,
+    ) -> Result<Response<Self::WatchStatusStream>, RpcStatus> {
+        let (sender, receiver) = mpsc::channel(16);
+        let shared = Arc::clone(&self.shared);
+        let mut changes = shared.status.subscribe();
+        tokio::spawn(async move {
+            loop {
+                changes.mark_unchanged();
+                if sender.send(Ok(shared.status_now())).await.is_err() {
+                    return;
+                }
+                tokio::select! {
+                    changed = changes.changed() => if changed.is_err() { return },
+                    _ = tokio::time::sleep(WATCH_REFRESH) => {}
+                    _ = sender.closed() => return,
+                }
+                tokio::time::sleep(WATCH_MIN_PERIOD).await;
+            }
+        });
+        Ok(Response::new(Box::pin(ReceiverStream::new(receiver))))
+    }
+
+    type StreamPosesStream = ResponseStream<PoseRecord>;
+
+    async fn stream_poses(
+        &self,
+        request: Request<StreamPosesRequest>,
+    ) -> Result<Response<Self::StreamPosesStream>, RpcStatus> {
+        let request = request.into_inner();
+        let (name, folder) = self
+            .shared
+            .campaign_folder(&request.campaign)
+            .map_err(RpcStatus::not_found)?;
+        let store = Store::open_read_only(&folder.join(STORE_FILE))
+            .map_err(|e| RpcStatus::internal(e.to_string()))?;
+        let (sender, receiver) = mpsc::channel(BATCH);
+        let shared = Arc::clone(&self.shared);
+        // SQLite is synchronous: the follower is a thread of its own, one per subscriber.
+        std::thread::Builder::new()
+            .name("selfcal-poses".into())
+            .spawn(move || {
+                follow(
+                    &store,
+                    &shared,
+                    &name,
+                    request.from_sequence.max(1),
+                    request.include_samples,
+                    &sender,
+                )
+            })
+            .map_err(|e| RpcStatus::resource_exhausted(e.to_string()))?;
+        Ok(Response::new(Box::pin(ReceiverStream::new(receiver))))
+    }
+
+    async fn get_calibration(
+        &self,
+        request: Request<GetCalibrationRequest>,
+    ) -> Result<Response<Calibration>, RpcStatus> {
+        let (campaign, folder) = self
+            .shared
+            .campaign_folder(&request.into_inner().campaign)
+            .map_err(RpcStatus::not_found)?;
+        match std::fs::read_to_string(folder.join(MODEL_FILE)) {
+            Ok(model_toml) => Ok(Response::new(Calibration {
+                campaign,
+                model_toml,
+            })),
+            Err(_) if folder.join(REJECTED_MODEL_FILE).is_file() => {
+                Err(RpcStatus::not_found(format!(
+                    "the fit of campaign {campaign} was refused as implausible: see {}",
+                    folder.join(REJECTED_MODEL_FILE).display()
+                )))
+            }
+            Err(_) => Err(RpcStatus::not_found(format!(
+                "campaign {campaign} has no calibration: it is not complete, or calibration is off \
+                 (service.calibrate); `selfcal calibrate --store {}` fits it",
+                folder.display()
+            ))),
+        }
+    }
+}
+
+/// Sends every finished pose from `next` on, then follows the store while the campaign runs.
+fn follow(
+    store: &Store,
+    shared: &Shared,
+    campaign: &str,
+    mut next: u64,
+    include_samples: bool,
+    sender: &mpsc::Sender<Result<PoseRecord, RpcStatus>>,
+) {
+    let mut last_look = false;
+    loop {
+        let batch = match store.finished_since(next, BATCH) {
+            Ok(batch) => batch,
+            Err(e) => {
+                let _ = sender.blocking_send(Err(RpcStatus::internal(e.to_string())));
+                return;
+            }
+        };
+        for pose in &batch {
+            let samples = if include_samples && pose.summary.is_some() {
+                match store.samples(pose.row.planned.key) {
+                    Ok(samples) => samples.unwrap_or_default(),
+                    Err(e) => {
+                        let _ = sender.blocking_send(Err(RpcStatus::internal(e.to_string())));
+                        return;
+                    }
+                }
+            } else {
+                Vec::new()
+            };
+            if sender
+                .blocking_send(Ok(pose_record(campaign, pose, &samples)))
+                .is_err()
+            {
+                return;
+            }
+            next = pose.sequence + 1;
+        }
+        if batch.len() == BATCH {
+            continue;
+        }
+        let live =
+            shared.busy.load(Ordering::Acquire) && shared.status.borrow().campaign == campaign;
+        if !live {
+            // One more look after the campaign ended, for the poses it committed meanwhile.
+            if last_look {
+                return;
+            }
+            last_look = true;
+            continue;
+        }
+        if sender.is_closed() {
+            return;
+        }
+        std::thread::sleep(FOLLOW_PERIOD);
+    }
+}
+
+fn pose_record(campaign: &str, pose: &FinishedPose, samples: &[Sample]) -> PoseRecord {
+    let key = pose.row.planned.key;
+    let (mean_q, std_q, mean_torque) = match &pose.summary {
+        Some(summary) => (
+            summary.mean_joints.to_vec(),
+            summary.std_joints.to_vec(),
+            summary.mean_torque.to_vec(),
+        ),
+        None => Default::default(),
+    };
+    PoseRecord {
+        sequence: pose.sequence,
+        campaign: campaign.to_owned(),
+        sphere: key.sphere as u32 + 1,
+        pose_index: key.index as u32,
+        status: pose.row.status.clone(),
+        attempts: pose.row.attempts,
+        reason: pose.row.reason.clone().unwrap_or_default(),
+        target_rotation: pose.row.planned.rotation.to_vec(),
+        arm_angle: pose.row.planned.arm_angle,
+        mean_q,
+        std_q,
+        mean_torque,
+        samples: samples
+            .iter()
+            .map(|s| WireSample {
+                time: s.time,
+                q: s.joints.to_vec(),
+                torque: s.torque.to_vec(),
+                external_torque: s.external_torque.to_vec(),
+                force: s.force.to_vec(),
+                moment: s.moment.to_vec(),
+            })
+            .collect(),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::same_secret;
+
+    #[test]
+    fn secrets_compare_whole() {
+        assert!(same_secret(b"s3cret", b"s3cret"));
+        assert!(!same_secret(b"s3cret", b"s3creT"));
+        assert!(!same_secret(b"s3cret", b"s3cre"));
+        assert!(!same_secret(b"", b"x"));
+    }
+}

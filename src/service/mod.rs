@@ -1,0 +1,22 @@
+//! Daemon mode (`selfcal run`): the backend and control loop for the daemon's life, campaigns
+//! on request over the cell's gRPC API, signals, systemd (notify, watchdog), real-time set-up;
+//! and the API's client (`selfcal ctl`).
+//!
+//! The daemon is one process per cell. Everything it records goes through the campaign's store
+//! first; the API only ever reads what the store committed, so nothing a subscriber sees can
+//! be lost in a crash, and nothing lost in a disconnect cannot be fetched again.
+
+mod api;
+pub mod client;
+pub mod daemon;
+pub mod notify;
+pub mod realtime;
+mod signals;
+
+/// The generated protobuf types and gRPC stubs of `proto/selfcal.proto`.
+#[allow(clippy::all, missing_docs)]
+pub mod proto {
+    tonic::include_proto!("selfcal.v1");
+}
+
+pub use daemon::{ServiceError, run};

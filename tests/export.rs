@@ -1,0 +1,216 @@
+//! `selfcal export`: CSV and MCAP, read back by independent readers (the csv crate's reader,
+//! the mcap crate's reader) and compared with the store pose for pose.
+
+use std::collections::HashMap;
+use std::path::Path;
+use std::process::Command;
+use std::sync::Arc;
+use std::sync::atomic::AtomicBool;
+
+use selfcal::campaign::Quiet;
+use selfcal::campaign::dry_run::{self, DryRunOptions};
+use selfcal::config::Config;
+use selfcal::emit::{POSE_COLUMNS, SAMPLE_COLUMNS, TOPICS};
+use selfcal::store::{FinishedPose, Store};
+
+/// A small campaign with a skipped pose among the recorded ones (a joint limit the robot has
+/// and the daemon does not know).
+fn campaign(dir: &Path) -> (std::path::PathBuf, Vec<FinishedPose>) {
+    let scenario = dir.join("scenario.toml");
+    std::fs::write(
+        &scenario,
+        "[[fault]]\nkind = \"joint_limit\"\njoint = 7\nlimit_deg = 30.0\n",
+    )
+    .unwrap();
+    let folder = dir.join("campaign-1");
+    let options = DryRunOptions {
+        config: Config::paper_default().unwrap(),
+        poses_per_sphere: Some(4),
+        realtime: false,
+        seed: Some(5),
+        scenario: Some(scenario),
+        folder: folder.clone(),
+        robot: dry_run::RobotSide::InProcess,
+    };
+    dry_run::run(&options, &mut Quiet, Arc::new(AtomicBool::new(false))).unwrap();
+    let store = Store::open_read_only(&folder.join(dry_run::STORE_FILE)).unwrap();
+    let finished = store.finished_since(1, usize::MAX).unwrap();
+    assert_eq!(finished.len(), 12);
+    (folder, finished)
+}
+
+fn export(folder: &Path, format: &str, out: &Path) {
+    let output = Command::new(env!("CARGO_BIN_EXE_selfcal"))
+        .args(["export", "--format", format, "--store"])
+        .arg(folder)
+        .arg("--out")
+        .arg(out)
+        .output()
+        .unwrap();
+    assert!(
+        output.status.success(),
+        "{}",
+        String::from_utf8_lossy(&output.stderr)
+    );
+}
+
+#[test]
+fn csv_and_mcap_exports_match_the_store_pose_for_pose() {
+    let dir = tempfile::tempdir().unwrap();
+    let (folder, finished) = campaign(dir.path());
+    let store = Store::open_read_only(&folder.join(dry_run::STORE_FILE)).unwrap();
+    let samples: HashMap<_, _> = finished
+        .iter()
+        .filter(|p| p.summary.is_some())
+        .map(|p| {
+            let key = p.row.planned.key;
+            (key, store.samples(key).unwrap().unwrap())
+        })
+        .collect();
+    let total_samples: usize = samples.values().map(Vec::len).sum();
+    let skipped = finished
+        .iter()
+        .filter(|p| p.row.status == "skipped")
+        .count();
+    assert!(
+        skipped > 0 && skipped < finished.len(),
+        "recorded and skipped poses"
+    );
+
+    // CSV.
+    let csv_folder = dir.path().join("csv");
+    export(&folder, "csv", &csv_folder);
+    let mut reader = csv::Reader::from_path(csv_folder.join("poses.csv")).unwrap();
+    assert_eq!(reader.headers().unwrap(), POSE_COLUMNS);
+    let rows: Vec<csv::StringRecord> = reader.records().map(Result::unwrap).collect();
+    assert_eq!(rows.len(), finished.len());
+    for (row, pose) in rows.iter().zip(&finished) {
+        let key = pose.row.planned.key;
+        assert_eq!(&row[0], "campaign-1");
+        assert_eq!(row[1].parse::<u64>().unwrap(), pose.sequence);
+        assert_eq!(row[2].parse::<usize>().unwrap(), key.sphere + 1);
+        assert_eq!(row[3].parse::<usize>().unwrap(), key.index);
+        for axis in 0..3 {
+            assert_eq!(
+                row[4 + axis].parse::<f64>().unwrap(),
+                pose.row.planned.rotation[axis]
+            );
+        }
+        assert_eq!(row[7].parse::<f64>().unwrap(), pose.row.planned.arm_angle);
+        assert_eq!(&row[22], pose.row.status);
+        match &pose.summary {
+            Some(summary) => {
+                for joint in 0..7 {
+                    // Rust prints the shortest text that reads back to the same f64.
+                    assert_eq!(
+                        row[8 + joint].parse::<f64>().unwrap(),
+                        summary.mean_joints[joint]
+                    );
+                    assert_eq!(
+                        row[15 + joint].parse::<f64>().unwrap(),
+                        summary.std_joints[joint]
+                    );
+                }
+                assert_eq!(&row[24], "");
+            }
+            None => {
+                assert!((8..22).all(|i| row[i].is_empty()));
+                assert!(!row[24].is_empty(), "a skipped pose says why");
+            }
+        }
+    }
+    let mut reader = csv::Reader::from_path(csv_folder.join("samples.csv")).unwrap();
+    assert_eq!(reader.headers().unwrap(), SAMPLE_COLUMNS);
+    let mut per_pose: HashMap<(usize, usize), Vec<csv::StringRecord>> = HashMap::new();
+    for row in reader.records().map(Result::unwrap) {
+        let key = (
+            row[2].parse::<usize>().unwrap() - 1,
+            row[3].parse().unwrap(),
+        );
+        per_pose.entry(key).or_default().push(row);
+    }
+    assert_eq!(
+        per_pose.values().map(Vec::len).sum::<usize>(),
+        total_samples
+    );
+    for (key, recorded) in &samples {
+        let rows = &per_pose[&(key.sphere, key.index)];
+        assert_eq!(rows.len(), recorded.len());
+        for (row, sample) in rows.iter().zip(recorded) {
+            assert_eq!(row[4].parse::<f64>().unwrap(), sample.time);
+            for joint in 0..7 {
+                assert_eq!(row[5 + joint].parse::<f64>().unwrap(), sample.joints[joint]);
+                assert_eq!(
+                    row[19 + joint].parse::<f64>().unwrap(),
+                    sample.external_torque[joint]
+                );
+            }
+            assert_eq!(row[28].parse::<f64>().unwrap(), sample.force[2]);
+        }
+    }
+
+    // MCAP.
+    let mcap_path = dir.path().join("campaign.mcap");
+    export(&folder, "mcap", &mcap_path);
+    let bytes = std::fs::read(&mcap_path).unwrap();
+    let summary = mcap::Summary::read(&bytes)
+        .unwrap()
+        .expect("a summary section");
+    let topics: Vec<&str> = summary
+        .channels
+        .values()
+        .map(|c| c.topic.as_str())
+        .collect();
+    for topic in TOPICS {
+        assert!(topics.contains(&topic), "{topic} in {topics:?}");
+    }
+    let mut by_topic: HashMap<String, Vec<serde_json::Value>> = HashMap::new();
+    for message in mcap::MessageStream::new(&bytes).unwrap() {
+        let message = message.unwrap();
+        assert_eq!(message.channel.message_encoding, "json");
+        let schema = message
+            .channel
+            .schema
+            .as_ref()
+            .expect("every channel has a schema");
+        assert_eq!(schema.encoding, "jsonschema");
+        let value: serde_json::Value = serde_json::from_slice(&message.data).unwrap();
+        if message.channel.topic == "/joint_states" {
+            let time = value["time"].as_f64().unwrap();
+            assert_eq!(message.log_time, (time * 1e9).round() as u64);
+        }
+        by_topic
+            .entry(message.channel.topic.clone())
+            .or_default()
+            .push(value);
+    }
+    for topic in ["/joint_states", "/torques", "/wrench"] {
+        assert_eq!(by_topic[topic].len(), total_samples, "{topic}");
+    }
+    let events = &by_topic["/pose_events"];
+    assert_eq!(events.len(), finished.len());
+    for (event, pose) in events.iter().zip(&finished) {
+        let key = pose.row.planned.key;
+        assert_eq!(event["sequence"].as_u64().unwrap(), pose.sequence);
+        assert_eq!(event["sphere"].as_u64().unwrap() as usize, key.sphere + 1);
+        assert_eq!(event["pose_index"].as_u64().unwrap() as usize, key.index);
+        assert_eq!(event["status"], pose.row.status.as_str());
+        if let Some(summary) = &pose.summary {
+            let mean: Vec<f64> = serde_json::from_value(event["mean_q"].clone()).unwrap();
+            assert_eq!(mean, summary.mean_joints);
+        }
+    }
+    // The joint states, pose by pose, in the store's order.
+    let mut states = by_topic["/joint_states"].iter();
+    for pose in finished.iter().filter(|p| p.summary.is_some()) {
+        for sample in &samples[&pose.row.planned.key] {
+            let state = states.next().unwrap();
+            assert_eq!(
+                state["pose_index"].as_u64().unwrap() as usize,
+                pose.row.planned.key.index
+            );
+            let q: Vec<f64> = serde_json::from_value(state["q"].clone()).unwrap();
+            assert_eq!(q, sample.joints);
+        }
+    }
+}

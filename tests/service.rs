@@ -1,0 +1,483 @@
+//! `selfcal run` as a process: a campaign driven over gRPC with a subscriber that drops and
+//! reconnects, a SIGTERM mid-sweep, a restart that resumes; the token rules; the watchdog.
+
+use std::io::{BufRead, BufReader};
+use std::os::unix::net::UnixDatagram;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, ExitStatus, Stdio};
+use std::sync::mpsc;
+use std::time::{Duration, Instant};
+
+use selfcal::config::DEFAULT_CONFIG_TOML;
+use selfcal::service::client::{self, BearerToken, Client};
+use selfcal::service::proto::{
+    GetStatusRequest, PoseRecord, StartCampaignRequest, StreamPosesRequest,
+};
+use selfcal::store::Store;
+
+/// Robot seconds per wall second of the simulated cell in these tests.
+const SPEED: f64 = 20.0;
+/// The safe stop's bound in these tests [s] (configured as `service.stop_timeout_s`).
+const STOP_BOUND_S: f64 = 30.0;
+
+/// The paper's cell with the simulator in (accelerated) real time, the store in `dir`, the API
+/// on an ephemeral port, and no real-time privileges asked for.
+fn cell_config(dir: &Path, service: &str, sim_extra: &str) -> PathBuf {
+    // The store path ("campaigns") is relative to the file: inside `dir`.
+    let text = DEFAULT_CONFIG_TOML.replace(
+        "realtime = false",
+        &format!("realtime = true\nspeed = {SPEED}\n{sim_extra}"),
+    );
+    // An ephemeral port unless the test says otherwise: tests run side by side.
+    let listen = if service.contains("listen") {
+        ""
+    } else {
+        "listen = \"127.0.0.1:0\"\n"
+    };
+    let text = format!(
+        "{text}\n[service]\nstop_timeout_s = {STOP_BOUND_S}\n{listen}{service}\n\
+         [service.realtime]\npriority = 0\nlock_memory = false\n"
+    );
+    let path = dir.join("cell.toml");
+    std::fs::write(&path, text).unwrap();
+    path
+}
+
+struct Daemon {
+    child: Child,
+    address: String,
+    lines: mpsc::Receiver<String>,
+}
+
+impl Daemon {
+    fn start(config: &Path, env: &[(&str, &str)]) -> Self {
+        let mut command = Command::new(env!("CARGO_BIN_EXE_selfcal"));
+        command
+            .args(["run", "--config"])
+            .arg(config)
+            .stdout(Stdio::null())
+            .stderr(Stdio::piped());
+        for (key, value) in env {
+            command.env(key, value);
+        }
+        let mut child = command.spawn().unwrap();
+        let stderr = child.stderr.take().unwrap();
+        let (sender, lines) = mpsc::channel();
+        std::thread::spawn(move || {
+            for line in BufReader::new(stderr).lines().map_while(Result::ok) {
+                eprintln!("  daemon: {line}");
+                if sender.send(line).is_err() {
+                    return;
+                }
+            }
+        });
+        let deadline = Instant::now() + Duration::from_secs(30);
+        let address = loop {
+            let line = lines
+                .recv_timeout(deadline.saturating_duration_since(Instant::now()))
+                .expect("the daemon announces its API within 30 s");
+            if let Some(address) = line.strip_prefix("selfcal: API listening on ") {
+                break format!("http://{address}");
+            }
+        };
+        Self {
+            child,
+            address,
+            lines,
+        }
+    }
+
+    fn signal(&self, signal: i32) {
+        // SAFETY: kill(2) on our own child's pid.
+        assert_eq!(unsafe { libc::kill(self.child.id() as i32, signal) }, 0);
+    }
+
+    /// Waits for the exit, at most `bound`.
+    fn wait(&mut self, bound: Duration) -> (ExitStatus, Duration) {
+        let start = Instant::now();
+        loop {
+            if let Some(status) = self.child.try_wait().unwrap() {
+                return (status, start.elapsed());
+            }
+            assert!(
+                start.elapsed() < bound,
+                "the daemon did not exit within {bound:?}"
+            );
+            std::thread::sleep(Duration::from_millis(20));
+        }
+    }
+
+    /// Waits for a stderr line containing `text`.
+    fn expect_line(&self, text: &str, within: Duration) -> String {
+        let deadline = Instant::now() + within;
+        loop {
+            let line = self
+                .lines
+                .recv_timeout(deadline.saturating_duration_since(Instant::now()))
+                .unwrap_or_else(|_| panic!("no line with {text:?} within {within:?}"));
+            if line.contains(text) {
+                return line;
+            }
+        }
+    }
+}
+
+impl Drop for Daemon {
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
+fn runtime() -> tokio::runtime::Runtime {
+    tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()
+        .unwrap()
+}
+
+async fn connect(address: &str, token: Option<&str>) -> Client {
+    client::connect(address, BearerToken::new(token).unwrap())
+        .await
+        .unwrap()
+}
+
+/// Reads up to `count` poses of a stream (all of it when `None`), with a deadline.
+async fn read_poses(
+    stream: &mut tonic::Streaming<PoseRecord>,
+    count: Option<usize>,
+) -> Vec<PoseRecord> {
+    let mut poses = Vec::new();
+    let deadline = tokio::time::Instant::now() + Duration::from_secs(120);
+    while count.is_none_or(|n| poses.len() < n) {
+        match tokio::time::timeout_at(deadline, stream.message()).await {
+            Ok(Ok(Some(pose))) => poses.push(pose),
+            Ok(Ok(None)) => break,
+            // The daemon went away mid-stream (the SIGTERM case).
+            Ok(Err(_)) => break,
+            Err(_) => panic!("the pose stream stalled: {} poses so far", poses.len()),
+        }
+    }
+    poses
+}
+
+#[test]
+fn a_campaign_over_grpc_streams_every_pose_once_through_a_reconnect_a_stop_and_a_restart() {
+    let dir = tempfile::tempdir().unwrap();
+    let config = cell_config(dir.path(), "", "");
+    let runtime = runtime();
+    let mut daemon = Daemon::start(&config, &[]);
+    let mut received: Vec<PoseRecord> = Vec::new();
+    let campaign = runtime.block_on(async {
+        let mut client = connect(&daemon.address, None).await;
+        let started = client
+            .start_campaign(StartCampaignRequest {
+                new_campaign: false,
+                poses_per_sphere: 6,
+            })
+            .await
+            .unwrap()
+            .into_inner();
+        assert!(!started.resumed);
+        // A subscriber that goes away after three poses...
+        let mut stream = client
+            .stream_poses(StreamPosesRequest {
+                campaign: String::new(),
+                from_sequence: 1,
+                include_samples: true,
+            })
+            .await
+            .unwrap()
+            .into_inner();
+        received.extend(read_poses(&mut stream, Some(3)).await);
+        drop(stream);
+        tokio::time::sleep(Duration::from_millis(300)).await;
+        // ... and comes back with its last sequence + 1.
+        let next = received.last().unwrap().sequence + 1;
+        let mut stream = client
+            .stream_poses(StreamPosesRequest {
+                campaign: started.campaign.clone(),
+                from_sequence: next,
+                include_samples: false,
+            })
+            .await
+            .unwrap()
+            .into_inner();
+        received.extend(read_poses(&mut stream, Some(5)).await);
+        // Mid-sweep of sphere 2: stop the daemon; the stream ends with what was committed.
+        daemon.signal(libc::SIGTERM);
+        received.extend(read_poses(&mut stream, None).await);
+        started.campaign
+    });
+    let (status, took) = daemon.wait(Duration::from_secs_f64(STOP_BOUND_S + 5.0));
+    assert!(status.success(), "exit 0 after a safe stop: {status:?}");
+    assert!(took.as_secs_f64() < STOP_BOUND_S, "stopped in {took:?}");
+    assert!(received[0].samples.len() >= 900, "samples on request");
+    assert!(received[3].samples.is_empty(), "no samples unasked");
+
+    // The store after the stop: consistent, the coupling free.
+    let store_path = dir
+        .path()
+        .join("campaigns")
+        .join(&campaign)
+        .join("campaign.sqlite");
+    {
+        let store = Store::open_read_only(&store_path).unwrap();
+        assert_eq!(store.campaign_status().unwrap().as_deref(), Some("aborted"));
+        let finished = store.finished_since(1, usize::MAX).unwrap();
+        let recorded = finished.iter().filter(|p| p.summary.is_some()).count() as u64;
+        assert_eq!(
+            store.sample_rows().unwrap(),
+            recorded,
+            "a recording per pose"
+        );
+        assert!(
+            finished.len() >= 8 && finished.len() < 18,
+            "{}",
+            finished.len()
+        );
+        let sequences: Vec<u64> = finished.iter().map(|p| p.sequence).collect();
+        assert_eq!(sequences, (1..=finished.len() as u64).collect::<Vec<_>>());
+        let got: Vec<u64> = received.iter().map(|p| p.sequence).collect();
+        assert_eq!(got, sequences, "the subscriber got what the store holds");
+        let stop = store.events("service-stop").unwrap();
+        assert_eq!(stop.len(), 1, "{stop:?}");
+        assert!(stop[0].contains("coupling is free"), "{}", stop[0]);
+        assert!(store.events("fault").unwrap().is_empty());
+    }
+
+    // A restart resumes the campaign; the subscriber continues from where it was.
+    let mut daemon = Daemon::start(&config, &[]);
+    runtime.block_on(async {
+        let mut client = connect(&daemon.address, None).await;
+        let status = client
+            .get_status(GetStatusRequest {})
+            .await
+            .unwrap()
+            .into_inner();
+        assert_eq!(status.campaign, campaign);
+        let resumed = client
+            .start_campaign(StartCampaignRequest {
+                new_campaign: false,
+                poses_per_sphere: 0,
+            })
+            .await
+            .unwrap()
+            .into_inner();
+        assert!(resumed.resumed);
+        assert_eq!(resumed.campaign, campaign);
+        let mut stream = client
+            .stream_poses(StreamPosesRequest {
+                campaign: campaign.clone(),
+                from_sequence: received.last().unwrap().sequence + 1,
+                include_samples: false,
+            })
+            .await
+            .unwrap()
+            .into_inner();
+        received.extend(read_poses(&mut stream, None).await);
+        let status = client
+            .get_status(GetStatusRequest {})
+            .await
+            .unwrap()
+            .into_inner();
+        assert_eq!(status.outcome, "complete", "{status:?}");
+        assert_eq!(status.recorded + status.skipped, 18);
+    });
+    let sequences: Vec<u64> = received.iter().map(|p| p.sequence).collect();
+    assert_eq!(
+        sequences,
+        (1..=18).collect::<Vec<_>>(),
+        "every pose exactly once, in order"
+    );
+    let mut keys: Vec<(u32, u32)> = received.iter().map(|p| (p.sphere, p.pose_index)).collect();
+    keys.sort_unstable();
+    keys.dedup();
+    assert_eq!(keys.len(), 18, "18 different poses");
+    assert!(received.iter().all(|p| p.status == "recorded"));
+    daemon.expect_line("calibrated", Duration::from_secs(60));
+    daemon.signal(libc::SIGTERM);
+    let (status, _) = daemon.wait(Duration::from_secs_f64(STOP_BOUND_S + 5.0));
+    assert!(status.success(), "{status:?}");
+}
+
+#[test]
+fn a_public_address_needs_a_token_and_calls_without_it_are_unauthenticated() {
+    let dir = tempfile::tempdir().unwrap();
+    // No token: refused before anything starts.
+    let config = cell_config(dir.path(), "listen = \"0.0.0.0:0\"", "");
+    let output = Command::new(env!("CARGO_BIN_EXE_selfcal"))
+        .args(["run", "--config"])
+        .arg(&config)
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&output.stderr);
+    assert!(!output.status.success(), "{stderr}");
+    assert!(stderr.contains("service.listen"), "{stderr}");
+    assert!(stderr.contains("token_file"), "{stderr}");
+
+    // With one: every call must carry it.
+    std::fs::write(dir.path().join("token"), "s3cret-token\n").unwrap();
+    let config = cell_config(
+        dir.path(),
+        "listen = \"0.0.0.0:0\"\ntoken_file = \"token\"",
+        "",
+    );
+    let mut daemon = Daemon::start(&config, &[]);
+    let port = daemon.address.rsplit(':').next().unwrap().to_owned();
+    let address = format!("http://127.0.0.1:{port}");
+    runtime().block_on(async {
+        for token in [None, Some("wrong-token")] {
+            let mut client = connect(&address, token).await;
+            let error = client.get_status(GetStatusRequest {}).await.unwrap_err();
+            assert_eq!(
+                error.code(),
+                tonic::Code::Unauthenticated,
+                "{token:?}: {error}"
+            );
+            let error = client
+                .start_campaign(StartCampaignRequest::default())
+                .await
+                .unwrap_err();
+            assert_eq!(error.code(), tonic::Code::Unauthenticated);
+        }
+        let mut client = connect(&address, Some("s3cret-token")).await;
+        let status = client
+            .get_status(GetStatusRequest {})
+            .await
+            .unwrap()
+            .into_inner();
+        assert!(status.heartbeat > 0, "{status:?}");
+    });
+    // The command-line client, with the token from its file.
+    let ctl = |token_file: &Path| {
+        Command::new(env!("CARGO_BIN_EXE_selfcal"))
+            .args(["ctl", "--address", &address, "--token-file"])
+            .arg(token_file)
+            .arg("status")
+            .output()
+            .unwrap()
+    };
+    let output = ctl(&dir.path().join("token"));
+    let stdout = String::from_utf8_lossy(&output.stdout);
+    assert!(output.status.success(), "{stdout}");
+    assert!(stdout.contains("state:          idle"), "{stdout}");
+
+    // SIGHUP: a new token takes effect; the old one is refused from then on.
+    std::fs::write(dir.path().join("token"), "the-next-token\n").unwrap();
+    std::fs::write(dir.path().join("old-token"), "s3cret-token\n").unwrap();
+    daemon.signal(libc::SIGHUP);
+    daemon.expect_line("SIGHUP: token", Duration::from_secs(10));
+    assert!(ctl(&dir.path().join("token")).status.success());
+    let output = ctl(&dir.path().join("old-token"));
+    let stderr = String::from_utf8_lossy(&output.stderr);
+    assert!(!output.status.success());
+    assert!(stderr.contains("not this daemon's"), "{stderr}");
+    // A reload that would change the tool is refused whole.
+    let changed =
+        std::fs::read_to_string(&config)
+            .unwrap()
+            .replacen("mass_kg = 1.5", "mass_kg = 0.5", 1);
+    std::fs::write(&config, changed).unwrap();
+    daemon.signal(libc::SIGHUP);
+    let refused = daemon.expect_line("SIGHUP", Duration::from_secs(10));
+    assert!(
+        refused.contains("nothing reloaded") && refused.contains("tool"),
+        "{refused}"
+    );
+    assert!(ctl(&dir.path().join("token")).status.success());
+
+    daemon.signal(libc::SIGTERM);
+    let (status, _) = daemon.wait(Duration::from_secs(20));
+    assert!(status.success(), "{status:?}");
+}
+
+#[test]
+fn a_stalled_control_loop_stops_the_watchdog_pings() {
+    let dir = tempfile::tempdir().unwrap();
+    let scenario = dir.path().join("stall.toml");
+    // 3 s of robot time at the test's speed: well after READY and the first pings.
+    std::fs::write(
+        &scenario,
+        format!("[[fault]]\nkind = \"stall\"\nat_s = {}\n", 3.0 * SPEED),
+    )
+    .unwrap();
+    let config = cell_config(dir.path(), "", "scenario = \"stall.toml\"");
+    let socket_path = dir.path().join("notify.sock");
+    let socket = UnixDatagram::bind(&socket_path).unwrap();
+    socket
+        .set_read_timeout(Some(Duration::from_millis(100)))
+        .unwrap();
+    let started = Instant::now();
+    let daemon = Daemon::start(
+        &config,
+        &[
+            ("NOTIFY_SOCKET", socket_path.to_str().unwrap()),
+            ("WATCHDOG_USEC", "200000"),
+        ],
+    );
+    let mut ready = None;
+    let mut pings = Vec::new();
+    let mut buffer = [0u8; 4096];
+    while started.elapsed() < Duration::from_secs(8) {
+        if let Ok(n) = socket.recv(&mut buffer) {
+            let message = String::from_utf8_lossy(&buffer[..n]).into_owned();
+            if message.contains("READY=1") {
+                ready = Some(started.elapsed());
+            }
+            if message.contains("WATCHDOG=1") {
+                pings.push(started.elapsed());
+            }
+        }
+    }
+    let ready = ready.expect("READY=1 once the backend and the API are up");
+    let stall = Duration::from_secs(3);
+    let before: Vec<_> = pings.iter().filter(|t| **t < stall).collect();
+    let late: Vec<_> = pings
+        .iter()
+        .filter(|t| **t > stall + Duration::from_secs(2))
+        .collect();
+    assert!(
+        before.len() >= 5,
+        "pings every 100 ms while the loop runs: {pings:?} (ready at {ready:?})"
+    );
+    assert!(late.is_empty(), "pings after the loop stalled: {late:?}");
+    daemon.expect_line("watchdog pings stopped", Duration::from_secs(1));
+    drop(daemon);
+}
+
+#[test]
+fn the_unit_file_is_a_notify_service_with_a_watchdog_real_time_limits_and_hardening() {
+    let unit = std::fs::read_to_string(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/systemd/selfcal.service"
+    ))
+    .unwrap();
+    let directives: Vec<&str> = unit
+        .lines()
+        .map(str::trim)
+        .filter(|line| !line.starts_with('#') && line.contains('='))
+        .collect();
+    for wanted in [
+        "Type=notify",
+        "WatchdogSec=",
+        "Restart=on-failure",
+        "LimitRTPRIO=",
+        "LimitMEMLOCK=infinity",
+        "ProtectSystem=strict",
+        "StateDirectory=selfcal",
+        "NoNewPrivileges=yes",
+        "RestrictAddressFamilies=",
+        "ExecStart=/usr/local/bin/selfcal run --config",
+    ] {
+        assert!(
+            directives.iter().any(|d| d.starts_with(wanted)),
+            "{wanted} missing"
+        );
+    }
+    assert!(
+        !directives.iter().any(|d| d.starts_with("RestrictRealtime")),
+        "RestrictRealtime would forbid SCHED_FIFO"
+    );
+}
