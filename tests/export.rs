@@ -214,3 +214,58 @@ fn csv_and_mcap_exports_match_the_store_pose_for_pose() {
         }
     }
 }
+
+#[test]
+fn a_store_from_before_the_pose_log_is_numbered_in_pose_order() {
+    use selfcal::control::Sample;
+    use selfcal::store::{PlannedPose, PoseKey};
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("campaign.sqlite");
+    let key = |sphere, index| PoseKey { sphere, index };
+    {
+        let mut store = Store::open(&path).unwrap();
+        store
+            .begin_campaign(1, Some(2), "", "", &[[0.0; 3]; 3])
+            .unwrap();
+        let planned: Vec<PlannedPose> = [key(0, 7), key(0, 3), key(1, 5)]
+            .into_iter()
+            .map(|key| PlannedPose {
+                key,
+                rotation: [0.0; 3],
+                arm_angle: 0.0,
+            })
+            .collect();
+        store.plan(&planned).unwrap();
+        let samples = vec![Sample::default(); 10];
+        // Recorded out of pose order, as a campaign's serpentine does.
+        store.record_pose(key(0, 7), 1, &samples).unwrap();
+        store.skip_pose(key(1, 5), 1, "unreachable").unwrap();
+    }
+    // The file as an older selfcal wrote it: no pose log.
+    rusqlite::Connection::open(&path)
+        .unwrap()
+        .execute_batch("DROP TABLE pose_log")
+        .unwrap();
+    let order = |store: &Store| -> Vec<(u64, PoseKey)> {
+        store
+            .finished_since(1, 100)
+            .unwrap()
+            .into_iter()
+            .map(|p| (p.sequence, p.row.planned.key))
+            .collect()
+    };
+    // Read-only: a view numbers them, the file stays as it was.
+    let reader = Store::open_read_only(&path).unwrap();
+    assert_eq!(order(&reader), vec![(1, key(0, 7)), (2, key(1, 5))]);
+    drop(reader);
+    // A writer backfills the log; what finishes next continues the numbers.
+    let mut store = Store::open(&path).unwrap();
+    assert_eq!(store.last_sequence().unwrap(), 2);
+    store
+        .record_pose(key(0, 3), 1, &vec![Sample::default(); 10])
+        .unwrap();
+    assert_eq!(
+        order(&store),
+        vec![(1, key(0, 7)), (2, key(1, 5)), (3, key(0, 3))]
+    );
+}

@@ -11,7 +11,7 @@ use std::time::{Duration, Instant};
 use selfcal::config::DEFAULT_CONFIG_TOML;
 use selfcal::service::client::{self, BearerToken, Client};
 use selfcal::service::proto::{
-    GetStatusRequest, PoseRecord, StartCampaignRequest, StreamPosesRequest,
+    AbortCampaignRequest, GetStatusRequest, PoseRecord, StartCampaignRequest, StreamPosesRequest,
 };
 use selfcal::store::Store;
 
@@ -247,7 +247,8 @@ fn a_campaign_over_grpc_streams_every_pose_once_through_a_reconnect_a_stop_and_a
         assert!(store.events("fault").unwrap().is_empty());
     }
 
-    // A restart resumes the campaign; the subscriber continues from where it was.
+    // A restart resumes the campaign on request; the subscriber continues from where it was;
+    // an AbortCampaign stops it again.
     let mut daemon = Daemon::start(&config, &[]);
     runtime.block_on(async {
         let mut client = connect(&daemon.address, None).await;
@@ -276,6 +277,50 @@ fn a_campaign_over_grpc_streams_every_pose_once_through_a_reconnect_a_stop_and_a
             .await
             .unwrap()
             .into_inner();
+        received.extend(read_poses(&mut stream, Some(2)).await);
+        let abort = client
+            .abort_campaign(AbortCampaignRequest {})
+            .await
+            .unwrap()
+            .into_inner();
+        assert!(abort.aborting);
+        // The stream ends once the aborted campaign has stopped.
+        received.extend(read_poses(&mut stream, None).await);
+        let status = client
+            .get_status(GetStatusRequest {})
+            .await
+            .unwrap()
+            .into_inner();
+        assert_eq!(status.outcome, "aborted", "{status:?}");
+    });
+    daemon.signal(libc::SIGTERM);
+    let (status, _) = daemon.wait(Duration::from_secs_f64(STOP_BOUND_S + 5.0));
+    assert!(status.success(), "{status:?}");
+
+    // A restart with autostart resumes by itself; a StartCampaign meanwhile is refused.
+    let text = std::fs::read_to_string(&config).unwrap().replacen(
+        "\n[service]\nstop_timeout_s",
+        "\n[service]\nautostart = \"resume\"\nstop_timeout_s",
+        1,
+    );
+    std::fs::write(&config, text).unwrap();
+    let mut daemon = Daemon::start(&config, &[]);
+    runtime.block_on(async {
+        let mut client = connect(&daemon.address, None).await;
+        let mut stream = client
+            .stream_poses(StreamPosesRequest {
+                campaign: campaign.clone(),
+                from_sequence: received.last().unwrap().sequence + 1,
+                include_samples: false,
+            })
+            .await
+            .unwrap()
+            .into_inner();
+        let refused = client
+            .start_campaign(StartCampaignRequest::default())
+            .await
+            .unwrap_err();
+        assert_eq!(refused.code(), tonic::Code::FailedPrecondition, "{refused}");
         received.extend(read_poses(&mut stream, None).await);
         let status = client
             .get_status(GetStatusRequest {})
@@ -388,9 +433,33 @@ fn a_public_address_needs_a_token_and_calls_without_it_are_unauthenticated() {
     );
     assert!(ctl(&dir.path().join("token")).status.success());
 
+    // A watcher left connected does not hold the stop up.
+    let runtime = runtime();
+    let (_client, mut watch) = runtime.block_on(async {
+        let mut client = connect(&address, Some("the-next-token")).await;
+        let mut watch = client
+            .watch_status(GetStatusRequest {})
+            .await
+            .unwrap()
+            .into_inner();
+        assert!(watch.message().await.unwrap().is_some());
+        (client, watch)
+    });
     daemon.signal(libc::SIGTERM);
-    let (status, _) = daemon.wait(Duration::from_secs(20));
+    let (status, took) = daemon.wait(Duration::from_secs(20));
     assert!(status.success(), "{status:?}");
+    assert!(took < Duration::from_secs(10), "{took:?}");
+    runtime.block_on(async {
+        // The watch saw the stop, then ended.
+        let mut states = Vec::new();
+        while let Ok(Some(status)) = watch.message().await {
+            states.push(status.state);
+        }
+        assert!(
+            states.contains(&(selfcal::service::proto::DaemonState::Stopping as i32)),
+            "{states:?}"
+        );
+    });
 }
 
 #[test]
@@ -480,4 +549,104 @@ fn the_unit_file_is_a_notify_service_with_a_watchdog_real_time_limits_and_harden
         !directives.iter().any(|d| d.starts_with("RestrictRealtime")),
         "RestrictRealtime would forbid SCHED_FIFO"
     );
+}
+
+/// A free UDP port on loopback (released again: the process that needs it binds it).
+fn free_udp_port() -> u16 {
+    std::net::UdpSocket::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port()
+}
+
+fn sim_robot(listen: u16, peer: u16) -> Child {
+    Command::new(env!("CARGO_BIN_EXE_selfcal"))
+        .args([
+            "sim-robot",
+            "--listen",
+            &format!("127.0.0.1:{listen}"),
+            "--peer",
+            &format!("127.0.0.1:{peer}"),
+        ])
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap()
+}
+
+/// Polls the daemon's status until its robot session is `wanted`; the time it took.
+async fn session_becomes(client: &mut Client, wanted: &str, within: Duration) -> Duration {
+    let start = Instant::now();
+    loop {
+        let status = client
+            .get_status(GetStatusRequest {})
+            .await
+            .unwrap()
+            .into_inner();
+        if status.session == wanted {
+            return start.elapsed();
+        }
+        assert!(
+            start.elapsed() < within,
+            "session {:?}, not {wanted:?}, after {within:?}",
+            status.session
+        );
+        tokio::time::sleep(Duration::from_millis(50)).await;
+    }
+}
+
+#[test]
+fn over_the_udp_link_the_daemon_rides_out_a_robot_side_that_goes_away_and_comes_back() {
+    let dir = tempfile::tempdir().unwrap();
+    let (robot, daemon_port) = (free_udp_port(), free_udp_port());
+    let text = std::fs::read_to_string(cell_config(dir.path(), "", ""))
+        .unwrap()
+        .replacen("kind = \"sim\"", "kind = \"fri-udp\"", 1)
+        .replacen(
+            "robot_address = \"127.0.0.1:30200\"",
+            &format!("robot_address = \"127.0.0.1:{robot}\""),
+            1,
+        )
+        .replacen(
+            "local_address = \"127.0.0.1:30201\"",
+            &format!("local_address = \"127.0.0.1:{daemon_port}\""),
+            1,
+        );
+    let config = dir.path().join("cell.toml");
+    std::fs::write(&config, text).unwrap();
+    let mut robot_side = sim_robot(robot, daemon_port);
+    let mut daemon = Daemon::start(&config, &[]);
+    runtime().block_on(async {
+        let mut client = connect(&daemon.address, None).await;
+        session_becomes(&mut client, "commanding", Duration::from_secs(20)).await;
+        // A session long enough that its successor's message counter stays below it for
+        // longer than the reconnect below may take.
+        tokio::time::sleep(Duration::from_secs(5)).await;
+        // The robot side goes away: the loop runs on, the status says so.
+        robot_side.kill().unwrap();
+        robot_side.wait().unwrap();
+        session_becomes(&mut client, "lost", Duration::from_secs(5)).await;
+        let status = client
+            .get_status(GetStatusRequest {})
+            .await
+            .unwrap()
+            .into_inner();
+        tokio::time::sleep(Duration::from_millis(300)).await;
+        let later = client
+            .get_status(GetStatusRequest {})
+            .await
+            .unwrap()
+            .into_inner();
+        assert!(later.heartbeat > status.heartbeat, "the loop cycles on");
+        // A new robot side (counting from 1 again) is commanded again, long before its counter
+        // passes its predecessor's.
+        robot_side = sim_robot(robot, daemon_port);
+        session_becomes(&mut client, "commanding", Duration::from_secs(3)).await;
+    });
+    daemon.signal(libc::SIGTERM);
+    let (status, _) = daemon.wait(Duration::from_secs(20));
+    assert!(status.success(), "{status:?}");
+    let _ = robot_side.kill();
+    let _ = robot_side.wait();
 }

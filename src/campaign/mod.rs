@@ -310,7 +310,10 @@ impl<'a, B: Backend> Campaign<'a, B> {
                 self.summary.aborted = true;
                 self.store
                     .event(self.last_state.time, "abort", None, "abort requested")?;
+                // Before the first motion the robot is where it was: nothing to undo.
+                let moved = self.next_motion > 1;
                 state = match state {
+                    _ if !moved => State::Done,
                     State::Approach { sphere }
                     | State::Contact { sphere }
                     | State::Settle { sphere }

@@ -13,7 +13,7 @@ mod motion;
 pub mod stats;
 
 use std::sync::Arc;
-use std::sync::atomic::{AtomicU8, AtomicU64, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU8, AtomicU64, Ordering};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
@@ -143,6 +143,8 @@ pub struct Telemetry {
     external_force: AtomicU64,
     /// The last state's session, as [`SessionState`]'s index.
     session: AtomicU8,
+    /// More cycles lost in a row than the loop tolerates: the robot is not talking.
+    link_lost: AtomicBool,
 }
 
 impl Telemetry {
@@ -168,8 +170,15 @@ impl Telemetry {
         }
     }
 
-    fn beat(&self) {
+    /// The robot has not been heard for more cycles than the loop tolerates (the session is
+    /// then the last one heard, not the robot's now).
+    pub fn link_lost(&self) -> bool {
+        self.link_lost.load(Ordering::Relaxed)
+    }
+
+    fn beat(&self, link_lost: bool) {
         self.heartbeat.fetch_add(1, Ordering::Relaxed);
+        self.link_lost.store(link_lost, Ordering::Relaxed);
     }
 
     fn publish(&self, state: &RobotState, external_force: f64) {
@@ -266,7 +275,7 @@ impl<B: Backend> ControlLoop<B> {
             if self.settings.virtual_clock && self.have_state && self.active.is_none() {
                 while self.requests.is_empty() {
                     // Waiting on the supervisor is being alive, too.
-                    self.telemetry.beat();
+                    self.telemetry.beat(false);
                     std::thread::yield_now();
                 }
             }
@@ -294,7 +303,6 @@ impl<B: Backend> ControlLoop<B> {
         }
         self.last_wake = Some(wake);
         self.stats.cycles += 1;
-        self.telemetry.beat();
         match received {
             Ok(state) => {
                 self.lost_in_a_row = 0;
@@ -318,6 +326,8 @@ impl<B: Backend> ControlLoop<B> {
                 self.lost_in_a_row = self.settings.max_lost_cycles + 1;
             }
         }
+        self.telemetry
+            .beat(self.lost_in_a_row > self.settings.max_lost_cycles);
         self.take_request();
         if self.have_state {
             self.advance();

@@ -21,9 +21,9 @@ use super::daemon::{ServiceError, Shared, StartRequest};
 use super::notify;
 use super::proto::cell_server::{Cell, CellServer};
 use super::proto::{
-    AbortCampaignReply, AbortCampaignRequest, Calibration, DaemonState, GetCalibrationRequest,
-    GetStatusRequest, PoseRecord, Sample as WireSample, StartCampaignReply, StartCampaignRequest,
-    Status, StreamPosesRequest,
+    AbortCampaignReply, AbortCampaignRequest, Calibration, GetCalibrationRequest, GetStatusRequest,
+    PoseRecord, Sample as WireSample, StartCampaignReply, StartCampaignRequest, Status,
+    StreamPosesRequest,
 };
 use crate::calib::pipeline::{MODEL_FILE, REJECTED_MODEL_FILE};
 use crate::campaign::dry_run::STORE_FILE;
@@ -32,6 +32,8 @@ use crate::store::{FinishedPose, Store};
 
 /// Poses read from the store per query while catching up.
 const BATCH: usize = 64;
+/// Pose streams open at once (each holds a thread and a read connection).
+const MAX_POSE_STREAMS: usize = 16;
 /// How often a caught-up pose stream looks for new poses.
 const FOLLOW_PERIOD: Duration = Duration::from_millis(50);
 /// Least time between two status messages of a watch.
@@ -108,20 +110,9 @@ impl Cell for Api {
         request: Request<StartCampaignRequest>,
     ) -> Result<Response<StartCampaignReply>, RpcStatus> {
         let request = request.into_inner();
-        if self.shared.stopping.load(Ordering::Relaxed) {
-            return Err(RpcStatus::failed_precondition("the daemon is stopping"));
-        }
-        if self
-            .shared
-            .busy
-            .compare_exchange(false, true, Ordering::AcqRel, Ordering::Acquire)
-            .is_err()
-        {
-            let campaign = self.shared.status.borrow().campaign.clone();
-            return Err(RpcStatus::failed_precondition(format!(
-                "campaign {campaign} is running: abort it first (AbortCampaign, selfcal ctl abort)"
-            )));
-        }
+        self.shared
+            .claim()
+            .map_err(RpcStatus::failed_precondition)?;
         let (reply, answer) = tokio::sync::oneshot::channel();
         let start = StartRequest {
             new_campaign: request.new_campaign,
@@ -134,7 +125,7 @@ impl Cell for Api {
             Err(_) => false,
         };
         if !sent {
-            self.shared.busy.store(false, Ordering::Release);
+            self.shared.release();
             return Err(RpcStatus::unavailable("the supervisor is gone"));
         }
         match answer.await {
@@ -150,16 +141,9 @@ impl Cell for Api {
         &self,
         _request: Request<AbortCampaignRequest>,
     ) -> Result<Response<AbortCampaignReply>, RpcStatus> {
-        let aborting = self.shared.busy.load(Ordering::Acquire);
-        if aborting {
-            self.shared.abort.store(true, Ordering::Relaxed);
-            self.shared.status.send_modify(|s| {
-                if s.state == DaemonState::Running as i32 {
-                    s.state = DaemonState::Aborting as i32;
-                }
-            });
-        }
-        Ok(Response::new(AbortCampaignReply { aborting }))
+        Ok(Response::new(AbortCampaignReply {
+            aborting: self.shared.request_abort(),
+        }))
     }
 
     async fn get_status(
@@ -178,16 +162,20 @@ impl Cell for Api {
         let (sender, receiver) = mpsc::channel(16);
         let shared = Arc::clone(&self.shared);
         let mut changes = shared.status.subscribe();
+        let mut closing = shared.closing.subscribe();
         tokio::spawn(async move {
             loop {
                 changes.mark_unchanged();
-                if sender.send(Ok(shared.status_now())).await.is_err() {
+                // The daemon closing: one last status (STOPPING), then the end of the stream.
+                let last = *closing.borrow_and_update();
+                if sender.send(Ok(shared.status_now())).await.is_err() || last {
                     return;
                 }
                 tokio::select! {
                     changed = changes.changed() => if changed.is_err() { return },
                     _ = tokio::time::sleep(WATCH_REFRESH) => {}
                     _ = sender.closed() => return,
+                    _ = closing.changed() => continue,
                 }
                 tokio::time::sleep(WATCH_MIN_PERIOD).await;
             }
@@ -202,28 +190,44 @@ impl Cell for Api {
         request: Request<StreamPosesRequest>,
     ) -> Result<Response<Self::StreamPosesStream>, RpcStatus> {
         let request = request.into_inner();
-        let (name, folder) = self
-            .shared
-            .campaign_folder(&request.campaign)
-            .map_err(RpcStatus::not_found)?;
-        let store = Store::open_read_only(&folder.join(STORE_FILE))
-            .map_err(|e| RpcStatus::internal(e.to_string()))?;
-        let (sender, receiver) = mpsc::channel(BATCH);
         let shared = Arc::clone(&self.shared);
-        // SQLite is synchronous: the follower is a thread of its own, one per subscriber.
-        std::thread::Builder::new()
-            .name("selfcal-poses".into())
-            .spawn(move || {
-                follow(
-                    &store,
-                    &shared,
-                    &name,
-                    request.from_sequence.max(1),
-                    request.include_samples,
-                    &sender,
-                )
-            })
-            .map_err(|e| RpcStatus::resource_exhausted(e.to_string()))?;
+        let (sender, receiver) = mpsc::channel(BATCH);
+        // SQLite is synchronous: the opening runs off the runtime, and the follower is a thread
+        // of its own, one per subscriber, at most MAX_POSE_STREAMS of them.
+        tokio::task::spawn_blocking(move || {
+            let (name, folder) = shared
+                .campaign_folder(&request.campaign)
+                .map_err(RpcStatus::not_found)?;
+            let store = Store::open_read_only(&folder.join(STORE_FILE))
+                .map_err(|e| RpcStatus::internal(e.to_string()))?;
+            if shared.pose_streams.fetch_add(1, Ordering::SeqCst) >= MAX_POSE_STREAMS {
+                shared.pose_streams.fetch_sub(1, Ordering::SeqCst);
+                return Err(RpcStatus::resource_exhausted(format!(
+                    "{MAX_POSE_STREAMS} pose streams are open already"
+                )));
+            }
+            let follower = Arc::clone(&shared);
+            std::thread::Builder::new()
+                .name("selfcal-poses".into())
+                .spawn(move || {
+                    follow(
+                        &store,
+                        &follower,
+                        &name,
+                        request.from_sequence.max(1),
+                        request.include_samples,
+                        &sender,
+                    );
+                    follower.pose_streams.fetch_sub(1, Ordering::SeqCst);
+                })
+                .map(|_| ())
+                .map_err(|e| {
+                    shared.pose_streams.fetch_sub(1, Ordering::SeqCst);
+                    RpcStatus::resource_exhausted(e.to_string())
+                })
+        })
+        .await
+        .map_err(|e| RpcStatus::internal(e.to_string()))??;
         Ok(Response::new(Box::pin(ReceiverStream::new(receiver))))
     }
 
@@ -231,27 +235,34 @@ impl Cell for Api {
         &self,
         request: Request<GetCalibrationRequest>,
     ) -> Result<Response<Calibration>, RpcStatus> {
-        let (campaign, folder) = self
-            .shared
-            .campaign_folder(&request.into_inner().campaign)
-            .map_err(RpcStatus::not_found)?;
-        match std::fs::read_to_string(folder.join(MODEL_FILE)) {
-            Ok(model_toml) => Ok(Response::new(Calibration {
-                campaign,
-                model_toml,
-            })),
-            Err(_) if folder.join(REJECTED_MODEL_FILE).is_file() => {
-                Err(RpcStatus::not_found(format!(
-                    "the fit of campaign {campaign} was refused as implausible: see {}",
-                    folder.join(REJECTED_MODEL_FILE).display()
-                )))
-            }
-            Err(_) => Err(RpcStatus::not_found(format!(
-                "campaign {campaign} has no calibration: it is not complete, or calibration is off \
-                 (service.calibrate); `selfcal calibrate --store {}` fits it",
-                folder.display()
-            ))),
-        }
+        let shared = Arc::clone(&self.shared);
+        let campaign = request.into_inner().campaign;
+        tokio::task::spawn_blocking(move || calibration(&shared, &campaign))
+            .await
+            .map_err(|e| RpcStatus::internal(e.to_string()))?
+            .map(Response::new)
+    }
+}
+
+/// The model file of a campaign, or why there is none.
+fn calibration(shared: &Shared, campaign: &str) -> Result<Calibration, RpcStatus> {
+    let (campaign, folder) = shared
+        .campaign_folder(campaign)
+        .map_err(RpcStatus::not_found)?;
+    match std::fs::read_to_string(folder.join(MODEL_FILE)) {
+        Ok(model_toml) => Ok(Calibration {
+            campaign,
+            model_toml,
+        }),
+        Err(_) if folder.join(REJECTED_MODEL_FILE).is_file() => Err(RpcStatus::not_found(format!(
+            "the fit of campaign {campaign} was refused as implausible: see {}",
+            folder.join(REJECTED_MODEL_FILE).display()
+        ))),
+        Err(_) => Err(RpcStatus::not_found(format!(
+            "campaign {campaign} has no calibration: it is not complete, or calibration is off \
+             (service.calibrate); `selfcal calibrate --store {}` fits it",
+            folder.display()
+        ))),
     }
 }
 
@@ -269,7 +280,7 @@ fn follow(
         let batch = match store.finished_since(next, BATCH) {
             Ok(batch) => batch,
             Err(e) => {
-                let _ = sender.blocking_send(Err(RpcStatus::internal(e.to_string())));
+                deliver(sender, shared, Err(RpcStatus::internal(e.to_string())));
                 return;
             }
         };
@@ -278,17 +289,14 @@ fn follow(
                 match store.samples(pose.row.planned.key) {
                     Ok(samples) => samples.unwrap_or_default(),
                     Err(e) => {
-                        let _ = sender.blocking_send(Err(RpcStatus::internal(e.to_string())));
+                        deliver(sender, shared, Err(RpcStatus::internal(e.to_string())));
                         return;
                     }
                 }
             } else {
                 Vec::new()
             };
-            if sender
-                .blocking_send(Ok(pose_record(campaign, pose, &samples)))
-                .is_err()
-            {
+            if !deliver(sender, shared, Ok(pose_record(campaign, pose, &samples))) {
                 return;
             }
             next = pose.sequence + 1;
@@ -306,10 +314,32 @@ fn follow(
             last_look = true;
             continue;
         }
-        if sender.is_closed() {
+        if sender.is_closed() || *shared.closing.borrow() {
             return;
         }
         std::thread::sleep(FOLLOW_PERIOD);
+    }
+}
+
+/// Queues `item` for the subscriber, waiting while its queue is full; false when the
+/// subscriber is gone or the daemon closes (a reader that stops reading cannot hold it up).
+fn deliver(
+    sender: &mpsc::Sender<Result<PoseRecord, RpcStatus>>,
+    shared: &Shared,
+    mut item: Result<PoseRecord, RpcStatus>,
+) -> bool {
+    loop {
+        match sender.try_send(item) {
+            Ok(()) => return true,
+            Err(mpsc::error::TrySendError::Closed(_)) => return false,
+            Err(mpsc::error::TrySendError::Full(back)) => {
+                if *shared.closing.borrow() {
+                    return false;
+                }
+                item = back;
+                std::thread::sleep(FOLLOW_PERIOD / 5);
+            }
+        }
     }
 }
 

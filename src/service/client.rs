@@ -73,6 +73,9 @@ impl Interceptor for BearerToken {
 
 pub type Client = CellClient<InterceptedService<Channel, BearerToken>>;
 
+/// Largest message the client takes (a pose with 10 s of samples is about 3 MB).
+pub const MAX_MESSAGE_BYTES: usize = 256 << 20;
+
 /// Connects to the daemon at `address` (`http://host:port`).
 pub async fn connect(address: &str, token: BearerToken) -> Result<Client, ClientError> {
     let failed = |message: String| ClientError::Connect {
@@ -84,7 +87,8 @@ pub async fn connect(address: &str, token: BearerToken) -> Result<Client, Client
         .connect()
         .await
         .map_err(|e| failed(e.to_string()))?;
-    Ok(CellClient::with_interceptor(channel, token))
+    // A pose with its raw samples can pass tonic's default 4 MB (a long record hold).
+    Ok(CellClient::with_interceptor(channel, token).max_decoding_message_size(MAX_MESSAGE_BYTES))
 }
 
 /// What `selfcal ctl` is asked to do.

@@ -27,7 +27,11 @@ use crate::hal::{Backend, SessionState};
 use crate::sim::{Cell, CouplingState, Scenario, Simulator};
 use crate::store::{PoseKey, Store};
 
-/// Prefix of the campaign folders the daemon creates under the store path.
+/// Longest the API may take to close its connections at the end.
+const API_DRAIN: Duration = Duration::from_secs(5);
+
+/// Prefix of the campaign folders the daemon creates under the store path, followed by the
+/// campaign's number (1, 2, ...; six digits).
 pub const CAMPAIGN_PREFIX: &str = "campaign-";
 
 #[derive(Debug, thiserror::Error)]
@@ -76,15 +80,72 @@ pub(crate) struct Shared {
     pub reloaded: Mutex<Option<Config>>,
     /// The configuration in effect: the one started with, or the last reloaded.
     pub config: RwLock<Config>,
+    /// Set when the daemon closes: streams end, so the API can drain.
+    pub closing: watch::Sender<bool>,
+    /// Pose streams open now (each is a thread).
+    pub pose_streams: std::sync::atomic::AtomicUsize,
 }
 
 impl Shared {
+    /// Claims the one campaign slot: `Err` with the reason when a campaign is running or the
+    /// daemon is stopping. The abort flag is cleared here, before the stop check, so a stop
+    /// signal (which sets `stopping` first, then `abort`) is either seen here or lands on the
+    /// new campaign: never lost.
+    pub fn claim(&self) -> Result<(), String> {
+        if self
+            .busy
+            .compare_exchange(false, true, Ordering::SeqCst, Ordering::SeqCst)
+            .is_err()
+        {
+            let campaign = self.status.borrow().campaign.clone();
+            return Err(format!(
+                "campaign {campaign} is running: abort it first (AbortCampaign, selfcal ctl abort)"
+            ));
+        }
+        self.abort.store(false, Ordering::SeqCst);
+        if self.stopping.load(Ordering::SeqCst) {
+            self.release();
+            return Err("the daemon is stopping".into());
+        }
+        Ok(())
+    }
+
+    pub fn release(&self) {
+        self.busy.store(false, Ordering::SeqCst);
+    }
+
+    /// Asks the running (or starting) campaign to abort; false when there is none to abort
+    /// (none running, or it is being calibrated: the recording is over).
+    pub fn request_abort(&self) -> bool {
+        if !self.busy.load(Ordering::SeqCst)
+            || self.status.borrow().state == DaemonState::Calibrating as i32
+        {
+            return false;
+        }
+        self.abort.store(true, Ordering::SeqCst);
+        self.set_state(DaemonState::Aborting);
+        true
+    }
+
+    /// The state after a step of a campaign: STOPPING, once set, stays.
+    fn set_state(&self, state: DaemonState) {
+        self.status.send_modify(|s| {
+            if s.state != DaemonState::Stopping as i32 {
+                s.state = state as i32;
+            }
+        });
+    }
+
     pub fn status_now(&self) -> Status {
         let mut status = self.status.borrow().clone();
         status.heartbeat = self.telemetry.heartbeat();
         status.robot_time = self.telemetry.robot_time();
         status.external_force = self.telemetry.external_force();
-        status.session = session_name(self.telemetry.session()).to_owned();
+        status.session = if self.telemetry.link_lost() {
+            "lost".to_owned()
+        } else {
+            session_name(self.telemetry.session()).to_owned()
+        };
         status
     }
 
@@ -112,15 +173,37 @@ impl Shared {
     }
 }
 
-/// The newest campaign folder under `root` (names sort by their start time).
-pub fn latest_campaign(root: &Path) -> Option<String> {
-    std::fs::read_dir(root)
-        .ok()?
+/// The campaign folders under `root` with their numbers (`campaign-000042` is 42).
+fn campaigns(root: &Path) -> Vec<(u64, String)> {
+    let Ok(entries) = std::fs::read_dir(root) else {
+        return Vec::new();
+    };
+    entries
         .filter_map(|entry| entry.ok())
         .filter(|entry| entry.path().join(STORE_FILE).is_file())
         .filter_map(|entry| entry.file_name().into_string().ok())
-        .filter(|name| name.starts_with(CAMPAIGN_PREFIX))
+        .filter_map(|name| {
+            let number = name.strip_prefix(CAMPAIGN_PREFIX)?.parse().ok()?;
+            Some((number, name))
+        })
+        .collect()
+}
+
+/// The newest campaign under `root`: the highest number, whatever the clock said when each
+/// was started (a clock stepped back at boot must not make an old campaign the latest).
+pub fn latest_campaign(root: &Path) -> Option<String> {
+    campaigns(root).into_iter().max().map(|(_, name)| name)
+}
+
+/// The name of the next new campaign under `root`.
+fn next_campaign_name(root: &Path) -> String {
+    let next = campaigns(root)
+        .into_iter()
+        .map(|(n, _)| n)
         .max()
+        .unwrap_or(0)
+        + 1;
+    format!("{CAMPAIGN_PREFIX}{next:06}")
 }
 
 /// Reads the token file: its first line, which must not be empty.
@@ -235,6 +318,8 @@ fn serve<B: Backend + 'static>(
         token: RwLock::new(token),
         reloaded: Mutex::new(None),
         config: RwLock::new(config.clone()),
+        closing: watch::Sender::new(false),
+        pose_streams: std::sync::atomic::AtomicUsize::new(0),
     });
     std::fs::create_dir_all(&config.store.path).map_err(|e| {
         ServiceError::Backend(format!(
@@ -304,8 +389,19 @@ fn serve<B: Backend + 'static>(
         }
         std::thread::sleep(Duration::from_millis(20));
     };
+    // Streams end (a watcher or a slow reader must not hold the stop up), then the server.
+    shared.closing.send_replace(true);
     supervisor_done.notify_one();
-    let _ = runtime.block_on(served);
+    if runtime
+        .block_on(async { tokio::time::timeout(API_DRAIN, served).await })
+        .is_err()
+    {
+        eprintln!(
+            "selfcal: the API did not close within {} s; closing its connections",
+            API_DRAIN.as_secs()
+        );
+    }
+    runtime.shutdown_timeout(Duration::from_secs(1));
     done.store(true, Ordering::Relaxed);
     if let Some(watchdog) = watchdog {
         let _ = watchdog.join();
@@ -342,7 +438,7 @@ impl<B: Backend> Supervisor<B> {
             && latest_campaign(&self.shared.store_root)
                 .and_then(|name| self.unfinished(&name))
                 .is_some();
-        if resume || autostart == Autostart::Always {
+        if (resume || autostart == Autostart::Always) && self.shared.claim().is_ok() {
             self.start(StartRequest {
                 new_campaign: false,
                 poses_per_sphere: self.config.service.poses_per_sphere,
@@ -385,7 +481,15 @@ impl<B: Backend> Supervisor<B> {
         }
     }
 
+    /// Opens and runs a campaign; the caller has claimed the slot, released here.
     fn start(&mut self, request: StartRequest) {
+        if self.shared.stopping.load(Ordering::SeqCst) {
+            if let Some(reply) = request.reply {
+                let _ = reply.send(Err("the daemon is stopping".into()));
+            }
+            self.shared.release();
+            return;
+        }
         if let Some(config) = self.shared.reloaded.lock().ok().and_then(|mut c| c.take()) {
             self.config = config;
         }
@@ -395,7 +499,7 @@ impl<B: Backend> Supervisor<B> {
             latest_campaign(&self.shared.store_root).and_then(|name| self.unfinished(&name))
         };
         let resumed = resume.is_some();
-        let name = resume.unwrap_or_else(new_campaign_name);
+        let name = resume.unwrap_or_else(|| next_campaign_name(&self.shared.store_root));
         let folder = self.shared.store_root.join(&name);
         let scenario = match &self.config.backend {
             BackendConfig::Sim(sim) => sim.scenario.clone(),
@@ -406,10 +510,19 @@ impl<B: Backend> Supervisor<B> {
         } else {
             request.poses_per_sphere
         };
-        self.shared.abort.store(false, Ordering::Relaxed);
-        let opened =
-            dry_run::open_campaign(&folder, &self.config, poses, None, scenario.as_deref());
-        let opened = match opened {
+        // A resumed campaign goes on with the process it was started with, whatever has been
+        // reloaded since: one campaign, one set of parameters.
+        let config = if resumed {
+            self.resume_config(&name, &folder)
+        } else {
+            Ok(self.config.clone())
+        };
+        let opened = config.and_then(|config| {
+            dry_run::open_campaign(&folder, &config, poses, None, scenario.as_deref())
+                .map(|opened| (opened, config))
+                .map_err(|e| e.to_string())
+        });
+        let (opened, config) = match opened {
             Ok(opened) => opened,
             Err(e) => {
                 let message = format!("cannot start campaign {name}: {e}");
@@ -417,7 +530,7 @@ impl<B: Backend> Supervisor<B> {
                 if let Some(reply) = request.reply {
                     let _ = reply.send(Err(message));
                 }
-                self.shared.busy.store(false, Ordering::Release);
+                self.shared.release();
                 return;
             }
         };
@@ -429,12 +542,10 @@ impl<B: Backend> Supervisor<B> {
         if let Some(reply) = request.reply {
             let _ = reply.send(Ok((name.clone(), resumed)));
         }
-        self.run_campaign(&name, &folder, opened);
-        self.shared.status.send_modify(|s| {
-            s.state = DaemonState::Idle as i32;
-            s.sphere = 0;
-        });
-        self.shared.busy.store(false, Ordering::Release);
+        self.run_campaign(&name, &folder, opened, &config);
+        self.shared.set_state(DaemonState::Idle);
+        self.shared.status.send_modify(|s| s.sphere = 0);
+        self.shared.release();
     }
 
     /// Puts the opened campaign in the status (before StartCampaign answers, so a stream asked
@@ -447,12 +558,13 @@ impl<B: Backend> Supervisor<B> {
         });
         let last_sequence = opened.store.last_sequence().unwrap_or(0);
         let (recorded, skipped) = counts.unwrap_or((0, 0));
+        let state = if self.shared.abort.load(Ordering::SeqCst) {
+            DaemonState::Aborting
+        } else {
+            DaemonState::Running
+        };
+        self.shared.set_state(state);
         self.shared.status.send_modify(|s| {
-            s.state = if self.shared.stopping.load(Ordering::Relaxed) {
-                DaemonState::Stopping as i32
-            } else {
-                DaemonState::Running as i32
-            };
             s.campaign = name.to_owned();
             s.planned = opened.plan.len() as u32;
             s.recorded = recorded;
@@ -464,7 +576,46 @@ impl<B: Backend> Supervisor<B> {
         });
     }
 
-    fn run_campaign(&mut self, name: &str, folder: &Path, opened: OpenCampaign) {
+    /// The configuration to resume campaign `name` with: the running one with the process the
+    /// campaign was started with; refused when the campaign was started in another cell.
+    fn resume_config(&self, name: &str, folder: &Path) -> Result<Config, String> {
+        let store = Store::open_read_only(&folder.join(STORE_FILE)).map_err(|e| e.to_string())?;
+        let text = store
+            .campaign_config()
+            .map_err(|e| e.to_string())?
+            .unwrap_or_default();
+        let base = self
+            .config
+            .source
+            .parent()
+            .map(Path::to_owned)
+            .unwrap_or_default();
+        let label = folder.join("(configuration stored with the campaign)");
+        let stored = Config::parse(&text, &label, &base).map_err(|e| {
+            format!("its stored configuration does not load ({e}); start a new campaign")
+        })?;
+        let running = &self.config;
+        let same_cell = stored.robot.nominal == running.robot.nominal
+            && stored.robot.limits == running.robot.limits
+            && stored.robot.calibrated.as_ref().map(|c| &c.chain)
+                == running.robot.calibrated.as_ref().map(|c| &c.chain)
+            && stored.tool.translation == running.tool.translation
+            && stored.cell.sphere_centres == running.cell.sphere_centres
+            && stored.cell.base == running.cell.base;
+        if !same_cell {
+            return Err(format!(
+                "campaign {name} was started with another robot, tool or cell than the daemon \
+                 runs now; start a new campaign (StartCampaign with new_campaign)"
+            ));
+        }
+        Ok(Config {
+            process: stored.process,
+            text: stored.text,
+            ..running.clone()
+        })
+    }
+
+    fn run_campaign(&mut self, name: &str, folder: &Path, opened: OpenCampaign, config: &Config) {
         let OpenCampaign {
             mut store, plan, ..
         } = opened;
@@ -503,7 +654,7 @@ impl<B: Backend> Supervisor<B> {
                     .status
                     .send_modify(|s| s.outcome = "complete".into());
                 if self.config.service.calibrate && !self.shared.stopping.load(Ordering::Relaxed) {
-                    self.calibrate(name, folder);
+                    self.calibrate(name, folder, config);
                 }
             }
             Err(e) => {
@@ -524,13 +675,13 @@ impl<B: Backend> Supervisor<B> {
             .send_modify(|s| s.last_error = message.to_owned());
     }
 
-    fn calibrate(&mut self, name: &str, folder: &Path) {
+    fn calibrate(&mut self, name: &str, folder: &Path, config: &Config) {
         self.shared
             .status
             .send_modify(|s| s.state = DaemonState::Calibrating as i32);
         let fitted = crate::calib::pipeline::calibrate_store(
             folder,
-            Some(self.config.clone()),
+            Some(config.clone()),
             &FitOptions::default(),
             None,
         );
@@ -547,13 +698,6 @@ impl<B: Backend> Supervisor<B> {
             }
         }
     }
-}
-
-fn new_campaign_name() -> String {
-    let seconds = std::time::SystemTime::now()
-        .duration_since(std::time::UNIX_EPOCH)
-        .map_or(0, |d| d.as_secs());
-    format!("{CAMPAIGN_PREFIX}{seconds}")
 }
 
 fn session_name(session: SessionState) -> &'static str {

@@ -44,8 +44,8 @@ pub(crate) fn start(
                     std::process::exit(128 + signal);
                 }
                 eprintln!("selfcal: stop signal: stopping safely (send it again to exit at once)");
-                shared.stopping.store(true, Ordering::Relaxed);
-                shared.abort.store(true, Ordering::Relaxed);
+                shared.stopping.store(true, Ordering::SeqCst);
+                shared.abort.store(true, Ordering::SeqCst);
                 shared
                     .status
                     .send_modify(|s| s.state = DaemonState::Stopping as i32);
@@ -71,9 +71,9 @@ pub(crate) fn start(
     Ok(())
 }
 
-/// Re-reads the configuration file. The token file, the process parameters of the next
-/// campaign, autostart, the service's poses per sphere, calibrate and the stop timeout take
-/// effect; a file that changes anything else (robot, tool, cell, backend, store, listen
+/// Re-reads the configuration file. The token file, the process parameters of the next new
+/// campaign, the service's poses per sphere, calibrate and the stop timeout take effect
+/// (autostart is read at start only); a file that changes anything else (robot, tool, cell, backend, store, listen
 /// address, real-time set-up) is refused whole, naming what needs a restart.
 fn reload(config_path: &std::path::Path, shared: &Shared) -> Result<String, String> {
     let new = Config::load(config_path).map_err(|e| e.to_string())?;

@@ -169,6 +169,15 @@ CREATE TABLE IF NOT EXISTS events (
 );
 ";
 
+/// Numbers the finished poses the pose log misses (only a store from before the log has any).
+const BACKFILL_POSE_LOG: &str = "
+INSERT OR IGNORE INTO pose_log (sphere, pose_index)
+SELECT p.sphere, p.pose_index FROM poses p
+WHERE p.status IN ('recorded', 'skipped')
+  AND NOT EXISTS (SELECT 1 FROM pose_log l WHERE l.sphere = p.sphere AND l.pose_index = p.pose_index)
+ORDER BY p.sphere, p.pose_index;
+";
+
 /// An event waiting for the next transaction.
 struct PendingEvent {
     robot_time: f64,
@@ -233,6 +242,11 @@ impl Store {
             .pragma_update(None, "synchronous", "FULL")
             .map_err(sqlite)?;
         connection.execute_batch(SCHEMA).map_err(sqlite)?;
+        // A store written before the pose log existed: its finished poses get numbers in
+        // sphere and pose order (the order they were recorded in is not known).
+        connection
+            .execute_batch(BACKFILL_POSE_LOG)
+            .map_err(sqlite)?;
         Ok(Self {
             connection,
             path: name,
@@ -256,6 +270,26 @@ impl Store {
         connection
             .busy_timeout(std::time::Duration::from_secs(30))
             .map_err(sqlite)?;
+        // A store written before the pose log existed, never opened for writing since: read it
+        // through a temporary view in the order the backfill would give (the file is not
+        // touched).
+        let has_log: bool = connection
+            .query_row(
+                "SELECT COUNT(*) > 0 FROM sqlite_master WHERE type = 'table' AND name = 'pose_log'",
+                [],
+                |row| row.get(0),
+            )
+            .map_err(sqlite)?;
+        if !has_log {
+            connection
+                .execute_batch(
+                    "CREATE TEMP VIEW pose_log AS
+                     SELECT ROW_NUMBER() OVER (ORDER BY sphere, pose_index) AS sequence,
+                            sphere, pose_index
+                     FROM poses WHERE status IN ('recorded', 'skipped')",
+                )
+                .map_err(sqlite)?;
+        }
         Ok(Self {
             connection,
             path: name,
