@@ -118,10 +118,10 @@ fn planning_and_sampling_allocate_nothing() {
                 target_velocity: std::array::from_fn(|k| x(k + 21)),
                 target_acceleration: std::array::from_fn(|k| 0.8 * x(k + 28)),
                 limits,
-                synchronization: if n % 2 == 0 {
-                    Synchronization::Time
-                } else {
-                    Synchronization::None
+                synchronization: match n % 3 {
+                    0 => Synchronization::Time,
+                    1 => Synchronization::Phase,
+                    _ => Synchronization::None,
                 },
                 cycle_time: (n % 3 == 0).then_some(1e-3),
             }
@@ -165,13 +165,21 @@ fn position_planning_allocates_nothing() {
     let problems: Vec<PositionInput<7>> = (0..40)
         .map(|n| {
             let x = |k: usize| (((n * (2 * k + 5)) % 97) as f64 / 48.0) - 1.0;
+            // Every other one rest to rest and phase-synchronised: proportional, so scaled.
+            let (rest, synchronization) = if n % 2 == 0 {
+                (0.0, Synchronization::Phase)
+            } else {
+                (1.0, Synchronization::Time)
+            };
             PositionInput {
                 current: std::array::from_fn(|k| {
-                    DofState::new(x(k), 0.5 * x(k + 7), 0.5 * x(k + 14))
+                    DofState::new(x(k), 0.5 * rest * x(k + 7), 0.5 * rest * x(k + 14))
                 }),
-                target: std::array::from_fn(|k| DofState::new(x(k + 21), 0.3 * x(k + 28), 0.0)),
+                target: std::array::from_fn(|k| {
+                    DofState::new(x(k + 21), 0.3 * rest * x(k + 28), 0.0)
+                }),
                 limits: [limits; 7],
-                synchronization: Synchronization::Time,
+                synchronization,
             }
         })
         .collect();

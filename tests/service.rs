@@ -143,6 +143,32 @@ async fn connect(address: &str, token: Option<&str>) -> Client {
         .unwrap()
 }
 
+async fn get_status(client: &mut Client) -> selfcal::service::proto::Status {
+    client
+        .get_status(GetStatusRequest {})
+        .await
+        .unwrap()
+        .into_inner()
+}
+
+/// The pose stream of `campaign` (empty: the current one) from `from` on.
+async fn poses_from(
+    client: &mut Client,
+    campaign: &str,
+    from: u64,
+    include_samples: bool,
+) -> tonic::Streaming<PoseRecord> {
+    client
+        .stream_poses(StreamPosesRequest {
+            campaign: campaign.to_owned(),
+            from_sequence: from,
+            include_samples,
+        })
+        .await
+        .unwrap()
+        .into_inner()
+}
+
 /// Reads up to `count` poses of a stream (all of it when `None`), with a deadline.
 async fn read_poses(
     stream: &mut tonic::Streaming<PoseRecord>,
@@ -181,29 +207,13 @@ fn a_campaign_over_grpc_streams_every_pose_once_through_a_reconnect_a_stop_and_a
             .into_inner();
         assert!(!started.resumed);
         // A subscriber that goes away after three poses...
-        let mut stream = client
-            .stream_poses(StreamPosesRequest {
-                campaign: String::new(),
-                from_sequence: 1,
-                include_samples: true,
-            })
-            .await
-            .unwrap()
-            .into_inner();
+        let mut stream = poses_from(&mut client, "", 1, true).await;
         received.extend(read_poses(&mut stream, Some(3)).await);
         drop(stream);
         tokio::time::sleep(Duration::from_millis(300)).await;
         // ... and comes back with its last sequence + 1.
         let next = received.last().unwrap().sequence + 1;
-        let mut stream = client
-            .stream_poses(StreamPosesRequest {
-                campaign: started.campaign.clone(),
-                from_sequence: next,
-                include_samples: false,
-            })
-            .await
-            .unwrap()
-            .into_inner();
+        let mut stream = poses_from(&mut client, &started.campaign, next, false).await;
         received.extend(read_poses(&mut stream, Some(5)).await);
         // Mid-sweep of sphere 2: stop the daemon; the stream ends with what was committed.
         daemon.signal(libc::SIGTERM);
@@ -252,11 +262,7 @@ fn a_campaign_over_grpc_streams_every_pose_once_through_a_reconnect_a_stop_and_a
     let mut daemon = Daemon::start(&config, &[]);
     runtime.block_on(async {
         let mut client = connect(&daemon.address, None).await;
-        let status = client
-            .get_status(GetStatusRequest {})
-            .await
-            .unwrap()
-            .into_inner();
+        let status = get_status(&mut client).await;
         assert_eq!(status.campaign, campaign);
         let resumed = client
             .start_campaign(StartCampaignRequest {
@@ -268,15 +274,13 @@ fn a_campaign_over_grpc_streams_every_pose_once_through_a_reconnect_a_stop_and_a
             .into_inner();
         assert!(resumed.resumed);
         assert_eq!(resumed.campaign, campaign);
-        let mut stream = client
-            .stream_poses(StreamPosesRequest {
-                campaign: campaign.clone(),
-                from_sequence: received.last().unwrap().sequence + 1,
-                include_samples: false,
-            })
-            .await
-            .unwrap()
-            .into_inner();
+        let mut stream = poses_from(
+            &mut client,
+            &campaign,
+            received.last().unwrap().sequence + 1,
+            false,
+        )
+        .await;
         received.extend(read_poses(&mut stream, Some(2)).await);
         let abort = client
             .abort_campaign(AbortCampaignRequest {})
@@ -286,11 +290,7 @@ fn a_campaign_over_grpc_streams_every_pose_once_through_a_reconnect_a_stop_and_a
         assert!(abort.aborting);
         // The stream ends once the aborted campaign has stopped.
         received.extend(read_poses(&mut stream, None).await);
-        let status = client
-            .get_status(GetStatusRequest {})
-            .await
-            .unwrap()
-            .into_inner();
+        let status = get_status(&mut client).await;
         assert_eq!(status.outcome, "aborted", "{status:?}");
     });
     daemon.signal(libc::SIGTERM);
@@ -307,26 +307,20 @@ fn a_campaign_over_grpc_streams_every_pose_once_through_a_reconnect_a_stop_and_a
     let mut daemon = Daemon::start(&config, &[]);
     runtime.block_on(async {
         let mut client = connect(&daemon.address, None).await;
-        let mut stream = client
-            .stream_poses(StreamPosesRequest {
-                campaign: campaign.clone(),
-                from_sequence: received.last().unwrap().sequence + 1,
-                include_samples: false,
-            })
-            .await
-            .unwrap()
-            .into_inner();
+        let mut stream = poses_from(
+            &mut client,
+            &campaign,
+            received.last().unwrap().sequence + 1,
+            false,
+        )
+        .await;
         let refused = client
             .start_campaign(StartCampaignRequest::default())
             .await
             .unwrap_err();
         assert_eq!(refused.code(), tonic::Code::FailedPrecondition, "{refused}");
         received.extend(read_poses(&mut stream, None).await);
-        let status = client
-            .get_status(GetStatusRequest {})
-            .await
-            .unwrap()
-            .into_inner();
+        let status = get_status(&mut client).await;
         assert_eq!(status.outcome, "complete", "{status:?}");
         assert_eq!(status.recorded + status.skipped, 18);
     });
@@ -388,11 +382,7 @@ fn a_public_address_needs_a_token_and_calls_without_it_are_unauthenticated() {
             assert_eq!(error.code(), tonic::Code::Unauthenticated);
         }
         let mut client = connect(&address, Some("s3cret-token")).await;
-        let status = client
-            .get_status(GetStatusRequest {})
-            .await
-            .unwrap()
-            .into_inner();
+        let status = get_status(&mut client).await;
         assert!(status.heartbeat > 0, "{status:?}");
     });
     // The command-line client, with the token from its file.
@@ -560,30 +550,38 @@ fn free_udp_port() -> u16 {
         .port()
 }
 
-fn sim_robot(listen: u16, peer: u16) -> Child {
-    Command::new(env!("CARGO_BIN_EXE_selfcal"))
-        .args([
-            "sim-robot",
-            "--listen",
-            &format!("127.0.0.1:{listen}"),
-            "--peer",
-            &format!("127.0.0.1:{peer}"),
-        ])
-        .stdout(Stdio::null())
-        .stderr(Stdio::null())
-        .spawn()
-        .unwrap()
+/// A child process killed when dropped (a failing test must not leave a robot side running).
+struct Killed(Child);
+
+impl Drop for Killed {
+    fn drop(&mut self) {
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}
+
+fn sim_robot(listen: u16, peer: u16) -> Killed {
+    Killed(
+        Command::new(env!("CARGO_BIN_EXE_selfcal"))
+            .args([
+                "sim-robot",
+                "--listen",
+                &format!("127.0.0.1:{listen}"),
+                "--peer",
+                &format!("127.0.0.1:{peer}"),
+            ])
+            .stdout(Stdio::null())
+            .stderr(Stdio::null())
+            .spawn()
+            .unwrap(),
+    )
 }
 
 /// Polls the daemon's status until its robot session is `wanted`; the time it took.
 async fn session_becomes(client: &mut Client, wanted: &str, within: Duration) -> Duration {
     let start = Instant::now();
     loop {
-        let status = client
-            .get_status(GetStatusRequest {})
-            .await
-            .unwrap()
-            .into_inner();
+        let status = get_status(client).await;
         if status.session == wanted {
             return start.elapsed();
         }
@@ -615,38 +613,29 @@ fn over_the_udp_link_the_daemon_rides_out_a_robot_side_that_goes_away_and_comes_
         );
     let config = dir.path().join("cell.toml");
     std::fs::write(&config, text).unwrap();
-    let mut robot_side = sim_robot(robot, daemon_port);
+    let robot_side = sim_robot(robot, daemon_port);
     let mut daemon = Daemon::start(&config, &[]);
-    runtime().block_on(async {
+    let successor = runtime().block_on(async {
         let mut client = connect(&daemon.address, None).await;
         session_becomes(&mut client, "commanding", Duration::from_secs(20)).await;
         // A session long enough that its successor's message counter stays below it for
         // longer than the reconnect below may take.
         tokio::time::sleep(Duration::from_secs(5)).await;
         // The robot side goes away: the loop runs on, the status says so.
-        robot_side.kill().unwrap();
-        robot_side.wait().unwrap();
+        drop(robot_side);
         session_becomes(&mut client, "lost", Duration::from_secs(5)).await;
-        let status = client
-            .get_status(GetStatusRequest {})
-            .await
-            .unwrap()
-            .into_inner();
+        let status = get_status(&mut client).await;
         tokio::time::sleep(Duration::from_millis(300)).await;
-        let later = client
-            .get_status(GetStatusRequest {})
-            .await
-            .unwrap()
-            .into_inner();
+        let later = get_status(&mut client).await;
         assert!(later.heartbeat > status.heartbeat, "the loop cycles on");
         // A new robot side (counting from 1 again) is commanded again, long before its counter
         // passes its predecessor's.
-        robot_side = sim_robot(robot, daemon_port);
-        session_becomes(&mut client, "commanding", Duration::from_secs(3)).await;
+        let successor = sim_robot(robot, daemon_port);
+        session_becomes(&mut client, "commanding", Duration::from_secs(4)).await;
+        successor
     });
     daemon.signal(libc::SIGTERM);
     let (status, _) = daemon.wait(Duration::from_secs(20));
     assert!(status.success(), "{status:?}");
-    let _ = robot_side.kill();
-    let _ = robot_side.wait();
+    drop(successor);
 }

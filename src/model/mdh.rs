@@ -150,6 +150,13 @@ impl MdhChain {
     /// then share one set of sines).
     pub fn frames_from_sin_cos(&self, joint_sin_cos: &[(f64, f64); JOINTS]) -> [Pose; JOINTS] {
         let mut frames = [Pose::identity(); JOINTS];
+        self.frames_into(joint_sin_cos, &mut frames);
+        frames
+    }
+
+    /// [`MdhChain::frames_from_sin_cos`] into the caller's array (a loop that keeps its frames
+    /// between cycles saves building and copying 672 bytes twice a cycle).
+    pub fn frames_into(&self, joint_sin_cos: &[(f64, f64); JOINTS], frames: &mut [Pose; JOINTS]) {
         let mut frame = RunningFrame::BASE;
         for (index, pose) in frames.iter_mut().enumerate() {
             frame.advance(
@@ -159,7 +166,6 @@ impl MdhChain {
             );
             *pose = frame.pose();
         }
-        frames
     }
 }
 

@@ -9,6 +9,7 @@
 //! - [`profile`]: a DoF's trajectory as constant-jerk phases, sampled exactly at any time.
 //! - [`velocity`]: the velocity interface of one DoF (reach a velocity and acceleration).
 //! - [`position`]: the position interface of one DoF (reach a full state), in progress.
+//! - `phase`: phase synchronisation (a straight line through the DoFs' space).
 //!
 //! Online use: plan once, sample at any time with [`Trajectory::at`] (every cycle, without
 //! re-planning), and re-plan from the sampled state whenever the target changes.
@@ -19,8 +20,10 @@
 //! ([`position`], [`plan_position`]) is in progress: the time-optimal profile of one DoF equals
 //! Ruckig's where no brake is needed, and so does the time-synchronised duration of 7 DoFs;
 //! after a brake, 0.02% of starts stay unsolved and 0.05% differ from Ruckig; it is far slower
-//! than Ruckig; phase synchronisation is still to come.
+//! than Ruckig. Phase synchronisation ([`phase`], both interfaces) scales the limiting DoF's
+//! profile for proportional inputs, as Ruckig does, in the time-synchronised duration.
 
+mod phase;
 pub mod position;
 pub mod profile;
 pub mod velocity;
@@ -35,6 +38,10 @@ pub enum Synchronization {
     Time,
     /// Each DoF ends as early as it can.
     None,
+    /// Time synchronisation with every DoF's profile a multiple of the limiting one's (a
+    /// straight line through the DoFs' space) when the motions are proportional and the
+    /// scaled profiles keep their limits; else time synchronisation.
+    Phase,
 }
 
 /// A velocity-interface motion of `N` DoFs.
@@ -228,6 +235,7 @@ pub fn plan_velocity_into<const N: usize>(
     let first = round(slowest_minimum);
     if synchronise(input, &minimum, first, &mut trajectory.profiles) {
         trajectory.duration = first;
+        phase_synchronise_velocity(input, &minimum, trajectory);
         return Ok(());
     }
     let mut candidates: arrayvec::ArrayVec<f64, { 48 * 8 }> = arrayvec::ArrayVec::new();
@@ -253,6 +261,7 @@ pub fn plan_velocity_into<const N: usize>(
         for duration in edge_and_next(candidate) {
             if synchronise(input, &minimum, duration, &mut trajectory.profiles) {
                 trajectory.duration = duration;
+                phase_synchronise_velocity(input, &minimum, trajectory);
                 return Ok(());
             }
         }
@@ -261,6 +270,47 @@ pub fn plan_velocity_into<const N: usize>(
         dof: 0,
         duration: slowest_minimum,
     })
+}
+
+/// The DoF with the longest minimum duration: the one phase synchronisation scales.
+fn limiting<const N: usize>(minimum: &[f64; N]) -> usize {
+    (0..N)
+        .max_by(|&a, &b| minimum[a].total_cmp(&minimum[b]))
+        .unwrap_or(0)
+}
+
+/// With [`Synchronization::Phase`], the time-synchronised velocity motion as a straight line
+/// when it can be one.
+fn phase_synchronise_velocity<const N: usize>(
+    input: &VelocityInput<N>,
+    minimum: &[f64; N],
+    trajectory: &mut Trajectory<N>,
+) {
+    if input.synchronization != Synchronization::Phase {
+        return;
+    }
+    let motions = std::array::from_fn(|dof| {
+        let start = &input.current[dof];
+        [
+            0.0,
+            start.velocity,
+            start.acceleration,
+            input.target_velocity[dof],
+            input.target_acceleration[dof],
+        ]
+    });
+    let bounds = input.limits.map(|acceleration| phase::Bounds {
+        max_velocity: f64::INFINITY,
+        min_velocity: f64::NEG_INFINITY,
+        acceleration,
+    });
+    phase::synchronise(
+        limiting(minimum),
+        &motions,
+        &input.current,
+        &bounds,
+        &mut trajectory.profiles,
+    );
 }
 
 /// A position-interface motion of `N` DoFs (work in progress: see [`position`]).
@@ -290,6 +340,39 @@ const BLOCKED_RESOLUTION: f64 = 1e-13;
 /// feasible durations begin again: one of its candidates' durations, or else the edge found by
 /// a geometric scan and bisection.
 pub fn plan_position<const N: usize>(input: &PositionInput<N>) -> Result<Trajectory<N>, PlanError> {
+    let (mut trajectory, minimum) = plan_position_timed(input)?;
+    if input.synchronization == Synchronization::Phase {
+        let motions = std::array::from_fn(|dof| {
+            let (start, target) = (&input.current[dof], &input.target[dof]);
+            [
+                target.position - start.position,
+                start.velocity,
+                start.acceleration,
+                target.velocity,
+                target.acceleration,
+            ]
+        });
+        let bounds = input.limits.map(|limits| phase::Bounds {
+            max_velocity: limits.max_velocity,
+            min_velocity: limits.min_velocity,
+            acceleration: limits.acceleration,
+        });
+        phase::synchronise(
+            limiting(&minimum),
+            &motions,
+            &input.current,
+            &bounds,
+            &mut trajectory.profiles,
+        );
+    }
+    Ok(trajectory)
+}
+
+/// [`plan_position`] without phase synchronisation (which it treats as time
+/// synchronisation), with each DoF's minimum duration.
+fn plan_position_timed<const N: usize>(
+    input: &PositionInput<N>,
+) -> Result<(Trajectory<N>, [f64; N]), PlanError> {
     for dof in 0..N {
         let values = [
             input.current[dof].position,
@@ -341,12 +424,16 @@ pub fn plan_position<const N: usize>(input: &PositionInput<N>) -> Result<Traject
                 duration: f64::NAN,
             })?;
     }
-    let slowest = profiles.iter().map(Profile::duration).fold(0.0, f64::max);
+    let minimum: [f64; N] = std::array::from_fn(|dof| profiles[dof].duration());
+    let slowest = minimum.iter().copied().fold(0.0, f64::max);
     if input.synchronization == Synchronization::None {
-        return Ok(Trajectory {
-            profiles,
-            duration: slowest,
-        });
+        return Ok((
+            Trajectory {
+                profiles,
+                duration: slowest,
+            },
+            minimum,
+        ));
     }
     // A DoF meets a duration with one of its own candidates (exactly at the start of one of its
     // feasible intervals, where the prescribed-duration families can miss by rounding) or with
@@ -376,10 +463,13 @@ pub fn plan_position<const N: usize>(input: &PositionInput<N>) -> Result<Traject
     };
     let fastest = profiles.clone();
     if meets(slowest, &mut profiles) {
-        return Ok(Trajectory {
-            profiles,
-            duration: slowest,
-        });
+        return Ok((
+            Trajectory {
+                profiles,
+                duration: slowest,
+            },
+            minimum,
+        ));
     }
     // Where some DoF's feasible durations begin again: first the durations of its other
     // candidates, then a geometric scan up to 50 times the slowest minimum, bisected.
@@ -395,10 +485,13 @@ pub fn plan_position<const N: usize>(input: &PositionInput<N>) -> Result<Traject
         for duration in edge_and_next(start) {
             let mut trial = fastest.clone();
             if meets(duration, &mut trial) {
-                return Ok(Trajectory {
-                    profiles: trial,
-                    duration,
-                });
+                return Ok((
+                    Trajectory {
+                        profiles: trial,
+                        duration,
+                    },
+                    minimum,
+                ));
             }
         }
     }
@@ -420,15 +513,21 @@ pub fn plan_position<const N: usize>(input: &PositionInput<N>) -> Result<Traject
             }
             let mut last = fastest.clone();
             if meets(hi, &mut last) {
-                return Ok(Trajectory {
-                    profiles: last,
-                    duration: hi,
-                });
+                return Ok((
+                    Trajectory {
+                        profiles: last,
+                        duration: hi,
+                    },
+                    minimum,
+                ));
             }
-            return Ok(Trajectory {
-                profiles: trial,
-                duration: candidate,
-            });
+            return Ok((
+                Trajectory {
+                    profiles: trial,
+                    duration: candidate,
+                },
+                minimum,
+            ));
         }
         failing = candidate;
         step *= 1.5;

@@ -33,7 +33,7 @@
 //! 7-DoF problems (starts that need no brake) the common duration equals Ruckig's to 1e-9
 //! relative on every one (`time_synchronised_position_motions_against_ruckig_long`).
 //!
-//! Still to come: a brake that leaves no start unsolved, phase synchronisation, and speed: the
+//! Still to come: a brake that leaves no start unsolved, and speed: the
 //! grid searches cost tens of microseconds a DoF for the time-optimal profile and about a
 //! millisecond for a synchronised 7-DoF plan, where Ruckig's closed forms cost microseconds.
 

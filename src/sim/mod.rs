@@ -147,6 +147,10 @@ pub struct Simulator {
     state: RobotState,
     /// The last nominal Jacobian, linear rows in m/rad: maps wrenches to joint torques.
     torque_jacobian: SMatrix<f64, 6, JOINTS>,
+    /// Each cycle's link frames of the nominal and the true arm (scratch, kept to save their
+    /// construction).
+    nominal_frames: [Pose; JOINTS],
+    true_frames: [Pose; JOINTS],
     /// `(sin, cos)` of the true chain's joint offsets minus the nominal one's.
     theta_shift: [(f64, f64); JOINTS],
     rng: SmallRng,
@@ -255,6 +259,8 @@ impl Simulator {
         });
         let mut simulator = Self {
             torque_jacobian,
+            nominal_frames: [Pose::identity(); JOINTS],
+            true_frames: [Pose::identity(); JOINTS],
             theta_shift,
             cup,
             q: start,
@@ -525,17 +531,17 @@ impl Simulator {
         // every link frame into the world.
         let base = self.cell.nominal.base;
         let nominal_sin_cos = self.cell.nominal.chain.joint_sin_cos(&self.q);
-        let frames = self
-            .cell
+        self.cell
             .nominal
             .chain
-            .frames_from_sin_cos(&nominal_sin_cos);
+            .frames_into(&nominal_sin_cos, &mut self.nominal_frames);
+        let frames = &self.nominal_frames;
         let tcp_in_base = frames[JOINTS - 1] * nalgebra::Point3::from(self.cell.nominal.tool);
         let flange = base * frames[JOINTS - 1];
         let tcp = base * tcp_in_base;
         let jacobian = to_world(
             &base,
-            &crate::model::jacobian::geometric_jacobian(&frames, &tcp_in_base.coords),
+            &crate::model::jacobian::geometric_jacobian(frames, &tcp_in_base.coords),
         );
         let velocity = jacobian * self.qd;
         let linear_velocity = velocity.fixed_rows::<3>(0).into_owned();
@@ -565,11 +571,11 @@ impl Simulator {
             let (sd, cd) = self.theta_shift[i];
             (s * cd + c * sd, c * cd - s * sd)
         });
-        let true_frames = self
-            .cell
+        self.cell
             .true_robot
             .chain
-            .frames_from_sin_cos(&true_sin_cos);
+            .frames_into(&true_sin_cos, &mut self.true_frames);
+        let true_frames = &self.true_frames;
         let true_tcp_in_base =
             true_frames[JOINTS - 1] * nalgebra::Point3::from(self.cell.true_robot.tool);
         let true_flange = true_base * true_frames[JOINTS - 1];
@@ -656,7 +662,7 @@ impl Simulator {
         let mut jacobian = jacobian;
         if let CouplingState::Seated { .. } = self.coupling {
             let true_jacobian =
-                crate::model::jacobian::geometric_jacobian(&true_frames, &true_tcp_in_base.coords);
+                crate::model::jacobian::geometric_jacobian(true_frames, &true_tcp_in_base.coords);
             let linear = true_base.rotation.matrix() * true_jacobian.fixed_rows::<3>(0);
             jacobian.fixed_rows_mut::<3>(0).copy_from(&linear);
         }
@@ -666,10 +672,13 @@ impl Simulator {
             + ((reference - self.q) * (null_omega * null_omega) - self.qd * (2.0 * null_omega))
                 * dt;
         let task = target_velocity - jacobian * null_velocity;
-        let gram: Matrix6<f64> =
-            jacobian * jacobian.transpose() + Matrix6::identity() * PSEUDO_INVERSE_DAMPING;
+        // J J^T + damping, its lower triangle only: all the Cholesky factorisation reads.
+        let mut gram = Matrix6::identity() * PSEUDO_INVERSE_DAMPING;
+        for column in jacobian.column_iter() {
+            gram.syger(1.0, &column, &column, 1.0);
+        }
         self.qd = match Cholesky::new(gram) {
-            Some(cholesky) => null_velocity + jacobian.transpose() * cholesky.solve(&task),
+            Some(cholesky) => null_velocity + jacobian.tr_mul(&cholesky.solve(&task)),
             None => JointVector::zeros(),
         };
         self.integrate(dt);
@@ -716,9 +725,8 @@ impl Simulator {
     /// Fills the state the robot reports, drawing the sensor noise in a fixed order.
     fn measure(&mut self, impedance: &Vector6<f64>, external: &Vector6<f64>) {
         let noise = &self.scenario.noise;
-        let jacobian_transpose = self.torque_jacobian.transpose();
-        let commanded = jacobian_transpose * impedance;
-        let external_torque = jacobian_transpose * external;
+        let commanded = self.torque_jacobian.tr_mul(impedance);
+        let external_torque = self.torque_jacobian.tr_mul(external);
         let rng = &mut self.rng;
         let state = &mut self.state;
         state.time = self.time;
