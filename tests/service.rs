@@ -503,7 +503,16 @@ fn a_stalled_control_loop_stops_the_watchdog_pings() {
     );
     assert!(late.is_empty(), "pings after the loop stalled: {late:?}");
     daemon.expect_line("watchdog pings stopped", Duration::from_secs(1));
-    drop(daemon);
+    // A stop signal cannot finish the safe stop with the loop hung; a second one exits at once.
+    let mut daemon = daemon;
+    daemon.signal(libc::SIGTERM);
+    daemon.expect_line("stopping safely", Duration::from_secs(2));
+    std::thread::sleep(Duration::from_millis(500));
+    assert!(daemon.child.try_wait().unwrap().is_none(), "still stopping");
+    daemon.signal(libc::SIGTERM);
+    let (status, took) = daemon.wait(Duration::from_secs(5));
+    assert_eq!(status.code(), Some(128 + libc::SIGTERM), "{status:?}");
+    assert!(took < Duration::from_secs(2), "{took:?}");
 }
 
 #[test]

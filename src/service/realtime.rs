@@ -117,6 +117,35 @@ mod tests {
     }
 
     #[test]
+    fn sched_fifo_is_set_or_refused_with_what_to_grant() {
+        let (thread, stop) = parked();
+        let settings = RealtimeConfig {
+            priority: 10,
+            lock_memory: false,
+            cpu: None,
+        };
+        let problems = make_realtime(&thread, &settings);
+        let mut policy = 0;
+        let mut parameters = libc::sched_param { sched_priority: 0 };
+        // SAFETY: the thread is alive (parked until `stop` drops); the out-parameters are ours.
+        let error = unsafe {
+            libc::pthread_getschedparam(thread.as_pthread_t(), &mut policy, &mut parameters)
+        };
+        assert_eq!(error, 0);
+        if problems.is_empty() {
+            assert_eq!(policy, libc::SCHED_FIFO);
+            assert_eq!(parameters.sched_priority, 10);
+        } else {
+            // Not privileged here: one warning naming the limit to grant, and no change.
+            assert_eq!(problems.len(), 1, "{problems:?}");
+            assert!(problems[0].contains("LimitRTPRIO"), "{}", problems[0]);
+            assert_ne!(policy, libc::SCHED_FIFO);
+        }
+        drop(stop);
+        thread.join().unwrap();
+    }
+
+    #[test]
     fn a_cpu_that_is_not_there_is_a_warning_not_a_failure() {
         let (thread, stop) = parked();
         let available = std::thread::available_parallelism().map_or(1, |n| n.get());

@@ -25,7 +25,7 @@ pub mod coupling;
 pub mod fri_server;
 pub mod scenario;
 
-use nalgebra::{Cholesky, Matrix6, Rotation3, SMatrix, Vector3, Vector6};
+use nalgebra::{Cholesky, Matrix3, Matrix6, Rotation3, SMatrix, Vector3, Vector6};
 use rand::rngs::SmallRng;
 use rand::{RngExt, SeedableRng};
 use rand_distr::{Distribution, StandardNormal};
@@ -145,8 +145,11 @@ pub struct Simulator {
     stopped: bool,
     counters: SimCounters,
     state: RobotState,
-    /// The last nominal Jacobian, linear rows in m/rad: maps wrenches to joint torques.
+    /// The last nominal Jacobian (base frame, linear rows in mm/rad): the transpose maps a
+    /// wrench turned into the base frame, its force times 1e-3 (mm to m), to joint torques.
     torque_jacobian: SMatrix<f64, 6, JOINTS>,
+    /// The true arm's base axes in the nominal base frame (a constant of the cell).
+    true_base_in_nominal_base: Matrix3<f64>,
     /// Each cycle's link frames of the nominal and the true arm (scratch, kept to save their
     /// construction).
     nominal_frames: [Pose; JOINTS],
@@ -253,12 +256,19 @@ impl Simulator {
             scenario.coupling.contact_damping_ratio,
             scenario.dynamics.mass_kg,
         );
-        let torque_jacobian = jacobian_in_metres(&cell.nominal.joint_jacobian(&start));
+        // In the nominal base frame, like every cycle's (see `impedance_step`).
+        let torque_jacobian = rotate_jacobian(
+            &cell.nominal.base.rotation.inverse(),
+            &cell.nominal.joint_jacobian(&start),
+        );
+        let true_base_in_nominal_base =
+            *(cell.nominal.base.rotation.inverse() * cell.true_robot.base.rotation).matrix();
         let theta_shift = std::array::from_fn(|i| {
             (cell.true_robot.chain.rows()[i].theta - cell.nominal.chain.rows()[i].theta).sin_cos()
         });
         let mut simulator = Self {
             torque_jacobian,
+            true_base_in_nominal_base,
             nominal_frames: [Pose::identity(); JOINTS],
             true_frames: [Pose::identity(); JOINTS],
             theta_shift,
@@ -539,13 +549,14 @@ impl Simulator {
         let tcp_in_base = frames[JOINTS - 1] * nalgebra::Point3::from(self.cell.nominal.tool);
         let flange = base * frames[JOINTS - 1];
         let tcp = base * tcp_in_base;
-        let jacobian = to_world(
-            &base,
-            &crate::model::jacobian::geometric_jacobian(frames, &tcp_in_base.coords),
-        );
+        // The Jacobian stays in the base frame: the damped least squares below is invariant
+        // under rotating both of its 3-row blocks, so rotating the two 6-vectors in and out
+        // costs less than rotating the 6x7 matrix into the world.
+        let jacobian = crate::model::jacobian::geometric_jacobian(frames, &tcp_in_base.coords);
+        let base_rotation = base.rotation;
         let velocity = jacobian * self.qd;
-        let linear_velocity = velocity.fixed_rows::<3>(0).into_owned();
-        let angular_velocity = velocity.fixed_rows::<3>(3).into_owned();
+        let linear_velocity = base_rotation * velocity.fixed_rows::<3>(0).into_owned();
+        let angular_velocity = base_rotation * velocity.fixed_rows::<3>(3).into_owned();
 
         // Impedance wrench, world frame [N], [Nm]; positions in mm, stiffness in N/m.
         let setpoint_rotation = command.pose.rotation;
@@ -663,7 +674,7 @@ impl Simulator {
         if let CouplingState::Seated { .. } = self.coupling {
             let true_jacobian =
                 crate::model::jacobian::geometric_jacobian(true_frames, &true_tcp_in_base.coords);
-            let linear = true_base.rotation.matrix() * true_jacobian.fixed_rows::<3>(0);
+            let linear = self.true_base_in_nominal_base * true_jacobian.fixed_rows::<3>(0);
             jacobian.fixed_rows_mut::<3>(0).copy_from(&linear);
         }
         // Null space: a damped spring towards the arm angle's joint vector.
@@ -671,7 +682,16 @@ impl Simulator {
         let null_velocity = self.qd
             + ((reference - self.q) * (null_omega * null_omega) - self.qd * (2.0 * null_omega))
                 * dt;
-        let task = target_velocity - jacobian * null_velocity;
+        let mut target_in_base = Vector6::zeros();
+        target_in_base.fixed_rows_mut::<3>(0).copy_from(
+            &base_rotation
+                .inverse_transform_vector(&target_velocity.fixed_rows::<3>(0).into_owned()),
+        );
+        target_in_base.fixed_rows_mut::<3>(3).copy_from(
+            &base_rotation
+                .inverse_transform_vector(&target_velocity.fixed_rows::<3>(3).into_owned()),
+        );
+        let task = target_in_base - jacobian * null_velocity;
         // J J^T + damping, its lower triangle only: all the Cholesky factorisation reads.
         let mut gram = Matrix6::identity() * PSEUDO_INVERSE_DAMPING;
         for column in jacobian.column_iter() {
@@ -693,7 +713,7 @@ impl Simulator {
         external_wrench
             .fixed_rows_mut::<3>(3)
             .copy_from(&external_moment);
-        self.torque_jacobian = jacobian_in_metres(&jacobian);
+        self.torque_jacobian = jacobian;
         (impedance_wrench, external_wrench)
     }
 
@@ -725,8 +745,22 @@ impl Simulator {
     /// Fills the state the robot reports, drawing the sensor noise in a fixed order.
     fn measure(&mut self, impedance: &Vector6<f64>, external: &Vector6<f64>) {
         let noise = &self.scenario.noise;
-        let commanded = self.torque_jacobian.tr_mul(impedance);
-        let external_torque = self.torque_jacobian.tr_mul(external);
+        // The wrenches in the Jacobian's base frame, the forces times 1e-3 (its linear rows are
+        // in mm/rad): joint torques in Nm.
+        let rotation = self.cell.nominal.base.rotation;
+        let in_base = |wrench: &Vector6<f64>| {
+            let mut local = Vector6::zeros();
+            local.fixed_rows_mut::<3>(0).copy_from(
+                &(rotation.inverse_transform_vector(&wrench.fixed_rows::<3>(0).into_owned())
+                    * 1e-3),
+            );
+            local.fixed_rows_mut::<3>(3).copy_from(
+                &rotation.inverse_transform_vector(&wrench.fixed_rows::<3>(3).into_owned()),
+            );
+            local
+        };
+        let commanded = self.torque_jacobian.tr_mul(&in_base(impedance));
+        let external_torque = self.torque_jacobian.tr_mul(&in_base(external));
         let rng = &mut self.rng;
         let state = &mut self.state;
         state.time = self.time;
@@ -757,24 +791,20 @@ impl Simulator {
     }
 }
 
-/// A base-frame geometric Jacobian in the world frame.
-fn to_world(base: &Pose, jacobian: &SMatrix<f64, 6, JOINTS>) -> SMatrix<f64, 6, JOINTS> {
-    let rotation = base.rotation.matrix();
-    let mut world = SMatrix::<f64, 6, JOINTS>::zeros();
-    world
+/// A geometric Jacobian with both 3-row blocks turned by `rotation` (into another frame).
+fn rotate_jacobian(
+    rotation: &Rotation3<f64>,
+    jacobian: &SMatrix<f64, 6, JOINTS>,
+) -> SMatrix<f64, 6, JOINTS> {
+    let rotation = rotation.matrix();
+    let mut turned = SMatrix::<f64, 6, JOINTS>::zeros();
+    turned
         .fixed_rows_mut::<3>(0)
         .copy_from(&(rotation * jacobian.fixed_rows::<3>(0)));
-    world
+    turned
         .fixed_rows_mut::<3>(3)
         .copy_from(&(rotation * jacobian.fixed_rows::<3>(3)));
-    world
-}
-
-/// The Jacobian with its linear rows in m/rad, so its transpose maps N and Nm to joint Nm.
-fn jacobian_in_metres(jacobian: &SMatrix<f64, 6, JOINTS>) -> SMatrix<f64, 6, JOINTS> {
-    let mut scaled = *jacobian;
-    scaled.fixed_rows_mut::<3>(0).scale_mut(1e-3);
-    scaled
+    turned
 }
 
 impl Simulator {
