@@ -23,7 +23,7 @@ pub mod dry_run;
 pub mod sweep;
 pub mod udp_robot;
 
-use std::collections::HashMap;
+use std::collections::{HashMap, HashSet};
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Duration;
@@ -171,6 +171,9 @@ pub struct Campaign<'a, B: Backend> {
     samples: Vec<Sample>,
     summary: Summary,
     pose_attempts: HashMap<PoseKey, u32>,
+    /// Poses finished (recorded or skipped), read from the store once and kept with it: asking
+    /// the store at every pose would scan it every time.
+    finished: HashSet<PoseKey>,
     contact_failures: [u32; 3],
     /// The coupled centre as the controller sees it, per sphere.
     centre: Vector3<f64>,
@@ -277,6 +280,7 @@ impl<'a, B: Backend> Campaign<'a, B> {
             samples: Vec::with_capacity(8192),
             summary,
             pose_attempts: HashMap::new(),
+            finished: HashSet::new(),
             contact_failures: [0; 3],
             centre: Vector3::zeros(),
             at: ([0.0; 3], 0.0),
@@ -286,8 +290,9 @@ impl<'a, B: Backend> Campaign<'a, B> {
 
     /// Runs the campaign to its end (or an abort) and returns its summary.
     pub fn run(mut self) -> Result<Summary, CampaignError> {
-        let finished = self.store.finished()?;
-        self.progress.planned(self.summary.planned, finished.len());
+        self.finished = self.store.finished()?;
+        self.progress
+            .planned(self.summary.planned, self.finished.len());
         // Unreachable poses are skipped before the robot moves.
         for sphere in 0..3 {
             for (pose, reach) in &self.plans[sphere].poses {
@@ -296,10 +301,11 @@ impl<'a, B: Backend> Campaign<'a, B> {
                     index: pose.index,
                 };
                 if let Err(reason) = reach
-                    && !finished.contains(&key)
+                    && !self.finished.contains(&key)
                 {
                     self.store
                         .skip_pose(key, 0, &format!("unreachable: {reason}"))?;
+                    self.finished.insert(key);
                     self.progress.pose_finished(key, false);
                 }
             }
@@ -347,13 +353,12 @@ impl<'a, B: Backend> Campaign<'a, B> {
 
     /// The first sphere from `from` with poses left, or home.
     fn next_sphere(&mut self, from: usize) -> Result<State, CampaignError> {
-        let finished = self.store.finished()?;
         for sphere in from..3 {
             let left = self.plans[sphere]
                 .poses
                 .iter()
                 .filter(|(pose, _)| {
-                    !finished.contains(&PoseKey {
+                    !self.finished.contains(&PoseKey {
                         sphere,
                         index: pose.index,
                     })
@@ -371,7 +376,6 @@ impl<'a, B: Backend> Campaign<'a, B> {
 
     /// The next pose of `sphere` from position `from` in its order that is still to record.
     fn next_pose(&self, sphere: usize, from: usize) -> Result<Option<usize>, CampaignError> {
-        let finished = self.store.finished()?;
         Ok(self.plans[sphere]
             .poses
             .iter()
@@ -379,7 +383,7 @@ impl<'a, B: Backend> Campaign<'a, B> {
             .skip(from)
             .find(|(_, (pose, reach))| {
                 reach.is_ok()
-                    && !finished.contains(&PoseKey {
+                    && !self.finished.contains(&PoseKey {
                         sphere,
                         index: pose.index,
                     })
@@ -608,6 +612,7 @@ impl<'a, B: Backend> Campaign<'a, B> {
                     {
                         let attempts = self.pose_attempts.get(&key).copied().unwrap_or(0) + 1;
                         self.store.record_pose(key, attempts, &self.samples)?;
+                        self.finished.insert(key);
                         self.progress.pose_finished(key, true);
                         match self.next_pose(sphere, pose + 1)? {
                             Some(next) => State::Move { sphere, pose: next },
@@ -684,6 +689,7 @@ impl<'a, B: Backend> Campaign<'a, B> {
         if attempts > self.settings.process.max_retries {
             let reason = format!("{what} failed {attempts} times, last: {outcome:?}");
             self.store.skip_pose(key, attempts, &reason)?;
+            self.finished.insert(key);
             self.progress.pose_finished(key, false);
         }
         Ok(State::Recover {
@@ -735,13 +741,12 @@ impl<'a, B: Backend> Campaign<'a, B> {
     }
 
     fn skip_sphere(&mut self, sphere: usize, reason: &str) -> Result<(), CampaignError> {
-        let finished = self.store.finished()?;
         for (pose, _) in &self.plans[sphere].poses {
             let key = PoseKey {
                 sphere,
                 index: pose.index,
             };
-            if !finished.contains(&key) {
+            if self.finished.insert(key) {
                 self.store
                     .skip_pose(key, 0, &format!("sphere skipped: {reason}"))?;
                 self.progress.pose_finished(key, false);
