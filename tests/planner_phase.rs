@@ -7,7 +7,6 @@ mod common;
 use common::runner;
 
 use proptest::prelude::*;
-use ruckig::{InputParameter, Ruckig, Trajectory as RuckigTrajectory};
 use selfcal::planner::position::PositionLimits;
 use selfcal::planner::{
     AccelerationLimits, DofState, PositionInput, Synchronization, Trajectory, VelocityInput,
@@ -376,33 +375,15 @@ fn proportional_velocity_motions_move_on_a_straight_line() {
     );
 }
 
-fn ruckig_phase_duration(input: &PositionInput<N>) -> Option<f64> {
-    let mut ruckig = Ruckig::new_offline(N, 0);
-    let mut parameters = InputParameter::new(N);
-    parameters.current_position = input.current.iter().map(|s| s.position).collect();
-    parameters.current_velocity = input.current.iter().map(|s| s.velocity).collect();
-    parameters.current_acceleration = input.current.iter().map(|s| s.acceleration).collect();
-    parameters.target_position = input.target.iter().map(|s| s.position).collect();
-    parameters.target_velocity = input.target.iter().map(|s| s.velocity).collect();
-    parameters.target_acceleration = input.target.iter().map(|s| s.acceleration).collect();
-    parameters.max_velocity = input.limits.iter().map(|l| l.max_velocity).collect();
-    parameters.max_acceleration = input.limits.iter().map(|l| l.acceleration.max).collect();
-    parameters.max_jerk = input.limits.iter().map(|l| l.acceleration.jerk).collect();
-    parameters.synchronization = ruckig::Synchronization::Phase;
-    let mut trajectory = RuckigTrajectory::new(N, 0);
-    match ruckig.calculate(&mut parameters, &mut trajectory) {
-        ruckig::Result::Working | ruckig::Result::Finished => Some(trajectory.get_duration()),
-        _ => None,
-    }
-}
-
 #[test]
 fn phase_synchronised_durations_equal_ruckigs() {
     let compared = std::cell::Cell::new(0u32);
     runner(200, 74)
         .run(&proportional(false), |input| {
             let ours = plan_position(&input).unwrap().duration;
-            if let Some(theirs) = ruckig_phase_duration(&input) {
+            if let Some(theirs) =
+                common::ruckig_position_duration(&input, ruckig::Synchronization::Phase)
+            {
                 compared.set(compared.get() + 1);
                 assert!(
                     (ours - theirs).abs() <= 1e-9 * theirs.max(1e-9),

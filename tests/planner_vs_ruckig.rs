@@ -345,27 +345,6 @@ fn position_interface_after_a_brake() {
     );
 }
 
-fn ruckig_position_duration_n<const M: usize>(
-    input: &selfcal::planner::PositionInput<M>,
-) -> Option<f64> {
-    let mut ruckig = Ruckig::new_offline(M, 0);
-    let mut parameters = InputParameter::new(M);
-    parameters.current_position = input.current.iter().map(|s| s.position).collect();
-    parameters.current_velocity = input.current.iter().map(|s| s.velocity).collect();
-    parameters.current_acceleration = input.current.iter().map(|s| s.acceleration).collect();
-    parameters.target_position = input.target.iter().map(|s| s.position).collect();
-    parameters.target_velocity = input.target.iter().map(|s| s.velocity).collect();
-    parameters.target_acceleration = input.target.iter().map(|s| s.acceleration).collect();
-    parameters.max_velocity = input.limits.iter().map(|l| l.max_velocity).collect();
-    parameters.max_acceleration = input.limits.iter().map(|l| l.acceleration.max).collect();
-    parameters.max_jerk = input.limits.iter().map(|l| l.acceleration.jerk).collect();
-    let mut trajectory = RuckigTrajectory::new(M, 0);
-    match ruckig.calculate(&mut parameters, &mut trajectory) {
-        ruckig::Result::Working | ruckig::Result::Finished => Some(trajectory.get_duration()),
-        _ => None,
-    }
-}
-
 /// Work in progress: time-synchronised 7-DoF position motions (no brakes). Every problem is
 /// planned, every DoF reaches its target exactly at the common duration, which is never
 /// shorter than Ruckig's (the time-optimal one); how often it is longer (a duration our
@@ -443,7 +422,7 @@ fn synchronised_against_ruckig(
                     "DoF {dof}"
                 );
             }
-            let theirs = ruckig_position_duration_n(&input)
+            let theirs = common::ruckig_position_duration(&input, ruckig::Synchronization::Time)
                 .ok_or_else(|| TestCaseError::fail("Ruckig failed".to_owned()))?;
             prop_assert!(
                 ours.duration >= theirs * (1.0 - 1e-9),

@@ -76,9 +76,8 @@ pub(crate) struct Shared {
     pub store_root: PathBuf,
     /// The bearer token every call must carry, if any (reloaded on SIGHUP).
     pub token: RwLock<Option<String>>,
-    /// A configuration reloaded on SIGHUP, for the next campaign.
-    pub reloaded: Mutex<Option<Config>>,
-    /// The configuration in effect: the one started with, or the last reloaded.
+    /// The configuration in effect: the one started with, or the last reloaded (SIGHUP); each
+    /// campaign starts with the one in effect then.
     pub config: RwLock<Config>,
     /// Set when the daemon closes: streams end, so the API can drain.
     pub closing: watch::Sender<bool>,
@@ -134,6 +133,14 @@ impl Shared {
                 s.state = state as i32;
             }
         });
+    }
+
+    /// The configuration in effect (the last one reloaded).
+    pub fn running_config(&self) -> Config {
+        match self.config.read() {
+            Ok(config) => config.clone(),
+            Err(poisoned) => poisoned.into_inner().clone(),
+        }
     }
 
     pub fn status_now(&self) -> Status {
@@ -316,7 +323,6 @@ fn serve<B: Backend + 'static>(
         starts: Mutex::new(starts),
         store_root: config.store.path.clone(),
         token: RwLock::new(token),
-        reloaded: Mutex::new(None),
         config: RwLock::new(config.clone()),
         closing: watch::Sender::new(false),
         pose_streams: std::sync::atomic::AtomicUsize::new(0),
@@ -490,9 +496,7 @@ impl<B: Backend> Supervisor<B> {
             self.shared.release();
             return;
         }
-        if let Some(config) = self.shared.reloaded.lock().ok().and_then(|mut c| c.take()) {
-            self.config = config;
-        }
+        self.config = self.shared.running_config();
         let resume = if request.new_campaign {
             None
         } else {

@@ -122,10 +122,7 @@ fn reload(config_path: &std::path::Path, shared: &Shared) -> Result<String, Stri
         *current = token;
     }
     if let Ok(mut running) = shared.config.write() {
-        *running = new.clone();
-    }
-    if let Ok(mut next) = shared.reloaded.lock() {
-        *next = Some(new);
+        *running = new;
     }
     Ok("token, process and service settings reloaded (the running campaign keeps its own)".into())
 }
@@ -133,13 +130,5 @@ fn reload(config_path: &std::path::Path, shared: &Shared) -> Result<String, Stri
 impl Shared {
     fn stop_timeout(&self) -> Duration {
         Duration::from_secs_f64(self.running_config().service.stop_timeout_s)
-    }
-
-    /// The configuration in effect (the last one reloaded).
-    fn running_config(&self) -> Config {
-        match self.config.read() {
-            Ok(config) => config.clone(),
-            Err(poisoned) => poisoned.into_inner().clone(),
-        }
     }
 }

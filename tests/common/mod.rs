@@ -14,3 +14,30 @@ pub fn runner(cases: u32, seed: u64) -> TestRunner {
     key[..8].copy_from_slice(&seed.to_le_bytes());
     TestRunner::new_with_rng(config, TestRng::from_seed(RngAlgorithm::ChaCha, &key))
 }
+
+/// The duration of Ruckig's plan of a position-interface problem (the `ruckig` crate, an
+/// offline calculation), `None` when Ruckig fails. Only the planner tests use it.
+#[allow(dead_code)]
+pub fn ruckig_position_duration<const M: usize>(
+    input: &selfcal::planner::PositionInput<M>,
+    synchronization: ruckig::Synchronization,
+) -> Option<f64> {
+    use ruckig::{InputParameter, Ruckig, Trajectory};
+    let mut ruckig = Ruckig::new_offline(M, 0);
+    let mut parameters = InputParameter::new(M);
+    parameters.current_position = input.current.iter().map(|s| s.position).collect();
+    parameters.current_velocity = input.current.iter().map(|s| s.velocity).collect();
+    parameters.current_acceleration = input.current.iter().map(|s| s.acceleration).collect();
+    parameters.target_position = input.target.iter().map(|s| s.position).collect();
+    parameters.target_velocity = input.target.iter().map(|s| s.velocity).collect();
+    parameters.target_acceleration = input.target.iter().map(|s| s.acceleration).collect();
+    parameters.max_velocity = input.limits.iter().map(|l| l.max_velocity).collect();
+    parameters.max_acceleration = input.limits.iter().map(|l| l.acceleration.max).collect();
+    parameters.max_jerk = input.limits.iter().map(|l| l.acceleration.jerk).collect();
+    parameters.synchronization = synchronization;
+    let mut trajectory = Trajectory::new(M, 0);
+    match ruckig.calculate(&mut parameters, &mut trajectory) {
+        ruckig::Result::Working | ruckig::Result::Finished => Some(trajectory.get_duration()),
+        _ => None,
+    }
+}
