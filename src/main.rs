@@ -284,6 +284,15 @@ enum ModelCommand {
 }
 
 fn main() -> ExitCode {
+    let missing = missing_cpu_features();
+    if !missing.is_empty() {
+        eprintln!(
+            "error: this selfcal was built for x86-64-v3 and this CPU lacks {}: \
+             rebuild it with RUSTFLAGS=\"-C target-cpu=x86-64\" cargo build --release",
+            missing.join(", ")
+        );
+        return ExitCode::FAILURE;
+    }
     let cli = Cli::parse();
     let mut out = std::io::stdout().lock();
     match run(&mut out, cli.command) {
@@ -295,6 +304,34 @@ fn main() -> ExitCode {
             ExitCode::FAILURE
         }
     }
+}
+
+/// The instruction-set extensions this build was compiled for (`.cargo/config.toml`) that the
+/// CPU does not have: checked first, so an older CPU gets this message instead of an
+/// illegal-instruction crash somewhere later.
+#[cfg(target_arch = "x86_64")]
+fn missing_cpu_features() -> Vec<&'static str> {
+    use std::arch::is_x86_feature_detected as detected;
+    let mut missing = Vec::new();
+    let mut check = |built_for: bool, name: &'static str, present: bool| {
+        if built_for && !present {
+            missing.push(name);
+        }
+    };
+    check(cfg!(target_feature = "avx"), "avx", detected!("avx"));
+    check(cfg!(target_feature = "avx2"), "avx2", detected!("avx2"));
+    check(cfg!(target_feature = "fma"), "fma", detected!("fma"));
+    check(cfg!(target_feature = "bmi1"), "bmi1", detected!("bmi1"));
+    check(cfg!(target_feature = "bmi2"), "bmi2", detected!("bmi2"));
+    check(cfg!(target_feature = "lzcnt"), "lzcnt", detected!("lzcnt"));
+    check(cfg!(target_feature = "movbe"), "movbe", detected!("movbe"));
+    check(cfg!(target_feature = "f16c"), "f16c", detected!("f16c"));
+    missing
+}
+
+#[cfg(not(target_arch = "x86_64"))]
+fn missing_cpu_features() -> Vec<&'static str> {
+    Vec::new()
 }
 
 fn is_broken_pipe(error: &anyhow::Error) -> bool {
