@@ -7,9 +7,12 @@
 
 use std::hint::black_box;
 
+#[path = "../examples/shared/planner_problems.rs"]
+mod planner_problems;
+use planner_problems::{moderate_problem, ruckig_position_input};
+
 use criterion::{Criterion, criterion_group, criterion_main};
 use ruckig::{ControlInterface, InputParameter, Ruckig, Trajectory as RuckigTrajectory};
-use selfcal::planner::position::PositionLimits;
 use selfcal::planner::{
     AccelerationLimits, DofState, PositionInput, Synchronization, VelocityInput, plan_position,
     plan_velocity, plan_velocity_into,
@@ -105,8 +108,8 @@ fn planner(c: &mut Criterion) {
     });
 }
 
-/// Time-synchronised 7-DoF position problems (work in progress on our side): states whose
-/// velocity can stay within its limits, targets with velocity.
+/// Time-synchronised 7-DoF position problems: starts whose velocity can stay within its
+/// limits, targets with velocity.
 fn position_problems() -> Vec<PositionInput<N>> {
     let mut state = 0x2545_f491_4f6c_dd1du64;
     let mut uniform = move |lo: f64, hi: f64| {
@@ -116,40 +119,7 @@ fn position_problems() -> Vec<PositionInput<N>> {
         lo + (hi - lo) * ((state >> 11) as f64 / (1u64 << 53) as f64)
     };
     (0..POSITION_PROBLEMS)
-        .map(|_| {
-            let mut dof = || loop {
-                let (v_max, a_max, jerk) =
-                    (uniform(0.5, 3.0), uniform(0.5, 3.0), uniform(1.0, 10.0));
-                let start = DofState::new(
-                    uniform(-2.0, 2.0),
-                    0.7 * v_max * uniform(-1.0, 1.0),
-                    0.7 * a_max * uniform(-1.0, 1.0),
-                );
-                let target =
-                    DofState::new(uniform(-2.0, 2.0), 0.7 * v_max * uniform(-1.0, 1.0), 0.0);
-                let coast =
-                    start.velocity + start.acceleration * start.acceleration.abs() / (2.0 * jerk);
-                if coast.abs() < v_max {
-                    let limits = PositionLimits {
-                        max_velocity: v_max,
-                        min_velocity: -v_max,
-                        acceleration: AccelerationLimits {
-                            max: a_max,
-                            min: -a_max,
-                            jerk,
-                        },
-                    };
-                    return (start, target, limits);
-                }
-            };
-            let dofs: [_; N] = std::array::from_fn(|_| dof());
-            PositionInput {
-                current: dofs.map(|d| d.0),
-                target: dofs.map(|d| d.1),
-                limits: dofs.map(|d| d.2),
-                synchronization: Synchronization::Time,
-            }
-        })
+        .map(|_| moderate_problem(&mut uniform, 1.0))
         .collect()
 }
 
@@ -164,22 +134,7 @@ fn position(c: &mut Criterion) {
             black_box(plan_position(black_box(&problems[i]))).ok();
         })
     });
-    let mut inputs: Vec<InputParameter> = problems
-        .iter()
-        .map(|problem| {
-            let mut input = InputParameter::new(N);
-            input.current_position = problem.current.iter().map(|s| s.position).collect();
-            input.current_velocity = problem.current.iter().map(|s| s.velocity).collect();
-            input.current_acceleration = problem.current.iter().map(|s| s.acceleration).collect();
-            input.target_position = problem.target.iter().map(|s| s.position).collect();
-            input.target_velocity = problem.target.iter().map(|s| s.velocity).collect();
-            input.target_acceleration = problem.target.iter().map(|s| s.acceleration).collect();
-            input.max_velocity = problem.limits.iter().map(|l| l.max_velocity).collect();
-            input.max_acceleration = problem.limits.iter().map(|l| l.acceleration.max).collect();
-            input.max_jerk = problem.limits.iter().map(|l| l.acceleration.jerk).collect();
-            input
-        })
-        .collect();
+    let mut inputs: Vec<InputParameter> = problems.iter().map(ruckig_position_input).collect();
     let mut ruckig = Ruckig::new_offline(N, 0);
     let mut trajectory = RuckigTrajectory::new(N, 0);
     c.bench_function("position_7dof_ruckig", |b| {

@@ -1,10 +1,16 @@
-//! Plans N seeded 7-DoF velocity-interface motions, for counting instructions with callgrind:
-//! `valgrind --tool=callgrind target/release/examples/planner_calls 10000`.
+//! Plans N seeded 7-DoF velocity-interface motions (or, with `position` after N, time-
+//! synchronised position-interface motions), for counting instructions with callgrind:
+//! `valgrind --tool=callgrind target/release/examples/planner_calls 10000 [position]`.
 
 use std::hint::black_box;
 
+#[path = "shared/planner_problems.rs"]
+#[allow(dead_code)] // Each user takes what it needs.
+mod planner_problems;
+
 use selfcal::planner::{
-    AccelerationLimits, DofState, Synchronization, VelocityInput, plan_velocity, plan_velocity_into,
+    AccelerationLimits, DofState, PositionInput, Synchronization, VelocityInput, plan_position,
+    plan_velocity, plan_velocity_into,
 };
 
 fn main() {
@@ -12,6 +18,9 @@ fn main() {
         .nth(1)
         .and_then(|n| n.parse().ok())
         .unwrap_or(10_000);
+    let position = std::env::args()
+        .nth(2)
+        .is_some_and(|mode| mode == "position");
     let mut state = 0x9e37_79b9_7f4a_7c15u64;
     let mut uniform = move |lo: f64, hi: f64| {
         state ^= state << 13;
@@ -42,6 +51,18 @@ fn main() {
         })
         .collect();
     let mut total = 0.0;
+    if position {
+        let problems: Vec<PositionInput<7>> = (0..64)
+            .map(|_| planner_problems::moderate_problem(&mut uniform, 1.0))
+            .collect();
+        for i in 0..calls {
+            if let Ok(trajectory) = black_box(plan_position(black_box(&problems[i & 63]))) {
+                total += trajectory.duration;
+            }
+        }
+        println!("{calls} position plans, total duration {total}");
+        return;
+    }
     let mut trajectory = plan_velocity(&problems[0]).expect("a valid problem");
     for i in 0..calls {
         if black_box(plan_velocity_into(

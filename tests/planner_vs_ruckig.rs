@@ -212,7 +212,7 @@ fn ruckig_position_duration(
     }
 }
 
-/// Work in progress for the position interface: the time-optimal profile of one DoF, against
+/// The position interface: the time-optimal profile of one DoF, against
 /// Ruckig's, where no brake is needed.
 fn compare_position(cases: u32, seed: u64, velocity_scale: f64, acceleration_scale: f64) -> f64 {
     let worst = std::cell::Cell::new(0.0f64);
@@ -258,12 +258,15 @@ fn position_interface_time_optimal_matches_ruckig() {
     }
 }
 
-/// Work in progress: starts that need a brake (a velocity or acceleration outside its limits,
-/// or a velocity that cannot avoid leaving them). Where we plan a profile it reaches the target
-/// exactly and keeps the velocity limits from the first moment back inside; how often we fail
-/// and how often Ruckig's brake differs are reported, and may not grow.
+/// Starts that need a brake (a velocity or acceleration outside its limits, or a velocity that
+/// cannot avoid leaving them): every one is planned, reaches the target exactly, keeps the
+/// limits from the first moment back inside, and takes as long as Ruckig's.
 #[test]
 fn position_interface_after_a_brake() {
+    after_a_brake(200_000, 48);
+}
+
+fn after_a_brake(cases: u32, seed: u64) {
     use selfcal::planner::position::{PositionLimits, step_time_optimal};
     let tally = std::cell::RefCell::new((0u32, 0u32, 0u32, 0u32));
     let problem = (
@@ -294,7 +297,7 @@ fn position_interface_after_a_brake() {
                 || start.velocity.abs() > limits.max_velocity
                 || start.acceleration.abs() > limits.acceleration.max
         });
-    runner(5_000, 48)
+    runner(cases, seed)
         .run(&problem, |(start, target, limits)| {
             let mut tally = tally.borrow_mut();
             tally.0 += 1;
@@ -338,14 +341,11 @@ fn position_interface_after_a_brake() {
     println!(
         "position interface after a brake: {tried} problems, {unsolved} unsolved by us, {differ} durations differ from Ruckig's, {ruckig_unsolved} unsolved by Ruckig"
     );
-    assert!(unsolved * 50 <= tried, "{unsolved} of {tried} unsolved");
-    assert!(
-        differ * 50 <= tried,
-        "{differ} of {tried} differ from Ruckig"
-    );
+    assert_eq!(unsolved, 0, "braking starts unsolved");
+    assert_eq!(differ, 0, "durations that differ from Ruckig's");
 }
 
-/// Work in progress: time-synchronised 7-DoF position motions (no brakes). Every problem is
+/// Time-synchronised 7-DoF position motions (no brakes). Every problem is
 /// planned, every DoF reaches its target exactly at the common duration, which is never
 /// shorter than Ruckig's (the time-optimal one); how often it is longer (a duration our
 /// prescribed-duration families miss) is reported and may not grow.

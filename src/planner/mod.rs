@@ -77,6 +77,18 @@ pub enum PlanError {
         max: f64,
     },
     #[error(
+        "DoF {dof}: the target velocity {velocity} (arriving from {arriving} with the target \
+         acceleration at full jerk) lies outside the velocity limits [{min}, {max}]: no motion \
+         within the limits ends there; lower the target velocity or acceleration"
+    )]
+    TargetVelocityOutsideLimits {
+        dof: usize,
+        velocity: f64,
+        arriving: f64,
+        min: f64,
+        max: f64,
+    },
+    #[error(
         "DoF {dof}: no profile reaches the target in {duration} s (a planner bug: report the input)"
     )]
     NoProfile { dof: usize, duration: f64 },
@@ -313,7 +325,7 @@ fn phase_synchronise_velocity<const N: usize>(
     );
 }
 
-/// A position-interface motion of `N` DoFs (work in progress: see [`position`]).
+/// A position-interface motion of `N` DoFs (see [`position`]).
 #[derive(Clone, Debug, PartialEq)]
 pub struct PositionInput<const N: usize> {
     pub current: [DofState; N],
@@ -334,7 +346,7 @@ fn edge_and_next(duration: f64) -> [f64; 3] {
 /// Relative resolution of the search for the end of a blocked interval.
 const BLOCKED_RESOLUTION: f64 = 1e-13;
 
-/// Plans a position-interface motion (work in progress): each DoF time-optimally, then, with
+/// Plans a position-interface motion: each DoF time-optimally, then, with
 /// time synchronisation, every DoF at the earliest duration all can meet. A DoF that cannot
 /// meet the slowest minimum (a blocked interval) moves the common duration to where some DoF's
 /// feasible durations begin again: one of its candidates' durations, or else the edge found by
@@ -408,6 +420,25 @@ fn plan_position_timed<const N: usize>(
         cycle_time: None,
     };
     check_input(&velocity_check)?;
+    for dof in 0..N {
+        // The target is reached with its acceleration jerked up from zero at best: the velocity
+        // it arrives from must lie within the limits too.
+        let (target, limits) = (&input.target[dof], &input.limits[dof]);
+        let arriving = target.velocity
+            - target.acceleration * target.acceleration.abs() / (2.0 * limits.acceleration.jerk);
+        let tolerance = 1e-12 * limits.max_velocity.max(-limits.min_velocity);
+        let outside =
+            |v: f64| v > limits.max_velocity + tolerance || v < limits.min_velocity - tolerance;
+        if outside(target.velocity) || outside(arriving) {
+            return Err(PlanError::TargetVelocityOutsideLimits {
+                dof,
+                velocity: target.velocity,
+                arriving,
+                min: limits.min_velocity,
+                max: limits.max_velocity,
+            });
+        }
+    }
     let candidates: [arrayvec::ArrayVec<Profile, { position::MAX_CANDIDATES }>; N] =
         std::array::from_fn(|dof| {
             position::candidates(&input.current[dof], &input.target[dof], &input.limits[dof])
@@ -438,8 +469,14 @@ fn plan_position_timed<const N: usize>(
     // A DoF meets a duration with one of its own candidates (exactly at the start of one of its
     // feasible intervals, where the prescribed-duration families can miss by rounding) or with
     // a prescribed-duration profile.
+    // The DoF that failed last is asked first: a duration inside one DoF's blocked interval is
+    // most often inside it for the next trial too, and a failing prescribed-duration search is
+    // the costly one (every family tried).
+    let failed_last = std::cell::Cell::new(0usize);
     let meets = |duration: f64, profiles: &mut [Profile; N]| {
-        (0..N).all(|dof| {
+        let first = failed_last.get();
+        let mut order = std::iter::once(first).chain((0..N).filter(move |&dof| dof != first));
+        order.all(|dof| {
             let own = candidates[dof]
                 .iter()
                 .find(|c| (c.duration() - duration).abs() <= 1e-12 * duration.max(1.0));
@@ -457,7 +494,10 @@ fn plan_position_timed<const N: usize>(
                     profiles[dof] = profile;
                     true
                 }
-                None => false,
+                None => {
+                    failed_last.set(dof);
+                    false
+                }
             }
         })
     };

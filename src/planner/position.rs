@@ -1,9 +1,9 @@
-//! The position interface of one DoF, first part: the time-optimal profile to a target state
-//! (work in progress for issue 3).
+//! The position interface of one DoF: the time-optimal profile to a target state, and one of a
+//! prescribed duration for synchronisation.
 //!
 //! Every candidate is built from velocity-interface motions ([`velocity`]), which already
 //! are time-optimal in their own right, and one unknown found by bracketing on a grid and
-//! bisection on the displacement:
+//! narrowing (false position) on the displacement:
 //!
 //! - **through a zero of the acceleration.** A profile whose velocity has an extremum passes
 //!   through zero acceleration there: `(v0, a0) -> (vp, 0)`, an optional cruise at `vp`,
@@ -19,23 +19,30 @@
 //! the durations equal Ruckig's to 1e-12 relative (`tests/planner_vs_ruckig.rs`).
 //!
 //! A start outside the limits, or one that cannot avoid leaving them, gets a [`brake`] first.
-//! On 88,000 such starts (velocity and acceleration up to 1.3 times their limits, targets at
-//! rest) 16 stay unsolved and 46 durations differ from Ruckig's, whose brake is not ours in
-//! every case (`position_interface_after_a_brake` guards a 5,000-start sample).
+//! On 200,000 such starts (velocity and acceleration up to 1.3 times their limits, targets at
+//! rest) every one is solved with Ruckig's duration (`position_interface_after_a_brake`), and
+//! on 100,000 more (targets with velocity and acceleration, asymmetric limits)
+//! every one is solved within the limits (`tests/planner_position.rs`).
 //!
 //! A prescribed duration ([`step_with_duration`], for synchronisation) uses more families with
 //! one unknown: a cruise at the peak velocity that takes up the spare time; a first or last
 //! jerk arc and a velocity-interface motion of the remaining duration; two velocity-interface
 //! motions of prescribed durations split at a few fractions. [`candidates`] also returns every
 //! time-optimal-family profile, whose durations are where a DoF's feasible durations begin
-//! again after a blocked interval. The grid search bisects the edges of a family's domain too,
-//! where a root can sit in a sliver narrower than a grid cell. On 30,000 time-synchronised
-//! 7-DoF problems (starts that need no brake) the common duration equals Ruckig's to 1e-9
-//! relative on every one (`time_synchronised_position_motions_against_ruckig_long`).
+//! again after a blocked interval.
 //!
-//! Still to come: a brake that leaves no start unsolved, and speed: the
-//! grid searches cost tens of microseconds a DoF for the time-optimal profile and about a
-//! millisecond for a synchronised 7-DoF plan, where Ruckig's closed forms cost microseconds.
+//! The grid is coarse (24 cells) and made safe where a coarse grid fails: the edges of a
+//! family's domain are bisected to the float resolution (a root can sit in a sliver narrower
+//! than a cell), the peak velocities where a family's shape changes join the grid (two roots
+//! can sit on either side of such a kink, closer than any grid would show), and every dip of
+//! the error towards zero between grid points, or in a run's first or last cell, is searched
+//! for a sign change. On 30,000 time-synchronised 7-DoF problems the common duration equals
+//! Ruckig's to 1e-9 relative on every one
+//! (`time_synchronised_position_motions_against_ruckig_long`).
+//!
+//! Still to come: speed. A synchronised 7-DoF plan costs a few hundred microseconds (about
+//! 2.7 million instructions, from 5.9 million with a 96-cell grid and bisection), where
+//! Ruckig's closed forms for each profile shape cost about ten.
 
 use super::profile::{DofState, Profile};
 use super::velocity::{self, AccelerationLimits};
@@ -50,8 +57,21 @@ pub struct PositionLimits {
     pub acceleration: AccelerationLimits,
 }
 
-/// Grid on which `P(vp) - dp` is bracketed before bisection.
-const GRID: usize = 96;
+/// Smallest width, relative to the family's domain, to which a dip is searched for a sign change.
+const DIP_RESOLUTION: f64 = 1e-9;
+
+/// The golden-section step, `2 - phi`.
+const GOLDEN: f64 = 0.381_966_011_250_105_1;
+
+/// Grid on which a family's position error is bracketed before narrowing.
+const GRID: usize = 24;
+
+/// Most kinks of a family added to its grid.
+const MAX_KINKS: usize = 8;
+
+/// Most phases of a [`brake`]: the acceleration back inside, the acceleration to zero where the
+/// velocity must pass the opposite limit, and up to three to bring the velocity back.
+pub const MAX_BRAKE_PHASES: usize = 5;
 
 /// How the time between the two parts of a profile through a peak velocity is spent.
 #[derive(Clone, Copy)]
@@ -66,8 +86,8 @@ enum Cruise {
 
 /// The profile through peak velocity `peak`, where the acceleration is zero, into `profile`:
 /// a velocity-interface motion to `(peak, 0)`, a cruise at `peak`, and one to the target, each
-/// part time-optimal or lasting the duration given in `parts`. False if a part has no profile,
-/// the cruise would be negative, or the velocity leaves its limits.
+/// part time-optimal or lasting the duration given in `parts`. False if a part has no profile
+/// or the cruise would be negative; the velocity limits are the caller's to check.
 fn through_peak(
     start: &DofState,
     target: &DofState,
@@ -103,7 +123,7 @@ fn through_peak(
     }
     profile.push(0.0, cruise.max(0.0));
     append(profile, &second);
-    within_velocity_limits(profile, limits)
+    true
 }
 
 /// The brake before the profile, as `(jerk, duration)` phases, for a start outside the limits
@@ -116,7 +136,10 @@ fn through_peak(
 /// coast velocity falls past the minimum, the jerk turns back in time to arrive at the maximum
 /// velocity with exactly the deceleration whose coast velocity is the minimum. The low side is
 /// the mirror image.
-pub fn brake(start: &DofState, limits: &PositionLimits) -> arrayvec::ArrayVec<(f64, f64), 4> {
+pub fn brake(
+    start: &DofState,
+    limits: &PositionLimits,
+) -> arrayvec::ArrayVec<(f64, f64), MAX_BRAKE_PHASES> {
     let acceleration = &limits.acceleration;
     let jerk = acceleration.jerk;
     let mut phases = arrayvec::ArrayVec::new();
@@ -125,6 +148,21 @@ pub fn brake(start: &DofState, limits: &PositionLimits) -> arrayvec::ArrayVec<(f
         let _ = phases.try_push((j, t));
         state = state.after(j, t);
         state.acceleration = state.acceleration.clamp(acceleration.min, acceleration.max);
+    }
+    // A velocity beyond one limit whose coast velocity lies beyond the other even with the jerk
+    // turned towards zero acceleration at once (that coast velocity stays the same all along
+    // such an arc) must pass the other limit, whatever the jerk does: the acceleration goes to
+    // zero at full jerk at once, which passes it the least, and the other side's brake
+    // follows from there.
+    let (v, a) = (state.velocity, state.acceleration);
+    let coast = v + a * a.abs() / (2.0 * jerk);
+    if (v > limits.max_velocity && coast < limits.min_velocity)
+        || (v < limits.min_velocity && coast > limits.max_velocity)
+    {
+        let toward_zero = -a.signum() * jerk;
+        let _ = phases.try_push((toward_zero, a.abs() / jerk));
+        state = state.after(toward_zero, a.abs() / jerk);
+        state.acceleration = 0.0;
     }
     let sides = [
         (
@@ -257,7 +295,8 @@ fn candidates_from_inside(
             Cruise::None,
             limits,
             &mut scratch,
-        ) {
+        ) && within_velocity_limits(&scratch, limits)
+        {
             let cruise = (target.position - scratch.end().position) / peak;
             if cruise >= 0.0
                 && through_peak(
@@ -269,6 +308,7 @@ fn candidates_from_inside(
                     limits,
                     &mut scratch,
                 )
+                && within_velocity_limits(&scratch, limits)
             {
                 keep(&scratch);
             }
@@ -281,6 +321,7 @@ fn candidates_from_inside(
     solve_family(
         limits.min_velocity,
         limits.max_velocity,
+        &peak_kinks(start, target, limits),
         target,
         limits,
         &through,
@@ -334,9 +375,11 @@ pub fn step_with_duration(
             out,
         )
     };
+    let kinks = peak_kinks(start, target, limits);
     solve_family(
         limits.min_velocity,
         limits.max_velocity,
+        &kinks,
         target,
         limits,
         &cruising,
@@ -358,6 +401,7 @@ pub fn step_with_duration(
         solve_family(
             limits.min_velocity,
             limits.max_velocity,
+            &kinks,
             target,
             limits,
             &split,
@@ -435,7 +479,7 @@ fn arc_families(
                 append(out, &rest);
                 ok
             };
-            solve_family(0.0, longest(room), target, limits, &after_arc, keep);
+            solve_family(0.0, longest(room), &[], target, limits, &after_arc, keep);
         }
         let room = if jerk > 0.0 {
             target.acceleration - acceleration.min
@@ -456,9 +500,31 @@ fn arc_families(
                 out.push(jerk, t);
                 ok
             };
-            solve_family(0.0, longest(room), target, limits, &before_arc, keep);
+            solve_family(0.0, longest(room), &[], target, limits, &before_arc, keep);
         }
     }
+}
+
+/// The peak velocities at which the shape of a profile through a peak changes: where the first
+/// part turns from rising to falling (the start's coast velocity, its acceleration jerked to
+/// zero), where the last part does (the velocity the target's acceleration arrives from), and
+/// where either part's acceleration first reaches a limit.
+fn peak_kinks(start: &DofState, target: &DofState, limits: &PositionLimits) -> [f64; 6] {
+    let a = &limits.acceleration;
+    let jerk = a.jerk;
+    let from_start = start.velocity + start.acceleration * start.acceleration.abs() / (2.0 * jerk);
+    let into_target =
+        target.velocity - target.acceleration * target.acceleration.abs() / (2.0 * jerk);
+    // A rise of dv from acceleration a0 to zero peaks at sqrt(J dv + a0^2 / 2).
+    let plateau = |limit: f64, a0: f64| (limit * limit - 0.5 * a0 * a0).max(0.0) / jerk;
+    [
+        from_start,
+        into_target,
+        start.velocity + plateau(a.max, start.acceleration),
+        start.velocity - plateau(a.min, start.acceleration),
+        target.velocity + plateau(a.min, target.acceleration),
+        target.velocity - plateau(a.max, target.acceleration),
+    ]
 }
 
 /// Appends `other`'s phases to `profile`.
@@ -470,11 +536,13 @@ fn append(profile: &mut Profile, other: &Profile) {
 
 /// The profiles of a one-parameter family `build(x, out)` (for `x` in `[lo, hi]`) that end at
 /// the target's position and keep the velocity limits: the sign changes of the position error
-/// are bracketed on a grid and bisected to the float resolution, and each root's profile is
-/// offered to `keep`.
+/// are bracketed on a grid (and in its dips) and narrowed to the float resolution, and each
+/// root's profile is offered to `keep`. `kinks` join the grid: points where the family's shape
+/// changes, around which a pair of roots can sit closer together than any grid would show.
 fn solve_family(
     lo: f64,
     hi: f64,
+    kinks: &[f64],
     target: &DofState,
     limits: &PositionLimits,
     build: &dyn Fn(f64, &mut Profile) -> bool,
@@ -486,26 +554,61 @@ fn solve_family(
             .then(|| out.end().position - target.position)
     };
     let tolerance = 1e-8 * (1.0 + target.position.abs());
-    // The sign change between two defined points, bisected; each end offered to `keep`.
-    let mut bisect = |(mut a, mut fa): (f64, f64), mut b: f64, scratch: &mut Profile| {
+    // The sign change between two defined points, narrowed by false position with the
+    // Illinois correction (the end kept twice in a row has its value halved, so both ends
+    // close in) and bisection whenever an interpolated point would not fall strictly inside:
+    // a handful of evaluations where bisection to the float resolution takes some sixty.
+    // The root's profile, if its error is within the tolerance, is offered to `keep`.
+    let mut narrow = |(mut a, mut error_a): (f64, f64),
+                      (mut b, mut error_b): (f64, f64),
+                      scratch: &mut Profile| {
+        let resolution = 4.0 * f64::EPSILON * (a.abs().max(b.abs()) + f64::MIN_POSITIVE);
+        // The values interpolated on: the errors, the one at an end kept twice halved.
+        let (mut fa, mut fb) = (error_a, error_b);
+        let mut kept_side = 0i8;
         for _ in 0..200 {
-            let m = 0.5 * (a + b);
-            if m <= a || m >= b {
+            if fa == 0.0 || fb == 0.0 || b - a <= resolution {
                 break;
             }
-            match error(m, scratch) {
+            let midpoint = 0.5 * (a + b);
+            if midpoint <= a || midpoint >= b {
+                break;
+            }
+            let interpolated = a - fa * (b - a) / (fb - fa);
+            let mut m = if interpolated > a && interpolated < b {
+                interpolated
+            } else {
+                midpoint
+            };
+            let mut value = error(m, scratch);
+            // An interpolated point in a gap of the family's domain: bisect instead.
+            if value.is_none() && m != midpoint {
+                m = midpoint;
+                value = error(m, scratch);
+            }
+            match value {
                 Some(fm) if fm.signum() == fa.signum() && fm != 0.0 => {
-                    a = m;
-                    fa = fm;
+                    (a, error_a, fa) = (m, fm, fm);
+                    if kept_side == 1 {
+                        fb *= 0.5;
+                    }
+                    kept_side = 1;
                 }
-                Some(_) => b = m,
+                Some(fm) => {
+                    (b, error_b, fb) = (m, fm, fm);
+                    if kept_side == -1 {
+                        fa *= 0.5;
+                    }
+                    kept_side = -1;
+                }
                 None => break,
             }
         }
-        for root in [a, b] {
-            if error(root, scratch).is_some_and(|f| f.abs() <= tolerance) {
-                keep(scratch);
-            }
+        // The end nearer the target is the root (the other can be a whole step away when an
+        // evaluation lands exactly on it).
+        let root = if error_a.abs() <= error_b.abs() { a } else { b };
+        if error(root, scratch).is_some_and(|f| f.abs() <= tolerance) {
+            keep(scratch);
         }
     };
     // The edge of the family's domain between a defined and an undefined point, to the float
@@ -529,32 +632,162 @@ fn solve_family(
         Some((inside, value))
     };
     let sign_change = |f0: f64, f1: f64| f0 == 0.0 || f0.signum() != f1.signum();
+    // A dip of the error towards zero between three grid points of one sign can hide two
+    // roots closer together than the grid: the dip's bottom is searched for a point of the
+    // other sign (parabolic steps through the three best points, golden-section steps where a
+    // parabola would not land inside), and both roots narrowed from there. A bottom found
+    // above zero (the parabola's vertex back at the best point) ends the search.
+    let span = hi - lo;
+    let dip = |(x0, f0): (f64, f64),
+               (x1, f1): (f64, f64),
+               (x2, f2): (f64, f64),
+               scratch: &mut Profile,
+               narrow: &mut Narrow| {
+        let sign = f1.signum();
+        let (mut a, mut b) = (x0, x2);
+        let mut best = (x1, sign * f1);
+        let mut others = [(x0, sign * f0), (x2, sign * f2)];
+        while b - a > DIP_RESOLUTION * span {
+            let vertex = parabola_vertex(best, others[0], others[1]);
+            let probe = match vertex {
+                Some(u) if u > a && u < b => u,
+                _ if b - best.0 > best.0 - a => best.0 + GOLDEN * (b - best.0),
+                _ => best.0 - GOLDEN * (best.0 - a),
+            };
+            if (probe - best.0).abs() <= DIP_RESOLUTION * span {
+                return;
+            }
+            let Some(value) = error(probe, scratch) else {
+                return;
+            };
+            if sign * value <= 0.0 {
+                narrow((x0, f0), (probe, value), scratch);
+                if value != 0.0 {
+                    narrow((probe, value), (x2, f2), scratch);
+                }
+                return;
+            }
+            // The bracket shrinks to the side of the better of the probe and the best point;
+            // the worse one of them may displace the worst of the other two.
+            let point = (probe, sign * value);
+            let loser = if point.1 < best.1 {
+                if probe > best.0 {
+                    a = best.0;
+                } else {
+                    b = best.0;
+                }
+                std::mem::replace(&mut best, point)
+            } else {
+                if probe > best.0 {
+                    b = probe;
+                } else {
+                    a = probe;
+                }
+                point
+            };
+            let worst = if others[0].1 > others[1].1 { 0 } else { 1 };
+            if loser.1 < others[worst].1 {
+                others[worst] = loser;
+            }
+        }
+    };
+    let mut before: Option<(f64, Option<f64>)> = None;
     let mut previous: Option<(f64, Option<f64>)> = None;
-    for i in 0..=GRID {
-        let x = lo + (hi - lo) * i as f64 / GRID as f64;
+    let mut points: arrayvec::ArrayVec<f64, { GRID + 1 + MAX_KINKS }> = (0..=GRID)
+        .map(|i| lo + (hi - lo) * i as f64 / GRID as f64)
+        .collect();
+    for &kink in kinks.iter().take(MAX_KINKS) {
+        if kink > lo && kink < hi {
+            points.push(kink);
+        }
+    }
+    points.sort_unstable_by(f64::total_cmp);
+    let last = points.len() - 1;
+    for (i, &x) in points.iter().enumerate() {
         let value = error(x, &mut scratch);
         match (previous, value) {
             (Some((x0, Some(f0))), Some(f1)) if sign_change(f0, f1) => {
-                bisect((x0, f0), x, &mut scratch)
+                narrow((x0, f0), (x, f1), &mut scratch)
             }
             (Some((x0, Some(f0))), None) => {
                 if let Some((xe, fe)) = edge(x0, x, &mut scratch)
                     && sign_change(f0, fe)
                 {
-                    bisect((x0, f0), xe, &mut scratch);
+                    narrow((x0, f0), (xe, fe), &mut scratch);
                 }
             }
             (Some((x0, None)), Some(f1)) => {
                 if let Some((xe, fe)) = edge(x, x0, &mut scratch)
                     && sign_change(fe, f1)
                 {
-                    bisect((xe, fe), x, &mut scratch);
+                    narrow((xe, fe), (x, f1), &mut scratch);
                 }
             }
             _ => {}
         }
+        if let (Some((x0, Some(f0))), Some((x1, Some(f1))), Some(f2)) = (before, previous, value)
+            && f0.signum() == f1.signum()
+            && f1.signum() == f2.signum()
+            && f1 != 0.0
+            && f1.abs() < f0.abs()
+            && f1.abs() < f2.abs()
+        {
+            dip((x0, f0), (x1, f1), (x, f2), &mut scratch, &mut narrow);
+        }
+        // The first and the last cell of a run of defined points have no third point beyond
+        // them to show a dip: where the error falls towards the run's end, the cell's
+        // midpoint is probed, and searched from if it shows one.
+        let same_sign = |f0: f64, f1: f64| f0 != 0.0 && f1 != 0.0 && f0.signum() == f1.signum();
+        let run_starts = matches!(before, None | Some((_, None)));
+        let end_cell = match (before, previous, value) {
+            (_, Some((x1, Some(f1))), Some(f2))
+                if same_sign(f1, f2)
+                    && ((run_starts && f1.abs() < f2.abs())
+                        || (i == last && f2.abs() < f1.abs())) =>
+            {
+                Some(((x1, f1), (x, f2)))
+            }
+            (Some((x0, Some(f0))), Some((x1, Some(f1))), None)
+                if same_sign(f0, f1) && f1.abs() < f0.abs() =>
+            {
+                Some(((x0, f0), (x1, f1)))
+            }
+            _ => None,
+        };
+        if let Some(((xl, fl), (xr, fr))) = end_cell {
+            let middle = 0.5 * (xl + xr);
+            if let Some(fm) = error(middle, &mut scratch) {
+                if !same_sign(fm, fl) {
+                    narrow((xl, fl), (middle, fm), &mut scratch);
+                    if fm != 0.0 {
+                        narrow((middle, fm), (xr, fr), &mut scratch);
+                    }
+                } else if fm.abs() < fl.abs().min(fr.abs()) {
+                    dip((xl, fl), (middle, fm), (xr, fr), &mut scratch, &mut narrow);
+                }
+            }
+        }
+        before = previous;
         previous = Some((x, value));
     }
+}
+
+/// A root narrowed between two points `(x, error)` of opposite signs, into the scratch profile.
+type Narrow<'a> = dyn FnMut((f64, f64), (f64, f64), &mut Profile) + 'a;
+
+/// The abscissa of the vertex of the parabola through three points, if they are not collinear
+/// and the parabola opens upwards.
+fn parabola_vertex(
+    (x0, f0): (f64, f64),
+    (x1, f1): (f64, f64),
+    (x2, f2): (f64, f64),
+) -> Option<f64> {
+    let (d1, d2) = (x1 - x0, x2 - x0);
+    let (s1, s2) = ((f1 - f0) / d1, (f2 - f0) / d2);
+    let curvature = (s2 - s1) / (x2 - x1);
+    (curvature > 0.0 && curvature.is_finite())
+        .then(|| 0.5 * (x0 + x1) - s1 / (2.0 * curvature))
+        .filter(|u| u.is_finite())
 }
 
 /// Whether the velocity stays within its limits over the whole profile: its extrema lie at

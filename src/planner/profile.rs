@@ -46,8 +46,8 @@ pub struct Phase {
     pub start: DofState,
 }
 
-/// Most phases a profile can have: up to three for a brake, then up to seven for the
-/// jerk-limited shapes, with room to spare.
+/// Most phases a profile can have: up to five for a brake (`position::MAX_BRAKE_PHASES`), then
+/// up to seven for the jerk-limited shapes.
 pub const MAX_PHASES: usize = 12;
 
 /// A DoF's trajectory: its phases in order; after the last one the DoF keeps its final

@@ -8,6 +8,9 @@ pub fn runner(cases: u32, seed: u64) -> TestRunner {
     let config = Config {
         cases,
         failure_persistence: None,
+        // A filtered strategy rejects a share of its draws; over millions of cases the count
+        // would pass proptest's default bound, which is meant for strategies that reject most.
+        max_local_rejects: u32::MAX,
         ..Config::default()
     };
     let mut key = [0u8; 32];

@@ -1,0 +1,74 @@
+//! Seeded 7-DoF position problems and their Ruckig inputs, shared by the planner benchmark
+//! (`benches/planner.rs`) and the planner examples through `#[path]`, so all of them measure
+//! the same distribution.
+
+use ruckig::InputParameter;
+use selfcal::planner::position::PositionLimits;
+use selfcal::planner::{AccelerationLimits, DofState, PositionInput, Synchronization};
+
+pub const N: usize = 7;
+
+/// Symmetric limits: the `ruckig` crate's minimum limits default to the negated maximum.
+pub fn symmetric_limits(max_velocity: f64, max_acceleration: f64, jerk: f64) -> PositionLimits {
+    PositionLimits {
+        max_velocity,
+        min_velocity: -max_velocity,
+        acceleration: AccelerationLimits {
+            max: max_acceleration,
+            min: -max_acceleration,
+            jerk,
+        },
+    }
+}
+
+/// A time-synchronised problem whose starts can keep their velocity within its limits and
+/// whose targets have velocity up to `target_velocity` times 0.7 of the limit (0: at rest),
+/// from `uniform(lo, hi)` draws.
+pub fn moderate_problem(
+    uniform: &mut impl FnMut(f64, f64) -> f64,
+    target_velocity: f64,
+) -> PositionInput<N> {
+    let dofs: [(DofState, DofState, PositionLimits); N] = std::array::from_fn(|_| {
+        loop {
+            let limits = symmetric_limits(uniform(0.5, 3.0), uniform(0.5, 3.0), uniform(1.0, 10.0));
+            let (v_max, a_max) = (limits.max_velocity, limits.acceleration.max);
+            let start = DofState::new(
+                uniform(-2.0, 2.0),
+                0.7 * v_max * uniform(-1.0, 1.0),
+                0.7 * a_max * uniform(-1.0, 1.0),
+            );
+            let target = DofState::new(
+                uniform(-2.0, 2.0),
+                target_velocity * 0.7 * v_max * uniform(-1.0, 1.0),
+                0.0,
+            );
+            let jerk = limits.acceleration.jerk;
+            let coast =
+                start.velocity + start.acceleration * start.acceleration.abs() / (2.0 * jerk);
+            if coast.abs() < v_max {
+                break (start, target, limits);
+            }
+        }
+    });
+    PositionInput {
+        current: dofs.map(|d| d.0),
+        target: dofs.map(|d| d.1),
+        limits: dofs.map(|d| d.2),
+        synchronization: Synchronization::Time,
+    }
+}
+
+/// The same problem as Ruckig's input.
+pub fn ruckig_position_input(problem: &PositionInput<N>) -> InputParameter {
+    let mut input = InputParameter::new(N);
+    input.current_position = problem.current.iter().map(|s| s.position).collect();
+    input.current_velocity = problem.current.iter().map(|s| s.velocity).collect();
+    input.current_acceleration = problem.current.iter().map(|s| s.acceleration).collect();
+    input.target_position = problem.target.iter().map(|s| s.position).collect();
+    input.target_velocity = problem.target.iter().map(|s| s.velocity).collect();
+    input.target_acceleration = problem.target.iter().map(|s| s.acceleration).collect();
+    input.max_velocity = problem.limits.iter().map(|l| l.max_velocity).collect();
+    input.max_acceleration = problem.limits.iter().map(|l| l.acceleration.max).collect();
+    input.max_jerk = problem.limits.iter().map(|l| l.acceleration.jerk).collect();
+    input
+}
