@@ -342,6 +342,7 @@ fn after_a_brake(cases: u32, seed: u64) {
         "position interface after a brake: {tried} problems, {unsolved} unsolved by us, {differ} durations differ from Ruckig's, {ruckig_unsolved} unsolved by Ruckig"
     );
     assert_eq!(unsolved, 0, "braking starts unsolved");
+    assert_eq!(ruckig_unsolved, 0, "braking starts Ruckig did not solve");
     assert_eq!(differ, 0, "durations that differ from Ruckig's");
 }
 

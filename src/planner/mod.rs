@@ -77,9 +77,9 @@ pub enum PlanError {
         max: f64,
     },
     #[error(
-        "DoF {dof}: the target velocity {velocity} (arriving from {arriving} with the target \
-         acceleration at full jerk) lies outside the velocity limits [{min}, {max}]: no motion \
-         within the limits ends there; lower the target velocity or acceleration"
+        "DoF {dof}: the target velocity {velocity}, or the velocity {arriving} it is reached from \
+         when the target acceleration is jerked up from zero, lies outside the velocity limits \
+         [{min}, {max}]; lower the target velocity or acceleration"
     )]
     TargetVelocityOutsideLimits {
         dof: usize,
@@ -475,8 +475,7 @@ fn plan_position_timed<const N: usize>(
     let failed_last = std::cell::Cell::new(0usize);
     let meets = |duration: f64, profiles: &mut [Profile; N]| {
         let first = failed_last.get();
-        let mut order = std::iter::once(first).chain((0..N).filter(move |&dof| dof != first));
-        order.all(|dof| {
+        (first..N).chain(0..first).all(|dof| {
             let own = candidates[dof]
                 .iter()
                 .find(|c| (c.duration() - duration).abs() <= 1e-12 * duration.max(1.0));

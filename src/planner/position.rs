@@ -36,7 +36,7 @@
 //! than a cell), the peak velocities where a family's shape changes join the grid (two roots
 //! can sit on either side of such a kink, closer than any grid would show), and every dip of
 //! the error towards zero between grid points, or in a run's first or last cell, is searched
-//! for a sign change. On 30,000 time-synchronised 7-DoF problems the common duration equals
+//! for a sign change around its lowest point. On 30,000 time-synchronised 7-DoF problems the common duration equals
 //! Ruckig's to 1e-9 relative on every one
 //! (`time_synchronised_position_motions_against_ruckig_long`).
 //!
@@ -636,7 +636,7 @@ fn solve_family(
     // roots closer together than the grid: the dip's bottom is searched for a point of the
     // other sign (parabolic steps through the three best points, golden-section steps where a
     // parabola would not land inside), and both roots narrowed from there. A bottom found
-    // above zero (the parabola's vertex back at the best point) ends the search.
+    // above zero (the parabola's vertex back at the best point) ends the search, as do 100 steps.
     let span = hi - lo;
     let dip = |(x0, f0): (f64, f64),
                (x1, f1): (f64, f64),
@@ -647,7 +647,10 @@ fn solve_family(
         let (mut a, mut b) = (x0, x2);
         let mut best = (x1, sign * f1);
         let mut others = [(x0, sign * f0), (x2, sign * f2)];
-        while b - a > DIP_RESOLUTION * span {
+        for _ in 0..100 {
+            if b - a <= DIP_RESOLUTION * span {
+                return;
+            }
             let vertex = parabola_vertex(best, others[0], others[1]);
             let probe = match vertex {
                 Some(u) if u > a && u < b => u,
