@@ -26,7 +26,7 @@ use selfcal::planner::{DofState, PositionInput, Synchronization, plan_position};
 
 #[path = "shared/planner_problems.rs"]
 mod planner_problems;
-use planner_problems::{N, moderate_problem, ruckig_position_input, symmetric_limits};
+use planner_problems::{N, moderate_problem, ruckig_position_input};
 
 const ROUNDS: usize = 3;
 
@@ -36,7 +36,7 @@ fn ruckig_benchmark(rng: &mut SmallRng) -> PositionInput<N> {
     let dynamic = Normal::new(0.0, 0.8).expect("a valid normal distribution");
     let dofs: [(DofState, DofState, PositionLimits); N] = std::array::from_fn(|_| {
         loop {
-            let limits = symmetric_limits(
+            let limits = PositionLimits::symmetric(
                 rng.random_range(0.1..12.0),
                 rng.random_range(0.1..12.0),
                 rng.random_range(0.1..12.0),
@@ -51,9 +51,7 @@ fn ruckig_benchmark(rng: &mut SmallRng) -> PositionInput<N> {
                 dynamic.sample(rng),
                 dynamic.sample(rng),
             );
-            let jerk = limits.acceleration.jerk;
-            let arriving =
-                target.velocity - target.acceleration * target.acceleration.abs() / (2.0 * jerk);
+            let arriving = target.arrival_velocity(limits.acceleration.jerk);
             let reachable = target.velocity.abs() <= limits.max_velocity
                 && arriving.abs() <= limits.max_velocity
                 && target.acceleration.abs() <= limits.acceleration.max;

@@ -74,15 +74,7 @@ fn proportional(scaled_limits: bool) -> impl Strategy<Value = PositionInput<N>> 
                             direction[i] * scalar.4,
                         )
                     }),
-                    limits: limits.map(|(v, a, j)| PositionLimits {
-                        max_velocity: v,
-                        min_velocity: -v,
-                        acceleration: AccelerationLimits {
-                            max: a,
-                            min: -a,
-                            jerk: j,
-                        },
-                    }),
+                    limits: limits.map(|(v, a, j)| PositionLimits::symmetric(v, a, j)),
                     synchronization: Synchronization::Phase,
                 }
             },
@@ -255,15 +247,7 @@ fn other_position_motions_are_time_synchronised() {
     .prop_map(|dofs| PositionInput::<N> {
         current: dofs.map(|((v, _, _), (p0, v0, _))| DofState::new(p0, v0 * v, 0.0)),
         target: dofs.map(|(_, (_, _, pf))| DofState::new(pf, 0.0, 0.0)),
-        limits: dofs.map(|((v, a, j), _)| PositionLimits {
-            max_velocity: v,
-            min_velocity: -v,
-            acceleration: AccelerationLimits {
-                max: a,
-                min: -a,
-                jerk: j,
-            },
-        }),
+        limits: dofs.map(|((v, a, j), _)| PositionLimits::symmetric(v, a, j)),
         synchronization: Synchronization::Phase,
     });
     runner(100, 72)

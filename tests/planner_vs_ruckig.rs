@@ -159,15 +159,7 @@ fn position_problem(
         (-2.0..2.0f64, -1.0..1.0f64, -1.0..1.0f64),
     )
         .prop_map(move |((v_max, a_max, jerk), (p0, v0, a0), (pf, vf, af))| {
-            let limits = selfcal::planner::position::PositionLimits {
-                max_velocity: v_max,
-                min_velocity: -v_max,
-                acceleration: AccelerationLimits {
-                    max: a_max,
-                    min: -a_max,
-                    jerk,
-                },
-            };
+            let limits = selfcal::planner::position::PositionLimits::symmetric(v_max, a_max, jerk);
             let start = DofState::new(p0, 0.7 * v0 * v_max, 0.7 * a0 * a_max);
             let target = DofState::new(
                 pf,
@@ -275,15 +267,7 @@ fn after_a_brake(cases: u32, seed: u64) {
         -2.0..2.0f64,
     )
         .prop_map(|((v_max, a_max, jerk), (p0, v0, a0), pf)| {
-            let limits = PositionLimits {
-                max_velocity: v_max,
-                min_velocity: -v_max,
-                acceleration: AccelerationLimits {
-                    max: a_max,
-                    min: -a_max,
-                    jerk,
-                },
-            };
+            let limits = PositionLimits::symmetric(v_max, a_max, jerk);
             (
                 DofState::new(p0, v0 * v_max, a0 * a_max),
                 DofState::new(pf, 0.0, 0.0),

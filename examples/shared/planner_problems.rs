@@ -4,22 +4,9 @@
 
 use ruckig::InputParameter;
 use selfcal::planner::position::PositionLimits;
-use selfcal::planner::{AccelerationLimits, DofState, PositionInput, Synchronization};
+use selfcal::planner::{DofState, PositionInput, Synchronization};
 
 pub const N: usize = 7;
-
-/// Symmetric limits: the `ruckig` crate's minimum limits default to the negated maximum.
-pub fn symmetric_limits(max_velocity: f64, max_acceleration: f64, jerk: f64) -> PositionLimits {
-    PositionLimits {
-        max_velocity,
-        min_velocity: -max_velocity,
-        acceleration: AccelerationLimits {
-            max: max_acceleration,
-            min: -max_acceleration,
-            jerk,
-        },
-    }
-}
 
 /// A time-synchronised problem whose starts can keep their velocity within its limits and
 /// whose targets have velocity up to `target_velocity` times 0.7 of the limit (0: at rest),
@@ -30,7 +17,9 @@ pub fn moderate_problem(
 ) -> PositionInput<N> {
     let dofs: [(DofState, DofState, PositionLimits); N] = std::array::from_fn(|_| {
         loop {
-            let limits = symmetric_limits(uniform(0.5, 3.0), uniform(0.5, 3.0), uniform(1.0, 10.0));
+            // Symmetric: the `ruckig` crate's minimum limits default to the negated maximum.
+            let limits =
+                PositionLimits::symmetric(uniform(0.5, 3.0), uniform(0.5, 3.0), uniform(1.0, 10.0));
             let (v_max, a_max) = (limits.max_velocity, limits.acceleration.max);
             let start = DofState::new(
                 uniform(-2.0, 2.0),
@@ -42,10 +31,7 @@ pub fn moderate_problem(
                 target_velocity * 0.7 * v_max * uniform(-1.0, 1.0),
                 0.0,
             );
-            let jerk = limits.acceleration.jerk;
-            let coast =
-                start.velocity + start.acceleration * start.acceleration.abs() / (2.0 * jerk);
-            if coast.abs() < v_max {
+            if start.coast_velocity(limits.acceleration.jerk).abs() < v_max {
                 break (start, target, limits);
             }
         }

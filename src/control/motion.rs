@@ -6,9 +6,7 @@ use super::Outcome;
 use crate::hal::{Command, CommandMode, Impedance, RobotState};
 use crate::model::{JOINTS, JointVector, Pose, RobotModel, rotation_vector};
 use crate::planner::position::PositionLimits;
-use crate::planner::{
-    AccelerationLimits, DofState, PositionInput, Synchronization, Trajectory, plan_position,
-};
+use crate::planner::{DofState, PositionInput, Synchronization, Trajectory, plan_position};
 
 /// What a motion does.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -129,15 +127,11 @@ fn proportional_limits(
     acceleration_per_velocity: f64,
     jerk_per_velocity: f64,
 ) -> PositionLimits {
-    PositionLimits {
-        max_velocity: velocity,
-        min_velocity: -velocity,
-        acceleration: AccelerationLimits {
-            max: acceleration_per_velocity * velocity,
-            min: -acceleration_per_velocity * velocity,
-            jerk: jerk_per_velocity * velocity,
-        },
-    }
+    PositionLimits::symmetric(
+        velocity,
+        acceleration_per_velocity * velocity,
+        jerk_per_velocity * velocity,
+    )
 }
 
 fn joint_limits(model: &RobotModel, fraction: f64) -> [PositionLimits; JOINTS] {

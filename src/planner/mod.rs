@@ -424,8 +424,7 @@ fn plan_position_timed<const N: usize>(
         // The target is reached with its acceleration jerked up from zero at best: the velocity
         // it arrives from must lie within the limits too.
         let (target, limits) = (&input.target[dof], &input.limits[dof]);
-        let arriving = target.velocity
-            - target.acceleration * target.acceleration.abs() / (2.0 * limits.acceleration.jerk);
+        let arriving = target.arrival_velocity(limits.acceleration.jerk);
         let tolerance = 1e-12 * limits.max_velocity.max(-limits.min_velocity);
         let outside =
             |v: f64| v > limits.max_velocity + tolerance || v < limits.min_velocity - tolerance;

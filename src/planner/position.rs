@@ -57,6 +57,21 @@ pub struct PositionLimits {
     pub acceleration: AccelerationLimits,
 }
 
+impl PositionLimits {
+    /// Limits the same both ways: each minimum the negated maximum (as Ruckig's defaults).
+    pub const fn symmetric(max_velocity: f64, max_acceleration: f64, jerk: f64) -> Self {
+        Self {
+            max_velocity,
+            min_velocity: -max_velocity,
+            acceleration: AccelerationLimits {
+                max: max_acceleration,
+                min: -max_acceleration,
+                jerk,
+            },
+        }
+    }
+}
+
 /// Smallest width, relative to the family's domain, to which a dip is searched for a sign change.
 const DIP_RESOLUTION: f64 = 1e-9;
 
@@ -155,7 +170,7 @@ pub fn brake(
     // zero at full jerk at once, which passes it the least, and the other side's brake
     // follows from there.
     let (v, a) = (state.velocity, state.acceleration);
-    let coast = v + a * a.abs() / (2.0 * jerk);
+    let coast = state.coast_velocity(jerk);
     if (v > limits.max_velocity && coast < limits.min_velocity)
         || (v < limits.min_velocity && coast > limits.max_velocity)
     {
@@ -512,9 +527,8 @@ fn arc_families(
 fn peak_kinks(start: &DofState, target: &DofState, limits: &PositionLimits) -> [f64; 6] {
     let a = &limits.acceleration;
     let jerk = a.jerk;
-    let from_start = start.velocity + start.acceleration * start.acceleration.abs() / (2.0 * jerk);
-    let into_target =
-        target.velocity - target.acceleration * target.acceleration.abs() / (2.0 * jerk);
+    let from_start = start.coast_velocity(jerk);
+    let into_target = target.arrival_velocity(jerk);
     // A rise of dv from acceleration a0 to zero peaks at sqrt(J dv + a0^2 / 2).
     let plateau = |limit: f64, a0: f64| (limit * limit - 0.5 * a0 * a0).max(0.0) / jerk;
     [

@@ -24,6 +24,20 @@ impl DofState {
         }
     }
 
+    /// The velocity reached when the acceleration is jerked to zero at full `jerk` from here:
+    /// the nearest the velocity can stop changing, whatever the motion does next.
+    #[inline]
+    pub fn coast_velocity(&self, jerk: f64) -> f64 {
+        self.velocity + self.acceleration * self.acceleration.abs() / (2.0 * jerk)
+    }
+
+    /// The velocity this state is reached from when its acceleration is jerked up from zero at
+    /// full `jerk`: the nearest velocity a motion arriving here can have come from.
+    #[inline]
+    pub fn arrival_velocity(&self, jerk: f64) -> f64 {
+        self.velocity - self.acceleration * self.acceleration.abs() / (2.0 * jerk)
+    }
+
     /// The state after `duration` at constant `jerk`.
     #[inline]
     pub fn after(&self, jerk: f64, duration: f64) -> Self {
