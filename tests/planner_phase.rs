@@ -166,12 +166,16 @@ fn keeps_everything(input: &PositionInput<N>, trajectory: &Trajectory<N>) {
                 "DoF {i} jerk"
             );
             assert!(
-                state.velocity.abs() <= limits.max_velocity * (1.0 + 1e-9),
-                "DoF {i}"
+                state.velocity.abs() <= limits.max_velocity + 1e-12,
+                "DoF {i} velocity {} of {}",
+                state.velocity,
+                limits.max_velocity
             );
             assert!(
-                state.acceleration.abs() <= limits.acceleration.max * (1.0 + 1e-9) + 1e-12,
-                "DoF {i}"
+                state.acceleration.abs() <= limits.acceleration.max + 1e-12,
+                "DoF {i} acceleration {} of {}",
+                state.acceleration,
+                limits.acceleration.max
             );
         }
     }

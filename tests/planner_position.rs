@@ -81,20 +81,24 @@ fn coast(state: &DofState, jerk: f64) -> f64 {
     state.velocity + state.acceleration * state.acceleration.abs() / (2.0 * jerk)
 }
 
+/// How far past a limit a state may be: rounding, nothing more (the limits in these problems
+/// are at most 4, so this is within a few 1e-12 relative too).
+const LIMIT_TOLERANCE: f64 = 1e-12;
+
 /// Within the limits: velocity and acceleration.
 fn within(state: &DofState, limits: &PositionLimits) -> bool {
-    let v_tolerance = 1e-9 * limits.max_velocity;
+    let v_tolerance = LIMIT_TOLERANCE;
     let a = &limits.acceleration;
     state.velocity <= limits.max_velocity + v_tolerance
         && state.velocity >= limits.min_velocity - v_tolerance
-        && state.acceleration <= a.max + 1e-12
-        && state.acceleration >= a.min - 1e-12
+        && state.acceleration <= a.max + LIMIT_TOLERANCE
+        && state.acceleration >= a.min - LIMIT_TOLERANCE
 }
 
 /// Inside for good: within the limits, and so is the velocity reached by jerking the
 /// acceleration to zero (a start that is not needs a brake).
 fn inside(state: &DofState, limits: &PositionLimits) -> bool {
-    let v_tolerance = 1e-9 * limits.max_velocity;
+    let v_tolerance = LIMIT_TOLERANCE;
     let c = coast(state, limits.acceleration.jerk);
     within(state, limits)
         && c <= limits.max_velocity + v_tolerance
@@ -366,5 +370,32 @@ fn a_start_that_must_pass_both_velocity_limits_is_braked_and_planned() {
     }
     assert!(inside(&braked, &limits), "the brake ends at {braked:?}");
     let profile = step_time_optimal(&start, &target, &limits).expect("a plan after the brake");
+    check(&start, &target, &limits, &profile).expect("limits and target held");
+}
+
+/// A brake that ends where jerking the acceleration to zero lands on the opposite velocity
+/// limit, then a cruise there of six minutes: the phase into the cruise ends 3e-15 away from
+/// zero acceleration, which over the cruise used to carry the velocity 1.2e-12 past its limit.
+/// The cruise now starts at exactly zero acceleration and the velocity stays within 1e-12.
+#[test]
+fn a_long_cruise_at_a_velocity_limit_does_not_drift_past_it() {
+    let start = DofState::new(-1.404400214220905, 0.1593316120127333, -6.5995431908475);
+    let target = DofState::new(-2.162887400940809, -0.2973035432111836, -0.7805011767499084);
+    let limits = PositionLimits {
+        max_velocity: 0.34015635693515156,
+        min_velocity: -0.4805538326785706,
+        acceleration: AccelerationLimits {
+            max: 3.6978486017616046,
+            min: -5.2241132115029325,
+            jerk: 1.2630763087366814,
+        },
+    };
+    let profile = step_time_optimal(&start, &target, &limits).expect("a plan after the brake");
+    let cruise = profile
+        .phases()
+        .iter()
+        .find(|phase| phase.jerk == 0.0 && phase.duration > 300.0)
+        .expect("the problem still has its long cruise");
+    assert_eq!(cruise.start.acceleration, 0.0);
     check(&start, &target, &limits, &profile).expect("limits and target held");
 }

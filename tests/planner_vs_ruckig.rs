@@ -293,7 +293,7 @@ fn after_a_brake(cases: u32, seed: u64) {
             prop_assert!((end.position - target.position).abs() < 1e-8);
             prop_assert!(end.velocity.abs() < 1e-8 && end.acceleration.abs() < 1e-10);
             // From the first phase boundary at which the state is inside, it stays inside.
-            let tolerance = 1e-9 * limits.max_velocity;
+            let tolerance = 1e-12;
             // Inside: velocity and acceleration within their limits, and the velocity reached
             // by jerking the acceleration to zero too (else it cannot avoid leaving them).
             let within = |state: &DofState| {

@@ -3,25 +3,23 @@
 //!
 //! The planner knows nothing of robots: a DoF is a number with limits. `control` uses it for
 //! joint-space and task-space motions. Everything is fixed-size (`N` is a const generic, a
-//! profile has at most nine phases), so planning and sampling allocate nothing and are
+//! profile has at most twelve phases), so planning and sampling allocate nothing and are
 //! deterministic; bad input is an error value, never a panic.
 //!
 //! - [`profile`]: a DoF's trajectory as constant-jerk phases, sampled exactly at any time.
 //! - [`velocity`]: the velocity interface of one DoF (reach a velocity and acceleration).
-//! - [`position`]: the position interface of one DoF (reach a full state), in progress.
+//! - [`position`]: the position interface of one DoF (reach a full state).
 //! - `phase`: phase synchronisation (a straight line through the DoFs' space).
 //!
 //! Online use: plan once, sample at any time with [`Trajectory::at`] (every cycle, without
 //! re-planning), and re-plan from the sampled state whenever the target changes.
 //!
-//! Status (issue 3): the velocity interface (time-optimal per DoF, time-synchronised across
-//! blocked intervals, durations rounded up to the cycle, the brake for an acceleration outside
-//! the limits; durations equal to Ruckig's) is complete. The position interface
-//! ([`position`], [`plan_position`]) is in progress: the time-optimal profile of one DoF equals
-//! Ruckig's where no brake is needed, and so does the time-synchronised duration of 7 DoFs;
-//! after a brake, 0.02% of starts stay unsolved and 0.05% differ from Ruckig; it is far slower
-//! than Ruckig. Phase synchronisation ([`phase`], both interfaces) scales the limiting DoF's
-//! profile for proportional inputs, as Ruckig does, in the time-synchronised duration.
+//! Limits hold to [`LIMIT_TOLERANCE`] (rounding) from the first moment a state is inside them.
+//! Durations equal Ruckig's (1e-9 relative) on every problem of the tests against it, and no
+//! valid problem is left unsolved (10 million synchronised 7-DoF position plans by hand). Still
+//! to come (issue 3): speed. A synchronised 7-DoF position plan costs a few hundred
+//! microseconds, where Ruckig's closed forms cost about ten; the velocity interface already
+//! is faster than Ruckig's.
 
 mod phase;
 pub mod position;
@@ -30,6 +28,15 @@ pub mod velocity;
 
 pub use profile::{DofState, Profile};
 pub use velocity::AccelerationLimits;
+
+/// How far past a velocity or acceleration limit a plan may go: rounding, nothing more. Absolute
+/// for limits up to 1, relative to the limit above.
+pub const LIMIT_TOLERANCE: f64 = 1e-12;
+
+/// [`LIMIT_TOLERANCE`] for a limit of magnitude `limit`.
+pub(crate) fn limit_tolerance(limit: f64) -> f64 {
+    LIMIT_TOLERANCE * limit.abs().max(1.0)
+}
 
 /// How the DoFs of one motion share their timing.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -425,7 +432,7 @@ fn plan_position_timed<const N: usize>(
         // it arrives from must lie within the limits too.
         let (target, limits) = (&input.target[dof], &input.limits[dof]);
         let arriving = target.arrival_velocity(limits.acceleration.jerk);
-        let tolerance = 1e-12 * limits.max_velocity.max(-limits.min_velocity);
+        let tolerance = limit_tolerance(limits.max_velocity.max(-limits.min_velocity));
         let outside =
             |v: f64| v > limits.max_velocity + tolerance || v < limits.min_velocity - tolerance;
         if outside(target.velocity) || outside(arriving) {

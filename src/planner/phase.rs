@@ -55,8 +55,9 @@ fn multiple(motion: &Motion, reference: &Motion) -> Option<f64> {
 /// linear in between), velocity at every boundary and where the acceleration crosses zero.
 fn within(profile: &Profile, bounds: &Bounds) -> bool {
     let limits = &bounds.acceleration;
-    let velocity_tolerance = 1e-9 * bounds.max_velocity.max(-bounds.min_velocity).min(1e300);
-    let acceleration_tolerance = 1e-12 * limits.max.max(-limits.min);
+    let velocity_tolerance =
+        super::limit_tolerance(bounds.max_velocity.max(-bounds.min_velocity).min(1e300));
+    let acceleration_tolerance = super::limit_tolerance(limits.max.max(-limits.min));
     let velocity_ok = |v: f64| {
         v <= bounds.max_velocity + velocity_tolerance
             && v >= bounds.min_velocity - velocity_tolerance
@@ -98,9 +99,11 @@ pub(crate) fn synchronise<const N: usize>(
             None => return false,
         }
     }
-    let mut phases: arrayvec::ArrayVec<(f64, f64), MAX_PHASES> = arrayvec::ArrayVec::new();
+    // (jerk, duration, whether the phase starts at zero acceleration: settled there, so a
+    // scaled cruise does not drift either).
+    let mut phases: arrayvec::ArrayVec<(f64, f64, bool), MAX_PHASES> = arrayvec::ArrayVec::new();
     for phase in profiles[reference].phases() {
-        let _ = phases.try_push((phase.jerk, phase.duration));
+        let _ = phases.try_push((phase.jerk, phase.duration, phase.start.acceleration == 0.0));
     }
     let mut scaled: [Profile; N] = std::array::from_fn(|_| Profile::new(DofState::default(), &[]));
     for dof in 0..N {
@@ -109,7 +112,11 @@ pub(crate) fn synchronise<const N: usize>(
             continue;
         }
         scaled[dof].reset(current[dof]);
-        for &(jerk, duration) in &phases {
+        for &(jerk, duration, from_zero) in &phases {
+            if from_zero {
+                let velocity = scaled[dof].end().velocity;
+                scaled[dof].settle(velocity, 0.0);
+            }
             scaled[dof].push(jerk * multiples[dof], duration);
         }
         if !within(&scaled[dof], &bounds[dof]) {

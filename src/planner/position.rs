@@ -115,6 +115,7 @@ fn through_peak(
     if !velocity_part(start, peak, 0.0, limits, parts.0, profile) {
         return false;
     }
+    profile.settle(peak, 0.0);
     // The second part's shape does not depend on its start position.
     let middle = DofState::new(profile.end().position, peak, 0.0);
     let mut second = Profile::new(middle, &[]);
@@ -137,7 +138,7 @@ fn through_peak(
         return false;
     }
     profile.push(0.0, cruise.max(0.0));
-    append(profile, &second);
+    profile.append(&second);
     true
 }
 
@@ -274,7 +275,7 @@ pub fn candidates(
         for &(jerk, duration) in &braking {
             profile.push(jerk, duration);
         }
-        append(&mut profile, candidate);
+        profile.append(candidate);
         let _ = found.try_push(profile);
     });
     found
@@ -428,7 +429,7 @@ pub fn step_with_duration(
     for &(jerk, t) in &braking {
         profile.push(jerk, t);
     }
-    append(&mut profile, &main);
+    profile.append(&main);
     Some(profile)
 }
 
@@ -491,7 +492,7 @@ fn arc_families(
                 );
                 out.reset(*start);
                 out.push(jerk, t);
-                append(out, &rest);
+                out.append(&rest);
                 ok
             };
             solve_family(0.0, longest(room), &[], target, limits, &after_arc, keep);
@@ -539,13 +540,6 @@ fn peak_kinks(start: &DofState, target: &DofState, limits: &PositionLimits) -> [
         target.velocity + plateau(a.min, target.acceleration),
         target.velocity - plateau(a.max, target.acceleration),
     ]
-}
-
-/// Appends `other`'s phases to `profile`.
-fn append(profile: &mut Profile, other: &Profile) {
-    for phase in other.phases() {
-        profile.push(phase.jerk, phase.duration);
-    }
 }
 
 /// The profiles of a one-parameter family `build(x, out)` (for `x` in `[lo, hi]`) that end at
@@ -810,7 +804,7 @@ fn parabola_vertex(
 /// Whether the velocity stays within its limits over the whole profile: its extrema lie at
 /// the phase boundaries or where the acceleration crosses zero inside a phase.
 fn within_velocity_limits(profile: &Profile, limits: &PositionLimits) -> bool {
-    let tolerance = 1e-9 * limits.max_velocity.max(-limits.min_velocity);
+    let tolerance = super::limit_tolerance(limits.max_velocity.max(-limits.min_velocity));
     let check =
         |v: f64| v <= limits.max_velocity + tolerance && v >= limits.min_velocity - tolerance;
     profile.phases().iter().all(|phase| {

@@ -114,6 +114,41 @@ impl Profile {
         }
     }
 
+    /// Sets the end's velocity and acceleration to `velocity` and `acceleration` where they
+    /// differ from them by rounding only (1e-12, relative above 1), which is what the profile
+    /// was built to reach: a peak velocity with zero acceleration, say. A long cruise after a
+    /// phase that ends 1e-15 away from zero acceleration would otherwise drift its velocity by
+    /// 1e-12 over a few hundred seconds.
+    pub fn settle(&mut self, velocity: f64, acceleration: f64) {
+        let close = |x: f64, y: f64| (x - y).abs() <= 1e-12 * x.abs().max(1.0);
+        if close(self.end.velocity, velocity) && close(self.end.acceleration, acceleration) {
+            self.end.velocity = velocity;
+            self.end.acceleration = acceleration;
+        }
+    }
+
+    /// Appends `other`'s phases, moved to start at this profile's end position. Velocities and
+    /// accelerations are taken as they are (`other` starts at this profile's end velocity and
+    /// acceleration, to the rounding), so the profile is the one its parts were built and
+    /// checked as, [`settle`](Self::settle)d ends and all, not one integrated again from here.
+    pub fn append(&mut self, other: &Profile) {
+        let Some(first) = other.phases.first() else {
+            return;
+        };
+        let offset = self.end.position - first.start.position;
+        for phase in other.phases() {
+            let mut phase = *phase;
+            phase.start.position += offset;
+            debug_assert!(!self.phases.is_full(), "profile overflow");
+            if self.phases.try_push(phase).is_err() {
+                return;
+            }
+            self.duration += phase.duration;
+        }
+        self.end = other.end;
+        self.end.position += offset;
+    }
+
     pub fn phases(&self) -> &[Phase] {
         &self.phases
     }
@@ -175,5 +210,29 @@ mod tests {
         assert_eq!(jerk, 0.0);
         assert!((later.position - (end.position + end.velocity)).abs() < 1e-12);
         assert_eq!(profile.at(-1.0).0, profile.start());
+    }
+
+    #[test]
+    fn an_appended_profile_moves_to_the_end_position_and_keeps_its_settled_states() {
+        let mut first = Profile::new(DofState::new(1.0, 0.0, 0.0), &[(3.0, 0.1), (-3.0, 0.1)]);
+        // Rounding leaves the acceleration a few ulps from zero; settling makes it zero.
+        first.settle(0.03, 0.0);
+        assert_eq!(first.end().acceleration, 0.0);
+        assert_eq!(first.end().velocity, 0.03);
+        // Far from the values given, settle changes nothing.
+        let before = first.end();
+        first.settle(0.5, 0.0);
+        assert_eq!(first.end(), before);
+        let second = Profile::new(DofState::new(-7.0, 0.03, 0.0), &[(0.0, 2.0), (1.0, 0.5)]);
+        let mut joined = first.clone();
+        joined.append(&second);
+        assert_eq!(joined.phases().len(), 4);
+        assert!((joined.duration() - 2.7).abs() < 1e-15);
+        let cruise = joined.phases()[2];
+        assert!((cruise.start.position - first.end().position).abs() < 1e-15);
+        assert_eq!(cruise.start.acceleration, 0.0);
+        let moved = first.end().position - (-7.0);
+        assert!((joined.end().position - (second.end().position + moved)).abs() < 1e-15);
+        assert_eq!(joined.end().velocity, second.end().velocity);
     }
 }
