@@ -31,18 +31,22 @@
 //! time-optimal-family profile, whose durations are where a DoF's feasible durations begin
 //! again after a blocked interval.
 //!
-//! The grid is coarse (24 cells) and made safe where a coarse grid fails: the edges of a
-//! family's domain are bisected to the float resolution (a root can sit in a sliver narrower
-//! than a cell), the peak velocities where a family's shape changes join the grid (two roots
-//! can sit on either side of such a kink, closer than any grid would show), and every dip of
-//! the error towards zero between grid points, or in a run's first or last cell, is searched
-//! for a sign change around its lowest point. On 30,000 time-synchronised 7-DoF problems the common duration equals
-//! Ruckig's to 1e-9 relative on every one
-//! (`time_synchronised_position_motions_against_ruckig_long`).
+//! The grid is coarse (6 cells) and made safe where a coarse grid fails: the peak velocities
+//! where a family's shape changes join the grid (two roots can sit on either side of such a
+//! kink, closer than any grid would show), every dip of the error towards zero between grid
+//! points, or in a run's first or last cell, is searched for a sign change around its lowest
+//! point, and the edges of a family's domain (where a part has no profile) are bisected to the
+//! float resolution (a root can sit in a sliver narrower than a cell). The velocity limits are
+//! checked at each root, not while bracketing: the error is smooth across the durations where
+//! a profile starts to leave them, so a root just inside needs no edge search. Between kinks
+//! the error is a smooth function of one variable with few extrema; the tests against Ruckig
+//! (durations equal on every problem) pass with a single cell, six leave a margin. On 30,000
+//! time-synchronised 7-DoF problems the common duration equals Ruckig's to 1e-9 relative on
+//! every one (`time_synchronised_position_motions_against_ruckig_long`).
 //!
-//! Still to come: speed. A synchronised 7-DoF plan costs a few hundred microseconds (about
-//! 2.7 million instructions, from 5.9 million with a 96-cell grid and bisection), where
-//! Ruckig's closed forms for each profile shape cost about ten.
+//! Still to come: speed. A synchronised 7-DoF plan costs about two hundred microseconds (about
+//! 900 evaluations of a family, from 2,060 with a 24-cell grid, 5.9 million instructions with
+//! 96 cells and bisection), where Ruckig's closed forms for each profile shape cost about ten.
 
 use super::profile::{DofState, Profile};
 use super::velocity::{self, AccelerationLimits};
@@ -78,8 +82,8 @@ const DIP_RESOLUTION: f64 = 1e-9;
 /// The golden-section step, `2 - phi`.
 const GOLDEN: f64 = 0.381_966_011_250_105_1;
 
-/// Grid on which a family's position error is bracketed before narrowing.
-const GRID: usize = 24;
+/// Grid on which a family's position error is bracketed before narrowing (kinks join it).
+const GRID: usize = 6;
 
 /// Most kinks of a family added to its grid.
 const MAX_KINKS: usize = 8;
@@ -112,33 +116,36 @@ fn through_peak(
     limits: &PositionLimits,
     profile: &mut Profile,
 ) -> bool {
-    if !velocity_part(start, peak, 0.0, limits, parts.0, profile) {
+    let Some(first) = velocity_part(start, peak, 0.0, limits, parts.0) else {
         return false;
-    }
+    };
+    profile.reset(*start);
+    velocity::push_all(profile, &first);
     profile.settle(peak, 0.0);
     // The second part's shape does not depend on its start position.
-    let middle = DofState::new(profile.end().position, peak, 0.0);
-    let mut second = Profile::new(middle, &[]);
-    if !velocity_part(
+    let middle = DofState::new(0.0, peak, 0.0);
+    let Some(second) = velocity_part(
         &middle,
         target.velocity,
         target.acceleration,
         limits,
         parts.1,
-        &mut second,
-    ) {
+    ) else {
         return false;
-    }
+    };
     let cruise = match cruise {
         Cruise::None => 0.0,
         Cruise::For(duration) => duration,
-        Cruise::Filling(total) => total - profile.duration() - second.duration(),
+        Cruise::Filling(total) => {
+            let second_duration = second.iter().fold(0.0, |sum, phase| sum + phase.1);
+            total - profile.duration() - second_duration
+        }
     };
     if cruise < -1e-12 {
         return false;
     }
     profile.push(0.0, cruise.max(0.0));
-    profile.append(&second);
+    velocity::push_all(profile, &second);
     true
 }
 
@@ -433,26 +440,22 @@ pub fn step_with_duration(
     Some(profile)
 }
 
-/// A velocity-interface motion into `out`: time-optimal, or lasting `duration`.
+/// The phases of a velocity-interface motion: time-optimal, or lasting `duration`.
 fn velocity_part(
     from: &DofState,
     velocity: f64,
     acceleration: f64,
     limits: &PositionLimits,
     duration: Option<f64>,
-    out: &mut Profile,
-) -> bool {
+) -> Option<velocity::VelocityPhases> {
     match duration {
-        None => {
-            velocity::time_optimal_into(from, velocity, acceleration, &limits.acceleration, out)
-        }
-        Some(duration) => velocity::with_duration_into(
+        None => velocity::time_optimal_phases(from, velocity, acceleration, &limits.acceleration),
+        Some(duration) => velocity::with_duration_phases(
             from,
             velocity,
             acceleration,
             &limits.acceleration,
             duration,
-            out,
         ),
     }
 }
@@ -481,19 +484,19 @@ fn arc_families(
         if room > 0.0 {
             let after_arc = |t: f64, out: &mut Profile| {
                 let middle = start.after(jerk, t);
-                let mut rest = Profile::new(middle, &[]);
-                let ok = velocity_part(
+                let Some(rest) = velocity_part(
                     &middle,
                     target.velocity,
                     target.acceleration,
                     limits,
                     rest_of(t),
-                    &mut rest,
-                );
+                ) else {
+                    return false;
+                };
                 out.reset(*start);
                 out.push(jerk, t);
-                out.append(&rest);
-                ok
+                velocity::push_all(out, &rest);
+                true
             };
             solve_family(0.0, longest(room), &[], target, limits, &after_arc, keep);
         }
@@ -505,16 +508,19 @@ fn arc_families(
         if room > 0.0 {
             let before_arc = |t: f64, out: &mut Profile| {
                 let arc_start = target.after(jerk, -t);
-                let ok = velocity_part(
+                let Some(first) = velocity_part(
                     start,
                     arc_start.velocity,
                     arc_start.acceleration,
                     limits,
                     rest_of(t),
-                    out,
-                );
+                ) else {
+                    return false;
+                };
+                out.reset(*start);
+                velocity::push_all(out, &first);
                 out.push(jerk, t);
-                ok
+                true
             };
             solve_family(0.0, longest(room), &[], target, limits, &before_arc, keep);
         }
@@ -557,10 +563,8 @@ fn solve_family(
     keep: &mut dyn FnMut(&Profile),
 ) {
     let mut scratch = Profile::new(*target, &[]);
-    let error = |x: f64, out: &mut Profile| {
-        (build(x, out) && within_velocity_limits(out, limits))
-            .then(|| out.end().position - target.position)
-    };
+    let error =
+        |x: f64, out: &mut Profile| build(x, out).then(|| out.end().position - target.position);
     let tolerance = 1e-8 * (1.0 + target.position.abs());
     // The sign change between two defined points, narrowed by false position with the
     // Illinois correction (the end kept twice in a row has its value halved, so both ends
@@ -615,7 +619,9 @@ fn solve_family(
         // The end nearer the target is the root (the other can be a whole step away when an
         // evaluation lands exactly on it).
         let root = if error_a.abs() <= error_b.abs() { a } else { b };
-        if error(root, scratch).is_some_and(|f| f.abs() <= tolerance) {
+        if error(root, scratch).is_some_and(|f| f.abs() <= tolerance)
+            && within_velocity_limits(scratch, limits)
+        {
             keep(scratch);
         }
     };

@@ -79,7 +79,32 @@ pub fn time_optimal_into(
     limits: &AccelerationLimits,
     profile: &mut Profile,
 ) -> bool {
-    let inside = start_with_brake(start, limits, profile);
+    profile.reset(*start);
+    time_optimal_phases(start, target_velocity, target_acceleration, limits)
+        .map(|phases| push_all(profile, &phases))
+        .is_some()
+}
+
+/// The phases of a velocity-interface profile, as `(jerk, duration)`: the brake (if any) and
+/// the three of its shape. The position interface builds its profiles from these without a
+/// [`Profile`] of their own.
+pub type VelocityPhases = ArrayVec<(f64, f64), 4>;
+
+/// Appends `phases` to `profile`.
+pub fn push_all(profile: &mut Profile, phases: &VelocityPhases) {
+    for &(jerk, duration) in phases {
+        profile.push(jerk, duration);
+    }
+}
+
+/// The phases of [`step_time_optimal`]; `None` if no shape fits.
+pub fn time_optimal_phases(
+    start: &DofState,
+    target_velocity: f64,
+    target_acceleration: f64,
+    limits: &AccelerationLimits,
+) -> Option<VelocityPhases> {
+    let (mut phases, inside) = braked(start, limits);
     let (v0, a0) = (inside.velocity, inside.acceleration);
     let dv = target_velocity - v0;
     let af = target_acceleration;
@@ -117,13 +142,9 @@ pub fn time_optimal_into(
             ));
         }
     }
-    let Some((_, phases)) = best else {
-        return false;
-    };
-    for (jerk, duration) in phases {
-        profile.push(jerk, duration);
-    }
-    true
+    let (_, shape_phases) = best?;
+    phases.extend(shape_phases);
+    Some(phases)
 }
 
 /// A profile from `start` to the target that lasts exactly `duration` (which must be at least
@@ -156,8 +177,28 @@ pub fn with_duration_into(
     duration: f64,
     profile: &mut Profile,
 ) -> bool {
-    let inside = start_with_brake(start, limits, profile);
-    let remaining = duration - profile.duration();
+    profile.reset(*start);
+    with_duration_phases(
+        start,
+        target_velocity,
+        target_acceleration,
+        limits,
+        duration,
+    )
+    .map(|phases| push_all(profile, &phases))
+    .is_some()
+}
+
+/// The phases of [`step_with_duration`]; `None` if no shape fits.
+pub fn with_duration_phases(
+    start: &DofState,
+    target_velocity: f64,
+    target_acceleration: f64,
+    limits: &AccelerationLimits,
+    duration: f64,
+) -> Option<VelocityPhases> {
+    let (mut phases, inside) = braked(start, limits);
+    let remaining = duration - phases.iter().map(|p| p.1).sum::<f64>();
     let (v0, a0) = (inside.velocity, inside.acceleration);
     let dv = target_velocity - v0;
     let af = target_acceleration;
@@ -169,15 +210,13 @@ pub fn with_duration_into(
         let b = remaining + a0 / j1 - af / j3;
         let c = af * af / (2.0 * j3) - a0 * a0 / (2.0 * j1) - dv;
         for peak in quadratic_roots(a, b, c).into_iter().flatten() {
-            if let Some(phases) = shape(a0, af, dv, peak, j1, j3, Some(remaining), limits) {
-                for (jerk, duration) in phases {
-                    profile.push(jerk, duration);
-                }
-                return true;
+            if let Some(shape_phases) = shape(a0, af, dv, peak, j1, j3, Some(remaining), limits) {
+                phases.extend(shape_phases);
+                return Some(phases);
             }
         }
     }
-    false
+    None
 }
 
 /// Durations at which the set of durations this DoF can meet (with [`step_with_duration`])
@@ -194,9 +233,8 @@ pub fn duration_candidates(
     target_acceleration: f64,
     limits: &AccelerationLimits,
 ) -> ArrayVec<f64, 48> {
-    let mut braking = Profile::new(*start, &[]);
-    let inside = start_with_brake(start, limits, &mut braking);
-    let offset = braking.duration();
+    let (braking, inside) = braked(start, limits);
+    let offset = braking.first().map_or(0.0, |brake| brake.1);
     let (v0, a0) = (inside.velocity, inside.acceleration);
     let dv = target_velocity - v0;
     let af = target_acceleration;
@@ -231,20 +269,16 @@ pub fn duration_candidates(
     candidates
 }
 
-/// Restarts `profile` at `start` with the brake phase (if any); returns the state after it.
-fn start_with_brake(
-    start: &DofState,
-    limits: &AccelerationLimits,
-    profile: &mut Profile,
-) -> DofState {
-    profile.reset(*start);
+/// The brake phase (if any) and the state after it, its acceleration exactly at the limit.
+fn braked(start: &DofState, limits: &AccelerationLimits) -> (VelocityPhases, DofState) {
+    let mut phases = VelocityPhases::new();
+    let mut inside = *start;
     if let Some((jerk, duration)) = brake(start, limits) {
-        profile.push(jerk, duration);
+        phases.push((jerk, duration));
+        inside = start.after(jerk, duration);
     }
-    let mut inside = profile.end();
-    // The brake ends exactly at the limit.
     inside.acceleration = inside.acceleration.clamp(limits.min, limits.max);
-    inside
+    (phases, inside)
 }
 
 /// The phases of the shape with jerks `j1`, `j3` and plateau `peak`, if they are valid: no
