@@ -445,10 +445,17 @@ fn plan_position_timed<const N: usize>(
             });
         }
     }
-    let candidates: [arrayvec::ArrayVec<Profile, { position::MAX_CANDIDATES }>; N] =
-        std::array::from_fn(|dof| {
-            position::candidates(&input.current[dof], &input.target[dof], &input.limits[dof])
-        });
+    // Filled in place: N arrays of MAX_CANDIDATES profiles are tens of kilobytes to move.
+    let mut candidates: [arrayvec::ArrayVec<Profile, { position::MAX_CANDIDATES }>; N] =
+        std::array::from_fn(|_| arrayvec::ArrayVec::new());
+    for (dof, found) in candidates.iter_mut().enumerate() {
+        position::candidates_into(
+            &input.current[dof],
+            &input.target[dof],
+            &input.limits[dof],
+            found,
+        );
+    }
     let mut profiles: [Profile; N] =
         std::array::from_fn(|_| Profile::new(DofState::default(), &[]));
     for dof in 0..N {

@@ -271,21 +271,35 @@ pub fn candidates(
     target: &DofState,
     limits: &PositionLimits,
 ) -> arrayvec::ArrayVec<Profile, MAX_CANDIDATES> {
+    let mut found = arrayvec::ArrayVec::new();
+    candidates_into(start, target, limits, &mut found);
+    found
+}
+
+/// [`candidates`] written into `found` (emptied first), in place.
+pub fn candidates_into(
+    start: &DofState,
+    target: &DofState,
+    limits: &PositionLimits,
+    found: &mut arrayvec::ArrayVec<Profile, MAX_CANDIDATES>,
+) {
+    found.clear();
     let braking = brake(start, limits);
     let mut braked = *start;
     for &(jerk, duration) in &braking {
         braked = braked.after(jerk, duration);
     }
-    let mut found = arrayvec::ArrayVec::new();
     candidates_from_inside(&braked, target, limits, &mut |candidate: &Profile| {
+        if found.is_full() {
+            return;
+        }
         let mut profile = Profile::new(*start, &[]);
         for &(jerk, duration) in &braking {
             profile.push(jerk, duration);
         }
         profile.append(candidate);
-        let _ = found.try_push(profile);
+        found.push(profile);
     });
-    found
 }
 
 /// The time-optimal profile from `start` to `target` within `limits` (after a [`brake`] where
