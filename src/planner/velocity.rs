@@ -105,9 +105,36 @@ pub fn time_optimal_phases(
     limits: &AccelerationLimits,
 ) -> Option<VelocityPhases> {
     let (mut phases, inside) = braked(start, limits);
-    let (v0, a0) = (inside.velocity, inside.acceleration);
-    let dv = target_velocity - v0;
-    let af = target_acceleration;
+    let dv = target_velocity - inside.velocity;
+    let shape_phases = fastest_shape(inside.acceleration, target_acceleration, dv, limits)?;
+    let _ = phases.try_extend_from_slice(&shape_phases);
+    Some(phases)
+}
+
+/// The time-optimal shape from acceleration `a0` to `af` with velocity change `dv`. The
+/// direction follows from comparing `dv` with the velocity change of the direct ramp from `a0`
+/// to `af`: more needs the acceleration raised first (`+J`, then `-J`), less lowered first;
+/// the peak is where the two ramps meet, or the limit with a plateau. Where rounding leaves
+/// that shape invalid (a ramp of length -1e-16, a peak a hair past a limit), every shape is
+/// tried ([`fastest_shape_of_all`]); on a million random problems both give the same duration
+/// (`the_direct_shape_is_the_fastest_of_all`).
+fn fastest_shape(a0: f64, af: f64, dv: f64, limits: &AccelerationLimits) -> Option<Phases> {
+    let j = limits.jerk;
+    let ramp = (a0 + af) * (af - a0).abs() / (2.0 * j);
+    let first_jerk = if dv >= ramp { j } else { -j };
+    let square = first_jerk * dv + 0.5 * (a0 * a0 + af * af);
+    let root = first_jerk.signum() * square.max(0.0).sqrt();
+    // The nearer root works where the ramps barely part (on the direct ramp itself, one of
+    // them has no length); else the farther one, at a limit with a plateau if it lies beyond.
+    let with_peak = |peak: f64| shape(a0, af, dv, peak, first_jerk, -first_jerk, None, limits);
+    with_peak(-root)
+        .or_else(|| with_peak(root.clamp(limits.min, limits.max)))
+        .or_else(|| fastest_shape_of_all(a0, af, dv, limits))
+}
+
+/// The fastest valid shape of all: both first jerks, each with the two peaks where its ramps
+/// meet and the plateau at the limit it heads for.
+fn fastest_shape_of_all(a0: f64, af: f64, dv: f64, limits: &AccelerationLimits) -> Option<Phases> {
     let j = limits.jerk;
     let mut best: Option<(f64, Phases)> = None;
     let mut consider = |phases: Option<Phases>| {
@@ -142,9 +169,7 @@ pub fn time_optimal_phases(
             ));
         }
     }
-    let (_, shape_phases) = best?;
-    phases.extend(shape_phases);
-    Some(phases)
+    best.map(|(_, phases)| phases)
 }
 
 /// A profile from `start` to the target that lasts exactly `duration` (which must be at least
@@ -211,7 +236,7 @@ pub fn with_duration_phases(
         let c = af * af / (2.0 * j3) - a0 * a0 / (2.0 * j1) - dv;
         for peak in quadratic_roots(a, b, c).into_iter().flatten() {
             if let Some(shape_phases) = shape(a0, af, dv, peak, j1, j3, Some(remaining), limits) {
-                phases.extend(shape_phases);
+                let _ = phases.try_extend_from_slice(&shape_phases);
                 return Some(phases);
             }
         }
@@ -331,4 +356,60 @@ fn quadratic_roots(a: f64, b: f64, c: f64) -> [Option<f64>; 2] {
     let first = q / a;
     let second = if q.abs() > 1e-300 { c / q } else { first };
     [Some(first), Some(second)]
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The direct shape against every shape, on random accelerations, velocity changes and
+    /// limits (a seeded xorshift): the same validity and the same duration.
+    #[test]
+    fn the_direct_shape_is_the_fastest_of_all() {
+        let mut state = 0x2545_f491_4f6c_dd1du64;
+        let mut uniform = move |lo: f64, hi: f64| {
+            state ^= state << 13;
+            state ^= state >> 7;
+            state ^= state << 17;
+            lo + (hi - lo) * ((state >> 11) as f64 / (1u64 << 53) as f64)
+        };
+        let duration = |phases: &Phases| phases.iter().map(|p| p.1).sum::<f64>();
+        let mut plateaus = 0;
+        for case in 0..1_000_000 {
+            let limits = AccelerationLimits {
+                max: uniform(0.1, 5.0),
+                min: -uniform(0.1, 5.0),
+                jerk: uniform(0.1, 20.0),
+            };
+            // Some accelerations exactly at a limit or zero, some velocity changes zero.
+            let pick = |x: f64, u: f64| match (u * 8.0) as u32 {
+                0 => limits.max,
+                1 => limits.min,
+                2 => 0.0,
+                _ => x,
+            };
+            let a0 = pick(uniform(limits.min, limits.max), uniform(0.0, 1.0));
+            let af = pick(uniform(limits.min, limits.max), uniform(0.0, 1.0));
+            let dv = if uniform(0.0, 1.0) < 0.05 {
+                0.0
+            } else {
+                uniform(-6.0, 6.0)
+            };
+            let direct = fastest_shape(a0, af, dv, &limits);
+            let all = fastest_shape_of_all(a0, af, dv, &limits);
+            match (direct, all) {
+                (Some(direct), Some(all)) => {
+                    let (d, a) = (duration(&direct), duration(&all));
+                    assert!(
+                        (d - a).abs() <= 1e-12 * a.max(1.0),
+                        "case {case}: {d} against {a} for a0 {a0}, af {af}, dv {dv}, {limits:?}"
+                    );
+                    plateaus += (direct[1].1 > 0.0) as u32;
+                }
+                (None, None) => {}
+                other => panic!("case {case}: {other:?} for a0 {a0}, af {af}, dv {dv}, {limits:?}"),
+            }
+        }
+        assert!(plateaus > 100_000, "only {plateaus} shapes with a plateau");
+    }
 }
