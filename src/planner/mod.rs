@@ -17,9 +17,8 @@
 //! Limits hold to [`LIMIT_TOLERANCE`] (rounding) from the first moment a state is inside them.
 //! Durations equal Ruckig's (1e-9 relative) on every problem of the tests against it, and no
 //! valid problem is left unsolved (10 million synchronised 7-DoF position plans by hand). Still
-//! to come (issue 3): speed. A synchronised 7-DoF position plan costs a few hundred
-//! microseconds, where Ruckig's closed forms cost about ten; the velocity interface already
-//! is faster than Ruckig's.
+//! to come (issue 3): speed. A synchronised 7-DoF position plan costs 110-140 microseconds,
+//! where Ruckig's closed forms cost about ten; the velocity interface is as fast as Ruckig's.
 
 mod phase;
 pub mod position;

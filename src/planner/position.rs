@@ -44,9 +44,10 @@
 //! time-synchronised 7-DoF problems the common duration equals Ruckig's to 1e-9 relative on
 //! every one (`time_synchronised_position_motions_against_ruckig_long`).
 //!
-//! Still to come: speed. A synchronised 7-DoF plan costs about two hundred microseconds (about
-//! 900 evaluations of a family, from 2,060 with a 24-cell grid, 5.9 million instructions with
-//! 96 cells and bisection), where Ruckig's closed forms for each profile shape cost about ten.
+//! Still to come: speed. A synchronised 7-DoF plan costs 110-140 microseconds (about 900
+//! evaluations of a family, 0.7 million instructions; 2,060 evaluations with a 24-cell grid,
+//! 5.9 million instructions with 96 cells and bisection), where Ruckig's closed forms for each
+//! profile shape cost about ten.
 
 use super::profile::{DofState, Profile};
 use super::velocity::{self, AccelerationLimits};
