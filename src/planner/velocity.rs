@@ -363,16 +363,12 @@ mod tests {
     use super::*;
 
     /// The direct shape against every shape, on random accelerations, velocity changes and
-    /// limits (a seeded xorshift): the same validity and the same duration.
+    /// limits (seeded): the same validity and the same duration.
     #[test]
     fn the_direct_shape_is_the_fastest_of_all() {
-        let mut state = 0x2545_f491_4f6c_dd1du64;
-        let mut uniform = move |lo: f64, hi: f64| {
-            state ^= state << 13;
-            state ^= state >> 7;
-            state ^= state << 17;
-            lo + (hi - lo) * ((state >> 11) as f64 / (1u64 << 53) as f64)
-        };
+        use rand::{RngExt, SeedableRng, rngs::SmallRng};
+        let mut rng = SmallRng::seed_from_u64(0x2545_f491_4f6c_dd1d);
+        let mut uniform = |lo: f64, hi: f64| rng.random_range(lo..hi);
         let duration = |phases: &Phases| phases.iter().map(|p| p.1).sum::<f64>();
         let mut plateaus = 0;
         for case in 0..1_000_000 {
