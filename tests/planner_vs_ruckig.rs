@@ -181,27 +181,19 @@ fn position_problem(
         )
 }
 
+/// Ruckig's duration for one DoF's position-interface problem.
 fn ruckig_position_duration(
     start: &DofState,
     target: &DofState,
     limits: &selfcal::planner::position::PositionLimits,
 ) -> Option<f64> {
-    let mut ruckig = Ruckig::new_offline(1, 0);
-    let mut input = InputParameter::new(1);
-    input.current_position = vec![start.position];
-    input.current_velocity = vec![start.velocity];
-    input.current_acceleration = vec![start.acceleration];
-    input.target_position = vec![target.position];
-    input.target_velocity = vec![target.velocity];
-    input.target_acceleration = vec![target.acceleration];
-    input.max_velocity = vec![limits.max_velocity];
-    input.max_acceleration = vec![limits.acceleration.max];
-    input.max_jerk = vec![limits.acceleration.jerk];
-    let mut trajectory = RuckigTrajectory::new(1, 0);
-    match ruckig.calculate(&mut input, &mut trajectory) {
-        ruckig::Result::Working | ruckig::Result::Finished => Some(trajectory.get_duration()),
-        _ => None,
-    }
+    let input = selfcal::planner::PositionInput {
+        current: [*start],
+        target: [*target],
+        limits: [*limits],
+        synchronization: Synchronization::Time,
+    };
+    common::ruckig_position_duration(&input, ruckig::Synchronization::Time)
 }
 
 /// The position interface: the time-optimal profile of one DoF, against

@@ -1,6 +1,6 @@
 //! Seeded 7-DoF position problems and their Ruckig inputs, shared by the planner benchmark
-//! (`benches/planner.rs`) and the planner examples through `#[path]`, so all of them measure
-//! the same distribution.
+//! (`benches/planner.rs`), the planner examples and the planner tests (`tests/common`) through
+//! `#[path]`, so all of them measure the same distribution and ask Ruckig the same way.
 
 use ruckig::InputParameter;
 use selfcal::planner::position::PositionLimits;
@@ -44,9 +44,10 @@ pub fn moderate_problem(
     }
 }
 
-/// The same problem as Ruckig's input.
-pub fn ruckig_position_input(problem: &PositionInput<N>) -> InputParameter {
-    let mut input = InputParameter::new(N);
+/// The same problem as Ruckig's input (Ruckig's default synchronisation, time; its minimum
+/// limits the negated maximum ones). The planner tests use it too (`tests/common`).
+pub fn ruckig_position_input<const M: usize>(problem: &PositionInput<M>) -> InputParameter {
+    let mut input = InputParameter::new(M);
     input.current_position = problem.current.iter().map(|s| s.position).collect();
     input.current_velocity = problem.current.iter().map(|s| s.velocity).collect();
     input.current_acceleration = problem.current.iter().map(|s| s.acceleration).collect();

@@ -2,6 +2,10 @@
 
 use proptest::test_runner::{Config, RngAlgorithm, TestRng, TestRunner};
 
+#[path = "../../examples/shared/planner_problems.rs"]
+#[allow(dead_code)] // The tests take only the Ruckig input from it.
+mod planner_problems;
+
 /// A proptest runner for `cases` cases from a fixed seed (ChaCha), with no failure files:
 /// every run checks the same cases, and a failure prints its shrunk input.
 pub fn runner(cases: u32, seed: u64) -> TestRunner {
@@ -25,18 +29,9 @@ pub fn ruckig_position_duration<const M: usize>(
     input: &selfcal::planner::PositionInput<M>,
     synchronization: ruckig::Synchronization,
 ) -> Option<f64> {
-    use ruckig::{InputParameter, Ruckig, Trajectory};
+    use ruckig::{Ruckig, Trajectory};
     let mut ruckig = Ruckig::new_offline(M, 0);
-    let mut parameters = InputParameter::new(M);
-    parameters.current_position = input.current.iter().map(|s| s.position).collect();
-    parameters.current_velocity = input.current.iter().map(|s| s.velocity).collect();
-    parameters.current_acceleration = input.current.iter().map(|s| s.acceleration).collect();
-    parameters.target_position = input.target.iter().map(|s| s.position).collect();
-    parameters.target_velocity = input.target.iter().map(|s| s.velocity).collect();
-    parameters.target_acceleration = input.target.iter().map(|s| s.acceleration).collect();
-    parameters.max_velocity = input.limits.iter().map(|l| l.max_velocity).collect();
-    parameters.max_acceleration = input.limits.iter().map(|l| l.acceleration.max).collect();
-    parameters.max_jerk = input.limits.iter().map(|l| l.acceleration.jerk).collect();
+    let mut parameters = planner_problems::ruckig_position_input(input);
     parameters.synchronization = synchronization;
     let mut trajectory = Trajectory::new(M, 0);
     match ruckig.calculate(&mut parameters, &mut trajectory) {
