@@ -49,7 +49,7 @@
 //! 5.9 million instructions with 96 cells and bisection), where Ruckig's closed forms for each
 //! profile shape cost about ten.
 
-use super::profile::{DofState, Profile};
+use super::profile::{DofState, PhaseSink, Profile, Reach};
 use super::velocity::{self, AccelerationLimits};
 
 /// Limits of one DoF for the position interface.
@@ -108,14 +108,14 @@ enum Cruise {
 /// a velocity-interface motion to `(peak, 0)`, a cruise at `peak`, and one to the target, each
 /// part time-optimal or lasting the duration given in `parts`. False if a part has no profile
 /// or the cruise would be negative; the velocity limits are the caller's to check.
-fn through_peak(
+fn through_peak<S: PhaseSink>(
     start: &DofState,
     target: &DofState,
     peak: f64,
     parts: (Option<f64>, Option<f64>),
     cruise: Cruise,
     limits: &PositionLimits,
-    profile: &mut Profile,
+    profile: &mut S,
 ) -> bool {
     let Some(first) = velocity_part(start, peak, 0.0, limits, parts.0) else {
         return false;
@@ -353,8 +353,12 @@ fn candidates_from_inside(
         }
     }
     // Without a cruise: the peak velocity is the unknown.
-    let through = |peak: f64, out: &mut Profile| {
-        through_peak(start, target, peak, (None, None), Cruise::None, limits, out)
+    let through = ThroughPeak {
+        start,
+        target,
+        limits,
+        parts: (None, None),
+        cruise: Cruise::None,
     };
     solve_family(
         limits.min_velocity,
@@ -402,16 +406,12 @@ pub fn step_with_duration(
         }
     };
     let start = &braked;
-    let cruising = |peak: f64, out: &mut Profile| {
-        through_peak(
-            start,
-            target,
-            peak,
-            (None, None),
-            Cruise::Filling(remaining),
-            limits,
-            out,
-        )
+    let cruising = ThroughPeak {
+        start,
+        target,
+        limits,
+        parts: (None, None),
+        cruise: Cruise::Filling(remaining),
     };
     let kinks = peak_kinks(start, target, limits);
     solve_family(
@@ -433,8 +433,12 @@ pub fn step_with_duration(
         }
         let first = fraction * remaining;
         let parts = (Some(first), Some(remaining - first));
-        let split = |peak: f64, out: &mut Profile| {
-            through_peak(start, target, peak, parts, Cruise::None, limits, out)
+        let split = ThroughPeak {
+            start,
+            target,
+            limits,
+            parts,
+            cruise: Cruise::None,
         };
         solve_family(
             limits.min_velocity,
@@ -488,32 +492,22 @@ fn arc_families(
     keep: &mut dyn FnMut(&Profile),
 ) {
     let acceleration = &limits.acceleration;
-    let rest_of = |t: f64| duration.map(|d| d - t);
     let longest = |room: f64| (room / acceleration.jerk).min(duration.unwrap_or(f64::INFINITY));
     for jerk in [acceleration.jerk, -acceleration.jerk] {
+        let arc = Arc {
+            start,
+            target,
+            limits,
+            jerk,
+            duration,
+        };
         let room = if jerk > 0.0 {
             acceleration.max - start.acceleration
         } else {
             start.acceleration - acceleration.min
         };
         if room > 0.0 {
-            let after_arc = |t: f64, out: &mut Profile| {
-                let middle = start.after(jerk, t);
-                let Some(rest) = velocity_part(
-                    &middle,
-                    target.velocity,
-                    target.acceleration,
-                    limits,
-                    rest_of(t),
-                ) else {
-                    return false;
-                };
-                out.reset(*start);
-                out.push(jerk, t);
-                velocity::push_all(out, &rest);
-                true
-            };
-            solve_family(0.0, longest(room), &[], target, limits, &after_arc, keep);
+            solve_family(0.0, longest(room), &[], target, limits, &First(arc), keep);
         }
         let room = if jerk > 0.0 {
             target.acceleration - acceleration.min
@@ -521,24 +515,91 @@ fn arc_families(
             acceleration.max - target.acceleration
         };
         if room > 0.0 {
-            let before_arc = |t: f64, out: &mut Profile| {
-                let arc_start = target.after(jerk, -t);
-                let Some(first) = velocity_part(
-                    start,
-                    arc_start.velocity,
-                    arc_start.acceleration,
-                    limits,
-                    rest_of(t),
-                ) else {
-                    return false;
-                };
-                out.reset(*start);
-                velocity::push_all(out, &first);
-                out.push(jerk, t);
-                true
-            };
-            solve_family(0.0, longest(room), &[], target, limits, &before_arc, keep);
+            solve_family(0.0, longest(room), &[], target, limits, &Last(arc), keep);
         }
+    }
+}
+
+/// A one-parameter family of profiles, as [`solve_family`] searches it.
+trait Family {
+    /// The family's profile at `x` into `sink`; false where `x` has none.
+    fn build<S: PhaseSink>(&self, x: f64, sink: &mut S) -> bool;
+}
+
+/// The profiles of [`through_peak`] with the peak velocity as the unknown.
+struct ThroughPeak<'a> {
+    start: &'a DofState,
+    target: &'a DofState,
+    limits: &'a PositionLimits,
+    parts: (Option<f64>, Option<f64>),
+    cruise: Cruise,
+}
+
+impl Family for ThroughPeak<'_> {
+    fn build<S: PhaseSink>(&self, peak: f64, sink: &mut S) -> bool {
+        let (start, target, limits) = (self.start, self.target, self.limits);
+        through_peak(start, target, peak, self.parts, self.cruise, limits, sink)
+    }
+}
+
+/// A jerk arc at `jerk` and a velocity-interface motion (time-optimal, or taking what the arc
+/// leaves of `duration`), the arc's length the unknown: the arc first ([`First`]) or last
+/// ([`Last`], integrated backwards from the target).
+#[derive(Clone, Copy)]
+struct Arc<'a> {
+    start: &'a DofState,
+    target: &'a DofState,
+    limits: &'a PositionLimits,
+    jerk: f64,
+    duration: Option<f64>,
+}
+
+struct First<'a>(Arc<'a>);
+
+struct Last<'a>(Arc<'a>);
+
+impl Family for First<'_> {
+    fn build<S: PhaseSink>(&self, t: f64, sink: &mut S) -> bool {
+        let Arc {
+            start,
+            target,
+            limits,
+            jerk,
+            duration,
+        } = self.0;
+        let middle = start.after(jerk, t);
+        let rest = duration.map(|d| d - t);
+        let velocity = target.velocity;
+        let Some(rest) = velocity_part(&middle, velocity, target.acceleration, limits, rest) else {
+            return false;
+        };
+        sink.reset(*start);
+        sink.push(jerk, t);
+        velocity::push_all(sink, &rest);
+        true
+    }
+}
+
+impl Family for Last<'_> {
+    fn build<S: PhaseSink>(&self, t: f64, sink: &mut S) -> bool {
+        let Arc {
+            start,
+            target,
+            limits,
+            jerk,
+            duration,
+        } = self.0;
+        let arc_start = target.after(jerk, -t);
+        let rest = duration.map(|d| d - t);
+        let velocity = arc_start.velocity;
+        let Some(first) = velocity_part(start, velocity, arc_start.acceleration, limits, rest)
+        else {
+            return false;
+        };
+        sink.reset(*start);
+        velocity::push_all(sink, &first);
+        sink.push(jerk, t);
+        true
     }
 }
 
@@ -568,27 +629,30 @@ fn peak_kinks(start: &DofState, target: &DofState, limits: &PositionLimits) -> [
 /// are bracketed on a grid (and in its dips) and narrowed to the float resolution, and each
 /// root's profile is offered to `keep`. `kinks` join the grid: points where the family's shape
 /// changes, around which a pair of roots can sit closer together than any grid would show.
-fn solve_family(
+fn solve_family<F: Family>(
     lo: f64,
     hi: f64,
     kinks: &[f64],
     target: &DofState,
     limits: &PositionLimits,
-    build: &dyn Fn(f64, &mut Profile) -> bool,
+    family: &F,
     keep: &mut dyn FnMut(&Profile),
 ) {
+    // Trial points need only the end position; a root's whole profile is built once.
+    let error = |x: f64| {
+        let mut reach = Reach::default();
+        family
+            .build(x, &mut reach)
+            .then(|| reach.end().position - target.position)
+    };
     let mut scratch = Profile::new(*target, &[]);
-    let error =
-        |x: f64, out: &mut Profile| build(x, out).then(|| out.end().position - target.position);
     let tolerance = 1e-8 * (1.0 + target.position.abs());
     // The sign change between two defined points, narrowed by false position with the
     // Illinois correction (the end kept twice in a row has its value halved, so both ends
     // close in) and bisection whenever an interpolated point would not fall strictly inside:
     // a handful of evaluations where bisection to the float resolution takes some sixty.
     // The root's profile, if its error is within the tolerance, is offered to `keep`.
-    let mut narrow = |(mut a, mut error_a): (f64, f64),
-                      (mut b, mut error_b): (f64, f64),
-                      scratch: &mut Profile| {
+    let mut narrow = |(mut a, mut error_a): (f64, f64), (mut b, mut error_b): (f64, f64)| {
         let resolution = 4.0 * f64::EPSILON * (a.abs().max(b.abs()) + f64::MIN_POSITIVE);
         // The values interpolated on: the errors, the one at an end kept twice halved.
         let (mut fa, mut fb) = (error_a, error_b);
@@ -607,11 +671,11 @@ fn solve_family(
             } else {
                 midpoint
             };
-            let mut value = error(m, scratch);
+            let mut value = error(m);
             // An interpolated point in a gap of the family's domain: bisect instead.
             if value.is_none() && m != midpoint {
                 m = midpoint;
-                value = error(m, scratch);
+                value = error(m);
             }
             match value {
                 Some(fm) if fm.signum() == fa.signum() && fm != 0.0 => {
@@ -634,23 +698,24 @@ fn solve_family(
         // The end nearer the target is the root (the other can be a whole step away when an
         // evaluation lands exactly on it).
         let root = if error_a.abs() <= error_b.abs() { a } else { b };
-        if error(root, scratch).is_some_and(|f| f.abs() <= tolerance)
-            && within_velocity_limits(scratch, limits)
+        if family.build(root, &mut scratch)
+            && (scratch.end().position - target.position).abs() <= tolerance
+            && within_velocity_limits(&scratch, limits)
         {
-            keep(scratch);
+            keep(&scratch);
         }
     };
     // The edge of the family's domain between a defined and an undefined point, to the float
     // resolution: a root can hide in a sliver of the domain narrower than a grid cell.
-    let edge = |defined: f64, undefined: f64, scratch: &mut Profile| {
+    let edge = |defined: f64, undefined: f64| {
         let (mut inside, mut outside) = (defined, undefined);
-        let mut value = error(inside, scratch)?;
+        let mut value = error(inside)?;
         for _ in 0..200 {
             let m = 0.5 * (inside + outside);
             if m == inside || m == outside {
                 break;
             }
-            match error(m, scratch) {
+            match error(m) {
                 Some(fm) => {
                     inside = m;
                     value = fm;
@@ -667,62 +732,59 @@ fn solve_family(
     // parabola would not land inside), and both roots narrowed from there. A bottom found
     // above zero (the parabola's vertex back at the best point) ends the search, as do 100 steps.
     let span = hi - lo;
-    let dip = |(x0, f0): (f64, f64),
-               (x1, f1): (f64, f64),
-               (x2, f2): (f64, f64),
-               scratch: &mut Profile,
-               narrow: &mut Narrow| {
-        let sign = f1.signum();
-        let (mut a, mut b) = (x0, x2);
-        let mut best = (x1, sign * f1);
-        let mut others = [(x0, sign * f0), (x2, sign * f2)];
-        for _ in 0..100 {
-            if b - a <= DIP_RESOLUTION * span {
-                return;
-            }
-            let vertex = parabola_vertex(best, others[0], others[1]);
-            let probe = match vertex {
-                Some(u) if u > a && u < b => u,
-                _ if b - best.0 > best.0 - a => best.0 + GOLDEN * (b - best.0),
-                _ => best.0 - GOLDEN * (best.0 - a),
-            };
-            if (probe - best.0).abs() <= DIP_RESOLUTION * span {
-                return;
-            }
-            let Some(value) = error(probe, scratch) else {
-                return;
-            };
-            if sign * value <= 0.0 {
-                narrow((x0, f0), (probe, value), scratch);
-                if value != 0.0 {
-                    narrow((probe, value), (x2, f2), scratch);
+    let dip =
+        |(x0, f0): (f64, f64), (x1, f1): (f64, f64), (x2, f2): (f64, f64), narrow: &mut Narrow| {
+            let sign = f1.signum();
+            let (mut a, mut b) = (x0, x2);
+            let mut best = (x1, sign * f1);
+            let mut others = [(x0, sign * f0), (x2, sign * f2)];
+            for _ in 0..100 {
+                if b - a <= DIP_RESOLUTION * span {
+                    return;
                 }
-                return;
-            }
-            // The bracket shrinks to the side of the better of the probe and the best point;
-            // the worse one of them may displace the worst of the other two.
-            let point = (probe, sign * value);
-            let loser = if point.1 < best.1 {
-                if probe > best.0 {
-                    a = best.0;
+                let vertex = parabola_vertex(best, others[0], others[1]);
+                let probe = match vertex {
+                    Some(u) if u > a && u < b => u,
+                    _ if b - best.0 > best.0 - a => best.0 + GOLDEN * (b - best.0),
+                    _ => best.0 - GOLDEN * (best.0 - a),
+                };
+                if (probe - best.0).abs() <= DIP_RESOLUTION * span {
+                    return;
+                }
+                let Some(value) = error(probe) else {
+                    return;
+                };
+                if sign * value <= 0.0 {
+                    narrow((x0, f0), (probe, value));
+                    if value != 0.0 {
+                        narrow((probe, value), (x2, f2));
+                    }
+                    return;
+                }
+                // The bracket shrinks to the side of the better of the probe and the best point;
+                // the worse one of them may displace the worst of the other two.
+                let point = (probe, sign * value);
+                let loser = if point.1 < best.1 {
+                    if probe > best.0 {
+                        a = best.0;
+                    } else {
+                        b = best.0;
+                    }
+                    std::mem::replace(&mut best, point)
                 } else {
-                    b = best.0;
+                    if probe > best.0 {
+                        b = probe;
+                    } else {
+                        a = probe;
+                    }
+                    point
+                };
+                let worst = if others[0].1 > others[1].1 { 0 } else { 1 };
+                if loser.1 < others[worst].1 {
+                    others[worst] = loser;
                 }
-                std::mem::replace(&mut best, point)
-            } else {
-                if probe > best.0 {
-                    b = probe;
-                } else {
-                    a = probe;
-                }
-                point
-            };
-            let worst = if others[0].1 > others[1].1 { 0 } else { 1 };
-            if loser.1 < others[worst].1 {
-                others[worst] = loser;
             }
-        }
-    };
+        };
     let mut before: Option<(f64, Option<f64>)> = None;
     let mut previous: Option<(f64, Option<f64>)> = None;
     let mut points: arrayvec::ArrayVec<f64, { GRID + 1 + MAX_KINKS }> = (0..=GRID)
@@ -736,23 +798,21 @@ fn solve_family(
     points.sort_unstable_by(f64::total_cmp);
     let last = points.len() - 1;
     for (i, &x) in points.iter().enumerate() {
-        let value = error(x, &mut scratch);
+        let value = error(x);
         match (previous, value) {
-            (Some((x0, Some(f0))), Some(f1)) if sign_change(f0, f1) => {
-                narrow((x0, f0), (x, f1), &mut scratch)
-            }
+            (Some((x0, Some(f0))), Some(f1)) if sign_change(f0, f1) => narrow((x0, f0), (x, f1)),
             (Some((x0, Some(f0))), None) => {
-                if let Some((xe, fe)) = edge(x0, x, &mut scratch)
+                if let Some((xe, fe)) = edge(x0, x)
                     && sign_change(f0, fe)
                 {
-                    narrow((x0, f0), (xe, fe), &mut scratch);
+                    narrow((x0, f0), (xe, fe));
                 }
             }
             (Some((x0, None)), Some(f1)) => {
-                if let Some((xe, fe)) = edge(x, x0, &mut scratch)
+                if let Some((xe, fe)) = edge(x, x0)
                     && sign_change(fe, f1)
                 {
-                    narrow((xe, fe), (x, f1), &mut scratch);
+                    narrow((xe, fe), (x, f1));
                 }
             }
             _ => {}
@@ -764,7 +824,7 @@ fn solve_family(
             && f1.abs() < f0.abs()
             && f1.abs() < f2.abs()
         {
-            dip((x0, f0), (x1, f1), (x, f2), &mut scratch, &mut narrow);
+            dip((x0, f0), (x1, f1), (x, f2), &mut narrow);
         }
         // The first and the last cell of a run of defined points have no third point beyond
         // them to show a dip: where the error falls towards the run's end, the cell's
@@ -788,14 +848,14 @@ fn solve_family(
         };
         if let Some(((xl, fl), (xr, fr))) = end_cell {
             let middle = 0.5 * (xl + xr);
-            if let Some(fm) = error(middle, &mut scratch) {
+            if let Some(fm) = error(middle) {
                 if !same_sign(fm, fl) {
-                    narrow((xl, fl), (middle, fm), &mut scratch);
+                    narrow((xl, fl), (middle, fm));
                     if fm != 0.0 {
-                        narrow((middle, fm), (xr, fr), &mut scratch);
+                        narrow((middle, fm), (xr, fr));
                     }
                 } else if fm.abs() < fl.abs().min(fr.abs()) {
-                    dip((xl, fl), (middle, fm), (xr, fr), &mut scratch, &mut narrow);
+                    dip((xl, fl), (middle, fm), (xr, fr), &mut narrow);
                 }
             }
         }
@@ -805,7 +865,7 @@ fn solve_family(
 }
 
 /// A root narrowed between two points `(x, error)` of opposite signs, into the scratch profile.
-type Narrow<'a> = dyn FnMut((f64, f64), (f64, f64), &mut Profile) + 'a;
+type Narrow<'a> = dyn FnMut((f64, f64), (f64, f64)) + 'a;
 
 /// The abscissa of the vertex of the parabola through three points, if they are not collinear
 /// and the parabola opens upwards.

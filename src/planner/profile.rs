@@ -120,11 +120,7 @@ impl Profile {
     /// phase that ends 1e-15 away from zero acceleration would otherwise drift its velocity by
     /// 1e-12 over a few hundred seconds.
     pub fn settle(&mut self, velocity: f64, acceleration: f64) {
-        let close = |x: f64, y: f64| (x - y).abs() <= 1e-12 * x.abs().max(1.0);
-        if close(self.end.velocity, velocity) && close(self.end.acceleration, acceleration) {
-            self.end.velocity = velocity;
-            self.end.acceleration = acceleration;
-        }
+        self.end = settled(self.end, velocity, acceleration);
     }
 
     /// Appends `other`'s phases, moved to start at this profile's end position. Velocities and
@@ -180,6 +176,78 @@ impl Profile {
     }
 }
 
+/// `state` with its velocity and acceleration set to `velocity` and `acceleration` if it is
+/// within rounding (1e-12, relative above 1) of them, else unchanged.
+fn settled(mut state: DofState, velocity: f64, acceleration: f64) -> DofState {
+    let close = |x: f64, y: f64| (x - y).abs() <= 1e-12 * x.abs().max(1.0);
+    if close(state.velocity, velocity) && close(state.acceleration, acceleration) {
+        state.velocity = velocity;
+        state.acceleration = acceleration;
+    }
+    state
+}
+
+/// What phases are pushed into: a whole [`Profile`], or only the end they reach ([`Reach`]),
+/// which is all the many trial evaluations of a root search need, at a fraction of the cost.
+pub trait PhaseSink {
+    /// Starts again, empty, at `start`.
+    fn reset(&mut self, start: DofState);
+    /// Appends a phase; one without duration is ignored.
+    fn push(&mut self, jerk: f64, duration: f64);
+    /// As [`Profile::settle`].
+    fn settle(&mut self, velocity: f64, acceleration: f64);
+    fn end(&self) -> DofState;
+    fn duration(&self) -> f64;
+}
+
+impl PhaseSink for Profile {
+    fn reset(&mut self, start: DofState) {
+        Profile::reset(self, start);
+    }
+    fn push(&mut self, jerk: f64, duration: f64) {
+        Profile::push(self, jerk, duration);
+    }
+    fn settle(&mut self, velocity: f64, acceleration: f64) {
+        Profile::settle(self, velocity, acceleration);
+    }
+    fn end(&self) -> DofState {
+        self.end
+    }
+    fn duration(&self) -> f64 {
+        self.duration
+    }
+}
+
+/// The end state and duration of phases pushed one after another, integrated as a
+/// [`Profile`] integrates them (so both reach the same end), without storing the phases.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct Reach {
+    end: DofState,
+    duration: f64,
+}
+
+impl PhaseSink for Reach {
+    fn reset(&mut self, start: DofState) {
+        self.end = start;
+        self.duration = 0.0;
+    }
+    fn push(&mut self, jerk: f64, duration: f64) {
+        if duration > 0.0 {
+            self.end = self.end.after(jerk, duration);
+            self.duration += duration;
+        }
+    }
+    fn settle(&mut self, velocity: f64, acceleration: f64) {
+        self.end = settled(self.end, velocity, acceleration);
+    }
+    fn end(&self) -> DofState {
+        self.end
+    }
+    fn duration(&self) -> f64 {
+        self.duration
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -210,6 +278,36 @@ mod tests {
         assert_eq!(jerk, 0.0);
         assert!((later.position - (end.position + end.velocity)).abs() < 1e-12);
         assert_eq!(profile.at(-1.0).0, profile.start());
+    }
+
+    #[test]
+    fn a_reach_ends_where_the_profile_of_the_same_phases_ends() {
+        let start = DofState::new(0.5, -0.2, 0.7);
+        // The third phase ends at zero acceleration to the rounding, and is settled there.
+        let phases = [
+            (3.0, 0.3),
+            (0.0, 0.0),
+            (-3.0, 1.6 / 3.0),
+            (0.0, 1.5),
+            (2.0, 0.25),
+        ];
+        let mut profile = Profile::new(start, &[]);
+        let mut reach = Reach::default();
+        reach.reset(start);
+        for (i, &(jerk, duration)) in phases.iter().enumerate() {
+            PhaseSink::push(&mut profile, jerk, duration);
+            reach.push(jerk, duration);
+            if i == 2 {
+                let end = profile.end();
+                PhaseSink::settle(&mut profile, end.velocity + 1e-14, 0.0);
+                reach.settle(end.velocity + 1e-14, 0.0);
+                assert_eq!(profile.end().acceleration, 0.0);
+            }
+        }
+        // Bit for bit: a root found on the reach is the root of the profile built after it.
+        assert_eq!(reach.end(), profile.end());
+        assert_eq!(PhaseSink::duration(&reach), profile.duration());
+        assert_eq!(profile.phases().len(), 4);
     }
 
     #[test]

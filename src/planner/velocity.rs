@@ -17,7 +17,7 @@
 
 use arrayvec::ArrayVec;
 
-use super::profile::{DofState, Profile};
+use super::profile::{DofState, PhaseSink, Profile};
 
 /// Acceleration and jerk limits of one DoF (the velocity interface ignores velocity limits:
 /// the target velocity is the limit it is asked to respect).
@@ -90,10 +90,10 @@ pub fn time_optimal_into(
 /// [`Profile`] of their own.
 pub type VelocityPhases = ArrayVec<(f64, f64), 4>;
 
-/// Appends `phases` to `profile`.
-pub fn push_all(profile: &mut Profile, phases: &VelocityPhases) {
+/// Appends `phases` to `sink` (a profile, or only its end).
+pub fn push_all<S: PhaseSink>(sink: &mut S, phases: &VelocityPhases) {
     for &(jerk, duration) in phases {
-        profile.push(jerk, duration);
+        sink.push(jerk, duration);
     }
 }
 
