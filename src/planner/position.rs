@@ -80,6 +80,14 @@ impl PositionLimits {
 /// Smallest width, relative to the family's domain, to which a dip is searched for a sign change.
 const DIP_RESOLUTION: f64 = 1e-9;
 
+/// How narrow, relative to the dip's width, a dip search's bracket must have become before its
+/// bottom's value is judged from the points in it (where the error is near enough convex).
+const DIP_CLOSE: f64 = 1e-1;
+
+/// How far, relative to the best point's value, the bottom of a dip may lie below it and the
+/// search end (a bottom above zero).
+const DIP_SETTLED: f64 = 1e-3;
+
 /// The golden-section step, `2 - phi`.
 const GOLDEN: f64 = 0.381_966_011_250_105_1;
 
@@ -735,18 +743,37 @@ fn solve_family<F: Family>(
     let dip =
         |(x0, f0): (f64, f64), (x1, f1): (f64, f64), (x2, f2): (f64, f64), narrow: &mut Narrow| {
             let sign = f1.signum();
-            let (mut a, mut b) = (x0, x2);
+            // The bracket's ends and the best point between them, as (x, sign * error).
+            let (mut a, mut b) = ((x0, sign * f0), (x2, sign * f2));
             let mut best = (x1, sign * f1);
-            let mut others = [(x0, sign * f0), (x2, sign * f2)];
+            let mut others = [a, b];
             for _ in 0..100 {
-                if b - a <= DIP_RESOLUTION * span {
+                if b.0 - a.0 <= DIP_RESOLUTION * span {
+                    return;
+                }
+                // A family whose profile does not change over the dip (an arc that is the
+                // first phase of the motion after it anyway) is flat to the rounding: no root.
+                let highest = others[0].1.max(others[1].1);
+                if highest - best.1 <= 1e-12 * highest {
                     return;
                 }
                 let vertex = parabola_vertex(best, others[0], others[1]);
+                // Once the bracket closes in on the bottom, its value is known long before
+                // its place: a bottom above zero, below the best point by little (the
+                // parabola through the three best points) or bounded above zero (the
+                // secants, where the error is convex in the bracket), ends the search.
+                if (b.0 - a.0) <= DIP_CLOSE * (x2 - x0) {
+                    let settled = vertex.is_some_and(|(_, bottom)| {
+                        bottom > 0.0 && best.1 - bottom <= DIP_SETTLED * best.1
+                    });
+                    if settled || convex_bound(a, best, b) > 0.0 {
+                        return;
+                    }
+                }
                 let probe = match vertex {
-                    Some(u) if u > a && u < b => u,
-                    _ if b - best.0 > best.0 - a => best.0 + GOLDEN * (b - best.0),
-                    _ => best.0 - GOLDEN * (best.0 - a),
+                    Some((u, _)) if u > a.0 && u < b.0 => u,
+                    _ if b.0 - best.0 > best.0 - a.0 => best.0 + GOLDEN * (b.0 - best.0),
+                    _ => best.0 - GOLDEN * (best.0 - a.0),
                 };
                 if (probe - best.0).abs() <= DIP_RESOLUTION * span {
                     return;
@@ -766,16 +793,16 @@ fn solve_family<F: Family>(
                 let point = (probe, sign * value);
                 let loser = if point.1 < best.1 {
                     if probe > best.0 {
-                        a = best.0;
+                        a = best;
                     } else {
-                        b = best.0;
+                        b = best;
                     }
                     std::mem::replace(&mut best, point)
                 } else {
                     if probe > best.0 {
-                        b = probe;
+                        b = point;
                     } else {
-                        a = probe;
+                        a = point;
                     }
                     point
                 };
@@ -867,19 +894,30 @@ fn solve_family<F: Family>(
 /// A root narrowed between two points `(x, error)` of opposite signs, into the scratch profile.
 type Narrow<'a> = dyn FnMut((f64, f64), (f64, f64)) + 'a;
 
-/// The abscissa of the vertex of the parabola through three points, if they are not collinear
+/// The vertex `(x, value)` of the parabola through three points, if they are not collinear
 /// and the parabola opens upwards.
 fn parabola_vertex(
     (x0, f0): (f64, f64),
     (x1, f1): (f64, f64),
     (x2, f2): (f64, f64),
-) -> Option<f64> {
+) -> Option<(f64, f64)> {
     let (d1, d2) = (x1 - x0, x2 - x0);
     let (s1, s2) = ((f1 - f0) / d1, (f2 - f0) / d2);
     let curvature = (s2 - s1) / (x2 - x1);
     (curvature > 0.0 && curvature.is_finite())
         .then(|| 0.5 * (x0 + x1) - s1 / (2.0 * curvature))
         .filter(|u| u.is_finite())
+        .map(|u| (u, f0 + (u - x0) * (s1 + curvature * (u - x1))))
+}
+
+/// A lower bound of the error between `left` and `right`, valid where it is convex there:
+/// each secant through `best`, extended past it, lies below a convex function, so left of
+/// `best` the error lies above the right secant at `left`, and right of it above the left
+/// secant at `right`.
+fn convex_bound(left: (f64, f64), best: (f64, f64), right: (f64, f64)) -> f64 {
+    let rising = (right.1 - best.1) / (right.0 - best.0);
+    let falling = (best.1 - left.1) / (best.0 - left.0);
+    (best.1 - rising * (best.0 - left.0)).min(best.1 + falling * (right.0 - best.0))
 }
 
 /// Whether the velocity stays within its limits over the whole profile: its extrema lie at
@@ -899,4 +937,74 @@ fn within_velocity_limits(profile: &Profile, limits: &PositionLimits) -> bool {
                 || zero >= phase.duration
                 || check(phase.start.after(phase.jerk, zero).velocity))
     }) && check(profile.end().velocity)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::cell::Cell;
+
+    /// A family of profiles that stand still at position `error(x)` with velocity `x`, so a
+    /// kept profile tells where its root lies; it counts its evaluations.
+    struct Curve<E: Fn(f64) -> f64> {
+        error: E,
+        evaluations: Cell<usize>,
+    }
+
+    impl<E: Fn(f64) -> f64> Family for Curve<E> {
+        fn build<S: PhaseSink>(&self, x: f64, sink: &mut S) -> bool {
+            self.evaluations.set(self.evaluations.get() + 1);
+            sink.reset(DofState::new((self.error)(x), x, 0.0));
+            true
+        }
+    }
+
+    /// The roots `solve_family` finds of `error` on [0, 1], and the evaluations it took.
+    fn roots(error: impl Fn(f64) -> f64) -> (Vec<f64>, usize) {
+        let curve = Curve {
+            error,
+            evaluations: Cell::new(0),
+        };
+        let limits = PositionLimits::symmetric(10.0, 1.0, 1.0);
+        let mut found = Vec::new();
+        let target = DofState::default();
+        let mut keep = |profile: &Profile| found.push(profile.end().velocity);
+        solve_family(0.0, 1.0, &[], &target, &limits, &curve, &mut keep);
+        (found, curve.evaluations.get())
+    }
+
+    #[test]
+    fn two_roots_closer_together_than_a_grid_cell_are_found_in_the_dip_between_them() {
+        // No grid point sees the error change sign: the dip around 1/3 shows the pair.
+        let (found, _) = roots(|x| (x - 0.4) * (x - 0.4001) * (1.0 + 2.0 * x * x));
+        assert_eq!(found.len(), 2, "{found:?}");
+        assert!((found[0] - 0.4).abs() < 1e-9 && (found[1] - 0.4001).abs() < 1e-9);
+    }
+
+    #[test]
+    fn a_dip_that_stays_above_zero_is_left_once_its_bottom_is_bounded() {
+        // Smooth (convex) and V-shaped bottoms well above zero, away from the grid points:
+        // the search ends on the bottom's value, not after narrowing its place to 1e-9.
+        for (name, error) in [
+            (
+                "smooth",
+                Box::new(|x: f64| (3.0 * (x - 0.41)).cosh() - 0.99) as Box<dyn Fn(f64) -> f64>,
+            ),
+            ("V-shaped", Box::new(|x: f64| (x - 0.41).abs() + 0.05)),
+        ] {
+            let (found, evaluations) = roots(error);
+            assert!(found.is_empty(), "{name}: {found:?}");
+            // 11 and 32 with the search narrowed to 1e-9 in place.
+            assert!(evaluations <= 16, "{name}: {evaluations} evaluations");
+        }
+    }
+
+    #[test]
+    fn a_flat_bottom_ends_the_dip_search() {
+        // As an arc family whose arc is the first phase of the motion after it anyway.
+        let (found, evaluations) = roots(|x| 0.3 + 2.0 * ((x - 0.45).abs() - 0.05).max(0.0));
+        assert!(found.is_empty(), "{found:?}");
+        // 45 without the flat rule.
+        assert!(evaluations <= 15, "{evaluations} evaluations");
+    }
 }
