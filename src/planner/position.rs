@@ -50,6 +50,9 @@
 //! profile shape cost about ten.
 
 use super::profile::{DofState, PhaseSink, Profile, Reach};
+use std::cell::Cell;
+use std::ops::ControlFlow;
+
 use super::velocity::{self, AccelerationLimits};
 
 /// Limits of one DoF for the position interface.
@@ -146,7 +149,7 @@ fn through_peak<S: PhaseSink>(
         Cruise::None => 0.0,
         Cruise::For(duration) => duration,
         Cruise::Filling(total) => {
-            let second_duration = second.iter().fold(0.0, |sum, phase| sum + phase.1);
+            let second_duration = second.duration();
             total - profile.duration() - second_duration
         }
     };
@@ -300,7 +303,7 @@ pub fn candidates_into(
     }
     candidates_from_inside(&braked, target, limits, &mut |candidate: &Profile| {
         if found.is_full() {
-            return;
+            return ControlFlow::Continue(());
         }
         let mut profile = Profile::new(*start, &[]);
         for &(jerk, duration) in &braking {
@@ -308,6 +311,7 @@ pub fn candidates_into(
         }
         profile.append(candidate);
         found.push(profile);
+        ControlFlow::Continue(())
     });
 }
 
@@ -328,7 +332,7 @@ fn candidates_from_inside(
     start: &DofState,
     target: &DofState,
     limits: &PositionLimits,
-    keep: &mut dyn FnMut(&Profile),
+    keep: &mut Keep,
 ) {
     let mut scratch = Profile::new(*start, &[]);
     // With a cruise at a velocity limit, its length from the displacement.
@@ -356,7 +360,7 @@ fn candidates_from_inside(
                 )
                 && within_velocity_limits(&scratch, limits)
             {
-                keep(&scratch);
+                let _ = keep(&scratch);
             }
         }
     }
@@ -368,7 +372,7 @@ fn candidates_from_inside(
         parts: (None, None),
         cruise: Cruise::None,
     };
-    solve_family(
+    let _ = solve_family(
         limits.min_velocity,
         limits.max_velocity,
         &peak_kinks(start, target, limits),
@@ -377,7 +381,7 @@ fn candidates_from_inside(
         &through,
         keep,
     );
-    arc_families(start, target, limits, None, keep);
+    let _ = arc_families(start, target, limits, None, keep);
 }
 
 /// A profile from `start` to `target` that lasts exactly `duration`, or `None` if none of the
@@ -406,11 +410,17 @@ pub fn step_with_duration(
     }
     let remaining = remaining.max(0.0);
     let found: std::cell::RefCell<Option<Profile>> = std::cell::RefCell::new(None);
+    // The first profile of the duration ends the search.
     let mut keep = |candidate: &Profile| {
         let mut found = found.borrow_mut();
         if found.is_none() && (candidate.duration() - remaining).abs() <= 1e-9 * remaining.max(1.0)
         {
             *found = Some(candidate.clone());
+        }
+        if found.is_some() {
+            ControlFlow::Break(())
+        } else {
+            ControlFlow::Continue(())
         }
     };
     let start = &braked;
@@ -422,7 +432,7 @@ pub fn step_with_duration(
         cruise: Cruise::Filling(remaining),
     };
     let kinks = peak_kinks(start, target, limits);
-    solve_family(
+    let _ = solve_family(
         limits.min_velocity,
         limits.max_velocity,
         &kinks,
@@ -433,7 +443,7 @@ pub fn step_with_duration(
     );
     // A first (or last) jerk arc and a velocity-interface motion of the remaining duration.
     if found.borrow().is_none() {
-        arc_families(start, target, limits, Some(remaining), &mut keep);
+        let _ = arc_families(start, target, limits, Some(remaining), &mut keep);
     }
     for fraction in [0.5, 0.25, 0.75, 0.1, 0.9, 0.02, 0.98] {
         if found.borrow().is_some() {
@@ -448,7 +458,7 @@ pub fn step_with_duration(
             parts,
             cruise: Cruise::None,
         };
-        solve_family(
+        let _ = solve_family(
             limits.min_velocity,
             limits.max_velocity,
             &kinks,
@@ -497,8 +507,8 @@ fn arc_families(
     target: &DofState,
     limits: &PositionLimits,
     duration: Option<f64>,
-    keep: &mut dyn FnMut(&Profile),
-) {
+    keep: &mut Keep,
+) -> ControlFlow<()> {
     let acceleration = &limits.acceleration;
     let longest = |room: f64| (room / acceleration.jerk).min(duration.unwrap_or(f64::INFINITY));
     for jerk in [acceleration.jerk, -acceleration.jerk] {
@@ -515,7 +525,7 @@ fn arc_families(
             start.acceleration - acceleration.min
         };
         if room > 0.0 {
-            solve_family(0.0, longest(room), &[], target, limits, &First(arc), keep);
+            solve_family(0.0, longest(room), &[], target, limits, &First(arc), keep)?;
         }
         let room = if jerk > 0.0 {
             target.acceleration - acceleration.min
@@ -523,9 +533,10 @@ fn arc_families(
             acceleration.max - target.acceleration
         };
         if room > 0.0 {
-            solve_family(0.0, longest(room), &[], target, limits, &Last(arc), keep);
+            solve_family(0.0, longest(room), &[], target, limits, &Last(arc), keep)?;
         }
     }
+    ControlFlow::Continue(())
 }
 
 /// A one-parameter family of profiles, as [`solve_family`] searches it.
@@ -644,8 +655,8 @@ fn solve_family<F: Family>(
     target: &DofState,
     limits: &PositionLimits,
     family: &F,
-    keep: &mut dyn FnMut(&Profile),
-) {
+    keep: &mut Keep,
+) -> ControlFlow<()> {
     // Trial points need only the end position; a root's whole profile is built once.
     let error = |x: f64| {
         let mut reach = Reach::default();
@@ -654,6 +665,8 @@ fn solve_family<F: Family>(
             .then(|| reach.end().position - target.position)
     };
     let mut scratch = Profile::new(*target, &[]);
+    // Set once `keep` has all it wants: every search ends there.
+    let done = Cell::new(false);
     let tolerance = 1e-8 * (1.0 + target.position.abs());
     // The sign change between two defined points, narrowed by false position with the
     // Illinois correction (the end kept twice in a row has its value halved, so both ends
@@ -709,8 +722,9 @@ fn solve_family<F: Family>(
         if family.build(root, &mut scratch)
             && (scratch.end().position - target.position).abs() <= tolerance
             && within_velocity_limits(&scratch, limits)
+            && keep(&scratch).is_break()
         {
-            keep(&scratch);
+            done.set(true);
         }
     };
     // The edge of the family's domain between a defined and an undefined point, to the float
@@ -783,7 +797,7 @@ fn solve_family<F: Family>(
                 };
                 if sign * value <= 0.0 {
                     narrow((x0, f0), (probe, value));
-                    if value != 0.0 {
+                    if value != 0.0 && !done.get() {
                         narrow((probe, value), (x2, f2));
                     }
                     return;
@@ -825,6 +839,9 @@ fn solve_family<F: Family>(
     points.sort_unstable_by(f64::total_cmp);
     let last = points.len() - 1;
     for (i, &x) in points.iter().enumerate() {
+        if done.get() {
+            return ControlFlow::Break(());
+        }
         let value = error(x);
         match (previous, value) {
             (Some((x0, Some(f0))), Some(f1)) if sign_change(f0, f1) => narrow((x0, f0), (x, f1)),
@@ -844,6 +861,9 @@ fn solve_family<F: Family>(
             }
             _ => {}
         }
+        if done.get() {
+            return ControlFlow::Break(());
+        }
         if let (Some((x0, Some(f0))), Some((x1, Some(f1))), Some(f2)) = (before, previous, value)
             && f0.signum() == f1.signum()
             && f1.signum() == f2.signum()
@@ -852,6 +872,9 @@ fn solve_family<F: Family>(
             && f1.abs() < f2.abs()
         {
             dip((x0, f0), (x1, f1), (x, f2), &mut narrow);
+            if done.get() {
+                return ControlFlow::Break(());
+            }
         }
         // The first and the last cell of a run of defined points have no third point beyond
         // them to show a dip: where the error falls towards the run's end, the cell's
@@ -878,7 +901,7 @@ fn solve_family<F: Family>(
             if let Some(fm) = error(middle) {
                 if !same_sign(fm, fl) {
                     narrow((xl, fl), (middle, fm));
-                    if fm != 0.0 {
+                    if fm != 0.0 && !done.get() {
                         narrow((middle, fm), (xr, fr));
                     }
                 } else if fm.abs() < fl.abs().min(fr.abs()) {
@@ -889,7 +912,15 @@ fn solve_family<F: Family>(
         before = previous;
         previous = Some((x, value));
     }
+    if done.get() {
+        ControlFlow::Break(())
+    } else {
+        ControlFlow::Continue(())
+    }
 }
+
+/// Where a family's roots go: `Break` once the caller has all it wants.
+type Keep<'a> = dyn FnMut(&Profile) -> ControlFlow<()> + 'a;
 
 /// A root narrowed between two points `(x, error)` of opposite signs, into the scratch profile.
 type Narrow<'a> = dyn FnMut((f64, f64), (f64, f64)) + 'a;
@@ -961,6 +992,11 @@ mod tests {
 
     /// The roots `solve_family` finds of `error` on [0, 1], and the evaluations it took.
     fn roots(error: impl Fn(f64) -> f64) -> (Vec<f64>, usize) {
+        roots_until(error, usize::MAX)
+    }
+
+    /// As [`roots`], `keep` asking for no more after `wanted` roots.
+    fn roots_until(error: impl Fn(f64) -> f64, wanted: usize) -> (Vec<f64>, usize) {
         let curve = Curve {
             error,
             evaluations: Cell::new(0),
@@ -968,9 +1004,31 @@ mod tests {
         let limits = PositionLimits::symmetric(10.0, 1.0, 1.0);
         let mut found = Vec::new();
         let target = DofState::default();
-        let mut keep = |profile: &Profile| found.push(profile.end().velocity);
-        solve_family(0.0, 1.0, &[], &target, &limits, &curve, &mut keep);
+        let mut keep = |profile: &Profile| {
+            found.push(profile.end().velocity);
+            if found.len() >= wanted {
+                ControlFlow::Break(())
+            } else {
+                ControlFlow::Continue(())
+            }
+        };
+        let flow = solve_family(0.0, 1.0, &[], &target, &limits, &curve, &mut keep);
+        assert_eq!(flow.is_break(), found.len() >= wanted);
         (found, curve.evaluations.get())
+    }
+
+    #[test]
+    fn the_search_ends_at_the_root_that_gives_the_caller_all_it_wants() {
+        // Three roots, well apart: a prescribed-duration search needs only the first.
+        let error = |x: f64| (x - 0.1) * (x - 0.45) * (x - 0.9);
+        let (all, every_evaluation) = roots(error);
+        assert_eq!(all.len(), 3, "{all:?}");
+        let (first, evaluations) = roots_until(error, 1);
+        assert_eq!(first, all[..1]);
+        assert!(
+            evaluations < every_evaluation / 2,
+            "{evaluations} of {every_evaluation}"
+        );
     }
 
     #[test]

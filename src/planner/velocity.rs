@@ -87,12 +87,27 @@ pub fn time_optimal_into(
 
 /// The phases of a velocity-interface profile, as `(jerk, duration)`: the brake (if any) and
 /// the three of its shape. The position interface builds its profiles from these without a
-/// [`Profile`] of their own.
-pub type VelocityPhases = ArrayVec<(f64, f64), 4>;
+/// [`Profile`] of their own, many times a plan: a plain copyable value.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct VelocityPhases {
+    brake: Option<(f64, f64)>,
+    shape: Phases,
+}
+
+impl VelocityPhases {
+    /// The total duration.
+    pub fn duration(&self) -> f64 {
+        let brake = self.brake.map_or(0.0, |(_, duration)| duration);
+        self.shape.iter().fold(brake, |sum, phase| sum + phase.1)
+    }
+}
 
 /// Appends `phases` to `sink` (a profile, or only its end).
 pub fn push_all<S: PhaseSink>(sink: &mut S, phases: &VelocityPhases) {
-    for &(jerk, duration) in phases {
+    if let Some((jerk, duration)) = phases.brake {
+        sink.push(jerk, duration);
+    }
+    for &(jerk, duration) in &phases.shape {
         sink.push(jerk, duration);
     }
 }
@@ -104,11 +119,10 @@ pub fn time_optimal_phases(
     target_acceleration: f64,
     limits: &AccelerationLimits,
 ) -> Option<VelocityPhases> {
-    let (mut phases, inside) = braked(start, limits);
+    let (brake, inside) = braked(start, limits);
     let dv = target_velocity - inside.velocity;
-    let shape_phases = fastest_shape(inside.acceleration, target_acceleration, dv, limits)?;
-    let _ = phases.try_extend_from_slice(&shape_phases);
-    Some(phases)
+    let shape = fastest_shape(inside.acceleration, target_acceleration, dv, limits)?;
+    Some(VelocityPhases { brake, shape })
 }
 
 /// The time-optimal shape from acceleration `a0` to `af` with velocity change `dv`. The
@@ -222,8 +236,8 @@ pub fn with_duration_phases(
     limits: &AccelerationLimits,
     duration: f64,
 ) -> Option<VelocityPhases> {
-    let (mut phases, inside) = braked(start, limits);
-    let remaining = duration - phases.iter().map(|p| p.1).sum::<f64>();
+    let (brake, inside) = braked(start, limits);
+    let remaining = duration - brake.map_or(0.0, |(_, t)| t);
     let (v0, a0) = (inside.velocity, inside.acceleration);
     let dv = target_velocity - v0;
     let af = target_acceleration;
@@ -235,9 +249,8 @@ pub fn with_duration_phases(
         let b = remaining + a0 / j1 - af / j3;
         let c = af * af / (2.0 * j3) - a0 * a0 / (2.0 * j1) - dv;
         for peak in quadratic_roots(a, b, c).into_iter().flatten() {
-            if let Some(shape_phases) = shape(a0, af, dv, peak, j1, j3, Some(remaining), limits) {
-                let _ = phases.try_extend_from_slice(&shape_phases);
-                return Some(phases);
+            if let Some(shape) = shape(a0, af, dv, peak, j1, j3, Some(remaining), limits) {
+                return Some(VelocityPhases { brake, shape });
             }
         }
     }
@@ -258,8 +271,8 @@ pub fn duration_candidates(
     target_acceleration: f64,
     limits: &AccelerationLimits,
 ) -> ArrayVec<f64, 48> {
-    let (braking, inside) = braked(start, limits);
-    let offset = braking.first().map_or(0.0, |brake| brake.1);
+    let (brake, inside) = braked(start, limits);
+    let offset = brake.map_or(0.0, |(_, t)| t);
     let (v0, a0) = (inside.velocity, inside.acceleration);
     let dv = target_velocity - v0;
     let af = target_acceleration;
@@ -295,15 +308,11 @@ pub fn duration_candidates(
 }
 
 /// The brake phase (if any) and the state after it, its acceleration exactly at the limit.
-fn braked(start: &DofState, limits: &AccelerationLimits) -> (VelocityPhases, DofState) {
-    let mut phases = VelocityPhases::new();
-    let mut inside = *start;
-    if let Some((jerk, duration)) = brake(start, limits) {
-        phases.push((jerk, duration));
-        inside = start.after(jerk, duration);
-    }
+fn braked(start: &DofState, limits: &AccelerationLimits) -> (Option<(f64, f64)>, DofState) {
+    let brake = brake(start, limits);
+    let mut inside = brake.map_or(*start, |(jerk, duration)| start.after(jerk, duration));
     inside.acceleration = inside.acceleration.clamp(limits.min, limits.max);
-    (phases, inside)
+    (brake, inside)
 }
 
 /// The phases of the shape with jerks `j1`, `j3` and plateau `peak`, if they are valid: no
