@@ -532,7 +532,15 @@ fn plan_position_timed<const N: usize>(
         }
     }
     starts.sort_unstable_by(f64::total_cmp);
+    // A start within the own-candidate tolerance of a duration already tried adds nothing (its
+    // DoF's candidate matched there): most are the slowest DoF's own profile, found again by
+    // another family, and each failing trial costs a whole prescribed-duration search.
+    let mut tried = slowest;
     for &start in &starts {
+        if start - tried <= 1e-12 * start.max(1.0) {
+            continue;
+        }
+        tried = start;
         for duration in edge_and_next(start) {
             let mut trial = fastest.clone();
             if meets(duration, &mut trial) {
