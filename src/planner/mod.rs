@@ -541,7 +541,7 @@ fn plan_position_timed<const N: usize>(
             continue;
         }
         tried = start;
-        for duration in edge_and_next(start) {
+        for (retry, duration) in edge_and_next(start).into_iter().enumerate() {
             let mut trial = fastest.clone();
             if meets(duration, &mut trial) {
                 return Ok((
@@ -551,6 +551,14 @@ fn plan_position_timed<const N: usize>(
                     },
                     minimum,
                 ));
+            }
+            // The retries a few ulps up are for a DoF whose feasible durations begin right at
+            // `start` (one of its own candidates) and which missed it by rounding; a DoF with
+            // no candidate near `start` is inside a blocked interval there and fails them too.
+            let failed = failed_last.get();
+            let near = |c: &Profile| (c.duration() - start).abs() <= 1e-9 * start.max(1.0);
+            if retry == 0 && !candidates[failed].iter().any(near) {
+                break;
             }
         }
     }

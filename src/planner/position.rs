@@ -35,7 +35,8 @@
 //! where a family's shape changes join the grid (two roots can sit on either side of such a
 //! kink, closer than any grid would show), every dip of the error towards zero between grid
 //! points, or in a run's first or last cell, is searched for a sign change around its lowest
-//! point, and the edges of a family's domain (where a part has no profile) are bisected to the
+//! point (until the bottom's value is bounded above zero: most dips are no root pair at all),
+//! and the edges of a family's domain (where a part has no profile) are bisected to the
 //! float resolution (a root can sit in a sliver narrower than a cell). The velocity limits are
 //! checked at each root, not while bracketing: the error is smooth across the durations where
 //! a profile starts to leave them, so a root just inside needs no edge search. Between kinks
@@ -44,8 +45,12 @@
 //! time-synchronised 7-DoF problems the common duration equals Ruckig's to 1e-9 relative on
 //! every one (`time_synchronised_position_motions_against_ruckig_long`).
 //!
-//! Still to come: speed. A synchronised 7-DoF plan costs 110-140 microseconds (about 900
-//! evaluations of a family, 0.7 million instructions; 2,060 evaluations with a 24-cell grid,
+//! A trial point of a search needs only the end position: the family builds into a
+//! [`Reach`] (the end state, integrated as a profile integrates it), and a root's profile is
+//! built once. A prescribed-duration search ends at its first profile of the duration.
+//!
+//! Still to come: speed. A synchronised 7-DoF plan costs 65-85 microseconds (about 650
+//! evaluations of a family, 0.39 million instructions; 2,060 evaluations with a 24-cell grid,
 //! 5.9 million instructions with 96 cells and bisection), where Ruckig's closed forms for each
 //! profile shape cost about ten.
 
