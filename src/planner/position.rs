@@ -49,10 +49,10 @@
 //! [`Reach`] (the end state, integrated as a profile integrates it), and a root's profile is
 //! built once. A prescribed-duration search ends at its first profile of the duration.
 //!
-//! Still to come: speed. A synchronised 7-DoF plan costs 65-85 microseconds (about 650
-//! evaluations of a family, 0.39 million instructions; 2,060 evaluations with a 24-cell grid,
-//! 5.9 million instructions with 96 cells and bisection), where Ruckig's closed forms for each
-//! profile shape cost about ten.
+//! Still to come: speed. A synchronised 7-DoF plan costs 6.5-8 times Ruckig's (about 680
+//! evaluations of a family, 0.41 million instructions; 2,060 evaluations with a 24-cell grid,
+//! 5.9 million instructions with 96 cells and bisection), whose closed forms for each profile
+//! shape need no search.
 
 use super::profile::{DofState, PhaseSink, Profile, Reach};
 use std::cell::Cell;
