@@ -584,21 +584,20 @@ struct Last<'a>(Arc<'a>);
 
 impl Family for First<'_> {
     fn build<S: PhaseSink>(&self, t: f64, sink: &mut S) -> bool {
-        let Arc {
-            start,
-            target,
-            limits,
-            jerk,
-            duration,
-        } = self.0;
-        let middle = start.after(jerk, t);
-        let rest = duration.map(|d| d - t);
-        let velocity = target.velocity;
-        let Some(rest) = velocity_part(&middle, velocity, target.acceleration, limits, rest) else {
+        let arc = &self.0;
+        let middle = arc.start.after(arc.jerk, t);
+        let rest = arc.duration.map(|d| d - t);
+        let Some(rest) = velocity_part(
+            &middle,
+            arc.target.velocity,
+            arc.target.acceleration,
+            arc.limits,
+            rest,
+        ) else {
             return false;
         };
-        sink.reset(*start);
-        sink.push(jerk, t);
+        sink.reset(*arc.start);
+        sink.push(arc.jerk, t);
         velocity::push_all(sink, &rest);
         true
     }
@@ -606,23 +605,21 @@ impl Family for First<'_> {
 
 impl Family for Last<'_> {
     fn build<S: PhaseSink>(&self, t: f64, sink: &mut S) -> bool {
-        let Arc {
-            start,
-            target,
-            limits,
-            jerk,
-            duration,
-        } = self.0;
-        let arc_start = target.after(jerk, -t);
-        let rest = duration.map(|d| d - t);
-        let velocity = arc_start.velocity;
-        let Some(first) = velocity_part(start, velocity, arc_start.acceleration, limits, rest)
-        else {
+        let arc = &self.0;
+        let arc_start = arc.target.after(arc.jerk, -t);
+        let rest = arc.duration.map(|d| d - t);
+        let Some(first) = velocity_part(
+            arc.start,
+            arc_start.velocity,
+            arc_start.acceleration,
+            arc.limits,
+            rest,
+        ) else {
             return false;
         };
-        sink.reset(*start);
+        sink.reset(*arc.start);
         velocity::push_all(sink, &first);
-        sink.push(jerk, t);
+        sink.push(arc.jerk, t);
         true
     }
 }
