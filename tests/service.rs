@@ -169,6 +169,11 @@ async fn poses_from(
         .into_inner()
 }
 
+/// Where a subscriber that has `received` these poses continues: after the last one.
+fn next_sequence(received: &[PoseRecord]) -> u64 {
+    received.last().map_or(1, |pose| pose.sequence + 1)
+}
+
 /// Reads up to `count` poses of a stream (all of it when `None`), with a deadline.
 async fn read_poses(
     stream: &mut tonic::Streaming<PoseRecord>,
@@ -212,7 +217,7 @@ fn a_campaign_over_grpc_streams_every_pose_once_through_a_reconnect_a_stop_and_a
         drop(stream);
         tokio::time::sleep(Duration::from_millis(300)).await;
         // ... and comes back with its last sequence + 1.
-        let next = received.last().unwrap().sequence + 1;
+        let next = next_sequence(&received);
         let mut stream = poses_from(&mut client, &started.campaign, next, false).await;
         received.extend(read_poses(&mut stream, Some(5)).await);
         // Mid-sweep of sphere 2: stop the daemon; the stream ends with what was committed.
@@ -274,13 +279,8 @@ fn a_campaign_over_grpc_streams_every_pose_once_through_a_reconnect_a_stop_and_a
             .into_inner();
         assert!(resumed.resumed);
         assert_eq!(resumed.campaign, campaign);
-        let mut stream = poses_from(
-            &mut client,
-            &campaign,
-            received.last().unwrap().sequence + 1,
-            false,
-        )
-        .await;
+        let next = next_sequence(&received);
+        let mut stream = poses_from(&mut client, &campaign, next, false).await;
         received.extend(read_poses(&mut stream, Some(2)).await);
         let abort = client
             .abort_campaign(AbortCampaignRequest {})
@@ -307,13 +307,8 @@ fn a_campaign_over_grpc_streams_every_pose_once_through_a_reconnect_a_stop_and_a
     let mut daemon = Daemon::start(&config, &[]);
     runtime.block_on(async {
         let mut client = connect(&daemon.address, None).await;
-        let mut stream = poses_from(
-            &mut client,
-            &campaign,
-            received.last().unwrap().sequence + 1,
-            false,
-        )
-        .await;
+        let next = next_sequence(&received);
+        let mut stream = poses_from(&mut client, &campaign, next, false).await;
         let refused = client
             .start_campaign(StartCampaignRequest::default())
             .await
