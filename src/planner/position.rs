@@ -516,6 +516,36 @@ fn arc_families(
 ) -> ControlFlow<()> {
     let acceleration = &limits.acceleration;
     let longest = |room: f64| (room / acceleration.jerk).min(duration.unwrap_or(f64::INFINITY));
+    // Without a duration, an arc along the first (or last) phase of the time-optimal velocity
+    // motion from the start to the target changes nothing: that motion's tail is time-optimal
+    // from any state on it (and its head to any). A family whose whole domain lies on that
+    // phase is one profile throughout, the one at the other family's zero-length arc: skipped.
+    let direct = match duration {
+        None => {
+            velocity::time_optimal_phases(start, target.velocity, target.acceleration, acceleration)
+                .filter(|phases| phases.brake().is_none())
+        }
+        Some(_) => None,
+    };
+    let along = |phase: usize, jerk: f64, length: f64| {
+        direct.is_some_and(|phases| {
+            let (phase_jerk, phase_length) = phases.shape()[phase];
+            phase_jerk == jerk && phase_length >= length * (1.0 - 1e-12)
+        })
+    };
+    let rooms = |jerk: f64| {
+        let first = if jerk > 0.0 {
+            acceleration.max - start.acceleration
+        } else {
+            start.acceleration - acceleration.min
+        };
+        let last = if jerk > 0.0 {
+            target.acceleration - acceleration.min
+        } else {
+            acceleration.max - target.acceleration
+        };
+        (first, last)
+    };
     for jerk in [acceleration.jerk, -acceleration.jerk] {
         let arc = Arc {
             start,
@@ -524,20 +554,13 @@ fn arc_families(
             jerk,
             duration,
         };
-        let room = if jerk > 0.0 {
-            acceleration.max - start.acceleration
-        } else {
-            start.acceleration - acceleration.min
-        };
-        if room > 0.0 {
+        let (room, last_room) = rooms(jerk);
+        let (other_room, other_last_room) = rooms(-jerk);
+        if room > 0.0 && !(other_room > 0.0 && along(0, jerk, longest(room))) {
             solve_family(0.0, longest(room), &[], target, limits, &First(arc), keep)?;
         }
-        let room = if jerk > 0.0 {
-            target.acceleration - acceleration.min
-        } else {
-            acceleration.max - target.acceleration
-        };
-        if room > 0.0 {
+        let room = last_room;
+        if room > 0.0 && !(other_last_room > 0.0 && along(2, jerk, longest(room))) {
             solve_family(0.0, longest(room), &[], target, limits, &Last(arc), keep)?;
         }
     }
@@ -1030,6 +1053,87 @@ mod tests {
         assert!(
             evaluations < every_evaluation / 2,
             "{evaluations} of {every_evaluation}"
+        );
+    }
+
+    #[test]
+    fn an_arc_along_the_direct_motions_first_or_last_phase_changes_nothing() {
+        // Why arc_families skips a family whose whole domain lies on that phase: on random
+        // problems where it does, the family's profiles all end where its first one does.
+        use rand::{RngExt, SeedableRng, rngs::SmallRng};
+        let mut rng = SmallRng::seed_from_u64(0x00c0_ffee_1234_5678);
+        let (mut first_cases, mut last_cases) = (0, 0);
+        for _ in 0..20_000 {
+            let limits = PositionLimits::symmetric(
+                rng.random_range(0.5..4.0),
+                rng.random_range(0.2..3.0),
+                rng.random_range(0.5..8.0),
+            );
+            let a = limits.acceleration;
+            let start = DofState::new(
+                0.0,
+                rng.random_range(-0.5..0.5) * limits.max_velocity,
+                rng.random_range(-1.0..1.0) * a.max,
+            );
+            let target = DofState::new(
+                rng.random_range(-3.0..3.0),
+                rng.random_range(-0.5..0.5) * limits.max_velocity,
+                rng.random_range(-1.0..1.0) * a.max,
+            );
+            let Some(direct) =
+                velocity::time_optimal_phases(&start, target.velocity, target.acceleration, &a)
+            else {
+                continue;
+            };
+            let shape = direct.shape();
+            for (phase, is_first) in [(shape[0], true), (shape[2], false)] {
+                let (jerk, length) = phase;
+                let room = match (is_first, jerk > 0.0) {
+                    (true, true) => a.max - start.acceleration,
+                    (true, false) => start.acceleration - a.min,
+                    (false, true) => target.acceleration - a.min,
+                    (false, false) => a.max - target.acceleration,
+                };
+                let longest = room / a.jerk;
+                if room <= 0.0 || length < longest * (1.0 - 1e-12) {
+                    continue;
+                }
+                let arc = Arc {
+                    start: &start,
+                    target: &target,
+                    limits: &limits,
+                    jerk,
+                    duration: None,
+                };
+                let end_at = |t: f64| {
+                    let mut reach = Reach::default();
+                    let built = if is_first {
+                        First(arc).build(t, &mut reach)
+                    } else {
+                        Last(arc).build(t, &mut reach)
+                    };
+                    assert!(built);
+                    (reach.end(), PhaseSink::duration(&reach))
+                };
+                let (end, duration) = end_at(0.0);
+                for k in 1..=8 {
+                    let (other, other_duration) = end_at(longest * k as f64 / 8.0);
+                    assert!(
+                        (other.position - end.position).abs() < 1e-9,
+                        "{other:?} {end:?}"
+                    );
+                    assert!((other_duration - duration).abs() < 1e-9);
+                }
+                if is_first {
+                    first_cases += 1;
+                } else {
+                    last_cases += 1;
+                }
+            }
+        }
+        assert!(
+            first_cases > 100 && last_cases > 100,
+            "{first_cases} {last_cases}"
         );
     }
 

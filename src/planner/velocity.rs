@@ -95,6 +95,16 @@ pub struct VelocityPhases {
 }
 
 impl VelocityPhases {
+    /// The brake back inside the acceleration limits, if the start needed one.
+    pub fn brake(&self) -> Option<(f64, f64)> {
+        self.brake
+    }
+
+    /// The three phases of the shape after the brake (some may last zero).
+    pub fn shape(&self) -> [(f64, f64); 3] {
+        self.shape
+    }
+
     /// The total duration.
     pub fn duration(&self) -> f64 {
         let brake = self.brake.map_or(0.0, |(_, duration)| duration);
