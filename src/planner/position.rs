@@ -49,15 +49,15 @@
 //! [`Reach`] (the end state, integrated as a profile integrates it), and a root's profile is
 //! built once. A prescribed-duration search ends at its first profile of the duration.
 //!
-//! Still to come: speed. A synchronised 7-DoF plan costs 6.5-8 times Ruckig's (about 680
-//! evaluations of a family, 0.41 million instructions; 2,060 evaluations with a 24-cell grid,
+//! Still to come: speed. A synchronised 7-DoF plan costs 6-8 times Ruckig's (about 650
+//! evaluations of a family, 0.39 million instructions; 2,060 evaluations with a 24-cell grid,
 //! 5.9 million instructions with 96 cells and bisection), whose closed forms for each profile
 //! shape need no search.
 
-use super::profile::{DofState, PhaseSink, Profile, Reach};
 use std::cell::Cell;
 use std::ops::ControlFlow;
 
+use super::profile::{DofState, PhaseSink, Profile, Reach};
 use super::velocity::{self, AccelerationLimits};
 
 /// Limits of one DoF for the position interface.
@@ -668,11 +668,12 @@ fn peak_kinks(start: &DofState, target: &DofState, limits: &PositionLimits) -> [
     ]
 }
 
-/// The profiles of a one-parameter family `build(x, out)` (for `x` in `[lo, hi]`) that end at
-/// the target's position and keep the velocity limits: the sign changes of the position error
-/// are bracketed on a grid (and in its dips) and narrowed to the float resolution, and each
-/// root's profile is offered to `keep`. `kinks` join the grid: points where the family's shape
-/// changes, around which a pair of roots can sit closer together than any grid would show.
+/// The profiles of a one-parameter family (for `x` in `[lo, hi]`) that end at the target's
+/// position and keep the velocity limits: the sign changes of the position error are
+/// bracketed on a grid (and in its dips) and narrowed to the float resolution, and each root's
+/// profile is offered to `keep`; `Break` once `keep` asks for no more. `kinks` join the grid:
+/// points where the family's shape changes, around which a pair of roots can sit closer
+/// together than any grid would show.
 fn solve_family<F: Family>(
     lo: f64,
     hi: f64,
