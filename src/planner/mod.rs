@@ -17,8 +17,9 @@
 //! Limits hold to [`LIMIT_TOLERANCE`] (rounding) from the first moment a state is inside them.
 //! Durations equal Ruckig's (1e-9 relative) on every problem of the tests against it, and no
 //! valid problem is left unsolved (10 million synchronised 7-DoF position plans by hand). Still
-//! to come (issue 3): speed. A synchronised 7-DoF position plan costs 110-140 microseconds,
-//! where Ruckig's closed forms cost about ten; the velocity interface is as fast as Ruckig's.
+//! to come (issue 3): speed. A synchronised 7-DoF position plan costs 6-8 times Ruckig's
+//! (`docs/PERFORMANCE.md`), whose closed forms need no search; the velocity interface is as
+//! fast as Ruckig's.
 
 mod phase;
 pub mod position;
