@@ -533,19 +533,7 @@ fn arc_families(
             phase_jerk == jerk && phase_length >= length * (1.0 - 1e-12)
         })
     };
-    let rooms = |jerk: f64| {
-        let first = if jerk > 0.0 {
-            acceleration.max - start.acceleration
-        } else {
-            start.acceleration - acceleration.min
-        };
-        let last = if jerk > 0.0 {
-            target.acceleration - acceleration.min
-        } else {
-            acceleration.max - target.acceleration
-        };
-        (first, last)
-    };
+    let rooms = |jerk: f64| arc_rooms(start, target, acceleration, jerk);
     for jerk in [acceleration.jerk, -acceleration.jerk] {
         let arc = Arc {
             start,
@@ -565,6 +553,27 @@ fn arc_families(
         }
     }
     ControlFlow::Continue(())
+}
+
+/// How much acceleration an arc at `jerk` has before it reaches a limit: a first arc from the
+/// start's acceleration, and a last arc (backwards in time) from the target's.
+fn arc_rooms(
+    start: &DofState,
+    target: &DofState,
+    acceleration: &AccelerationLimits,
+    jerk: f64,
+) -> (f64, f64) {
+    if jerk > 0.0 {
+        (
+            acceleration.max - start.acceleration,
+            target.acceleration - acceleration.min,
+        )
+    } else {
+        (
+            start.acceleration - acceleration.min,
+            acceleration.max - target.acceleration,
+        )
+    }
 }
 
 /// A one-parameter family of profiles, as [`solve_family`] searches it.
@@ -1089,12 +1098,8 @@ mod tests {
             let shape = direct.shape();
             for (phase, is_first) in [(shape[0], true), (shape[2], false)] {
                 let (jerk, length) = phase;
-                let room = match (is_first, jerk > 0.0) {
-                    (true, true) => a.max - start.acceleration,
-                    (true, false) => start.acceleration - a.min,
-                    (false, true) => target.acceleration - a.min,
-                    (false, false) => a.max - target.acceleration,
-                };
+                let (first_room, last_room) = arc_rooms(&start, &target, &a, jerk);
+                let room = if is_first { first_room } else { last_room };
                 let longest = room / a.jerk;
                 if room <= 0.0 || length < longest * (1.0 - 1e-12) {
                     continue;
