@@ -21,9 +21,11 @@
 //! (`docs/PERFORMANCE.md`), whose closed forms need no search; the velocity interface is as
 //! fast as Ruckig's.
 
+mod peak;
 mod phase;
 pub mod position;
 pub mod profile;
+mod roots;
 pub mod velocity;
 
 pub use profile::{DofState, Profile};

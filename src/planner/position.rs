@@ -2,17 +2,20 @@
 //! prescribed duration for synchronisation.
 //!
 //! Every candidate is built from velocity-interface motions ([`velocity`]), which already
-//! are time-optimal in their own right, and one unknown found by bracketing on a grid and
-//! narrowing (false position) on the displacement:
+//! are time-optimal in their own right, and one unknown that makes the displacement right:
 //!
 //! - **through a zero of the acceleration.** A profile whose velocity has an extremum passes
 //!   through zero acceleration there: `(v0, a0) -> (vp, 0)`, an optional cruise at `vp`,
 //!   `(vp, 0) -> (vf, af)`. With a cruise, `vp` is a velocity limit and the cruise's length
-//!   follows from the displacement; without one, `vp` is the unknown.
+//!   follows from the displacement; without one, `vp` is the unknown, found in closed form
+//!   ([`peak`]: a polynomial for each shape of the two parts) and polished on the family.
 //! - **a first jerk arc, then a velocity-interface motion**: profiles whose velocity is monotonic
 //!   while the acceleration dips or peaks without reaching zero; the arc's length is the unknown.
 //! - **a velocity-interface motion, then a last jerk arc** into the target (its mirror image in
 //!   time); the arc's length is the unknown.
+//!
+//! The arc families, and every family of a prescribed duration, are searched: bracketed on a
+//! grid and narrowed (false position) on the displacement.
 //!
 //! The fastest candidate that keeps the velocity inside its limits is the profile. On 300,000
 //! random single-DoF problems (targets at rest, with velocity, with velocity and acceleration)
@@ -57,6 +60,7 @@
 use std::cell::Cell;
 use std::ops::ControlFlow;
 
+use super::peak;
 use super::profile::{DofState, PhaseSink, Profile, Reach};
 use super::velocity::{self, AccelerationLimits};
 
@@ -369,24 +373,89 @@ fn candidates_from_inside(
             }
         }
     }
-    // Without a cruise: the peak velocity is the unknown.
-    let through = ThroughPeak {
+    // Without a cruise: the peak velocity is the unknown, in closed form.
+    let _ = through_peak_roots(start, target, limits, keep);
+    let _ = arc_families(start, target, limits, None, keep);
+}
+
+/// The time-optimal profiles through a peak velocity without a cruise that end at the target
+/// and keep the velocity limits, from the closed forms of [`peak`], each offered to `keep`.
+fn through_peak_roots(
+    start: &DofState,
+    target: &DofState,
+    limits: &PositionLimits,
+    keep: &mut Keep,
+) -> ControlFlow<()> {
+    let family = ThroughPeak {
         start,
         target,
         limits,
         parts: (None, None),
         cruise: Cruise::None,
     };
-    let _ = solve_family(
-        limits.min_velocity,
-        limits.max_velocity,
-        &peak_kinks(start, target, limits),
-        target,
-        limits,
-        &through,
-        keep,
-    );
-    let _ = arc_families(start, target, limits, None, keep);
+    let error = |vp: f64| {
+        let mut reach = Reach::default();
+        family
+            .build(vp, &mut reach)
+            .then(|| reach.end().position - target.position)
+    };
+    let mut scratch = Profile::new(*start, &[]);
+    // A root polished on the family itself ends within the rounding of the target; one that
+    // cannot get there is a near miss (a dip of the error that stops short of zero).
+    let tolerance = 1e-12 * (1.0 + target.position.abs() + start.position.abs());
+    let mut last_kept: Option<f64> = None;
+    // Ascending: a root found by two shapes at their common border is offered once.
+    for vp in peak::peak_velocities(start, target, limits) {
+        let Some(vp) = polished(vp, &error, tolerance) else {
+            continue;
+        };
+        if last_kept.is_some_and(|last| (vp - last).abs() <= 1e-9 * (1.0 + vp.abs())) {
+            continue;
+        }
+        if through_peak(
+            start,
+            target,
+            vp,
+            (None, None),
+            Cruise::None,
+            limits,
+            &mut scratch,
+        ) && (scratch.end().position - target.position).abs() <= tolerance
+            && within_velocity_limits(&scratch, limits)
+        {
+            last_kept = Some(vp);
+            keep(&scratch)?;
+        }
+    }
+    ControlFlow::Continue(())
+}
+
+/// A root `x` of a closed form polished on the family's own `error` (secant steps, each kept
+/// only if it comes nearer zero): the closed form's polynomial loses digits where a part of
+/// the profile is short. `None` if the error cannot be brought within `tolerance`.
+fn polished(x: f64, error: &impl Fn(f64) -> Option<f64>, tolerance: f64) -> Option<f64> {
+    let (mut x0, mut f0) = (x, error(x)?);
+    if f0.abs() <= 1e-3 * tolerance {
+        return Some(x0);
+    }
+    let step = 1e-9 * (1.0 + x.abs());
+    let (mut x1, mut f1) = [x + step, x - step]
+        .into_iter()
+        .find_map(|x1| error(x1).map(|f1| (x1, f1)))?;
+    if f1.abs() > f0.abs() {
+        ((x0, f0), (x1, f1)) = ((x1, f1), (x0, f0));
+    }
+    for _ in 0..8 {
+        if f1.abs() <= 1e-3 * tolerance || f1 == f0 {
+            break;
+        }
+        let x2 = x1 - f1 * (x1 - x0) / (f1 - f0);
+        let Some(f2) = error(x2).filter(|f2| f2.abs() < f1.abs()) else {
+            break;
+        };
+        (x0, f0, x1, f1) = (x1, f1, x2, f2);
+    }
+    (f1.abs() <= tolerance).then_some(x1)
 }
 
 /// A profile from `start` to `target` that lasts exactly `duration`, or `None` if none of the
@@ -1008,6 +1077,7 @@ fn within_velocity_limits(profile: &Profile, limits: &PositionLimits) -> bool {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::planner::velocity::AccelerationLimits;
     use std::cell::Cell;
 
     /// A family of profiles that stand still at position `error(x)` with velocity `x`, so a
@@ -1167,6 +1237,75 @@ mod tests {
             // 11 and 32 with the search narrowed to 1e-9 in place.
             assert!(evaluations <= 16, "{name}: {evaluations} evaluations");
         }
+    }
+
+    #[test]
+    fn the_closed_forms_find_every_profile_through_a_peak_the_search_finds() {
+        use rand::{RngExt, SeedableRng, rngs::SmallRng};
+        let mut rng = SmallRng::seed_from_u64(0x005e_ed0f_9ea6);
+        let (mut searched, mut extra) = (0, 0);
+        for case in 0..100_000 {
+            let limits = PositionLimits {
+                max_velocity: rng.random_range(0.5..4.0),
+                min_velocity: -rng.random_range(0.5..4.0),
+                acceleration: AccelerationLimits {
+                    max: rng.random_range(0.2..3.0),
+                    min: -rng.random_range(0.2..3.0),
+                    jerk: rng.random_range(0.5..8.0),
+                },
+            };
+            let a = limits.acceleration;
+            let state = |rng: &mut SmallRng, spread: f64| {
+                let velocity = rng.random_range(limits.min_velocity..limits.max_velocity);
+                let acceleration = rng.random_range(a.min..a.max);
+                DofState::new(rng.random_range(-spread..spread), velocity, acceleration)
+            };
+            let start = state(&mut rng, 1.0);
+            let target = state(&mut rng, if case % 2 == 0 { 0.05 } else { 3.0 });
+            let through = ThroughPeak {
+                start: &start,
+                target: &target,
+                limits: &limits,
+                parts: (None, None),
+                cruise: Cruise::None,
+            };
+            let mut by_search = Vec::new();
+            let _ = solve_family(
+                limits.min_velocity,
+                limits.max_velocity,
+                &peak_kinks(&start, &target, &limits),
+                &target,
+                &limits,
+                &through,
+                &mut |profile: &Profile| {
+                    by_search.push(profile.duration());
+                    ControlFlow::Continue(())
+                },
+            );
+            let mut closed = Vec::new();
+            let _ = through_peak_roots(&start, &target, &limits, &mut |profile: &Profile| {
+                closed.push(profile.duration());
+                ControlFlow::Continue(())
+            });
+            for duration in &by_search {
+                assert!(
+                    closed
+                        .iter()
+                        .any(|d| (d - duration).abs() <= 1e-9 * (1.0 + duration)),
+                    "case {case}: the search found {duration}, the closed forms {closed:?} \
+                     ({start:?} -> {target:?}, {limits:?})"
+                );
+            }
+            searched += by_search.len();
+            extra += closed
+                .iter()
+                .filter(|d| !by_search.iter().any(|s| (*d - s).abs() <= 1e-9 * (1.0 + s)))
+                .count();
+        }
+        assert!(searched > 50_000, "{searched}");
+        println!(
+            "{searched} profiles by the search; {extra} more, of other durations, in closed form"
+        );
     }
 
     #[test]

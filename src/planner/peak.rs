@@ -1,0 +1,460 @@
+//! The time-optimal profiles through a peak velocity, in closed form: every peak velocity `vp`
+//! at which a time-optimal motion to `(vp, 0)` and one from there to the target end exactly at
+//! the target's position (the roots of the family `position::ThroughPeak` without cruise).
+//!
+//! Each part is two full-jerk ramps, with or without a plateau at an acceleration limit
+//! between them, so a profile is one of a few shapes; within a shape the position reached is a
+//! polynomial in one unknown, whose roots are found exactly ([`super::roots`]) instead of
+//! searched for on a grid. In the frame where the first part raises the velocity (the other
+//! direction is its mirror image, every velocity, acceleration and distance negated), with
+//! `s` the first part's peak acceleration, `q` the magnitude of the second's, `tau` the sign of
+//! the second part's first jerk, `J` the jerk limit and `A1`, `A2` the limits the peaks head for:
+//!
+//! - neither part at a limit: `vp = v0 + (s^2 - a0^2 / 2) / J`, and the target velocity ties
+//!   `q^2 = C(s) = tau (J (vf - v0) + a0^2 / 2 - s^2) + af^2 / 2`. The position reached is
+//!   `E(s) + q O(s)` (odd powers of `q` collected), so `E^2 - C O^2 = 0`: degree 6 in `s` when
+//!   the second part keeps raising the velocity (`tau = 1`), 4 when it lowers it;
+//! - one part at a limit: the plateau's length is linear in `vp` and `vp` is quadratic in the
+//!   other part's peak, a quartic in that peak;
+//! - both parts at a limit: a quadratic in `vp`.
+//!
+//! The high coefficients are short; each polynomial's constant term is the position the
+//! shape's phases reach at the unknown's zero, integrated formally (phases of negative length
+//! included, as a polynomial identity). The unit tests check every polynomial against the
+//! integrated phases at random points. A root is a candidate only: the caller builds the family's
+//! profile at its `vp` and keeps it if it ends at the target (shapes meet at their borders, so
+//! the validity of a shape is checked with a margin and the profile decides).
+
+use arrayvec::ArrayVec;
+
+use super::position::PositionLimits;
+use super::profile::DofState;
+use super::roots::{evaluate, roots_in};
+
+/// Most peak velocities returned: sixteen shapes, each with a few roots at most in practice.
+pub const MAX_PEAKS: usize = 32;
+
+/// Relative margin by which a root may lie outside its shape's domain (a border shared with
+/// the neighbouring shape, reached with rounding).
+const MARGIN: f64 = 1e-9;
+
+/// The peak velocities of every time-optimal profile through a peak from `start` to `target`
+/// (accelerations within the limits), candidates for the caller to build and check; ascending,
+/// within `[min_velocity, max_velocity]`.
+pub fn peak_velocities(
+    start: &DofState,
+    target: &DofState,
+    limits: &PositionLimits,
+) -> ArrayVec<f64, MAX_PEAKS> {
+    let mut peaks = ArrayVec::new();
+    for direction in [1.0, -1.0] {
+        let frame = Frame::new(start, target, limits, direction);
+        frame.peaks(&mut |vp: f64| {
+            let vp = direction * vp;
+            if vp >= limits.min_velocity && vp <= limits.max_velocity {
+                let _ = peaks.try_push(vp);
+            }
+        });
+    }
+    peaks.sort_unstable_by(f64::total_cmp);
+    peaks
+}
+
+/// A problem in the frame where the first part raises the velocity (`+J`, then `-J`).
+#[derive(Clone, Copy, Debug)]
+struct Frame {
+    v0: f64,
+    a0: f64,
+    vf: f64,
+    af: f64,
+    distance: f64,
+    jerk: f64,
+    /// The acceleration limit above zero.
+    up: f64,
+    /// The magnitude of the acceleration limit below zero.
+    down: f64,
+    min_velocity: f64,
+    max_velocity: f64,
+}
+
+impl Frame {
+    fn new(start: &DofState, target: &DofState, limits: &PositionLimits, direction: f64) -> Self {
+        let acceleration = &limits.acceleration;
+        let (up, down, min_velocity, max_velocity) = if direction > 0.0 {
+            (
+                acceleration.max,
+                -acceleration.min,
+                limits.min_velocity,
+                limits.max_velocity,
+            )
+        } else {
+            (
+                -acceleration.min,
+                acceleration.max,
+                -limits.max_velocity,
+                -limits.min_velocity,
+            )
+        };
+        Self {
+            v0: direction * start.velocity,
+            a0: direction * start.acceleration,
+            vf: direction * target.velocity,
+            af: direction * target.acceleration,
+            distance: direction * (target.position - start.position),
+            jerk: acceleration.jerk,
+            up,
+            down,
+            min_velocity,
+            max_velocity,
+        }
+    }
+
+    /// The limit the second part's peak heads for, by the sign `tau` of its first jerk.
+    fn second_limit(&self, tau: f64) -> f64 {
+        if tau > 0.0 { self.up } else { self.down }
+    }
+
+    /// The position the phases reach from the start, integrated formally.
+    fn reach(&self, phases: &[(f64, f64)]) -> f64 {
+        let start = DofState::new(0.0, self.v0, self.a0);
+        phases
+            .iter()
+            .fold(start, |state, &(jerk, duration)| {
+                state.after(jerk, duration)
+            })
+            .position
+    }
+
+    /// The peak velocity after a first part whose (unlimited) peak is `s`.
+    fn peak_from_first(&self, s: f64) -> f64 {
+        self.v0 + (s * s - 0.5 * self.a0 * self.a0) / self.jerk
+    }
+
+    /// The peak velocity before a second part whose (unlimited) peak has magnitude `q`.
+    fn peak_from_second(&self, q: f64, tau: f64) -> f64 {
+        self.vf - tau * (q * q - 0.5 * self.af * self.af) / self.jerk
+    }
+
+    /// The first part's plateau at `up` for peak velocity `vp` (negative: no plateau fits).
+    fn first_plateau(&self, vp: f64) -> f64 {
+        let a1 = self.up;
+        (vp - self.v0 - (a1 * a1 - 0.5 * self.a0 * self.a0) / self.jerk) / a1
+    }
+
+    /// The second part's plateau for peak velocity `vp`.
+    fn second_plateau(&self, vp: f64, tau: f64) -> f64 {
+        let a2 = self.second_limit(tau);
+        (tau * (self.vf - vp) - (a2 * a2 - 0.5 * self.af * self.af) / self.jerk) / a2
+    }
+
+    /// The first part's phases: to peak `s` and back to zero, or via a plateau at `up`.
+    fn first_part(&self, shape: Part) -> [(f64, f64); 3] {
+        let j = self.jerk;
+        match shape {
+            Part::Peak(s) => [(j, (s - self.a0) / j), (0.0, 0.0), (-j, s / j)],
+            Part::Plateau(vp) => {
+                let a1 = self.up;
+                [
+                    (j, (a1 - self.a0) / j),
+                    (0.0, self.first_plateau(vp)),
+                    (-j, a1 / j),
+                ]
+            }
+        }
+    }
+
+    /// The second part's phases, first jerk `tau J`: to peak `tau q` and on to the target's
+    /// acceleration, or via a plateau at its limit.
+    fn second_part(&self, shape: Part, tau: f64) -> [(f64, f64); 3] {
+        let j = self.jerk;
+        match shape {
+            Part::Peak(q) => [
+                (tau * j, q / j),
+                (0.0, 0.0),
+                (-tau * j, (q - tau * self.af) / j),
+            ],
+            Part::Plateau(vp) => {
+                let a2 = self.second_limit(tau);
+                [
+                    (tau * j, a2 / j),
+                    (0.0, self.second_plateau(vp, tau)),
+                    (-tau * j, (a2 - tau * self.af) / j),
+                ]
+            }
+        }
+    }
+
+    /// The position error of both parts' phases.
+    fn error(&self, first: Part, second: Part, tau: f64) -> f64 {
+        let [p0, p1, p2] = self.first_part(first);
+        let [p3, p4, p5] = self.second_part(second, tau);
+        self.reach(&[p0, p1, p2, p3, p4, p5]) - self.distance
+    }
+
+    /// Offers the peak velocity of every root of every shape to `found`. Each shape is
+    /// searched only over the peak velocities both of its parts can reach and the velocity
+    /// limits allow (most shapes have none), widened by the margin.
+    fn peaks(&self, found: &mut impl FnMut(f64)) {
+        for tau in [1.0, -1.0] {
+            for (first_limited, second_limited) in
+                [(false, false), (true, false), (false, true), (true, true)]
+            {
+                let (first_lo, first_hi) = self.first_window(first_limited);
+                let (second_lo, second_hi) = self.second_window(tau, second_limited);
+                let lo = first_lo.max(second_lo).max(self.min_velocity);
+                let hi = first_hi.min(second_hi).min(self.max_velocity);
+                let window = (lo - margin(lo), hi + margin(hi));
+                if window
+                    .0
+                    .partial_cmp(&window.1)
+                    .is_none_or(|order| order.is_gt())
+                {
+                    continue;
+                }
+                match (first_limited, second_limited) {
+                    (false, false) => self.neither_limited(tau, window, found),
+                    (true, false) => self.first_limited(tau, window, found),
+                    (false, true) => self.second_limited(tau, window, found),
+                    (true, true) => self.both_limited(tau, window, found),
+                }
+            }
+        }
+    }
+
+    /// The peak velocities a first part reaches: with its peak between the start's
+    /// acceleration (or zero) and the limit, or at the limit with a plateau.
+    fn first_window(&self, limited: bool) -> (f64, f64) {
+        let at_limit = self.peak_from_first(self.up);
+        if limited {
+            (at_limit, f64::INFINITY)
+        } else {
+            (self.peak_from_first(self.a0.max(0.0)), at_limit)
+        }
+    }
+
+    /// The peak velocities a second part (first jerk `tau J`) starts from: with its peak's
+    /// magnitude between the target's acceleration (or zero) and the limit, or at the limit.
+    fn second_window(&self, tau: f64, limited: bool) -> (f64, f64) {
+        let nearest = self.peak_from_second((tau * self.af).max(0.0), tau);
+        let at_limit = self.peak_from_second(self.second_limit(tau), tau);
+        // The peak velocity falls as the peak grows when the second part raises the velocity.
+        match (limited, tau > 0.0) {
+            (false, true) => (at_limit, nearest),
+            (false, false) => (nearest, at_limit),
+            (true, true) => (f64::NEG_INFINITY, at_limit),
+            (true, false) => (at_limit, f64::INFINITY),
+        }
+    }
+
+    /// The first part's peak `s` for peak velocity `vp` (rising with it).
+    fn first_peak(&self, vp: f64) -> f64 {
+        (self.jerk * (vp - self.v0) + 0.5 * self.a0 * self.a0)
+            .max(0.0)
+            .sqrt()
+    }
+
+    /// The second part's peak magnitude `q` for peak velocity `vp`.
+    fn second_peak(&self, vp: f64, tau: f64) -> f64 {
+        (tau * self.jerk * (self.vf - vp) + 0.5 * self.af * self.af)
+            .max(0.0)
+            .sqrt()
+    }
+
+    /// `2 J v0 - a0^2`, a coefficient of every polynomial in `s`.
+    fn k(&self) -> f64 {
+        2.0 * self.jerk * self.v0 - self.a0 * self.a0
+    }
+
+    /// Neither part at a limit, the position error times `J^2` as `E(s) + q O(s)`, and `C` of
+    /// `q^2 = C(s) = c0 - tau s^2`: `(E, O, c0)`.
+    fn neither_limited_error(&self, tau: f64) -> ([f64; 4], [f64; 3], f64) {
+        let (j, a0, af, v0, vf) = (self.jerk, self.a0, self.af, self.v0, self.vf);
+        let c0 = tau * (j * (vf - v0) + 0.5 * a0 * a0) + 0.5 * af * af;
+        let even0 = -(3.0 * self.distance * j * j + 3.0 * j * a0 * v0 + 3.0 * tau * j * af * vf
+            - a0 * a0 * a0
+            + af * af * af)
+            / 3.0;
+        let odd0 = 0.5 * (2.0 * j * (v0 + vf) - a0 * a0 + tau * af * af);
+        ([even0, self.k(), 0.0, 1.0], [odd0, 0.0, 1.0], c0)
+    }
+
+    /// Neither part at a limit: the roots in `s` of `E^2 - C O^2` (see
+    /// [`Self::neither_limited_error`]). The factor `E - q O` (the root of the other sign of `q`)
+    /// is told apart by which factor is nearer zero.
+    fn neither_limited(&self, tau: f64, (lo, hi): (f64, f64), found: &mut impl FnMut(f64)) {
+        let (even, odd, c0) = self.neither_limited_error(tau);
+        let mut squared = [0.0; 7];
+        for (i, &x) in even.iter().enumerate() {
+            for (l, &y) in even.iter().enumerate() {
+                squared[i + l] += x * y;
+            }
+        }
+        for (i, &x) in odd.iter().enumerate() {
+            for (l, &y) in odd.iter().enumerate() {
+                squared[i + l] -= c0 * x * y;
+                squared[i + l + 2] += tau * x * y;
+            }
+        }
+        for s in roots_in(&squared, self.first_peak(lo), self.first_peak(hi)) {
+            let q = (c0 - tau * s * s).max(0.0).sqrt();
+            let (e, o) = (evaluate(&even, s), evaluate(&odd, s));
+            if (e + q * o).abs() <= (e - q * o).abs() {
+                found(self.peak_from_first(s));
+            }
+        }
+    }
+
+    /// The first part at its limit, the second not: the position error times `J^2`, a
+    /// quartic in `q`.
+    fn first_limited_error(&self, tau: f64) -> [f64; 5] {
+        let (j, af, vf, a1) = (self.jerk, self.af, self.vf, self.up);
+        let first = Part::Plateau(self.peak_from_second(0.0, tau));
+        [
+            j * j * self.error(first, Part::Peak(0.0), tau),
+            2.0 * j * vf + tau * af * af,
+            -(tau * a1 * a1 + 2.0 * tau * j * vf + af * af) / (2.0 * a1),
+            -tau,
+            1.0 / (2.0 * a1),
+        ]
+    }
+
+    fn first_limited(&self, tau: f64, (lo, hi): (f64, f64), found: &mut impl FnMut(f64)) {
+        let (at_lo, at_hi) = (self.second_peak(lo, tau), self.second_peak(hi, tau));
+        for q in roots_in(
+            &self.first_limited_error(tau),
+            at_lo.min(at_hi),
+            at_lo.max(at_hi),
+        ) {
+            found(self.peak_from_second(q, tau));
+        }
+    }
+
+    /// The second part at its limit, the first not: the position error times `J^2`, a
+    /// quartic in `s`.
+    fn second_limited_error(&self, tau: f64) -> [f64; 5] {
+        let (j, a2, k) = (self.jerk, self.second_limit(tau), self.k());
+        let second = Part::Plateau(self.peak_from_first(0.0));
+        [
+            j * j * self.error(Part::Peak(0.0), second, tau),
+            k,
+            (a2 * a2 - tau * k) / (2.0 * a2),
+            1.0,
+            -tau / (2.0 * a2),
+        ]
+    }
+
+    fn second_limited(&self, tau: f64, (lo, hi): (f64, f64), found: &mut impl FnMut(f64)) {
+        let (lo, hi) = (self.first_peak(lo), self.first_peak(hi));
+        for s in roots_in(&self.second_limited_error(tau), lo, hi) {
+            found(self.peak_from_first(s));
+        }
+    }
+
+    /// Both parts at their limits: the position error, a quadratic in `vp`.
+    fn both_limited_error(&self, tau: f64) -> [f64; 3] {
+        let (j, a1, a2) = (self.jerk, self.up, self.second_limit(tau));
+        [
+            self.error(Part::Plateau(0.0), Part::Plateau(0.0), tau),
+            (a1 + a2) / (2.0 * j),
+            (a2 - tau * a1) / (2.0 * a1 * a2),
+        ]
+    }
+
+    fn both_limited(&self, tau: f64, (lo, hi): (f64, f64), found: &mut impl FnMut(f64)) {
+        for vp in roots_in(&self.both_limited_error(tau), lo, hi) {
+            found(vp);
+        }
+    }
+}
+
+/// How far below zero (or outside a range) a value of magnitude `scale` may lie at a shape's
+/// border and still count.
+fn margin(scale: f64) -> f64 {
+    MARGIN * (1.0 + scale.abs())
+}
+
+/// A part's shape and its unknown: the unlimited peak's magnitude, or (with a plateau at the
+/// limit) the peak velocity.
+#[derive(Clone, Copy, Debug)]
+enum Part {
+    Peak(f64),
+    Plateau(f64),
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::planner::velocity::AccelerationLimits;
+    use rand::{RngExt, SeedableRng, rngs::SmallRng};
+
+    fn random_frame(rng: &mut SmallRng) -> Frame {
+        let limits = PositionLimits {
+            max_velocity: rng.random_range(0.5..3.0),
+            min_velocity: -rng.random_range(0.5..3.0),
+            acceleration: AccelerationLimits {
+                max: rng.random_range(0.5..5.0),
+                min: -rng.random_range(0.5..5.0),
+                jerk: rng.random_range(1.0..50.0),
+            },
+        };
+        let start = DofState::new(
+            rng.random_range(-2.0..2.0),
+            rng.random_range(-2.0..2.0),
+            rng.random_range(-3.0..3.0),
+        );
+        let target = DofState::new(
+            rng.random_range(-2.0..2.0),
+            rng.random_range(-2.0..2.0),
+            rng.random_range(-3.0..3.0),
+        );
+        let direction = if rng.random_bool(0.5) { 1.0 } else { -1.0 };
+        Frame::new(&start, &target, &limits, direction)
+    }
+
+    fn close(polynomial: f64, integrated: f64, scale: f64) -> bool {
+        (polynomial - integrated).abs() <= 1e-9 * (1.0 + scale)
+    }
+
+    #[test]
+    fn every_shapes_polynomial_is_the_position_its_phases_reach() {
+        let mut rng = SmallRng::seed_from_u64(11);
+        for _ in 0..20_000 {
+            let frame = random_frame(&mut rng);
+            let j2 = frame.jerk * frame.jerk;
+            let x = rng.random_range(-4.0..4.0);
+            for tau in [1.0, -1.0] {
+                let (even, odd, c0) = frame.neither_limited_error(tau);
+                let q_squared = c0 - tau * x * x;
+                if q_squared >= 0.0 {
+                    let q = q_squared.sqrt();
+                    let integrated = j2 * frame.error(Part::Peak(x), Part::Peak(q), tau);
+                    let polynomial = evaluate(&even, x) + q * evaluate(&odd, x);
+                    assert!(
+                        close(polynomial, integrated, integrated.abs()),
+                        "{frame:?} {tau} s {x}: {polynomial} vs {integrated}"
+                    );
+                }
+                let vp = frame.peak_from_second(x, tau);
+                let integrated = j2 * frame.error(Part::Plateau(vp), Part::Peak(x), tau);
+                let polynomial = evaluate(&frame.first_limited_error(tau), x);
+                assert!(
+                    close(polynomial, integrated, integrated.abs()),
+                    "first limited {frame:?} {tau} q {x}: {polynomial} vs {integrated}"
+                );
+                let vp = frame.peak_from_first(x);
+                let integrated = j2 * frame.error(Part::Peak(x), Part::Plateau(vp), tau);
+                let polynomial = evaluate(&frame.second_limited_error(tau), x);
+                assert!(
+                    close(polynomial, integrated, integrated.abs()),
+                    "second limited {frame:?} {tau} s {x}: {polynomial} vs {integrated}"
+                );
+                let integrated = frame.error(Part::Plateau(x), Part::Plateau(x), tau);
+                let polynomial = evaluate(&frame.both_limited_error(tau), x);
+                assert!(
+                    close(polynomial, integrated, integrated.abs()),
+                    "both limited {frame:?} {tau} vp {x}: {polynomial} vs {integrated}"
+                );
+            }
+        }
+    }
+}

@@ -1,0 +1,241 @@
+//! The real roots of a polynomial of low degree inside an interval.
+//!
+//! The closed forms of the position interface ([`super::peak`]) end in polynomials of degree
+//! up to six whose roots must all be found inside a known interval, a touching (double) root
+//! included, without allocation. Between two neighbouring roots of the derivative a polynomial
+//! is monotonic, so the derivative's roots (found the same way, one degree lower) cut the
+//! interval into pieces with at most one root each, narrowed by Newton steps kept inside the
+//! piece's bracket. A closed-form quartic (Ferrari) loses digits on exactly the nearly double
+//! roots that matter here (a profile that just reaches its target); this way every root is
+//! found to the float resolution and no case is special.
+
+use arrayvec::ArrayVec;
+
+/// Highest degree handled.
+pub const MAX_DEGREE: usize = 6;
+
+/// The roots found, ascending.
+pub type Roots = ArrayVec<f64, MAX_DEGREE>;
+
+/// Every real root of `c[0] + c[1] x + ... + c[n] x^n` in `[lo, hi]`, ascending: the sign
+/// changes, and the local extrema whose value is zero to the rounding (a double root).
+/// Trailing zero coefficients lower the degree; a zero polynomial has no roots reported.
+pub fn roots_in(coefficients: &[f64], lo: f64, hi: f64) -> Roots {
+    let mut degree = coefficients.len().min(MAX_DEGREE + 1);
+    while degree > 0 && coefficients[degree - 1] == 0.0 {
+        degree -= 1;
+    }
+    let c = &coefficients[..degree];
+    let mut roots = Roots::new();
+    if c.len() < 2 || lo.partial_cmp(&hi).is_none_or(|order| order.is_gt()) {
+        return roots;
+    }
+    if c.len() == 2 {
+        let root = -c[0] / c[1];
+        if root >= lo && root <= hi {
+            roots.push(root);
+        }
+        return roots;
+    }
+    if c.len() == 3 {
+        for root in quadratic(c) {
+            if root >= lo && root <= hi && roots.last().is_none_or(|&last| root > last) {
+                roots.push(root);
+            }
+        }
+        return roots;
+    }
+    let mut derivative = [0.0; MAX_DEGREE];
+    for (k, slot) in derivative.iter_mut().enumerate().take(c.len() - 1) {
+        *slot = (k + 1) as f64 * c[k + 1];
+    }
+    let critical = roots_in(&derivative[..c.len() - 1], lo, hi);
+    let push = |root: f64, roots: &mut Roots| {
+        if roots.last().is_none_or(|&last| root > last) && !roots.is_full() {
+            roots.push(root);
+        }
+    };
+    let (mut left, mut value_left) = (lo, evaluate(c, lo));
+    if value_left == 0.0 {
+        push(lo, &mut roots);
+    }
+    for (index, right) in critical.iter().copied().chain([hi]).enumerate() {
+        let value_right = evaluate(c, right);
+        if value_left != 0.0 && value_right != 0.0 && value_left.signum() != value_right.signum() {
+            push(
+                bracketed(c, &derivative[..c.len() - 1], (left, value_left), right),
+                &mut roots,
+            );
+        } else if value_right == 0.0
+            || (index < critical.len() && value_right.abs() <= rounding(c, right))
+        {
+            push(right, &mut roots);
+        }
+        (left, value_left) = (right, value_right);
+    }
+    roots
+}
+
+/// The real roots of `c[0] + c[1] x + c[2] x^2` (`c[2]` not zero), ascending, each from the
+/// form that does not cancel; a discriminant below zero by no more than its rounding is a
+/// double root.
+fn quadratic(c: &[f64]) -> ArrayVec<f64, 2> {
+    let (a, b, k) = (c[2], c[1], c[0]);
+    let discriminant = b * b - 4.0 * a * k;
+    let mut roots = ArrayVec::new();
+    if discriminant < -16.0 * f64::EPSILON * (b * b + (4.0 * a * k).abs()) {
+        return roots;
+    }
+    let root = discriminant.max(0.0).sqrt();
+    let q = -0.5 * (b + if b >= 0.0 { root } else { -root });
+    if q == 0.0 {
+        roots.push(0.0);
+        return roots;
+    }
+    let (x0, x1) = (q / a, k / q);
+    roots.push(x0.min(x1));
+    if x1 != x0 {
+        roots.push(x0.max(x1));
+    }
+    roots
+}
+
+/// The polynomial's value at `x` (Horner).
+pub fn evaluate(c: &[f64], x: f64) -> f64 {
+    c.iter().rev().fold(0.0, |sum, &k| sum * x + k)
+}
+
+/// The size of the rounding error of [`evaluate`] at `x`: a value this small is zero.
+fn rounding(c: &[f64], x: f64) -> f64 {
+    let magnitude = c.iter().rev().fold(0.0, |sum, &k| sum * x.abs() + k.abs());
+    16.0 * f64::EPSILON * magnitude
+}
+
+/// The root of a polynomial monotonic on `[a, b]`, whose values at the ends differ in sign:
+/// Newton steps, each kept inside the bracket that shrinks around the root (bisection where a
+/// step would leave it).
+fn bracketed(c: &[f64], derivative: &[f64], (a, value_a): (f64, f64), b: f64) -> f64 {
+    let (mut low, mut high) = if value_a < 0.0 { (a, b) } else { (b, a) };
+    // Secant first: the bracket's own estimate.
+    let value_b = evaluate(c, b);
+    let mut x = a - value_a * (b - a) / (value_b - value_a);
+    if !(x > a.min(b) && x < a.max(b)) {
+        x = 0.5 * (a + b);
+    }
+    for _ in 0..100 {
+        let value = evaluate(c, x);
+        if value == 0.0 {
+            return x;
+        }
+        if value < 0.0 {
+            low = x;
+        } else {
+            high = x;
+        }
+        let slope = evaluate(derivative, x);
+        let newton = x - value / slope;
+        let (inner, outer) = (low.min(high), low.max(high));
+        let next = if newton > inner && newton < outer {
+            newton
+        } else {
+            0.5 * (low + high)
+        };
+        // Newton's steps shrink quadratically: one at the float resolution is the last.
+        if (next - x).abs() <= 2.0 * f64::EPSILON * x.abs() || outer - inner <= f64::MIN_POSITIVE {
+            return next;
+        }
+        x = next;
+    }
+    x
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use proptest::prelude::*;
+
+    /// The coefficients of the product of `(x - root)` over `roots`, times `scale`.
+    fn from_roots(roots: &[f64], scale: f64) -> ArrayVec<f64, 7> {
+        let mut c: ArrayVec<f64, 7> = [scale].into_iter().collect();
+        for &root in roots {
+            c.push(0.0);
+            for k in (0..c.len()).rev() {
+                let lower = if k > 0 { c[k - 1] } else { 0.0 };
+                c[k] = lower - root * c[k];
+            }
+        }
+        c
+    }
+
+    #[test]
+    fn a_double_root_is_found_once() {
+        // (x - 1)^2 (x + 2) (x - 3)
+        let c = from_roots(&[1.0, 1.0, -2.0, 3.0], 1.0);
+        let roots = roots_in(&c, -10.0, 10.0);
+        assert_eq!(roots.len(), 3, "{roots:?}");
+        assert!((roots[0] + 2.0).abs() < 1e-14);
+        assert!((roots[1] - 1.0).abs() < 1e-7);
+        assert!((roots[2] - 3.0).abs() < 1e-14);
+    }
+
+    #[test]
+    fn only_the_roots_inside_the_interval_are_reported() {
+        let c = from_roots(&[-3.0, -1.0, 0.5, 2.0, 4.0, 7.0], -2.5);
+        let roots = roots_in(&c, -1.5, 3.0);
+        assert_eq!(roots.as_slice(), &[-1.0, 0.5, 2.0]);
+        assert!(roots_in(&c, 2.5, 3.5).is_empty());
+        // An end on a root counts.
+        assert_eq!(roots_in(&c, 4.0, 5.0).as_slice(), &[4.0]);
+    }
+
+    #[test]
+    fn lower_degrees_and_the_zero_polynomial() {
+        assert_eq!(
+            roots_in(&[2.0, -3.0, 1.0], 0.0, 5.0).as_slice(),
+            &[1.0, 2.0]
+        );
+        assert_eq!(roots_in(&[1.0, -2.0, 1.0], 0.0, 5.0).as_slice(), &[1.0]);
+        assert_eq!(
+            roots_in(&[0.0, -2.0, 1.0], -1.0, 5.0).as_slice(),
+            &[0.0, 2.0]
+        );
+        assert_eq!(
+            roots_in(&[-2.0, 1.0, 0.0, 0.0], -5.0, 5.0).as_slice(),
+            &[2.0]
+        );
+        assert!(roots_in(&[0.0, 0.0], -1.0, 1.0).is_empty());
+        assert!(roots_in(&[1.0], -1.0, 1.0).is_empty());
+        assert!(roots_in(&[1.0, 0.0, 1.0], -5.0, 5.0).is_empty());
+        assert!(roots_in(&[-1.0, 1.0], f64::NAN, 5.0).is_empty());
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig::with_cases(20_000))]
+        #[test]
+        fn every_simple_root_is_found(
+            mut roots in proptest::collection::vec(-100.0..100.0f64, 1..=6),
+            scale in prop_oneof![-1e6..-1e-6f64, 1e-6..1e6f64],
+        ) {
+            roots.sort_by(f64::total_cmp);
+            // Roots closer than this are double roots to the rounding: the other test's case.
+            prop_assume!(roots.windows(2).all(|w| w[1] - w[0] > 1e-3));
+            let c = from_roots(&roots, scale);
+            let found = roots_in(&c, -101.0, 101.0);
+            prop_assert_eq!(found.len(), roots.len(), "{:?} for {:?}", found, roots);
+            // As near as the rounding of the coefficients lets any method come: the value's
+            // rounding error over the slope, with a margin.
+            let mut derivative = [0.0; MAX_DEGREE];
+            for k in 0..c.len() - 1 {
+                derivative[k] = (k + 1) as f64 * c[k + 1];
+            }
+            for (found, root) in found.iter().zip(&roots) {
+                let slope = evaluate(&derivative[..c.len() - 1], *root).abs();
+                let conditioning = rounding(&c, *root) / slope;
+                prop_assert!(
+                    (found - root).abs() <= 1e-14 * root.abs() + 64.0 * conditioning,
+                    "{} for {} (conditioning {})", found, root, conditioning
+                );
+            }
+        }
+    }
+}
