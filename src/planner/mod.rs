@@ -21,6 +21,7 @@
 //! (`docs/PERFORMANCE.md`), whose closed forms need no search; the velocity interface is as
 //! fast as Ruckig's.
 
+mod arc;
 mod peak;
 mod phase;
 pub mod position;

@@ -38,17 +38,19 @@ pub const MAX_PEAKS: usize = 32;
 /// the neighbouring shape, reached with rounding).
 const MARGIN: f64 = 1e-9;
 
-/// The peak velocities of every time-optimal profile through a peak from `start` to `target`
-/// (accelerations within the limits), candidates for the caller to build and check; ascending,
-/// within `[min_velocity, max_velocity]`.
+/// The peak velocities of every profile through a peak from `start` to `target` (accelerations
+/// within the limits) whose parts are time-optimal: without a cruise, or (with `duration`)
+/// with a cruise at the peak that makes the profile last `duration`. Candidates for the caller
+/// to build and check; ascending, within `[min_velocity, max_velocity]`.
 pub fn peak_velocities(
     start: &DofState,
     target: &DofState,
     limits: &PositionLimits,
+    duration: Option<f64>,
 ) -> ArrayVec<f64, MAX_PEAKS> {
     let mut peaks = ArrayVec::new();
     for direction in [1.0, -1.0] {
-        let frame = Frame::new(start, target, limits, direction);
+        let frame = Frame::new(start, target, limits, direction, duration);
         frame.peaks(&mut |vp: f64| {
             let vp = direction * vp;
             if vp >= limits.min_velocity && vp <= limits.max_velocity {
@@ -75,10 +77,18 @@ struct Frame {
     down: f64,
     min_velocity: f64,
     max_velocity: f64,
+    /// The whole profile's duration, a cruise at the peak taking what the parts leave.
+    duration: Option<f64>,
 }
 
 impl Frame {
-    fn new(start: &DofState, target: &DofState, limits: &PositionLimits, direction: f64) -> Self {
+    fn new(
+        start: &DofState,
+        target: &DofState,
+        limits: &PositionLimits,
+        direction: f64,
+        duration: Option<f64>,
+    ) -> Self {
         let acceleration = &limits.acceleration;
         let (up, down, min_velocity, max_velocity) = if direction > 0.0 {
             (
@@ -106,6 +116,7 @@ impl Frame {
             down,
             min_velocity,
             max_velocity,
+            duration,
         }
     }
 
@@ -184,11 +195,16 @@ impl Frame {
         }
     }
 
-    /// The position error of both parts' phases.
+    /// The position error of both parts' phases and the cruise between them.
     fn error(&self, first: Part, second: Part, tau: f64) -> f64 {
         let [p0, p1, p2] = self.first_part(first);
         let [p3, p4, p5] = self.second_part(second, tau);
-        self.reach(&[p0, p1, p2, p3, p4, p5]) - self.distance
+        let parts = [p0, p1, p2, p3, p4, p5]
+            .iter()
+            .map(|phase| phase.1)
+            .sum::<f64>();
+        let cruise = self.duration.map_or(0.0, |duration| duration - parts);
+        self.reach(&[p0, p1, p2, (0.0, cruise), p3, p4, p5]) - self.distance
     }
 
     /// Offers the peak velocity of every root of every shape to `found`. Each shape is
@@ -270,6 +286,21 @@ impl Frame {
     fn neither_limited_error(&self, tau: f64) -> ([f64; 4], [f64; 3], f64) {
         let (j, a0, af, v0, vf) = (self.jerk, self.a0, self.af, self.v0, self.vf);
         let c0 = tau * (j * (vf - v0) + 0.5 * a0 * a0) + 0.5 * af * af;
+        if let Some(t) = self.duration {
+            let even0 = (-6.0 * self.distance * j * j + 6.0 * j * j * t * v0
+                - 3.0 * j * t * a0 * a0
+                + 6.0 * tau * j * af * (v0 - vf)
+                - a0 * a0 * a0
+                - 3.0 * tau * a0 * a0 * af
+                - 2.0 * af * af * af)
+                / 6.0;
+            let odd0 = 0.5 * (2.0 * j * (vf - v0) + a0 * a0 + tau * af * af);
+            return (
+                [even0, 0.0, j * t + a0 + tau * af, -1.0],
+                [odd0, 0.0, -1.0],
+                c0,
+            );
+        }
         let even0 = -(3.0 * self.distance * j * j + 3.0 * j * a0 * v0 + 3.0 * tau * j * af * vf
             - a0 * a0 * a0
             + af * af * af)
@@ -309,8 +340,16 @@ impl Frame {
     fn first_limited_error(&self, tau: f64) -> [f64; 5] {
         let (j, af, vf, a1) = (self.jerk, self.af, self.vf, self.up);
         let first = Part::Plateau(self.peak_from_second(0.0, tau));
+        let at_zero = j * j * self.error(first, Part::Peak(0.0), tau);
+        if let Some(t) = self.duration {
+            let (a0, v0) = (self.a0, self.v0);
+            let square = tau * (2.0 * a1 * (j * t + a0) - a1 * a1 + 2.0 * j * (v0 - vf) - a0 * a0)
+                + 2.0 * a1 * af
+                - af * af;
+            return [at_zero, 0.0, -square / (2.0 * a1), tau, -1.0 / (2.0 * a1)];
+        }
         [
-            j * j * self.error(first, Part::Peak(0.0), tau),
+            at_zero,
             2.0 * j * vf + tau * af * af,
             -(tau * a1 * a1 + 2.0 * tau * j * vf + af * af) / (2.0 * a1),
             -tau,
@@ -334,8 +373,16 @@ impl Frame {
     fn second_limited_error(&self, tau: f64) -> [f64; 5] {
         let (j, a2, k) = (self.jerk, self.second_limit(tau), self.k());
         let second = Part::Plateau(self.peak_from_first(0.0));
+        let at_zero = j * j * self.error(Part::Peak(0.0), second, tau);
+        if let Some(t) = self.duration {
+            let (a0, af, v0, vf) = (self.a0, self.af, self.v0, self.vf);
+            let square = 2.0 * a2 * (j * t + a0 + tau * af) - a2 * a2
+                + tau * (2.0 * j * (v0 - vf) - a0 * a0)
+                - af * af;
+            return [at_zero, 0.0, square / (2.0 * a2), -1.0, tau / (2.0 * a2)];
+        }
         [
-            j * j * self.error(Part::Peak(0.0), second, tau),
+            at_zero,
             k,
             (a2 * a2 - tau * k) / (2.0 * a2),
             1.0,
@@ -353,8 +400,17 @@ impl Frame {
     /// Both parts at their limits: the position error, a quadratic in `vp`.
     fn both_limited_error(&self, tau: f64) -> [f64; 3] {
         let (j, a1, a2) = (self.jerk, self.up, self.second_limit(tau));
+        let at_zero = self.error(Part::Plateau(0.0), Part::Plateau(0.0), tau);
+        if let Some(t) = self.duration {
+            let (a0, af, v0, vf) = (self.a0, self.af, self.v0, self.vf);
+            let linear = (a1 * a2 * (2.0 * (j * t + a0 + tau * af) - a1 - a2)
+                - a1 * (2.0 * tau * j * vf + af * af)
+                + a2 * (2.0 * j * v0 - a0 * a0))
+                / (2.0 * a1 * a2 * j);
+            return [at_zero, linear, (tau * a1 - a2) / (2.0 * a1 * a2)];
+        }
         [
-            self.error(Part::Plateau(0.0), Part::Plateau(0.0), tau),
+            at_zero,
             (a1 + a2) / (2.0 * j),
             (a2 - tau * a1) / (2.0 * a1 * a2),
         ]
@@ -408,7 +464,8 @@ mod tests {
             rng.random_range(-3.0..3.0),
         );
         let direction = if rng.random_bool(0.5) { 1.0 } else { -1.0 };
-        Frame::new(&start, &target, &limits, direction)
+        let duration = rng.random_bool(0.5).then(|| rng.random_range(0.0..5.0));
+        Frame::new(&start, &target, &limits, direction, duration)
     }
 
     fn close(polynomial: f64, integrated: f64, scale: f64) -> bool {

@@ -60,9 +60,9 @@
 use std::cell::Cell;
 use std::ops::ControlFlow;
 
-use super::peak;
 use super::profile::{DofState, PhaseSink, Profile, Reach};
 use super::velocity::{self, AccelerationLimits};
+use super::{arc, peak};
 
 /// Limits of one DoF for the position interface.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -374,16 +374,128 @@ fn candidates_from_inside(
         }
     }
     // Without a cruise: the peak velocity is the unknown, in closed form.
-    let _ = through_peak_roots(start, target, limits, keep);
-    let _ = arc_families(start, target, limits, None, keep);
+    let _ = through_peak_roots(start, target, limits, None, keep);
+    let _ = arc_roots(start, target, limits, keep);
 }
 
-/// The time-optimal profiles through a peak velocity without a cruise that end at the target
-/// and keep the velocity limits, from the closed forms of [`peak`], each offered to `keep`.
+/// The time-optimal profiles with a first or a last jerk arc ([`arc_families`] without a
+/// duration) that end at the target and keep the velocity limits, from the closed forms of
+/// [`arc`], each offered to `keep`: first the arc's zero length (the start's own
+/// velocity motion, which every such family contains), then each family's roots. A last arc
+/// is a first arc of the problem reversed in time (velocities negated, jerks too).
+fn arc_roots(
+    start: &DofState,
+    target: &DofState,
+    limits: &PositionLimits,
+    keep: &mut Keep,
+) -> ControlFlow<()> {
+    let acceleration = &limits.acceleration;
+    let mut scratch = Profile::new(*start, &[]);
+    let tolerance = root_tolerance(start, target);
+    let reversed_start = DofState::new(target.position, -target.velocity, target.acceleration);
+    let reversed_target = DofState::new(start.position, -start.velocity, start.acceleration);
+    for jerk in [acceleration.jerk, -acceleration.jerk] {
+        let arc = Arc {
+            start,
+            target,
+            limits,
+            jerk,
+            duration: None,
+        };
+        let (room, last_room) = arc_rooms(start, target, acceleration, jerk);
+        if jerk > 0.0 && room.max(last_room) > 0.0 {
+            // The zero-length arc, once.
+            let tolerance = 1e-8 * (1.0 + target.position.abs());
+            if First(arc).build(0.0, &mut scratch) && reaches(&scratch, target, limits, tolerance) {
+                keep(&scratch)?;
+            }
+        }
+        if room > 0.0 {
+            let longest = room / acceleration.jerk;
+            let lengths = arc::arc_lengths(start, target, acceleration, jerk, longest);
+            family_roots(
+                &First(arc),
+                &lengths,
+                (0.0, longest),
+                target,
+                limits,
+                tolerance,
+                keep,
+            )?;
+        }
+        if last_room > 0.0 {
+            let longest = last_room / acceleration.jerk;
+            let lengths = arc::arc_lengths(
+                &reversed_start,
+                &reversed_target,
+                acceleration,
+                -jerk,
+                longest,
+            );
+            family_roots(
+                &Last(arc),
+                &lengths,
+                (0.0, longest),
+                target,
+                limits,
+                tolerance,
+                keep,
+            )?;
+        }
+    }
+    ControlFlow::Continue(())
+}
+
+/// Whether `profile` ends within `tolerance` of the target's position and keeps the velocity
+/// limits.
+fn reaches(profile: &Profile, target: &DofState, limits: &PositionLimits, tolerance: f64) -> bool {
+    (profile.end().position - target.position).abs() <= tolerance
+        && within_velocity_limits(profile, limits)
+}
+
+/// The roots of a closed form, `candidates` (ascending, in `domain`), polished on `family`
+/// and offered to `keep` if they end within `tolerance` of the target and keep the velocity
+/// limits; a root found twice (by two shapes at their common border) is offered once.
+fn family_roots<F: Family>(
+    family: &F,
+    candidates: &[f64],
+    domain: (f64, f64),
+    target: &DofState,
+    limits: &PositionLimits,
+    tolerance: f64,
+    keep: &mut Keep,
+) -> ControlFlow<()> {
+    let error = |x: f64| {
+        let mut reach = Reach::default();
+        family
+            .build(x, &mut reach)
+            .then(|| reach.end().position - target.position)
+    };
+    let mut scratch = Profile::new(*target, &[]);
+    let mut last_kept: Option<f64> = None;
+    for &candidate in candidates {
+        let Some(x) = polished(candidate, domain, &error, tolerance) else {
+            continue;
+        };
+        if last_kept.is_some_and(|last| (x - last).abs() <= 1e-9 * (1.0 + x.abs())) {
+            continue;
+        }
+        if family.build(x, &mut scratch) && reaches(&scratch, target, limits, tolerance) {
+            last_kept = Some(x);
+            keep(&scratch)?;
+        }
+    }
+    ControlFlow::Continue(())
+}
+
+/// The profiles through a peak velocity with time-optimal parts (and, given `duration`, a
+/// cruise at the peak that makes them last it) that end at the target and keep the velocity
+/// limits, from the closed forms of [`peak`], each offered to `keep`.
 fn through_peak_roots(
     start: &DofState,
     target: &DofState,
     limits: &PositionLimits,
+    duration: Option<f64>,
     keep: &mut Keep,
 ) -> ControlFlow<()> {
     let family = ThroughPeak {
@@ -391,49 +503,31 @@ fn through_peak_roots(
         target,
         limits,
         parts: (None, None),
-        cruise: Cruise::None,
+        cruise: duration.map_or(Cruise::None, Cruise::Filling),
     };
-    let error = |vp: f64| {
-        let mut reach = Reach::default();
-        family
-            .build(vp, &mut reach)
-            .then(|| reach.end().position - target.position)
-    };
-    let mut scratch = Profile::new(*start, &[]);
-    // A root polished on the family itself ends within the rounding of the target; one that
-    // cannot get there is a near miss (a dip of the error that stops short of zero).
-    let tolerance = 1e-12 * (1.0 + target.position.abs() + start.position.abs());
-    let mut last_kept: Option<f64> = None;
-    // Ascending: a root found by two shapes at their common border is offered once.
-    for vp in peak::peak_velocities(start, target, limits) {
-        let Some(vp) = polished(vp, &error, tolerance) else {
-            continue;
-        };
-        if last_kept.is_some_and(|last| (vp - last).abs() <= 1e-9 * (1.0 + vp.abs())) {
-            continue;
-        }
-        if through_peak(
-            start,
-            target,
-            vp,
-            (None, None),
-            Cruise::None,
-            limits,
-            &mut scratch,
-        ) && (scratch.end().position - target.position).abs() <= tolerance
-            && within_velocity_limits(&scratch, limits)
-        {
-            last_kept = Some(vp);
-            keep(&scratch)?;
-        }
-    }
-    ControlFlow::Continue(())
+    let peaks = peak::peak_velocities(start, target, limits, duration);
+    let domain = (limits.min_velocity, limits.max_velocity);
+    let tolerance = root_tolerance(start, target);
+    family_roots(&family, &peaks, domain, target, limits, tolerance, keep)
 }
 
-/// A root `x` of a closed form polished on the family's own `error` (secant steps, each kept
-/// only if it comes nearer zero): the closed form's polynomial loses digits where a part of
-/// the profile is short. `None` if the error cannot be brought within `tolerance`.
-fn polished(x: f64, error: &impl Fn(f64) -> Option<f64>, tolerance: f64) -> Option<f64> {
+/// How near the target's position a root of a closed form, polished on its family, must end:
+/// within the rounding (one that cannot get there is a near miss, a dip of the error that
+/// stops short of zero).
+fn root_tolerance(start: &DofState, target: &DofState) -> f64 {
+    1e-12 * (1.0 + target.position.abs() + start.position.abs())
+}
+
+/// A root `x` of a closed form polished on the family's own `error` (secant steps inside
+/// `domain`, each kept only if it comes nearer zero): the closed form's polynomial loses digits
+/// where a part of the profile is short. `None` if the error cannot be brought within
+/// `tolerance`.
+fn polished(
+    x: f64,
+    (lo, hi): (f64, f64),
+    error: &impl Fn(f64) -> Option<f64>,
+    tolerance: f64,
+) -> Option<f64> {
     let (mut x0, mut f0) = (x, error(x)?);
     if f0.abs() <= 1e-3 * tolerance {
         return Some(x0);
@@ -441,6 +535,7 @@ fn polished(x: f64, error: &impl Fn(f64) -> Option<f64>, tolerance: f64) -> Opti
     let step = 1e-9 * (1.0 + x.abs());
     let (mut x1, mut f1) = [x + step, x - step]
         .into_iter()
+        .filter(|x1| *x1 >= lo && *x1 <= hi)
         .find_map(|x1| error(x1).map(|f1| (x1, f1)))?;
     if f1.abs() > f0.abs() {
         ((x0, f0), (x1, f1)) = ((x1, f1), (x0, f0));
@@ -449,7 +544,7 @@ fn polished(x: f64, error: &impl Fn(f64) -> Option<f64>, tolerance: f64) -> Opti
         if f1.abs() <= 1e-3 * tolerance || f1 == f0 {
             break;
         }
-        let x2 = x1 - f1 * (x1 - x0) / (f1 - f0);
+        let x2 = (x1 - f1 * (x1 - x0) / (f1 - f0)).clamp(lo, hi);
         let Some(f2) = error(x2).filter(|f2| f2.abs() < f1.abs()) else {
             break;
         };
@@ -498,26 +593,11 @@ pub fn step_with_duration(
         }
     };
     let start = &braked;
-    let cruising = ThroughPeak {
-        start,
-        target,
-        limits,
-        parts: (None, None),
-        cruise: Cruise::Filling(remaining),
-    };
+    let _ = through_peak_roots(start, target, limits, Some(remaining), &mut keep);
     let kinks = peak_kinks(start, target, limits);
-    let _ = solve_family(
-        limits.min_velocity,
-        limits.max_velocity,
-        &kinks,
-        target,
-        limits,
-        &cruising,
-        &mut keep,
-    );
     // A first (or last) jerk arc and a velocity-interface motion of the remaining duration.
     if found.borrow().is_none() {
-        let _ = arc_families(start, target, limits, Some(remaining), &mut keep);
+        let _ = arc_families(start, target, limits, remaining, &mut keep);
     }
     for fraction in [0.5, 0.25, 0.75, 0.1, 0.9, 0.02, 0.98] {
         if found.borrow().is_some() {
@@ -571,54 +651,34 @@ fn velocity_part(
     }
 }
 
-/// The profiles whose velocity is monotonic while the acceleration dips or peaks without
-/// reaching zero: a first jerk arc, then a velocity-interface motion, and its mirror image in
-/// time, a velocity-interface motion, then a last jerk arc into the target (integrated
-/// backwards from it). The arc's length is the unknown. With `duration` the velocity-interface
-/// part takes whatever the arc leaves of it; without, it is time-optimal.
+/// The profiles of a prescribed `duration` whose velocity is monotonic while the acceleration
+/// dips or peaks without reaching zero: a first jerk arc, then a velocity-interface motion of
+/// whatever the arc leaves of the duration, and its mirror image in time, a velocity-interface
+/// motion, then a last jerk arc into the target (integrated backwards from it). The arc's
+/// length is the unknown, searched. (Without a duration, [`arc_roots`] has them in closed form.)
 fn arc_families(
     start: &DofState,
     target: &DofState,
     limits: &PositionLimits,
-    duration: Option<f64>,
+    duration: f64,
     keep: &mut Keep,
 ) -> ControlFlow<()> {
     let acceleration = &limits.acceleration;
-    let longest = |room: f64| (room / acceleration.jerk).min(duration.unwrap_or(f64::INFINITY));
-    // Without a duration, an arc along the first (or last) phase of the time-optimal velocity
-    // motion from the start to the target changes nothing: that motion's tail is time-optimal
-    // from any state on it (and its head to any). A family whose whole domain lies on that
-    // phase is one profile throughout, the one at the other family's zero-length arc: skipped.
-    let direct = match duration {
-        None => {
-            velocity::time_optimal_phases(start, target.velocity, target.acceleration, acceleration)
-                .filter(|phases| phases.brake().is_none())
-        }
-        Some(_) => None,
-    };
-    let along = |phase: usize, jerk: f64, length: f64| {
-        direct.is_some_and(|phases| {
-            let (phase_jerk, phase_length) = phases.shape()[phase];
-            phase_jerk == jerk && phase_length >= length * (1.0 - 1e-12)
-        })
-    };
-    let rooms = |jerk: f64| arc_rooms(start, target, acceleration, jerk);
+    let longest = |room: f64| (room / acceleration.jerk).min(duration);
     for jerk in [acceleration.jerk, -acceleration.jerk] {
         let arc = Arc {
             start,
             target,
             limits,
             jerk,
-            duration,
+            duration: Some(duration),
         };
-        let (room, last_room) = rooms(jerk);
-        let (other_room, other_last_room) = rooms(-jerk);
-        if room > 0.0 && !(other_room > 0.0 && along(0, jerk, longest(room))) {
+        let (room, last_room) = arc_rooms(start, target, acceleration, jerk);
+        if room > 0.0 {
             solve_family(0.0, longest(room), &[], target, limits, &First(arc), keep)?;
         }
-        let room = last_room;
-        if room > 0.0 && !(other_last_room > 0.0 && along(2, jerk, longest(room))) {
-            solve_family(0.0, longest(room), &[], target, limits, &Last(arc), keep)?;
+        if last_room > 0.0 {
+            solve_family(0.0, longest(last_room), &[], target, limits, &Last(arc), keep)?;
         }
     }
     ControlFlow::Continue(())
@@ -1137,83 +1197,6 @@ mod tests {
     }
 
     #[test]
-    fn an_arc_along_the_direct_motions_first_or_last_phase_changes_nothing() {
-        // Why arc_families skips a family whose whole domain lies on that phase: on random
-        // problems where it does, the family's profiles all end where its first one does.
-        use rand::{RngExt, SeedableRng, rngs::SmallRng};
-        let mut rng = SmallRng::seed_from_u64(0x00c0_ffee_1234_5678);
-        let (mut first_cases, mut last_cases) = (0, 0);
-        for _ in 0..20_000 {
-            let limits = PositionLimits::symmetric(
-                rng.random_range(0.5..4.0),
-                rng.random_range(0.2..3.0),
-                rng.random_range(0.5..8.0),
-            );
-            let a = limits.acceleration;
-            let start = DofState::new(
-                0.0,
-                rng.random_range(-0.5..0.5) * limits.max_velocity,
-                rng.random_range(-1.0..1.0) * a.max,
-            );
-            let target = DofState::new(
-                rng.random_range(-3.0..3.0),
-                rng.random_range(-0.5..0.5) * limits.max_velocity,
-                rng.random_range(-1.0..1.0) * a.max,
-            );
-            let Some(direct) =
-                velocity::time_optimal_phases(&start, target.velocity, target.acceleration, &a)
-            else {
-                continue;
-            };
-            let shape = direct.shape();
-            for (phase, is_first) in [(shape[0], true), (shape[2], false)] {
-                let (jerk, length) = phase;
-                let (first_room, last_room) = arc_rooms(&start, &target, &a, jerk);
-                let room = if is_first { first_room } else { last_room };
-                let longest = room / a.jerk;
-                if room <= 0.0 || length < longest * (1.0 - 1e-12) {
-                    continue;
-                }
-                let arc = Arc {
-                    start: &start,
-                    target: &target,
-                    limits: &limits,
-                    jerk,
-                    duration: None,
-                };
-                let end_at = |t: f64| {
-                    let mut reach = Reach::default();
-                    let built = if is_first {
-                        First(arc).build(t, &mut reach)
-                    } else {
-                        Last(arc).build(t, &mut reach)
-                    };
-                    assert!(built);
-                    (reach.end(), PhaseSink::duration(&reach))
-                };
-                let (end, duration) = end_at(0.0);
-                for k in 1..=8 {
-                    let (other, other_duration) = end_at(longest * k as f64 / 8.0);
-                    assert!(
-                        (other.position - end.position).abs() < 1e-9,
-                        "{other:?} {end:?}"
-                    );
-                    assert!((other_duration - duration).abs() < 1e-9);
-                }
-                if is_first {
-                    first_cases += 1;
-                } else {
-                    last_cases += 1;
-                }
-            }
-        }
-        assert!(
-            first_cases > 100 && last_cases > 100,
-            "{first_cases} {last_cases}"
-        );
-    }
-
-    #[test]
     fn two_roots_closer_together_than_a_grid_cell_are_found_in_the_dip_between_them() {
         // No grid point sees the error change sign: the dip around 1/3 shows the pair.
         let (found, _) = roots(|x| (x - 0.4) * (x - 0.4001) * (1.0 + 2.0 * x * x));
@@ -1243,6 +1226,92 @@ mod tests {
     fn the_closed_forms_find_every_profile_through_a_peak_the_search_finds() {
         use rand::{RngExt, SeedableRng, rngs::SmallRng};
         let mut rng = SmallRng::seed_from_u64(0x005e_ed0f_9ea6);
+        // Without a cruise, and with one that fills a prescribed duration.
+        let mut searched = [0; 2];
+        let mut extra = [0; 2];
+        for case in 0..100_000 {
+            let limits = PositionLimits {
+                max_velocity: rng.random_range(0.5..4.0),
+                min_velocity: -rng.random_range(0.5..4.0),
+                acceleration: AccelerationLimits {
+                    max: rng.random_range(0.2..3.0),
+                    min: -rng.random_range(0.2..3.0),
+                    jerk: rng.random_range(0.5..8.0),
+                },
+            };
+            let a = limits.acceleration;
+            let state = |rng: &mut SmallRng, spread: f64| {
+                let velocity = rng.random_range(limits.min_velocity..limits.max_velocity);
+                let acceleration = rng.random_range(a.min..a.max);
+                DofState::new(rng.random_range(-spread..spread), velocity, acceleration)
+            };
+            let start = state(&mut rng, 1.0);
+            let target = state(&mut rng, if case % 4 < 2 { 0.05 } else { 3.0 });
+            let duration = (case % 2 == 1).then(|| rng.random_range(0.1..8.0));
+            let through = ThroughPeak {
+                start: &start,
+                target: &target,
+                limits: &limits,
+                parts: (None, None),
+                cruise: duration.map_or(Cruise::None, Cruise::Filling),
+            };
+            // A profile told apart from the others by its duration and two of its velocities.
+            let fingerprint = |profile: &Profile| {
+                let t = profile.duration();
+                [
+                    t,
+                    profile.at(t / 3.0).0.velocity,
+                    profile.at(2.0 * t / 3.0).0.velocity,
+                ]
+            };
+            let same = |x: &[f64; 3], y: &[f64; 3]| {
+                x.iter()
+                    .zip(y)
+                    .all(|(x, y)| (x - y).abs() <= 1e-7 * (1.0 + y.abs()))
+            };
+            let mut by_search = Vec::new();
+            let _ = solve_family(
+                limits.min_velocity,
+                limits.max_velocity,
+                &peak_kinks(&start, &target, &limits),
+                &target,
+                &limits,
+                &through,
+                &mut |profile: &Profile| {
+                    by_search.push(fingerprint(profile));
+                    ControlFlow::Continue(())
+                },
+            );
+            let mut closed = Vec::new();
+            let _ = through_peak_roots(&start, &target, &limits, duration, &mut |profile| {
+                closed.push(fingerprint(profile));
+                ControlFlow::Continue(())
+            });
+            for found in &by_search {
+                assert!(
+                    closed.iter().any(|c| same(c, found)),
+                    "case {case}: the search found {found:?}, the closed forms {closed:?} \
+                     ({start:?} -> {target:?}, {limits:?}, {duration:?})"
+                );
+            }
+            let kind = usize::from(duration.is_some());
+            searched[kind] += by_search.len();
+            extra[kind] += closed
+                .iter()
+                .filter(|c| !by_search.iter().any(|found| same(c, found)))
+                .count();
+        }
+        assert!(searched[0] > 25_000 && searched[1] > 10_000, "{searched:?}");
+        println!(
+            "profiles by the search (without, with a cruise): {searched:?}; {extra:?} more in \
+             closed form"
+        );
+    }
+
+    #[test]
+    fn the_closed_forms_find_every_profile_with_an_arc_the_search_finds() {
+        use rand::{RngExt, SeedableRng, rngs::SmallRng};
+        let mut rng = SmallRng::seed_from_u64(0x00a4_c5ea_4c11);
         let (mut searched, mut extra) = (0, 0);
         for case in 0..100_000 {
             let limits = PositionLimits {
@@ -1262,50 +1331,64 @@ mod tests {
             };
             let start = state(&mut rng, 1.0);
             let target = state(&mut rng, if case % 2 == 0 { 0.05 } else { 3.0 });
-            let through = ThroughPeak {
-                start: &start,
-                target: &target,
-                limits: &limits,
-                parts: (None, None),
-                cruise: Cruise::None,
+            let fingerprint = |profile: &Profile| {
+                let t = profile.duration();
+                [
+                    t,
+                    profile.at(t / 3.0).0.velocity,
+                    profile.at(2.0 * t / 3.0).0.velocity,
+                ]
+            };
+            let same = |x: &[f64; 3], y: &[f64; 3]| {
+                x.iter()
+                    .zip(y)
+                    .all(|(x, y)| (x - y).abs() <= 1e-7 * (1.0 + y.abs()))
             };
             let mut by_search = Vec::new();
-            let _ = solve_family(
-                limits.min_velocity,
-                limits.max_velocity,
-                &peak_kinks(&start, &target, &limits),
-                &target,
-                &limits,
-                &through,
-                &mut |profile: &Profile| {
-                    by_search.push(profile.duration());
-                    ControlFlow::Continue(())
-                },
-            );
+            let mut record = |profile: &Profile| {
+                by_search.push(fingerprint(profile));
+                ControlFlow::Continue(())
+            };
+            for jerk in [a.jerk, -a.jerk] {
+                let arc = Arc {
+                    start: &start,
+                    target: &target,
+                    limits: &limits,
+                    jerk,
+                    duration: None,
+                };
+                let (room, last_room) = arc_rooms(&start, &target, &a, jerk);
+                if room > 0.0 {
+                    let longest = room / a.jerk;
+                    let family = First(arc);
+                    let _ = solve_family(0.0, longest, &[], &target, &limits, &family, &mut record);
+                }
+                if last_room > 0.0 {
+                    let longest = last_room / a.jerk;
+                    let family = Last(arc);
+                    let _ = solve_family(0.0, longest, &[], &target, &limits, &family, &mut record);
+                }
+            }
             let mut closed = Vec::new();
-            let _ = through_peak_roots(&start, &target, &limits, &mut |profile: &Profile| {
-                closed.push(profile.duration());
+            let _ = arc_roots(&start, &target, &limits, &mut |profile| {
+                closed.push(fingerprint(profile));
                 ControlFlow::Continue(())
             });
-            for duration in &by_search {
+            for found in &by_search {
                 assert!(
-                    closed
-                        .iter()
-                        .any(|d| (d - duration).abs() <= 1e-9 * (1.0 + duration)),
-                    "case {case}: the search found {duration}, the closed forms {closed:?} \
+                    closed.iter().any(|c| same(c, found)),
+                    "case {case}: the search found {found:?}, the closed forms {closed:?} \
                      ({start:?} -> {target:?}, {limits:?})"
                 );
             }
             searched += by_search.len();
             extra += closed
                 .iter()
-                .filter(|d| !by_search.iter().any(|s| (*d - s).abs() <= 1e-9 * (1.0 + s)))
+                .filter(|c| !by_search.iter().any(|found| same(c, found)))
                 .count();
         }
-        assert!(searched > 50_000, "{searched}");
-        println!(
-            "{searched} profiles by the search; {extra} more, of other durations, in closed form"
-        );
+        assert!(searched > 10_000, "{searched}");
+        println!("profiles with an arc by the search: {searched}; {extra} more in closed form");
     }
 
     #[test]

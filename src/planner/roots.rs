@@ -37,6 +37,9 @@ pub fn roots_in(coefficients: &[f64], lo: f64, hi: f64) -> Roots {
         }
         return roots;
     }
+    if has_no_root(c, lo, hi) {
+        return roots;
+    }
     if c.len() == 3 {
         for root in quadratic(c) {
             if root >= lo && root <= hi && roots.last().is_none_or(|&last| root > last) {
@@ -98,6 +101,30 @@ fn quadratic(c: &[f64]) -> ArrayVec<f64, 2> {
         roots.push(x0.max(x1));
     }
     roots
+}
+
+/// Whether the polynomial is bounded away from zero on `[lo, hi]`: about the interval's
+/// middle `m`, with half-width `h`, `p(m + y) = b0 + b1 y + ...`, and `|b0|` beyond
+/// `|b1| h + |b2| h^2 + ...` (with the rounding of `b0` added) rules out a root. Most shapes'
+/// polynomials have none where their profiles exist; this spares them the derivative's roots.
+fn has_no_root(c: &[f64], lo: f64, hi: f64) -> bool {
+    let (middle, half) = (0.5 * (lo + hi), 0.5 * (hi - lo));
+    let mut b = [0.0; MAX_DEGREE + 1];
+    b[..c.len()].copy_from_slice(c);
+    let n = c.len() - 1;
+    // Taylor shift by `middle`: repeated synthetic division.
+    for i in 0..n {
+        for k in (i..n).rev() {
+            b[k] += middle * b[k + 1];
+        }
+    }
+    let mut reach = 0.0;
+    let mut power = 1.0;
+    for &coefficient in &b[1..=n] {
+        power *= half;
+        reach += coefficient.abs() * power;
+    }
+    b[0].abs() - rounding(c, middle) > reach * (1.0 + 1e-12)
 }
 
 /// The polynomial's value at `x` (Horner).
@@ -186,6 +213,18 @@ mod tests {
         assert!(roots_in(&c, 2.5, 3.5).is_empty());
         // An end on a root counts.
         assert_eq!(roots_in(&c, 4.0, 5.0).as_slice(), &[4.0]);
+    }
+
+    #[test]
+    fn a_polynomial_away_from_zero_has_no_root_reported_and_one_near_zero_does() {
+        // (x - 1)(x - 2)(x + 3): no root in [1.2, 1.8]; the bound rules it out.
+        let c = from_roots(&[1.0, 2.0, -3.0], 1.0);
+        assert!(has_no_root(&c, 1.2, 1.8));
+        assert!(roots_in(&c, 1.2, 1.8).is_empty());
+        assert!(!has_no_root(&c, 0.9, 1.1));
+        // A root at an end is never ruled out.
+        assert!(!has_no_root(&c, 2.0, 2.5));
+        assert_eq!(roots_in(&c, 2.0, 2.5).as_slice(), &[2.0]);
     }
 
     #[test]
