@@ -25,14 +25,11 @@
 //! profile at its `vp` and keeps it if it ends at the target (shapes meet at their borders, so
 //! the validity of a shape is checked with a margin and the profile decides).
 
-use arrayvec::ArrayVec;
+use std::ops::ControlFlow;
 
 use super::position::PositionLimits;
 use super::profile::DofState;
 use super::roots::{evaluate, roots_in};
-
-/// Most peak velocities returned: sixteen shapes, each with a few roots at most in practice.
-pub const MAX_PEAKS: usize = 32;
 
 /// Relative margin by which a root may lie outside its shape's domain (a border shared with
 /// the neighbouring shape, reached with rounding).
@@ -40,26 +37,34 @@ const MARGIN: f64 = 1e-9;
 
 /// The peak velocities of every profile through a peak from `start` to `target` (accelerations
 /// within the limits) whose parts are time-optimal: without a cruise, or (with `duration`)
-/// with a cruise at the peak that makes the profile last `duration`. Candidates for the caller
-/// to build and check; ascending, within `[min_velocity, max_velocity]`.
+/// with a cruise at the peak that makes the profile last `duration`. Each is a candidate offered
+/// to `found`, within `[min_velocity, max_velocity]`, which ends the search with `Break`. The
+/// likeliest shapes come first (the first part towards the target, the second turning back),
+/// for a prescribed duration's search, which ends at its first profile.
 pub fn peak_velocities(
     start: &DofState,
     target: &DofState,
     limits: &PositionLimits,
     duration: Option<f64>,
-) -> ArrayVec<f64, MAX_PEAKS> {
-    let mut peaks = ArrayVec::new();
-    for direction in [1.0, -1.0] {
+    found: &mut impl FnMut(f64) -> ControlFlow<()>,
+) -> ControlFlow<()> {
+    let towards = if target.position >= start.position {
+        1.0
+    } else {
+        -1.0
+    };
+    for direction in [towards, -towards] {
         let frame = Frame::new(start, target, limits, direction, duration);
         frame.peaks(&mut |vp: f64| {
             let vp = direction * vp;
             if vp >= limits.min_velocity && vp <= limits.max_velocity {
-                let _ = peaks.try_push(vp);
+                found(vp)
+            } else {
+                ControlFlow::Continue(())
             }
-        });
+        })?;
     }
-    peaks.sort_unstable_by(f64::total_cmp);
-    peaks
+    ControlFlow::Continue(())
 }
 
 /// A problem in the frame where the first part raises the velocity (`+J`, then `-J`).
@@ -210,8 +215,8 @@ impl Frame {
     /// Offers the peak velocity of every root of every shape to `found`. Each shape is
     /// searched only over the peak velocities both of its parts can reach and the velocity
     /// limits allow (most shapes have none), widened by the margin.
-    fn peaks(&self, found: &mut impl FnMut(f64)) {
-        for tau in [1.0, -1.0] {
+    fn peaks(&self, found: &mut impl FnMut(f64) -> ControlFlow<()>) -> ControlFlow<()> {
+        for tau in [-1.0, 1.0] {
             for (first_limited, second_limited) in
                 [(false, false), (true, false), (false, true), (true, true)]
             {
@@ -232,9 +237,10 @@ impl Frame {
                     (true, false) => self.first_limited(tau, window, found),
                     (false, true) => self.second_limited(tau, window, found),
                     (true, true) => self.both_limited(tau, window, found),
-                }
+                }?;
             }
         }
+        ControlFlow::Continue(())
     }
 
     /// The peak velocities a first part reaches: with its peak between the start's
@@ -312,7 +318,12 @@ impl Frame {
     /// Neither part at a limit: the roots in `s` of `E^2 - C O^2` (see
     /// [`Self::neither_limited_error`]). The factor `E - q O` (the root of the other sign of `q`)
     /// is told apart by which factor is nearer zero.
-    fn neither_limited(&self, tau: f64, (lo, hi): (f64, f64), found: &mut impl FnMut(f64)) {
+    fn neither_limited(
+        &self,
+        tau: f64,
+        (lo, hi): (f64, f64),
+        found: &mut impl FnMut(f64) -> ControlFlow<()>,
+    ) -> ControlFlow<()> {
         let (even, odd, c0) = self.neither_limited_error(tau);
         let mut squared = [0.0; 7];
         for (i, &x) in even.iter().enumerate() {
@@ -330,9 +341,10 @@ impl Frame {
             let q = (c0 - tau * s * s).max(0.0).sqrt();
             let (e, o) = (evaluate(&even, s), evaluate(&odd, s));
             if (e + q * o).abs() <= (e - q * o).abs() {
-                found(self.peak_from_first(s));
+                found(self.peak_from_first(s))?;
             }
         }
+        ControlFlow::Continue(())
     }
 
     /// The first part at its limit, the second not: the position error times `J^2`, a
@@ -357,15 +369,21 @@ impl Frame {
         ]
     }
 
-    fn first_limited(&self, tau: f64, (lo, hi): (f64, f64), found: &mut impl FnMut(f64)) {
+    fn first_limited(
+        &self,
+        tau: f64,
+        (lo, hi): (f64, f64),
+        found: &mut impl FnMut(f64) -> ControlFlow<()>,
+    ) -> ControlFlow<()> {
         let (at_lo, at_hi) = (self.second_peak(lo, tau), self.second_peak(hi, tau));
         for q in roots_in(
             &self.first_limited_error(tau),
             at_lo.min(at_hi),
             at_lo.max(at_hi),
         ) {
-            found(self.peak_from_second(q, tau));
+            found(self.peak_from_second(q, tau))?;
         }
+        ControlFlow::Continue(())
     }
 
     /// The second part at its limit, the first not: the position error times `J^2`, a
@@ -390,11 +408,17 @@ impl Frame {
         ]
     }
 
-    fn second_limited(&self, tau: f64, (lo, hi): (f64, f64), found: &mut impl FnMut(f64)) {
+    fn second_limited(
+        &self,
+        tau: f64,
+        (lo, hi): (f64, f64),
+        found: &mut impl FnMut(f64) -> ControlFlow<()>,
+    ) -> ControlFlow<()> {
         let (lo, hi) = (self.first_peak(lo), self.first_peak(hi));
         for s in roots_in(&self.second_limited_error(tau), lo, hi) {
-            found(self.peak_from_first(s));
+            found(self.peak_from_first(s))?;
         }
+        ControlFlow::Continue(())
     }
 
     /// Both parts at their limits: the position error, a quadratic in `vp`.
@@ -416,10 +440,16 @@ impl Frame {
         ]
     }
 
-    fn both_limited(&self, tau: f64, (lo, hi): (f64, f64), found: &mut impl FnMut(f64)) {
+    fn both_limited(
+        &self,
+        tau: f64,
+        (lo, hi): (f64, f64),
+        found: &mut impl FnMut(f64) -> ControlFlow<()>,
+    ) -> ControlFlow<()> {
         for vp in roots_in(&self.both_limited_error(tau), lo, hi) {
-            found(vp);
+            found(vp)?;
         }
+        ControlFlow::Continue(())
     }
 }
 

@@ -394,53 +394,43 @@ fn arc_roots(
     let tolerance = root_tolerance(start, target);
     let reversed_start = DofState::new(target.position, -target.velocity, target.acceleration);
     let reversed_target = DofState::new(start.position, -start.velocity, start.acceleration);
-    for jerk in [acceleration.jerk, -acceleration.jerk] {
-        let arc = Arc {
-            start,
+    // The zero-length arc, once: the start's own velocity motion.
+    let direct = Arc {
+        start,
+        target,
+        limits,
+        jerk: acceleration.jerk,
+        duration: None,
+    };
+    if First(direct).build(0.0, &mut scratch)
+        && reaches(
+            &scratch,
             target,
             limits,
-            jerk,
-            duration: None,
-        };
+            1e-8 * (1.0 + target.position.abs()),
+        )
+    {
+        keep(&scratch)?;
+    }
+    for jerk in [acceleration.jerk, -acceleration.jerk] {
+        let arc = Arc { jerk, ..direct };
         let (room, last_room) = arc_rooms(start, target, acceleration, jerk);
-        if jerk > 0.0 && room.max(last_room) > 0.0 {
-            // The zero-length arc, once.
-            let tolerance = 1e-8 * (1.0 + target.position.abs());
-            if First(arc).build(0.0, &mut scratch) && reaches(&scratch, target, limits, tolerance) {
-                keep(&scratch)?;
-            }
-        }
         if room > 0.0 {
             let longest = room / acceleration.jerk;
-            let lengths = arc::arc_lengths(start, target, acceleration, jerk, longest);
-            family_roots(
-                &First(arc),
-                &lengths,
-                (0.0, longest),
-                target,
-                limits,
-                tolerance,
-                keep,
-            )?;
+            let family = First(arc);
+            let mut roots = RootCheck::new(&family, (0.0, longest), target, limits, tolerance);
+            for t in arc::arc_lengths(start, target, acceleration, jerk, longest) {
+                roots.offer(t, keep)?;
+            }
         }
         if last_room > 0.0 {
             let longest = last_room / acceleration.jerk;
-            let lengths = arc::arc_lengths(
-                &reversed_start,
-                &reversed_target,
-                acceleration,
-                -jerk,
-                longest,
-            );
-            family_roots(
-                &Last(arc),
-                &lengths,
-                (0.0, longest),
-                target,
-                limits,
-                tolerance,
-                keep,
-            )?;
+            let family = Last(arc);
+            let mut roots = RootCheck::new(&family, (0.0, longest), target, limits, tolerance);
+            let (from, to) = (&reversed_start, &reversed_target);
+            for t in arc::arc_lengths(from, to, acceleration, -jerk, longest) {
+                roots.offer(t, keep)?;
+            }
         }
     }
     ControlFlow::Continue(())
@@ -453,39 +443,72 @@ fn reaches(profile: &Profile, target: &DofState, limits: &PositionLimits, tolera
         && within_velocity_limits(profile, limits)
 }
 
-/// The roots of a closed form, `candidates` (ascending, in `domain`), polished on `family`
-/// and offered to `keep` if they end within `tolerance` of the target and keep the velocity
-/// limits; a root found twice (by two shapes at their common border) is offered once.
-fn family_roots<F: Family>(
-    family: &F,
-    candidates: &[f64],
+/// Candidate roots of a closed form, each polished on its family and offered to `keep` if it
+/// ends within `tolerance` of the target and keeps the velocity limits; a root found twice (by
+/// two shapes at their common border) is offered once.
+struct RootCheck<'a, F: Family> {
+    family: &'a F,
     domain: (f64, f64),
-    target: &DofState,
-    limits: &PositionLimits,
+    target: &'a DofState,
+    limits: &'a PositionLimits,
     tolerance: f64,
-    keep: &mut Keep,
-) -> ControlFlow<()> {
-    let error = |x: f64| {
-        let mut reach = Reach::default();
-        family
-            .build(x, &mut reach)
-            .then(|| reach.end().position - target.position)
-    };
-    let mut scratch = Profile::new(*target, &[]);
-    let mut last_kept: Option<f64> = None;
-    for &candidate in candidates {
-        let Some(x) = polished(candidate, domain, &error, tolerance) else {
-            continue;
-        };
-        if last_kept.is_some_and(|last| (x - last).abs() <= 1e-9 * (1.0 + x.abs())) {
-            continue;
-        }
-        if family.build(x, &mut scratch) && reaches(&scratch, target, limits, tolerance) {
-            last_kept = Some(x);
-            keep(&scratch)?;
+    kept: arrayvec::ArrayVec<f64, MAX_CANDIDATES>,
+    scratch: Profile,
+}
+
+impl<'a, F: Family> RootCheck<'a, F> {
+    fn new(
+        family: &'a F,
+        domain: (f64, f64),
+        target: &'a DofState,
+        limits: &'a PositionLimits,
+        tolerance: f64,
+    ) -> Self {
+        Self {
+            family,
+            domain,
+            target,
+            limits,
+            tolerance,
+            kept: arrayvec::ArrayVec::new(),
+            scratch: Profile::new(*target, &[]),
         }
     }
-    ControlFlow::Continue(())
+
+    fn offer(&mut self, candidate: f64, keep: &mut Keep) -> ControlFlow<()> {
+        let (family, target) = (self.family, self.target);
+        let error = |x: f64| {
+            let mut reach = Reach::default();
+            family
+                .build(x, &mut reach)
+                .then(|| reach.end().position - target.position)
+        };
+        let near = |x: f64, kept: &f64| (x - kept).abs() <= 1e-9 * (1.0 + x.abs());
+        if self.kept.iter().any(|kept| near(candidate, kept)) {
+            return ControlFlow::Continue(());
+        }
+        // Most roots need no polishing: the profile itself tells.
+        let (limits, tolerance) = (self.limits, self.tolerance);
+        let mut x = candidate;
+        if !(family.build(x, &mut self.scratch)
+            && reaches(&self.scratch, target, limits, tolerance))
+        {
+            let Some(polished) = polished(candidate, self.domain, &error, tolerance) else {
+                return ControlFlow::Continue(());
+            };
+            x = polished;
+            if self.kept.iter().any(|kept| near(x, kept)) {
+                return ControlFlow::Continue(());
+            }
+        }
+        if (x == candidate || family.build(x, &mut self.scratch))
+            && reaches(&self.scratch, target, limits, tolerance)
+        {
+            let _ = self.kept.try_push(x);
+            keep(&self.scratch)?;
+        }
+        ControlFlow::Continue(())
+    }
 }
 
 /// The profiles through a peak velocity with time-optimal parts (and, given `duration`, a
@@ -505,10 +528,12 @@ fn through_peak_roots(
         parts: (None, None),
         cruise: duration.map_or(Cruise::None, Cruise::Filling),
     };
-    let peaks = peak::peak_velocities(start, target, limits, duration);
     let domain = (limits.min_velocity, limits.max_velocity);
     let tolerance = root_tolerance(start, target);
-    family_roots(&family, &peaks, domain, target, limits, tolerance, keep)
+    let mut roots = RootCheck::new(&family, domain, target, limits, tolerance);
+    peak::peak_velocities(start, target, limits, duration, &mut |vp| {
+        roots.offer(vp, keep)
+    })
 }
 
 /// How near the target's position a root of a closed form, polished on its family, must end:
@@ -678,7 +703,15 @@ fn arc_families(
             solve_family(0.0, longest(room), &[], target, limits, &First(arc), keep)?;
         }
         if last_room > 0.0 {
-            solve_family(0.0, longest(last_room), &[], target, limits, &Last(arc), keep)?;
+            solve_family(
+                0.0,
+                longest(last_room),
+                &[],
+                target,
+                limits,
+                &Last(arc),
+                keep,
+            )?;
         }
     }
     ControlFlow::Continue(())

@@ -65,10 +65,9 @@ pub fn roots_in(coefficients: &[f64], lo: f64, hi: f64) -> Roots {
     for (index, right) in critical.iter().copied().chain([hi]).enumerate() {
         let value_right = evaluate(c, right);
         if value_left != 0.0 && value_right != 0.0 && value_left.signum() != value_right.signum() {
-            push(
-                bracketed(c, &derivative[..c.len() - 1], (left, value_left), right),
-                &mut roots,
-            );
+            let derivative = &derivative[..c.len() - 1];
+            let root = bracketed(c, derivative, (left, value_left), (right, value_right));
+            push(root, &mut roots);
         } else if value_right == 0.0
             || (index < critical.len() && value_right.abs() <= rounding(c, right))
         {
@@ -139,12 +138,17 @@ fn rounding(c: &[f64], x: f64) -> f64 {
 }
 
 /// The root of a polynomial monotonic on `[a, b]`, whose values at the ends differ in sign:
-/// Newton steps, each kept inside the bracket that shrinks around the root (bisection where a
-/// step would leave it).
-fn bracketed(c: &[f64], derivative: &[f64], (a, value_a): (f64, f64), b: f64) -> f64 {
+/// Newton steps from the secant's estimate, each kept inside the bracket that shrinks around
+/// the root (bisection where a step would leave it), until a step is at the float resolution
+/// of the interval's scale (a root at zero needs no digits below that).
+fn bracketed(
+    c: &[f64],
+    derivative: &[f64],
+    (a, value_a): (f64, f64),
+    (b, value_b): (f64, f64),
+) -> f64 {
     let (mut low, mut high) = if value_a < 0.0 { (a, b) } else { (b, a) };
-    // Secant first: the bracket's own estimate.
-    let value_b = evaluate(c, b);
+    let resolution = 4.0 * f64::EPSILON * a.abs().max(b.abs());
     let mut x = a - value_a * (b - a) / (value_b - value_a);
     if !(x > a.min(b) && x < a.max(b)) {
         x = 0.5 * (a + b);
@@ -159,16 +163,15 @@ fn bracketed(c: &[f64], derivative: &[f64], (a, value_a): (f64, f64), b: f64) ->
         } else {
             high = x;
         }
-        let slope = evaluate(derivative, x);
-        let newton = x - value / slope;
+        let newton = x - value / evaluate(derivative, x);
         let (inner, outer) = (low.min(high), low.max(high));
         let next = if newton > inner && newton < outer {
             newton
         } else {
             0.5 * (low + high)
         };
-        // Newton's steps shrink quadratically: one at the float resolution is the last.
-        if (next - x).abs() <= 2.0 * f64::EPSILON * x.abs() || outer - inner <= f64::MIN_POSITIVE {
+        // Newton's steps shrink quadratically: one at the resolution is the last.
+        if (next - x).abs() <= resolution.max(2.0 * f64::EPSILON * x.abs()) {
             return next;
         }
         x = next;
