@@ -139,42 +139,62 @@ fn rounding(c: &[f64], x: f64) -> f64 {
 
 /// The root of a polynomial monotonic on `[a, b]`, whose values at the ends differ in sign:
 /// Newton steps from the secant's estimate, each kept inside the bracket that shrinks around
-/// the root (bisection where a step would leave it), until a step is at the float resolution
-/// of the interval's scale (a root at zero needs no digits below that).
+/// the root (a secant step of the bracket where Newton's would leave it, bisection where that
+/// would too), until a step is at the float resolution of the interval's scale (a root at zero
+/// needs no digits below that).
 fn bracketed(
     c: &[f64],
     derivative: &[f64],
     (a, value_a): (f64, f64),
     (b, value_b): (f64, f64),
 ) -> f64 {
-    let (mut low, mut high) = if value_a < 0.0 { (a, b) } else { (b, a) };
+    // `low` has the negative value, `high` the positive one.
+    let ((mut low, mut value_low), (mut high, mut value_high)) = if value_a < 0.0 {
+        ((a, value_a), (b, value_b))
+    } else {
+        ((b, value_b), (a, value_a))
+    };
     let resolution = 4.0 * f64::EPSILON * a.abs().max(b.abs());
-    let mut x = a - value_a * (b - a) / (value_b - value_a);
-    if !(x > a.min(b) && x < a.max(b)) {
-        x = 0.5 * (a + b);
-    }
+    let inside = |x: f64, low: f64, high: f64| x > low.min(high) && x < low.max(high);
+    let secant = |low: f64, value_low: f64, high: f64, value_high: f64| {
+        let x = low - value_low * (high - low) / (value_high - value_low);
+        if inside(x, low, high) {
+            x
+        } else {
+            0.5 * (low + high)
+        }
+    };
+    let mut x = secant(low, value_low, high, value_high);
+    let mut fell_back = false;
     for _ in 0..100 {
         let value = evaluate(c, x);
         if value == 0.0 {
             return x;
         }
         if value < 0.0 {
-            low = x;
+            (low, value_low) = (x, value);
         } else {
-            high = x;
+            (high, value_high) = (x, value);
         }
         let newton = x - value / evaluate(derivative, x);
-        let (inner, outer) = (low.min(high), low.max(high));
-        let next = if newton > inner && newton < outer {
-            newton
+        if inside(newton, low, high) {
+            // Newton's steps shrink quadratically: one at the resolution is the last.
+            if (newton - x).abs() <= resolution.max(2.0 * f64::EPSILON * x.abs()) {
+                return newton;
+            }
+            (x, fell_back) = (newton, false);
         } else {
-            0.5 * (low + high)
-        };
-        // Newton's steps shrink quadratically: one at the resolution is the last.
-        if (next - x).abs() <= resolution.max(2.0 * f64::EPSILON * x.abs()) {
-            return next;
+            if (high - low).abs() <= resolution.max(2.0 * f64::EPSILON * x.abs()) {
+                return x;
+            }
+            // The secant can creep along one end: bisection every second time.
+            x = if fell_back {
+                0.5 * (low + high)
+            } else {
+                secant(low, value_low, high, value_high)
+            };
+            fell_back = !fell_back;
         }
-        x = next;
     }
     x
 }
@@ -274,7 +294,8 @@ mod tests {
                 let slope = evaluate(&derivative[..c.len() - 1], *root).abs();
                 let conditioning = rounding(&c, *root) / slope;
                 prop_assert!(
-                    (found - root).abs() <= 1e-14 * root.abs() + 64.0 * conditioning,
+                    // The resolution of the interval's scale, 101, is the floor.
+                    (found - root).abs() <= 1e-14 * root.abs() + 64.0 * conditioning + 1e-13,
                     "{} for {} (conditioning {})", found, root, conditioning
                 );
             }
