@@ -76,22 +76,50 @@ pub fn arc_lengths(
         }
         [product[0], product[1], product[2], product[3], product[4]]
     };
-    for u in roots_in(&quartic, 0.0, room) {
-        // The peak's sign is the one that makes the position error vanish: p = -E / O.
-        let peak = -evaluate(&even, u) / evaluate(&odd, u);
-        let margin = 1e-9 * (1.0 + frame.down);
-        if peak <= (frame.a0 + u).min(frame.af) + margin && peak >= -frame.down - margin {
-            found(u);
+    // p^2 = R(u) = (u + a0)^2 + R(0) - a0^2: the arc lengths where the turn has a peak
+    // (R >= 0) within reach (R <= down^2, or af^2 for a peak above zero, which must lie below
+    // af), and those where it has a plateau (R >= down^2), as ranges of |u + a0|.
+    let (a0, down) = (frame.a0, frame.down);
+    let offset = squared_peak[0] - a0 * a0;
+    let reach = down.max(frame.af).powi(2);
+    let unlimited = (-offset, reach - offset);
+    let plateau = (down * down - offset, f64::INFINITY);
+    let margin = 1e-9 * (1.0 + reach);
+    for (lo, hi) in ranges_of(unlimited, a0, room, margin) {
+        for u in roots_in(&quartic, lo, hi) {
+            // The peak's sign is the one that makes the position error vanish: p = -E / O.
+            let peak = -evaluate(&even, u) / evaluate(&odd, u);
+            let margin = 1e-9 * (1.0 + down);
+            if peak <= (a0 + u).min(frame.af) + margin && peak >= -down - margin {
+                found(u);
+            }
         }
     }
-    for u in roots_in(&frame.plateau_error(), 0.0, room) {
-        let margin = 1e-9 * (1.0 + frame.down * frame.down);
-        if evaluate(&squared_peak, u) >= frame.down * frame.down - margin {
+    for (lo, hi) in ranges_of(plateau, a0, room, margin) {
+        for u in roots_in(&frame.plateau_error(), lo, hi) {
             found(u);
         }
     }
     lengths.sort_unstable_by(f64::total_cmp);
     lengths
+}
+
+/// The arc lengths `u` in `[0, room]` where `(u + a0)^2` lies in `squares` (widened by
+/// `margin`): at most two ranges, one each side of `u = -a0`.
+fn ranges_of(
+    (low, high): (f64, f64),
+    a0: f64,
+    room: f64,
+    margin: f64,
+) -> impl Iterator<Item = (f64, f64)> {
+    let (low, high) = (low - margin, high + margin);
+    let (inner, outer) = (low.max(0.0).sqrt(), high.max(0.0).sqrt());
+    let exists = high >= 0.0;
+    [(-outer, -inner), (inner, outer)]
+        .into_iter()
+        .filter(move |_| exists)
+        .map(move |(w_lo, w_hi)| ((w_lo - a0).max(0.0), (w_hi - a0).min(room)))
+        .filter(|(lo, hi)| lo <= hi)
 }
 
 /// A problem in the frame where the arc's jerk is `+J`.
