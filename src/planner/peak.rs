@@ -232,6 +232,16 @@ impl Frame {
                 {
                     continue;
                 }
+                // With a cruise filling the duration: when the second part lowers the velocity,
+                // both parts last longer the higher the peak, so the window's lowest peak
+                // must leave the cruise some time.
+                if let Some(total) = self.duration
+                    && tau < 0.0
+                    && self.parts_duration(lo, first_limited, second_limited, tau)
+                        > total + margin(total)
+                {
+                    continue;
+                }
                 match (first_limited, second_limited) {
                     (false, false) => self.neither_limited(tau, window, found),
                     (true, false) => self.first_limited(tau, window, found),
@@ -241,6 +251,23 @@ impl Frame {
             }
         }
         ControlFlow::Continue(())
+    }
+
+    /// How long both parts of a shape last at peak velocity `vp`.
+    fn parts_duration(&self, vp: f64, first_limited: bool, second_limited: bool, tau: f64) -> f64 {
+        let first = if first_limited {
+            Part::Plateau(vp)
+        } else {
+            Part::Peak(self.first_peak(vp))
+        };
+        let second = if second_limited {
+            Part::Plateau(vp)
+        } else {
+            Part::Peak(self.second_peak(vp, tau))
+        };
+        let [f0, f1, f2] = self.first_part(first);
+        let [s0, s1, s2] = self.second_part(second, tau);
+        [f0, f1, f2, s0, s1, s2].iter().map(|phase| phase.1).sum()
     }
 
     /// The peak velocities a first part reaches: with its peak between the start's
