@@ -8,7 +8,8 @@
 //!
 //! - [`profile`]: a DoF's trajectory as constant-jerk phases, sampled exactly at any time.
 //! - [`velocity`]: the velocity interface of one DoF (reach a velocity and acceleration).
-//! - [`position`]: the position interface of one DoF (reach a full state).
+//! - [`position`]: the position interface of one DoF (reach a full state), with the closed
+//!   forms of its families in `peak` and `arc` and their polynomials' roots in `roots`.
 //! - `phase`: phase synchronisation (a straight line through the DoFs' space).
 //!
 //! Online use: plan once, sample at any time with [`Trajectory::at`] (every cycle, without
@@ -17,9 +18,8 @@
 //! Limits hold to [`LIMIT_TOLERANCE`] (rounding) from the first moment a state is inside them.
 //! Durations equal Ruckig's (1e-9 relative) on every problem of the tests against it, and no
 //! valid problem is left unsolved (10 million synchronised 7-DoF position plans by hand). Still
-//! to come (issue 3): speed. A synchronised 7-DoF position plan costs 6-8 times Ruckig's
-//! (`docs/PERFORMANCE.md`), whose closed forms need no search; the velocity interface is as
-//! fast as Ruckig's.
+//! to come (issue 3): speed. A synchronised 7-DoF position plan costs about 3 times Ruckig's
+//! (`docs/PERFORMANCE.md`); the velocity interface is as fast as Ruckig's.
 
 mod arc;
 mod peak;

@@ -8,14 +8,20 @@
 //!   through zero acceleration there: `(v0, a0) -> (vp, 0)`, an optional cruise at `vp`,
 //!   `(vp, 0) -> (vf, af)`. With a cruise, `vp` is a velocity limit and the cruise's length
 //!   follows from the displacement; without one, `vp` is the unknown, found in closed form
-//!   ([`peak`]: a polynomial for each shape of the two parts) and polished on the family.
+//!   (`peak`: a polynomial for each shape of the two parts) and polished on the family.
 //! - **a first jerk arc, then a velocity-interface motion**: profiles whose velocity is monotonic
-//!   while the acceleration dips or peaks without reaching zero; the arc's length is the unknown.
+//!   while the acceleration dips or peaks without reaching zero; the arc's length is the unknown,
+//!   in closed form (`arc`: two quartics).
 //! - **a velocity-interface motion, then a last jerk arc** into the target (its mirror image in
-//!   time); the arc's length is the unknown.
+//!   time, and in closed form the first arc of the problem reversed in time).
 //!
-//! The arc families, and every family of a prescribed duration, are searched: bracketed on a
-//! grid and narrowed (false position) on the displacement.
+//! A closed form's root is built as its family's profile, polished on the family (secant steps)
+//! where the polynomial lost digits (a short part of the profile), and kept only if it ends at
+//! the target to the rounding. On 100,000 random problems each, the closed forms find every
+//! profile the grid search below finds, and a few hundred more it missed
+//! (`the_closed_forms_find_every_profile_*` in the unit tests). The rarer families of a prescribed
+//! duration (an arc and a motion of the rest; two motions split at fixed fractions) are searched:
+//! bracketed on a grid and narrowed (false position) on the displacement.
 //!
 //! The fastest candidate that keeps the velocity inside its limits is the profile. On 300,000
 //! random single-DoF problems (targets at rest, with velocity, with velocity and acceleration)
@@ -28,7 +34,8 @@
 //! every one is solved within the limits (`tests/planner_position.rs`).
 //!
 //! A prescribed duration ([`step_with_duration`], for synchronisation) uses more families with
-//! one unknown: a cruise at the peak velocity that takes up the spare time; a first or last
+//! one unknown: a cruise at the peak velocity that takes up the spare time (in closed form, the
+//! family that has the profile in more than 99% of the plans measured); a first or last
 //! jerk arc and a velocity-interface motion of the remaining duration; two velocity-interface
 //! motions of prescribed durations split at a few fractions. [`candidates`] also returns every
 //! time-optimal-family profile, whose durations are where a DoF's feasible durations begin
@@ -43,8 +50,8 @@
 //! float resolution (a root can sit in a sliver narrower than a cell). The velocity limits are
 //! checked at each root, not while bracketing: the error is smooth across the durations where
 //! a profile starts to leave them, so a root just inside needs no edge search. Between kinks
-//! the error is a smooth function of one variable with few extrema; the tests against Ruckig
-//! (durations equal on every problem) pass with a single cell, six leave a margin. On 30,000
+//! the error is a smooth function of one variable with few extrema (when every family was
+//! searched, the tests against Ruckig passed with a single cell; six leave a margin). On 30,000
 //! time-synchronised 7-DoF problems the common duration equals Ruckig's to 1e-9 relative on
 //! every one (`time_synchronised_position_motions_against_ruckig_long`).
 //!
@@ -52,10 +59,10 @@
 //! [`Reach`] (the end state, integrated as a profile integrates it), and a root's profile is
 //! built once. A prescribed-duration search ends at its first profile of the duration.
 //!
-//! Still to come: speed. A synchronised 7-DoF plan costs 6-8 times Ruckig's (about 650
-//! evaluations of a family, 0.39 million instructions; 2,060 evaluations with a 24-cell grid,
-//! 5.9 million instructions with 96 cells and bisection), whose closed forms for each profile
-//! shape need no search.
+//! Still to come: speed. A synchronised 7-DoF plan costs about 3 times Ruckig's
+//! (`docs/PERFORMANCE.md`): each shape's polynomial is solved by an iterative root finder
+//! over an interval and each root built through the generic velocity-interface parts, where
+//! Ruckig evaluates its closed forms directly.
 
 use std::cell::Cell;
 use std::ops::ControlFlow;
@@ -380,7 +387,7 @@ fn candidates_from_inside(
 
 /// The time-optimal profiles with a first or a last jerk arc ([`arc_families`] without a
 /// duration) that end at the target and keep the velocity limits, from the closed forms of
-/// [`arc`], each offered to `keep`: first the arc's zero length (the start's own
+/// `arc`, each offered to `keep`: first the arc's zero length (the start's own
 /// velocity motion, which every such family contains), then each family's roots. A last arc
 /// is a first arc of the problem reversed in time (velocities negated, jerks too).
 fn arc_roots(
@@ -513,7 +520,7 @@ impl<'a, F: Family> RootCheck<'a, F> {
 
 /// The profiles through a peak velocity with time-optimal parts (and, given `duration`, a
 /// cruise at the peak that makes them last it) that end at the target and keep the velocity
-/// limits, from the closed forms of [`peak`], each offered to `keep`.
+/// limits, from the closed forms of `peak`, each offered to `keep`.
 fn through_peak_roots(
     start: &DofState,
     target: &DofState,
@@ -1422,6 +1429,23 @@ mod tests {
         }
         assert!(searched > 10_000, "{searched}");
         println!("profiles with an arc by the search: {searched}; {extra} more in closed form");
+    }
+
+    #[test]
+    fn polishing_reaches_a_root_and_refuses_a_near_miss() {
+        let simple = |x: f64| Some((x - 0.3) * (1.0 + x));
+        let x = polished(0.3 + 1e-7, (0.0, 1.0), &simple, 1e-12);
+        assert!(x.is_some_and(|x| (x - 0.3).abs() < 1e-13), "{x:?}");
+        // A dip whose bottom stops 1e-9 short of zero (within the search's 1e-8, but no root).
+        let near_miss = |x: f64| Some((x - 0.3).powi(2) + 1e-9);
+        assert_eq!(polished(0.3, (0.0, 1.0), &near_miss, 1e-12), None);
+        // Where the family has no profile nothing is polished.
+        assert_eq!(polished(0.3, (0.0, 1.0), &|_| None, 1e-12), None);
+        // The steps stay in the domain: a root just outside it is not reached.
+        assert_eq!(
+            polished(0.999, (0.0, 1.0), &|x| Some(x - 1.001), 1e-12),
+            None
+        );
     }
 
     #[test]
