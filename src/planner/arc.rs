@@ -15,7 +15,7 @@
 use arrayvec::ArrayVec;
 
 use super::profile::DofState;
-use super::roots::{evaluate, roots_in};
+use super::roots::{add_product, evaluate, roots_in};
 use super::velocity::AccelerationLimits;
 
 /// Most arc lengths returned.
@@ -58,22 +58,10 @@ pub fn arc_lengths(
     let quartic = {
         // E^2 - R O^2: the degree-6 and -5 terms cancel exactly (leading coefficients 1).
         let mut product = [0.0; 7];
-        for (i, &x) in even.iter().enumerate() {
-            for (l, &y) in even.iter().enumerate() {
-                product[i + l] += x * y;
-            }
-        }
+        add_product(&mut product, &even, &even, 1.0);
         let mut odd_squared = [0.0; 5];
-        for (i, &x) in odd.iter().enumerate() {
-            for (l, &y) in odd.iter().enumerate() {
-                odd_squared[i + l] += x * y;
-            }
-        }
-        for (i, &x) in squared_peak.iter().enumerate() {
-            for (l, &y) in odd_squared.iter().enumerate() {
-                product[i + l] -= x * y;
-            }
-        }
+        add_product(&mut odd_squared, &odd, &odd, 1.0);
+        add_product(&mut product, &squared_peak, &odd_squared, -1.0);
         [product[0], product[1], product[2], product[3], product[4]]
     };
     // p^2 = R(u) = (u + a0)^2 + R(0) - a0^2: the arc lengths where the turn has a peak

@@ -29,7 +29,7 @@ use std::ops::ControlFlow;
 
 use super::position::PositionLimits;
 use super::profile::DofState;
-use super::roots::{evaluate, roots_in};
+use super::roots::{add_product, evaluate, roots_in};
 
 /// Relative margin by which a root may lie outside its shape's domain (a border shared with
 /// the neighbouring shape, reached with rounding).
@@ -352,18 +352,11 @@ impl Frame {
         found: &mut impl FnMut(f64) -> ControlFlow<()>,
     ) -> ControlFlow<()> {
         let (even, odd, c0) = self.neither_limited_error(tau);
+        // E^2 - (c0 - tau s^2) O^2
         let mut squared = [0.0; 7];
-        for (i, &x) in even.iter().enumerate() {
-            for (l, &y) in even.iter().enumerate() {
-                squared[i + l] += x * y;
-            }
-        }
-        for (i, &x) in odd.iter().enumerate() {
-            for (l, &y) in odd.iter().enumerate() {
-                squared[i + l] -= c0 * x * y;
-                squared[i + l + 2] += tau * x * y;
-            }
-        }
+        add_product(&mut squared, &even, &even, 1.0);
+        add_product(&mut squared, &odd, &odd, -c0);
+        add_product(&mut squared[2..], &odd, &odd, tau);
         for s in roots_in(&squared, self.first_peak(lo), self.first_peak(hi)) {
             let q = (c0 - tau * s * s).max(0.0).sqrt();
             let (e, o) = (evaluate(&even, s), evaluate(&odd, s));

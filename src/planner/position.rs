@@ -1262,6 +1262,64 @@ mod tests {
         }
     }
 
+    /// A random single-DoF problem inside the limits (asymmetric ones), its target near the
+    /// start (`near`) or anywhere within 3.
+    fn random_problem(
+        rng: &mut rand::rngs::SmallRng,
+        near: bool,
+    ) -> (DofState, DofState, PositionLimits) {
+        use rand::RngExt;
+        let limits = PositionLimits {
+            max_velocity: rng.random_range(0.5..4.0),
+            min_velocity: -rng.random_range(0.5..4.0),
+            acceleration: AccelerationLimits {
+                max: rng.random_range(0.2..3.0),
+                min: -rng.random_range(0.2..3.0),
+                jerk: rng.random_range(0.5..8.0),
+            },
+        };
+        let a = limits.acceleration;
+        let mut state = |spread: f64| {
+            let velocity = rng.random_range(limits.min_velocity..limits.max_velocity);
+            let acceleration = rng.random_range(a.min..a.max);
+            DofState::new(rng.random_range(-spread..spread), velocity, acceleration)
+        };
+        let start = state(1.0);
+        let target = state(if near { 0.05 } else { 3.0 });
+        (start, target, limits)
+    }
+
+    /// A profile told apart from the others by its duration and two of its velocities.
+    fn fingerprint(profile: &Profile) -> [f64; 3] {
+        let t = profile.duration();
+        [
+            t,
+            profile.at(t / 3.0).0.velocity,
+            profile.at(2.0 * t / 3.0).0.velocity,
+        ]
+    }
+
+    fn same(x: &[f64; 3], y: &[f64; 3]) -> bool {
+        x.iter()
+            .zip(y)
+            .all(|(x, y)| (x - y).abs() <= 1e-7 * (1.0 + y.abs()))
+    }
+
+    /// Asserts that the closed forms found every profile the search found; the number of
+    /// those they found beyond it.
+    fn closed_beyond_search(by_search: &[[f64; 3]], closed: &[[f64; 3]], context: &str) -> usize {
+        for found in by_search {
+            assert!(
+                closed.iter().any(|c| same(c, found)),
+                "{context}: the search found {found:?}, the closed forms {closed:?}"
+            );
+        }
+        closed
+            .iter()
+            .filter(|c| !by_search.iter().any(|found| same(c, found)))
+            .count()
+    }
+
     #[test]
     fn the_closed_forms_find_every_profile_through_a_peak_the_search_finds() {
         use rand::{RngExt, SeedableRng, rngs::SmallRng};
@@ -1270,23 +1328,7 @@ mod tests {
         let mut searched = [0; 2];
         let mut extra = [0; 2];
         for case in 0..100_000 {
-            let limits = PositionLimits {
-                max_velocity: rng.random_range(0.5..4.0),
-                min_velocity: -rng.random_range(0.5..4.0),
-                acceleration: AccelerationLimits {
-                    max: rng.random_range(0.2..3.0),
-                    min: -rng.random_range(0.2..3.0),
-                    jerk: rng.random_range(0.5..8.0),
-                },
-            };
-            let a = limits.acceleration;
-            let state = |rng: &mut SmallRng, spread: f64| {
-                let velocity = rng.random_range(limits.min_velocity..limits.max_velocity);
-                let acceleration = rng.random_range(a.min..a.max);
-                DofState::new(rng.random_range(-spread..spread), velocity, acceleration)
-            };
-            let start = state(&mut rng, 1.0);
-            let target = state(&mut rng, if case % 4 < 2 { 0.05 } else { 3.0 });
+            let (start, target, limits) = random_problem(&mut rng, case % 4 < 2);
             let duration = (case % 2 == 1).then(|| rng.random_range(0.1..8.0));
             let through = ThroughPeak {
                 start: &start,
@@ -1294,20 +1336,6 @@ mod tests {
                 limits: &limits,
                 parts: (None, None),
                 cruise: duration.map_or(Cruise::None, Cruise::Filling),
-            };
-            // A profile told apart from the others by its duration and two of its velocities.
-            let fingerprint = |profile: &Profile| {
-                let t = profile.duration();
-                [
-                    t,
-                    profile.at(t / 3.0).0.velocity,
-                    profile.at(2.0 * t / 3.0).0.velocity,
-                ]
-            };
-            let same = |x: &[f64; 3], y: &[f64; 3]| {
-                x.iter()
-                    .zip(y)
-                    .all(|(x, y)| (x - y).abs() <= 1e-7 * (1.0 + y.abs()))
             };
             let mut by_search = Vec::new();
             let _ = solve_family(
@@ -1327,19 +1355,10 @@ mod tests {
                 closed.push(fingerprint(profile));
                 ControlFlow::Continue(())
             });
-            for found in &by_search {
-                assert!(
-                    closed.iter().any(|c| same(c, found)),
-                    "case {case}: the search found {found:?}, the closed forms {closed:?} \
-                     ({start:?} -> {target:?}, {limits:?}, {duration:?})"
-                );
-            }
+            let context = format!("case {case}: {start:?} -> {target:?}, {limits:?}, {duration:?}");
             let kind = usize::from(duration.is_some());
             searched[kind] += by_search.len();
-            extra[kind] += closed
-                .iter()
-                .filter(|c| !by_search.iter().any(|found| same(c, found)))
-                .count();
+            extra[kind] += closed_beyond_search(&by_search, &closed, &context);
         }
         assert!(searched[0] > 25_000 && searched[1] > 10_000, "{searched:?}");
         println!(
@@ -1350,40 +1369,12 @@ mod tests {
 
     #[test]
     fn the_closed_forms_find_every_profile_with_an_arc_the_search_finds() {
-        use rand::{RngExt, SeedableRng, rngs::SmallRng};
+        use rand::{SeedableRng, rngs::SmallRng};
         let mut rng = SmallRng::seed_from_u64(0x00a4_c5ea_4c11);
         let (mut searched, mut extra) = (0, 0);
         for case in 0..100_000 {
-            let limits = PositionLimits {
-                max_velocity: rng.random_range(0.5..4.0),
-                min_velocity: -rng.random_range(0.5..4.0),
-                acceleration: AccelerationLimits {
-                    max: rng.random_range(0.2..3.0),
-                    min: -rng.random_range(0.2..3.0),
-                    jerk: rng.random_range(0.5..8.0),
-                },
-            };
+            let (start, target, limits) = random_problem(&mut rng, case % 2 == 0);
             let a = limits.acceleration;
-            let state = |rng: &mut SmallRng, spread: f64| {
-                let velocity = rng.random_range(limits.min_velocity..limits.max_velocity);
-                let acceleration = rng.random_range(a.min..a.max);
-                DofState::new(rng.random_range(-spread..spread), velocity, acceleration)
-            };
-            let start = state(&mut rng, 1.0);
-            let target = state(&mut rng, if case % 2 == 0 { 0.05 } else { 3.0 });
-            let fingerprint = |profile: &Profile| {
-                let t = profile.duration();
-                [
-                    t,
-                    profile.at(t / 3.0).0.velocity,
-                    profile.at(2.0 * t / 3.0).0.velocity,
-                ]
-            };
-            let same = |x: &[f64; 3], y: &[f64; 3]| {
-                x.iter()
-                    .zip(y)
-                    .all(|(x, y)| (x - y).abs() <= 1e-7 * (1.0 + y.abs()))
-            };
             let mut by_search = Vec::new();
             let mut record = |profile: &Profile| {
                 by_search.push(fingerprint(profile));
@@ -1414,18 +1405,9 @@ mod tests {
                 closed.push(fingerprint(profile));
                 ControlFlow::Continue(())
             });
-            for found in &by_search {
-                assert!(
-                    closed.iter().any(|c| same(c, found)),
-                    "case {case}: the search found {found:?}, the closed forms {closed:?} \
-                     ({start:?} -> {target:?}, {limits:?})"
-                );
-            }
+            let context = format!("case {case}: {start:?} -> {target:?}, {limits:?}");
             searched += by_search.len();
-            extra += closed
-                .iter()
-                .filter(|c| !by_search.iter().any(|found| same(c, found)))
-                .count();
+            extra += closed_beyond_search(&by_search, &closed, &context);
         }
         assert!(searched > 10_000, "{searched}");
         println!("profiles with an arc by the search: {searched}; {extra} more in closed form");

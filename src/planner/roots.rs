@@ -127,6 +127,16 @@ fn has_no_root(c: &[f64], lo: f64, hi: f64) -> bool {
     b[0].abs() - rounding(c, middle) > reach * (1.0 + 1e-12)
 }
 
+/// Adds `scale` times the product of the polynomials `a` and `b` to `sum` (all lowest order
+/// first; `sum` at least as long as the product).
+pub fn add_product(sum: &mut [f64], a: &[f64], b: &[f64], scale: f64) {
+    for (i, &x) in a.iter().enumerate() {
+        for (k, &y) in b.iter().enumerate() {
+            sum[i + k] += scale * x * y;
+        }
+    }
+}
+
 /// The polynomial's value at `x` (Horner).
 pub fn evaluate(c: &[f64], x: f64) -> f64 {
     c.iter().rev().fold(0.0, |sum, &k| sum * x + k)
