@@ -385,9 +385,9 @@ fn candidates_from_inside(
     let _ = arc_roots(start, target, limits, keep);
 }
 
-/// The time-optimal profiles with a first or a last jerk arc ([`arc_families`] without a
-/// duration) that end at the target and keep the velocity limits, from the closed forms of
-/// `arc`, each offered to `keep`: first the arc's zero length (the start's own
+/// The time-optimal profiles with a first or a last jerk arc (the families [`First`] and
+/// [`Last`] without a duration) that end at the target and keep the velocity limits, from the
+/// closed forms of `arc`, each offered to `keep`: first the arc's zero length (the start's own
 /// velocity motion, which every such family contains), then each family's roots. A last arc
 /// is a first arc of the problem reversed in time (velocities negated, jerks too).
 fn arc_roots(
@@ -588,10 +588,11 @@ fn polished(
 /// A profile from `start` to `target` that lasts exactly `duration`, or `None` if none of the
 /// families below has one (then `duration` lies in a blocked interval, or below the minimum).
 ///
-/// Two families, each with the peak velocity `vp` (where the acceleration is zero) as the
-/// unknown: a time-optimal velocity-interface motion to `(vp, 0)`, a cruise at `vp` that takes up
-/// the spare time, and one to the target; or two velocity-interface motions of prescribed
-/// durations, split at a few fractions of the total.
+/// In turn, until one has a profile: a time-optimal velocity-interface motion to a peak
+/// velocity `vp` (zero acceleration), a cruise at `vp` that takes up the spare time, and one to
+/// the target, `vp` in closed form; a first or last jerk arc and a motion of the rest of the
+/// duration, the arc's length searched; two velocity-interface motions of prescribed durations
+/// split at a few fractions of the total, `vp` searched.
 pub fn step_with_duration(
     original_start: &DofState,
     target: &DofState,

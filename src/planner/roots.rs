@@ -2,13 +2,14 @@
 //!
 //! The closed forms of the position interface ([`super::peak`], [`super::arc`]) end in
 //! polynomials of degree up to six whose roots must all be found inside a known interval, a
-//! touching (double) root included, without allocation. Between two neighbouring roots of the derivative a polynomial
-//! is monotonic, so the derivative's roots (found the same way, one degree lower) cut the
-//! interval into pieces with at most one root each, narrowed by Newton steps kept inside the
-//! piece's bracket. A closed-form quartic (Ferrari) loses digits on exactly the nearly double
-//! roots that matter here (a profile that just reaches its target); this way every root is
-//! found to the float resolution and no case is special. A bound from the Taylor coefficients
-//! about the interval's middle rules most intervals out before any of that.
+//! touching (double) root included, without allocation. Between two neighbouring roots of the
+//! derivative a polynomial is monotonic, so the derivative's roots (found the same way, one
+//! degree lower) cut the interval into pieces with at most one root each, narrowed by Newton
+//! steps kept inside the piece's bracket. A closed-form quartic (Ferrari) loses digits on
+//! exactly the nearly double roots that matter here (a profile that just reaches its target);
+//! this way every root is found to the float resolution and no case is special. A bound from
+//! the Taylor coefficients about the interval's middle rules most intervals out before any of
+//! that.
 
 use arrayvec::ArrayVec;
 
