@@ -9,8 +9,9 @@
 //! back: `-J` down to a peak `p`, `+J` up to the target's acceleration, with a plateau at the
 //! lower limit where `p` would pass it. The target velocity ties `p^2 = R(u)`, and the position
 //! reached is `E(u) + p O(u)`, so `E^2 - R O^2 = 0`, a quartic (the sixth and fifth powers
-//! cancel); with the plateau the position is a quartic in `u` itself. The unit tests check both
-//! against the integrated phases at random points.
+//! cancel); with the plateau the position is a quartic in `u` itself (both derived by
+//! `scripts/derive_closed_forms.py`). The unit tests check both against the integrated phases
+//! at random points.
 
 use arrayvec::ArrayVec;
 

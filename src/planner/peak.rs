@@ -18,9 +18,9 @@
 //!   other part's peak, a quartic in that peak;
 //! - both parts at a limit: a quadratic in `vp`.
 //!
-//! The high coefficients are short; each polynomial's constant term is the position the
-//! shape's phases reach at the unknown's zero, integrated formally (phases of negative length
-//! included, as a polynomial identity). The unit tests check every polynomial against the
+//! The high coefficients are short (derived by `scripts/derive_closed_forms.py`); each
+//! polynomial's constant term is the position the shape's phases reach at the unknown's zero,
+//! integrated formally (phases of negative length included, as a polynomial identity). The unit tests check every polynomial against the
 //! integrated phases at random points. A root is a candidate only: the caller builds the family's
 //! profile at its `vp` and keeps it if it ends at the target (shapes meet at their borders, so
 //! the validity of a shape is checked with a margin and the profile decides).
