@@ -165,10 +165,7 @@ impl Frame {
             (0.0, plateau),
             (j, (self.af - peak) / j),
         ];
-        let start = DofState::new(0.0, self.v0, self.a0);
-        let end = phases.iter().fold(start, |state, &(jerk, duration)| {
-            state.after(jerk, duration)
-        });
+        let end = DofState::new(0.0, self.v0, self.a0).after_all(&phases);
         end.position - self.distance
     }
 

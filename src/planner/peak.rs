@@ -132,12 +132,8 @@ impl Frame {
 
     /// The position the phases reach from the start, integrated formally.
     fn reach(&self, phases: &[(f64, f64)]) -> f64 {
-        let start = DofState::new(0.0, self.v0, self.a0);
-        phases
-            .iter()
-            .fold(start, |state, &(jerk, duration)| {
-                state.after(jerk, duration)
-            })
+        DofState::new(0.0, self.v0, self.a0)
+            .after_all(phases)
             .position
     }
 

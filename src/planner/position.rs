@@ -313,10 +313,7 @@ pub fn candidates_into(
 ) {
     found.clear();
     let braking = brake(start, limits);
-    let mut braked = *start;
-    for &(jerk, duration) in &braking {
-        braked = braked.after(jerk, duration);
-    }
+    let braked = start.after_all(&braking);
     candidates_from_inside(&braked, target, limits, &mut |candidate: &Profile| {
         if found.is_full() {
             return ControlFlow::Continue(());
@@ -600,12 +597,8 @@ pub fn step_with_duration(
     duration: f64,
 ) -> Option<Profile> {
     let braking = brake(original_start, limits);
-    let mut braked = *original_start;
-    let mut brake_duration = 0.0;
-    for &(jerk, t) in &braking {
-        braked = braked.after(jerk, t);
-        brake_duration += t;
-    }
+    let braked = original_start.after_all(&braking);
+    let brake_duration: f64 = braking.iter().map(|phase| phase.1).sum();
     let remaining = duration - brake_duration;
     if remaining < -1e-12 {
         return None;

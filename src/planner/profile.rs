@@ -38,6 +38,15 @@ impl DofState {
         self.velocity - self.acceleration * self.acceleration.abs() / (2.0 * jerk)
     }
 
+    /// The state after `phases` (`(jerk, duration)` each) one after another. The integration
+    /// is the polynomial one of [`Self::after`], so a negative duration runs backwards: the
+    /// closed forms integrate their shapes formally this way.
+    pub fn after_all(&self, phases: &[(f64, f64)]) -> Self {
+        phases.iter().fold(*self, |state, &(jerk, duration)| {
+            state.after(jerk, duration)
+        })
+    }
+
     /// The state after `duration` at constant `jerk`.
     #[inline]
     pub fn after(&self, jerk: f64, duration: f64) -> Self {
@@ -251,6 +260,19 @@ impl PhaseSink for Reach {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn phases_run_one_after_another_and_a_negative_duration_runs_back() {
+        let start = DofState::new(1.0, 2.0, 3.0);
+        let phases = [(4.0, 0.5), (-4.0, 0.25), (0.0, 1.0)];
+        let end = start.after_all(&phases);
+        assert_eq!(end, start.after(4.0, 0.5).after(-4.0, 0.25).after(0.0, 1.0));
+        let back = end.after_all(&[(0.0, -1.0), (-4.0, -0.25), (4.0, -0.5)]);
+        assert!((back.position - start.position).abs() < 1e-12);
+        assert!((back.velocity - start.velocity).abs() < 1e-12);
+        assert!((back.acceleration - start.acceleration).abs() < 1e-12);
+        assert_eq!(start.after_all(&[]), start);
+    }
 
     #[test]
     fn integration_is_exact_for_a_cubic() {
