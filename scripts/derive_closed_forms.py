@@ -1,5 +1,5 @@
 #!/usr/bin/env python3
-"""The coefficients of the planner's closed forms (src/planner/peak.rs and arc.rs), derived.
+"""The coefficients of the planner's closed forms (src/planner/peak.rs), derived.
 
 Each profile shape is a list of constant-jerk phases whose durations are written in one
 unknown; integrating them symbolically gives the position reached as a polynomial in it. The
@@ -10,14 +10,15 @@ derivation: `python3 scripts/derive_closed_forms.py` (needs sympy; nothing in th
 the tests uses it).
 
 Frames as in the code: the first part of a profile through a peak raises the velocity (+J then
--J), `tau` is the sign of the second part's first jerk; an arc's jerk is +J and `u = J t` the
-acceleration it adds. `T` is a prescribed duration filled by a cruise at the peak.
+-J), `tau` is the sign of the second part's first jerk. `T` is a prescribed duration filled by a
+cruise at the peak. (The profiles that begin or end with a jerk arc are the same polynomials at
+a formally negative peak: nothing more to derive.)
 """
 
 from sympy import Poly, expand, factor, solve, symbols
 
-J, a0, v0, af, vf, D, s, q, A1, A2, vp, T, u, p = symbols(
-    "J a0 v0 af vf D s q A1 A2 vp T u p"
+J, a0, v0, af, vf, D, s, q, A1, A2, vp, T = symbols(
+    "J a0 v0 af vf D s q A1 A2 vp T"
 )
 tau = symbols("tau")
 
@@ -101,25 +102,6 @@ def through_peak(duration):
     show("both at their limits", position - D, vp)
 
 
-def arc():
-    """arc.rs: an arc adding u, then a turn back to the target, without or with a plateau."""
-    print("== a first arc, then a turn back")
-    a1 = a0 + u
-    position, velocity, _ = integrate([(J, u / J), (-J, (a1 - p) / J), (J, (af - p) / J)])
-    square = solve((velocity - vf).subs(p**2, symbols("R")), symbols("R"))[0]
-    print(f"without a plateau: p^2 = R(u) = {factor(square)}")
-    even, odd = even_odd(expand(position - D), p, square)
-    show("  E (times J^2)", even * J**2, u)
-    show("  O (times J^2)", odd * J**2, u)
-    plateau = symbols("plateau")
-    down = A2
-    phases = [(J, u / J), (-J, (a1 + down) / J), (0, plateau), (J, (af + down) / J)]
-    position, velocity, _ = integrate(phases)
-    length = solve(velocity - vf, plateau)[0]
-    show("with a plateau at -down (A2 here; times J^2 down)", (position.subs(plateau, length) - D) * J**2 * down, u)
-
-
 if __name__ == "__main__":
     through_peak(duration=False)
     through_peak(duration=True)
-    arc()

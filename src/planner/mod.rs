@@ -9,7 +9,7 @@
 //! - [`profile`]: a DoF's trajectory as constant-jerk phases, sampled exactly at any time.
 //! - [`velocity`]: the velocity interface of one DoF (reach a velocity and acceleration).
 //! - [`position`]: the position interface of one DoF (reach a full state), with the closed
-//!   forms of its families in `peak` and `arc` and their polynomials' roots in `roots`.
+//!   forms of its families in `peak` and their polynomials' roots in `roots`.
 //! - `phase`: phase synchronisation (a straight line through the DoFs' space).
 //!
 //! Online use: plan once, sample at any time with [`Trajectory::at`] (every cycle, without
@@ -21,7 +21,6 @@
 //! to come (issue 3): speed. A synchronised 7-DoF position plan costs about 3 times Ruckig's
 //! (`docs/PERFORMANCE.md`); the velocity interface is as fast as Ruckig's.
 
-mod arc;
 mod peak;
 mod phase;
 pub mod position;

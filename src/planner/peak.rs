@@ -35,18 +35,28 @@ use super::roots::{add_product, evaluate, roots_in};
 /// the neighbouring shape, reached with rounding).
 const MARGIN: f64 = 1e-9;
 
-/// The peak velocities of every profile through a peak from `start` to `target` (accelerations
-/// within the limits) whose parts are time-optimal: without a cruise, or (with `duration`)
-/// with a cruise at the peak that makes the profile last `duration`. Each is a candidate offered
-/// to `found`, within `[min_velocity, max_velocity]`, which ends the search with `Break`. The
+/// A profile of one of the shapes: `(jerk, duration)` phases in the problem's own frame (the
+/// first part, the cruise at the peak velocity, the second part; some last zero).
+#[derive(Clone, Copy, Debug)]
+pub struct PeakProfile {
+    pub phases: [(f64, f64); 7],
+    /// The peak velocity the cruise (`phases[3]`) holds, where the first part ends.
+    pub peak: f64,
+}
+
+/// Every profile of the shapes from `start` to `target` (accelerations within the limits)
+/// whose position error is within `tolerance`: without a cruise, or (with `duration`) with a
+/// cruise at the peak that makes the profile last `duration`. Each is offered to `found`,
+/// which ends the search with `Break`; the velocity limits are the caller's to check. The
 /// likeliest shapes come first (the first part towards the target, the second turning back),
 /// for a prescribed duration's search, which ends at its first profile.
-pub fn peak_velocities(
+pub fn peak_profiles(
     start: &DofState,
     target: &DofState,
     limits: &PositionLimits,
     duration: Option<f64>,
-    found: &mut impl FnMut(f64) -> ControlFlow<()>,
+    tolerance: f64,
+    found: &mut impl FnMut(&PeakProfile) -> ControlFlow<()>,
 ) -> ControlFlow<()> {
     let towards = if target.position >= start.position {
         1.0
@@ -55,16 +65,21 @@ pub fn peak_velocities(
     };
     for direction in [towards, -towards] {
         let frame = Frame::new(start, target, limits, direction, duration);
-        frame.peaks(&mut |vp: f64| {
-            let vp = direction * vp;
-            if vp >= limits.min_velocity && vp <= limits.max_velocity {
-                found(vp)
-            } else {
-                ControlFlow::Continue(())
-            }
-        })?;
+        frame.peaks(&mut |shape, x, (lo, hi)| frame.offer(shape, x, (lo, hi), tolerance, found))?;
     }
     ControlFlow::Continue(())
+}
+
+/// Which parts of a profile reach an acceleration limit, and the sign `tau` of the second
+/// part's first jerk.
+#[derive(Clone, Copy, Debug)]
+struct Shape {
+    tau: f64,
+    first_limited: bool,
+    second_limited: bool,
+    /// For neither part at a limit: the sign of the second part's peak `q` (negative only
+    /// where the middle ramps merge).
+    q_sign: f64,
 }
 
 /// A problem in the frame where the first part raises the velocity (`+J`, then `-J`).
@@ -84,6 +99,8 @@ struct Frame {
     max_velocity: f64,
     /// The whole profile's duration, a cruise at the peak taking what the parts leave.
     duration: Option<f64>,
+    /// +1 if the frame is the problem's own, -1 if mirrored.
+    direction: f64,
 }
 
 impl Frame {
@@ -122,6 +139,7 @@ impl Frame {
             min_velocity,
             max_velocity,
             duration,
+            direction,
         }
     }
 
@@ -208,18 +226,34 @@ impl Frame {
         self.reach(&[p0, p1, p2, (0.0, cruise), p3, p4, p5]) - self.distance
     }
 
-    /// Offers the peak velocity of every root of every shape to `found`. Each shape is
-    /// searched only over the peak velocities both of its parts can reach and the velocity
-    /// limits allow (most shapes have none), widened by the margin.
-    fn peaks(&self, found: &mut impl FnMut(f64) -> ControlFlow<()>) -> ControlFlow<()> {
+    /// Whether the second part's first ramp continues the first part's last (both lower the
+    /// acceleration, no cruise between them), so that either part may be formally negative
+    /// where the two ramps together are not: the acceleration then never reaches zero there,
+    /// and the profile is a jerk arc and a velocity-interface motion (or the mirror image).
+    fn merges(&self, tau: f64) -> bool {
+        tau < 0.0 && self.duration.is_none()
+    }
+
+    /// Offers every root of every shape to `found`, with the interval it was searched in. Each
+    /// shape is searched only over the peak velocities both of its parts can reach and the
+    /// velocity limits allow (most shapes have none), widened by the margin; where the middle
+    /// ramps merge, also over the formally negative peaks of a part that has them, and without
+    /// the velocity limits (the peak velocity is then no velocity the profile passes).
+    fn peaks(
+        &self,
+        found: &mut impl FnMut(Shape, f64, (f64, f64)) -> ControlFlow<()>,
+    ) -> ControlFlow<()> {
         for tau in [-1.0, 1.0] {
+            let merges = self.merges(tau);
             for (first_limited, second_limited) in
                 [(false, false), (true, false), (false, true), (true, true)]
             {
-                let (first_lo, first_hi) = self.first_window(first_limited);
+                let (first_lo, first_hi) = self.first_window(first_limited, tau);
                 let (second_lo, second_hi) = self.second_window(tau, second_limited);
-                let lo = first_lo.max(second_lo).max(self.min_velocity);
-                let hi = first_hi.min(second_hi).min(self.max_velocity);
+                let (mut lo, mut hi) = (first_lo.max(second_lo), first_hi.min(second_hi));
+                if !merges {
+                    (lo, hi) = (lo.max(self.min_velocity), hi.min(self.max_velocity));
+                }
                 let window = (lo - margin(lo), hi + margin(hi));
                 if window
                     .0
@@ -238,15 +272,142 @@ impl Frame {
                 {
                     continue;
                 }
+                let shape = Shape {
+                    tau,
+                    first_limited,
+                    second_limited,
+                    q_sign: 1.0,
+                };
                 match (first_limited, second_limited) {
-                    (false, false) => self.neither_limited(tau, window, found),
-                    (true, false) => self.first_limited(tau, window, found),
-                    (false, true) => self.second_limited(tau, window, found),
-                    (true, true) => self.both_limited(tau, window, found),
+                    (false, false) => self.neither_limited(shape, window, found),
+                    (true, false) => self.first_limited(shape, window, found),
+                    (false, true) => self.second_limited(shape, window, found),
+                    (true, true) => self.both_limited(shape, window, found),
                 }?;
             }
         }
         ControlFlow::Continue(())
+    }
+
+    /// The range of the first part's peak `s` for the peak velocities `(lo, hi)`, with its
+    /// formally negative peaks down to the start's acceleration where the middle ramps merge.
+    fn first_peak_range(&self, (lo, hi): (f64, f64), tau: f64) -> (f64, f64) {
+        let (lo, hi) = (self.first_peak(lo), self.first_peak(hi));
+        if self.merges(tau) && self.a0 < 0.0 {
+            ((-hi).max(self.a0 - margin(self.a0)), hi)
+        } else {
+            (lo, hi)
+        }
+    }
+
+    /// The range of the second part's peak magnitude `q` for the peak velocities `(lo, hi)`,
+    /// with its formally negative peaks down to minus the target's acceleration where the
+    /// middle ramps merge.
+    fn second_peak_range(&self, (lo, hi): (f64, f64), tau: f64) -> (f64, f64) {
+        let (at_lo, at_hi) = (self.second_peak(lo, tau), self.second_peak(hi, tau));
+        let (lo, hi) = (at_lo.min(at_hi), at_lo.max(at_hi));
+        if self.merges(tau) && self.af > 0.0 {
+            ((-hi).max(-self.af - margin(self.af)), hi)
+        } else {
+            (lo, hi)
+        }
+    }
+
+    /// The phases, in this frame, of `shape` at its unknown `x`: the first part, the cruise,
+    /// the second part, the middle ramps merged where they do ([`Self::merges`]). `None`
+    /// where a phase would last less than zero beyond the rounding margin or a peak would
+    /// pass its limit; durations within the margin below zero are zero.
+    fn phases(&self, shape: Shape, x: f64) -> Option<[(f64, f64); 7]> {
+        let tau = shape.tau;
+        let (first, second) = match (shape.first_limited, shape.second_limited) {
+            (false, false) => {
+                let q_squared = self.q_squared(x, tau);
+                if q_squared < -margin(q_squared) {
+                    return None;
+                }
+                (
+                    Part::Peak(x),
+                    Part::Peak(shape.q_sign * q_squared.max(0.0).sqrt()),
+                )
+            }
+            (true, false) => (Part::Plateau(self.peak_from_second(x, tau)), Part::Peak(x)),
+            (false, true) => (Part::Peak(x), Part::Plateau(self.peak_from_first(x))),
+            (true, true) => (Part::Plateau(x), Part::Plateau(x)),
+        };
+        let acceleration_margin = margin(self.up + self.down);
+        if let Part::Peak(s) = first
+            && s > self.up + acceleration_margin
+        {
+            return None;
+        }
+        if let Part::Peak(q) = second
+            && q > self.second_limit(tau) + acceleration_margin
+        {
+            return None;
+        }
+        let [p0, p1, p2] = self.first_part(first);
+        let [p3, p4, p5] = self.second_part(second, tau);
+        let cruise = self.duration.map_or(0.0, |total| {
+            total - [p0, p1, p2, p3, p4, p5].iter().map(|p| p.1).sum::<f64>()
+        });
+        let mut phases = [p0, p1, p2, (0.0, cruise), p3, p4, p5];
+        if self.merges(tau) {
+            phases[2].1 += phases[4].1;
+            phases[4].1 = 0.0;
+        }
+        let duration_margin = acceleration_margin / self.jerk;
+        for phase in &mut phases {
+            if phase.1 < -duration_margin {
+                return None;
+            }
+            phase.1 = phase.1.max(0.0);
+        }
+        Some(phases)
+    }
+
+    /// The position error of `shape`'s phases at `x` (as [`Self::phases`] has them).
+    fn phases_error(&self, shape: Shape, x: f64) -> Option<f64> {
+        let phases = self.phases(shape, x)?;
+        Some(self.reach(&phases) - self.distance)
+    }
+
+    /// Offers the profile of `shape` at root `x` (searched in `range`) to `found`, polished
+    /// on the shape's own phases (secant steps in `range`) where the polynomial lost digits;
+    /// nothing if it cannot end within `tolerance` of the target.
+    fn offer(
+        &self,
+        shape: Shape,
+        x: f64,
+        range: (f64, f64),
+        tolerance: f64,
+        found: &mut impl FnMut(&PeakProfile) -> ControlFlow<()>,
+    ) -> ControlFlow<()> {
+        let error = |x: f64| self.phases_error(shape, x);
+        let Some(x) = polished(x, range, &error, tolerance) else {
+            return ControlFlow::Continue(());
+        };
+        let Some(mut phases) = self.phases(shape, x) else {
+            return ControlFlow::Continue(());
+        };
+        for phase in &mut phases {
+            phase.0 *= self.direction;
+        }
+        let peak = match (shape.first_limited, shape.second_limited) {
+            (false, _) => self.peak_from_first(x),
+            (true, false) => self.peak_from_second(x, shape.tau),
+            (true, true) => x,
+        };
+        found(&PeakProfile {
+            phases,
+            peak: self.direction * peak,
+        })
+    }
+
+    /// `q^2` for the first part's peak `s`, neither part at a limit: the target velocity ties
+    /// them.
+    fn q_squared(&self, s: f64, tau: f64) -> f64 {
+        let (j, a0, af, v0, vf) = (self.jerk, self.a0, self.af, self.v0, self.vf);
+        tau * (j * (vf - v0) + 0.5 * a0 * a0 - s * s) + 0.5 * af * af
     }
 
     /// How long both parts of a shape last at peak velocity `vp`.
@@ -268,10 +429,14 @@ impl Frame {
 
     /// The peak velocities a first part reaches: with its peak between the start's
     /// acceleration (or zero) and the limit, or at the limit with a plateau.
-    fn first_window(&self, limited: bool) -> (f64, f64) {
+    fn first_window(&self, limited: bool, tau: f64) -> (f64, f64) {
         let at_limit = self.peak_from_first(self.up);
         if limited {
             (at_limit, f64::INFINITY)
+        } else if self.merges(tau) && -self.a0 > self.up {
+            // A formally negative peak (merged middle ramps) lies between the start's
+            // acceleration and zero, which the limit does not bound.
+            (self.peak_from_first(0.0), self.peak_from_first(self.a0))
         } else {
             (self.peak_from_first(self.a0.max(0.0)), at_limit)
         }
@@ -281,7 +446,12 @@ impl Frame {
     /// magnitude between the target's acceleration (or zero) and the limit, or at the limit.
     fn second_window(&self, tau: f64, limited: bool) -> (f64, f64) {
         let nearest = self.peak_from_second((tau * self.af).max(0.0), tau);
-        let at_limit = self.peak_from_second(self.second_limit(tau), tau);
+        let mut at_limit = self.peak_from_second(self.second_limit(tau), tau);
+        // A formally negative peak (merged middle ramps) is a positive acceleration, which
+        // the target's bounds.
+        if !limited && self.merges(tau) && self.af > self.second_limit(tau) {
+            at_limit = self.peak_from_second(self.af, tau);
+        }
         // The peak velocity falls as the peak grows when the second part raises the velocity.
         match (limited, tau > 0.0) {
             (false, true) => (at_limit, nearest),
@@ -339,26 +509,33 @@ impl Frame {
     }
 
     /// Neither part at a limit: the roots in `s` of `E^2 - C O^2` (see
-    /// [`Self::neither_limited_error`]). The factor `E - q O` (the root of the other sign of `q`)
-    /// is told apart by which factor is nearer zero.
+    /// [`Self::neither_limited_error`]). The factor that is nearer zero tells the sign of `q`:
+    /// positive, or (where the middle ramps merge) negative too.
     fn neither_limited(
         &self,
-        tau: f64,
-        (lo, hi): (f64, f64),
-        found: &mut impl FnMut(f64) -> ControlFlow<()>,
+        shape: Shape,
+        window: (f64, f64),
+        found: &mut impl FnMut(Shape, f64, (f64, f64)) -> ControlFlow<()>,
     ) -> ControlFlow<()> {
+        let tau = shape.tau;
         let (even, odd, c0) = self.neither_limited_error(tau);
         // E^2 - (c0 - tau s^2) O^2
         let mut squared = [0.0; 7];
         add_product(&mut squared, &even, &even, 1.0);
         add_product(&mut squared, &odd, &odd, -c0);
         add_product(&mut squared[2..], &odd, &odd, tau);
-        for s in roots_in(&squared, self.first_peak(lo), self.first_peak(hi)) {
+        let range = self.first_peak_range(window, tau);
+        for s in roots_in(&squared, range.0, range.1) {
             let q = (c0 - tau * s * s).max(0.0).sqrt();
             let (e, o) = (evaluate(&even, s), evaluate(&odd, s));
-            if (e + q * o).abs() <= (e - q * o).abs() {
-                found(self.peak_from_first(s))?;
-            }
+            let q_sign = if (e + q * o).abs() <= (e - q * o).abs() {
+                1.0
+            } else if self.merges(tau) {
+                -1.0
+            } else {
+                continue;
+            };
+            found(Shape { q_sign, ..shape }, s, range)?;
         }
         ControlFlow::Continue(())
     }
@@ -387,17 +564,13 @@ impl Frame {
 
     fn first_limited(
         &self,
-        tau: f64,
-        (lo, hi): (f64, f64),
-        found: &mut impl FnMut(f64) -> ControlFlow<()>,
+        shape: Shape,
+        window: (f64, f64),
+        found: &mut impl FnMut(Shape, f64, (f64, f64)) -> ControlFlow<()>,
     ) -> ControlFlow<()> {
-        let (at_lo, at_hi) = (self.second_peak(lo, tau), self.second_peak(hi, tau));
-        for q in roots_in(
-            &self.first_limited_error(tau),
-            at_lo.min(at_hi),
-            at_lo.max(at_hi),
-        ) {
-            found(self.peak_from_second(q, tau))?;
+        let range = self.second_peak_range(window, shape.tau);
+        for q in roots_in(&self.first_limited_error(shape.tau), range.0, range.1) {
+            found(shape, q, range)?;
         }
         ControlFlow::Continue(())
     }
@@ -426,13 +599,13 @@ impl Frame {
 
     fn second_limited(
         &self,
-        tau: f64,
-        (lo, hi): (f64, f64),
-        found: &mut impl FnMut(f64) -> ControlFlow<()>,
+        shape: Shape,
+        window: (f64, f64),
+        found: &mut impl FnMut(Shape, f64, (f64, f64)) -> ControlFlow<()>,
     ) -> ControlFlow<()> {
-        let (lo, hi) = (self.first_peak(lo), self.first_peak(hi));
-        for s in roots_in(&self.second_limited_error(tau), lo, hi) {
-            found(self.peak_from_first(s))?;
+        let range = self.first_peak_range(window, shape.tau);
+        for s in roots_in(&self.second_limited_error(shape.tau), range.0, range.1) {
+            found(shape, s, range)?;
         }
         ControlFlow::Continue(())
     }
@@ -458,15 +631,50 @@ impl Frame {
 
     fn both_limited(
         &self,
-        tau: f64,
-        (lo, hi): (f64, f64),
-        found: &mut impl FnMut(f64) -> ControlFlow<()>,
+        shape: Shape,
+        window: (f64, f64),
+        found: &mut impl FnMut(Shape, f64, (f64, f64)) -> ControlFlow<()>,
     ) -> ControlFlow<()> {
-        for vp in roots_in(&self.both_limited_error(tau), lo, hi) {
-            found(vp)?;
+        for vp in roots_in(&self.both_limited_error(shape.tau), window.0, window.1) {
+            found(shape, vp, window)?;
         }
         ControlFlow::Continue(())
     }
+}
+
+/// A root `x` of a closed form polished on the family's own `error` (secant steps inside
+/// `domain`, each kept only if it comes nearer zero): the closed form's polynomial loses digits
+/// where a part of the profile is short. `None` if the error cannot be brought within
+/// `tolerance`.
+fn polished(
+    x: f64,
+    (lo, hi): (f64, f64),
+    error: &impl Fn(f64) -> Option<f64>,
+    tolerance: f64,
+) -> Option<f64> {
+    let (mut x0, mut f0) = (x, error(x)?);
+    if f0.abs() <= 1e-3 * tolerance {
+        return Some(x0);
+    }
+    let step = 1e-9 * (1.0 + x.abs());
+    let (mut x1, mut f1) = [x + step, x - step]
+        .into_iter()
+        .filter(|x1| *x1 >= lo && *x1 <= hi)
+        .find_map(|x1| error(x1).map(|f1| (x1, f1)))?;
+    if f1.abs() > f0.abs() {
+        ((x0, f0), (x1, f1)) = ((x1, f1), (x0, f0));
+    }
+    for _ in 0..8 {
+        if f1.abs() <= 1e-3 * tolerance || f1 == f0 {
+            break;
+        }
+        let x2 = (x1 - f1 * (x1 - x0) / (f1 - f0)).clamp(lo, hi);
+        let Some(f2) = error(x2).filter(|f2| f2.abs() < f1.abs()) else {
+            break;
+        };
+        (x0, f0, x1, f1) = (x1, f1, x2, f2);
+    }
+    (f1.abs() <= tolerance).then_some(x1)
 }
 
 /// How far below zero (or outside a range) a value of magnitude `scale` may lie at a shape's
@@ -512,6 +720,23 @@ mod tests {
         let direction = if rng.random_bool(0.5) { 1.0 } else { -1.0 };
         let duration = rng.random_bool(0.5).then(|| rng.random_range(0.0..5.0));
         Frame::new(&start, &target, &limits, direction, duration)
+    }
+
+    #[test]
+    fn polishing_reaches_a_root_and_refuses_a_near_miss() {
+        let simple = |x: f64| Some((x - 0.3) * (1.0 + x));
+        let x = polished(0.3 + 1e-7, (0.0, 1.0), &simple, 1e-12);
+        assert!(x.is_some_and(|x| (x - 0.3).abs() < 1e-13), "{x:?}");
+        // A dip whose bottom stops 1e-9 short of zero (within the search's 1e-8, but no root).
+        let near_miss = |x: f64| Some((x - 0.3).powi(2) + 1e-9);
+        assert_eq!(polished(0.3, (0.0, 1.0), &near_miss, 1e-12), None);
+        // Where the shape has no profile nothing is polished.
+        assert_eq!(polished(0.3, (0.0, 1.0), &|_| None, 1e-12), None);
+        // The steps stay in the range: a root just outside it is not reached.
+        assert_eq!(
+            polished(0.999, (0.0, 1.0), &|x| Some(x - 1.001), 1e-12),
+            None
+        );
     }
 
     fn close(polynomial: f64, integrated: f64, scale: f64) -> bool {

@@ -1,27 +1,29 @@
 //! The position interface of one DoF: the time-optimal profile to a target state, and one of a
 //! prescribed duration for synchronisation.
 //!
-//! Every candidate is built from velocity-interface motions ([`velocity`]), which already
-//! are time-optimal in their own right, and one unknown that makes the displacement right:
+//! Every time-optimal candidate passes through a point where the acceleration is zero (the
+//! velocity has an extremum there), or is a jerk arc and a velocity-interface motion
+//! ([`velocity`]) whose acceleration never reaches zero in between:
 //!
-//! - **through a zero of the acceleration.** A profile whose velocity has an extremum passes
-//!   through zero acceleration there: `(v0, a0) -> (vp, 0)`, an optional cruise at `vp`,
-//!   `(vp, 0) -> (vf, af)`. With a cruise, `vp` is a velocity limit and the cruise's length
-//!   follows from the displacement; without one, `vp` is the unknown, found in closed form
-//!   (`peak`: a polynomial for each shape of the two parts) and polished on the family.
-//! - **a first jerk arc, then a velocity-interface motion**: profiles whose velocity is monotonic
-//!   while the acceleration dips or peaks without reaching zero; the arc's length is the unknown,
-//!   in closed form (`arc`: two quartics).
-//! - **a velocity-interface motion, then a last jerk arc** into the target (its mirror image in
-//!   time, and in closed form the first arc of the problem reversed in time).
+//! - **through a zero of the acceleration.** `(v0, a0) -> (vp, 0)`, an optional cruise at
+//!   `vp`, `(vp, 0) -> (vf, af)`, each part two full-jerk ramps with or without a plateau at an
+//!   acceleration limit. With a cruise, `vp` is a velocity limit and the cruise's length follows
+//!   from the displacement; without one, `vp` (or a part's peak acceleration) is the unknown,
+//!   found in closed form (`peak`: a polynomial for each shape of the two parts).
+//! - **an arc and a motion that does not reach zero acceleration**: where the second part's
+//!   first ramp continues the first part's last (no cruise between them), the same shapes with
+//!   one part's peak formally negative (the merged ramps long enough) are these profiles: a
+//!   first jerk arc then a velocity-interface motion, or one then a last arc into the target.
+//!   `peak` searches those peaks too, so the same polynomials have them.
 //!
-//! A closed form's root is built as its family's profile, polished on the family (secant steps)
-//! where the polynomial lost digits (a short part of the profile), and kept only if it ends at
-//! the target to the rounding. On 100,000 random problems each, the closed forms find every
-//! profile the grid search below finds, and a few hundred more it missed
-//! (`the_closed_forms_find_every_profile_*` in the unit tests). The rarer families of a prescribed
-//! duration (an arc and a motion of the rest; two motions split at fixed fractions) are searched:
-//! bracketed on a grid and narrowed (false position) on the displacement.
+//! A closed form's root is built straight from its shape's phases, polished on them (secant
+//! steps) where the polynomial lost digits (a short part of the profile), and kept only if it
+//! ends at the target to the rounding. On 100,000 random problems each, the closed forms find
+//! every profile the grid search below finds through a peak and with an arc, and a few
+//! hundred more it missed (`the_closed_forms_find_every_profile_*` in the unit tests). The
+//! rarer families of a prescribed duration (an arc and a motion of the rest; two motions split
+//! at fixed fractions) are searched: bracketed on a grid and narrowed (false position) on the
+//! displacement.
 //!
 //! The fastest candidate that keeps the velocity inside its limits is the profile. On 300,000
 //! random single-DoF problems (targets at rest, with velocity, with velocity and acceleration)
@@ -67,9 +69,9 @@
 use std::cell::Cell;
 use std::ops::ControlFlow;
 
+use super::peak;
 use super::profile::{DofState, PhaseSink, Profile, Reach};
 use super::velocity::{self, AccelerationLimits};
-use super::{arc, peak};
 
 /// Limits of one DoF for the position interface.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -127,7 +129,9 @@ enum Cruise {
     None,
     /// A cruise of this length [s].
     For(f64),
-    /// A cruise that makes the whole profile last this long [s].
+    /// A cruise that makes the whole profile last this long [s] (the search the closed
+    /// form of `peak` is tested against).
+    #[cfg(test)]
     Filling(f64),
 }
 
@@ -164,6 +168,7 @@ fn through_peak<S: PhaseSink>(
     let cruise = match cruise {
         Cruise::None => 0.0,
         Cruise::For(duration) => duration,
+        #[cfg(test)]
         Cruise::Filling(total) => {
             let second_duration = second.duration();
             total - profile.duration() - second_duration
@@ -379,145 +384,12 @@ fn candidates_from_inside(
     }
     // Without a cruise: the peak velocity is the unknown, in closed form.
     let _ = through_peak_roots(start, target, limits, None, keep);
-    let _ = arc_roots(start, target, limits, keep);
-}
-
-/// The time-optimal profiles with a first or a last jerk arc (the families [`First`] and
-/// [`Last`] without a duration) that end at the target and keep the velocity limits, from the
-/// closed forms of `arc`, each offered to `keep`: first the arc's zero length (the start's own
-/// velocity motion, which every such family contains), then each family's roots. A last arc
-/// is a first arc of the problem reversed in time (velocities negated, jerks too).
-fn arc_roots(
-    start: &DofState,
-    target: &DofState,
-    limits: &PositionLimits,
-    keep: &mut Keep,
-) -> ControlFlow<()> {
-    let acceleration = &limits.acceleration;
-    let mut scratch = Profile::new(*start, &[]);
-    let tolerance = root_tolerance(start, target);
-    let reversed_start = DofState::new(target.position, -target.velocity, target.acceleration);
-    let reversed_target = DofState::new(start.position, -start.velocity, start.acceleration);
-    // The zero-length arc, once: the start's own velocity motion.
-    let direct = Arc {
-        start,
-        target,
-        limits,
-        jerk: acceleration.jerk,
-        duration: None,
-    };
-    if First(direct).build(0.0, &mut scratch)
-        && reaches(
-            &scratch,
-            target,
-            limits,
-            1e-8 * (1.0 + target.position.abs()),
-        )
-    {
-        keep(&scratch)?;
-    }
-    for jerk in [acceleration.jerk, -acceleration.jerk] {
-        let arc = Arc { jerk, ..direct };
-        let (room, last_room) = arc_rooms(start, target, acceleration, jerk);
-        if room > 0.0 {
-            let longest = room / acceleration.jerk;
-            let family = First(arc);
-            let mut roots = RootCheck::new(&family, (0.0, longest), target, limits, tolerance);
-            for t in arc::arc_lengths(start, target, acceleration, jerk, longest) {
-                roots.offer(t, keep)?;
-            }
-        }
-        if last_room > 0.0 {
-            let longest = last_room / acceleration.jerk;
-            let family = Last(arc);
-            let mut roots = RootCheck::new(&family, (0.0, longest), target, limits, tolerance);
-            let (from, to) = (&reversed_start, &reversed_target);
-            for t in arc::arc_lengths(from, to, acceleration, -jerk, longest) {
-                roots.offer(t, keep)?;
-            }
-        }
-    }
-    ControlFlow::Continue(())
-}
-
-/// Whether `profile` ends within `tolerance` of the target's position and keeps the velocity
-/// limits.
-fn reaches(profile: &Profile, target: &DofState, limits: &PositionLimits, tolerance: f64) -> bool {
-    (profile.end().position - target.position).abs() <= tolerance
-        && within_velocity_limits(profile, limits)
-}
-
-/// Candidate roots of a closed form, each polished on its family and offered to `keep` if it
-/// ends within `tolerance` of the target and keeps the velocity limits; a root found twice (by
-/// two shapes at their common border) is offered once.
-struct RootCheck<'a, F: Family> {
-    family: &'a F,
-    domain: (f64, f64),
-    target: &'a DofState,
-    limits: &'a PositionLimits,
-    tolerance: f64,
-    kept: arrayvec::ArrayVec<f64, MAX_CANDIDATES>,
-    scratch: Profile,
-}
-
-impl<'a, F: Family> RootCheck<'a, F> {
-    fn new(
-        family: &'a F,
-        domain: (f64, f64),
-        target: &'a DofState,
-        limits: &'a PositionLimits,
-        tolerance: f64,
-    ) -> Self {
-        Self {
-            family,
-            domain,
-            target,
-            limits,
-            tolerance,
-            kept: arrayvec::ArrayVec::new(),
-            scratch: Profile::new(*target, &[]),
-        }
-    }
-
-    fn offer(&mut self, candidate: f64, keep: &mut Keep) -> ControlFlow<()> {
-        let (family, target) = (self.family, self.target);
-        let error = |x: f64| {
-            let mut reach = Reach::default();
-            family
-                .build(x, &mut reach)
-                .then(|| reach.end().position - target.position)
-        };
-        let near = |x: f64, kept: &f64| (x - kept).abs() <= 1e-9 * (1.0 + x.abs());
-        if self.kept.iter().any(|kept| near(candidate, kept)) {
-            return ControlFlow::Continue(());
-        }
-        // Most roots need no polishing: the profile itself tells.
-        let (limits, tolerance) = (self.limits, self.tolerance);
-        let mut x = candidate;
-        if !(family.build(x, &mut self.scratch)
-            && reaches(&self.scratch, target, limits, tolerance))
-        {
-            let Some(polished) = polished(candidate, self.domain, &error, tolerance) else {
-                return ControlFlow::Continue(());
-            };
-            x = polished;
-            if self.kept.iter().any(|kept| near(x, kept)) {
-                return ControlFlow::Continue(());
-            }
-        }
-        if (x == candidate || family.build(x, &mut self.scratch))
-            && reaches(&self.scratch, target, limits, tolerance)
-        {
-            let _ = self.kept.try_push(x);
-            keep(&self.scratch)?;
-        }
-        ControlFlow::Continue(())
-    }
 }
 
 /// The profiles through a peak velocity with time-optimal parts (and, given `duration`, a
 /// cruise at the peak that makes them last it) that end at the target and keep the velocity
-/// limits, from the closed forms of `peak`, each offered to `keep`.
+/// limits, from the closed forms of `peak`, each offered to `keep` once (two shapes meet at
+/// their borders with the same profile).
 fn through_peak_roots(
     start: &DofState,
     target: &DofState,
@@ -525,18 +397,28 @@ fn through_peak_roots(
     duration: Option<f64>,
     keep: &mut Keep,
 ) -> ControlFlow<()> {
-    let family = ThroughPeak {
-        start,
-        target,
-        limits,
-        parts: (None, None),
-        cruise: duration.map_or(Cruise::None, Cruise::Filling),
-    };
-    let domain = (limits.min_velocity, limits.max_velocity);
     let tolerance = root_tolerance(start, target);
-    let mut roots = RootCheck::new(&family, domain, target, limits, tolerance);
-    peak::peak_velocities(start, target, limits, duration, &mut |vp| {
-        roots.offer(vp, keep)
+    let mut scratch = Profile::new(*start, &[]);
+    let mut kept: arrayvec::ArrayVec<f64, MAX_CANDIDATES> = arrayvec::ArrayVec::new();
+    peak::peak_profiles(start, target, limits, duration, tolerance, &mut |found| {
+        scratch.reset(*start);
+        for (index, &(jerk, length)) in found.phases.iter().enumerate() {
+            if index == 3 && length > 0.0 {
+                // A cruise holds the peak velocity exactly, not the rounding before it.
+                scratch.settle(found.peak, 0.0);
+            }
+            scratch.push(jerk, length);
+        }
+        let length = scratch.duration();
+        let seen = |other: &f64| (length - other).abs() <= 1e-12 * length.max(1.0);
+        if (scratch.end().position - target.position).abs() > tolerance
+            || !within_velocity_limits(&scratch, limits)
+            || kept.iter().any(seen)
+        {
+            return ControlFlow::Continue(());
+        }
+        let _ = kept.try_push(length);
+        keep(&scratch)
     })
 }
 
@@ -545,41 +427,6 @@ fn through_peak_roots(
 /// stops short of zero).
 fn root_tolerance(start: &DofState, target: &DofState) -> f64 {
     1e-12 * (1.0 + target.position.abs() + start.position.abs())
-}
-
-/// A root `x` of a closed form polished on the family's own `error` (secant steps inside
-/// `domain`, each kept only if it comes nearer zero): the closed form's polynomial loses digits
-/// where a part of the profile is short. `None` if the error cannot be brought within
-/// `tolerance`.
-fn polished(
-    x: f64,
-    (lo, hi): (f64, f64),
-    error: &impl Fn(f64) -> Option<f64>,
-    tolerance: f64,
-) -> Option<f64> {
-    let (mut x0, mut f0) = (x, error(x)?);
-    if f0.abs() <= 1e-3 * tolerance {
-        return Some(x0);
-    }
-    let step = 1e-9 * (1.0 + x.abs());
-    let (mut x1, mut f1) = [x + step, x - step]
-        .into_iter()
-        .filter(|x1| *x1 >= lo && *x1 <= hi)
-        .find_map(|x1| error(x1).map(|f1| (x1, f1)))?;
-    if f1.abs() > f0.abs() {
-        ((x0, f0), (x1, f1)) = ((x1, f1), (x0, f0));
-    }
-    for _ in 0..8 {
-        if f1.abs() <= 1e-3 * tolerance || f1 == f0 {
-            break;
-        }
-        let x2 = (x1 - f1 * (x1 - x0) / (f1 - f0)).clamp(lo, hi);
-        let Some(f2) = error(x2).filter(|f2| f2.abs() < f1.abs()) else {
-            break;
-        };
-        (x0, f0, x1, f1) = (x1, f1, x2, f2);
-    }
-    (f1.abs() <= tolerance).then_some(x1)
 }
 
 /// A profile from `start` to `target` that lasts exactly `duration`, or `None` if none of the
@@ -681,7 +528,8 @@ fn velocity_part(
 /// dips or peaks without reaching zero: a first jerk arc, then a velocity-interface motion of
 /// whatever the arc leaves of the duration, and its mirror image in time, a velocity-interface
 /// motion, then a last jerk arc into the target (integrated backwards from it). The arc's
-/// length is the unknown, searched. (Without a duration, [`arc_roots`] has them in closed form.)
+/// length is the unknown, searched. (Without a duration, `peak`'s shapes with merged middle
+/// ramps have them in closed form.)
 fn arc_families(
     start: &DofState,
     target: &DofState,
@@ -1395,7 +1243,7 @@ mod tests {
                 }
             }
             let mut closed = Vec::new();
-            let _ = arc_roots(&start, &target, &limits, &mut |profile| {
+            let _ = through_peak_roots(&start, &target, &limits, None, &mut |profile| {
                 closed.push(fingerprint(profile));
                 ControlFlow::Continue(())
             });
@@ -1405,23 +1253,6 @@ mod tests {
         }
         assert!(searched > 10_000, "{searched}");
         println!("profiles with an arc by the search: {searched}; {extra} more in closed form");
-    }
-
-    #[test]
-    fn polishing_reaches_a_root_and_refuses_a_near_miss() {
-        let simple = |x: f64| Some((x - 0.3) * (1.0 + x));
-        let x = polished(0.3 + 1e-7, (0.0, 1.0), &simple, 1e-12);
-        assert!(x.is_some_and(|x| (x - 0.3).abs() < 1e-13), "{x:?}");
-        // A dip whose bottom stops 1e-9 short of zero (within the search's 1e-8, but no root).
-        let near_miss = |x: f64| Some((x - 0.3).powi(2) + 1e-9);
-        assert_eq!(polished(0.3, (0.0, 1.0), &near_miss, 1e-12), None);
-        // Where the family has no profile nothing is polished.
-        assert_eq!(polished(0.3, (0.0, 1.0), &|_| None, 1e-12), None);
-        // The steps stay in the domain: a root just outside it is not reached.
-        assert_eq!(
-            polished(0.999, (0.0, 1.0), &|x| Some(x - 1.001), 1e-12),
-            None
-        );
     }
 
     #[test]

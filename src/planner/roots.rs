@@ -1,6 +1,6 @@
 //! The real roots of a polynomial of low degree inside an interval.
 //!
-//! The closed forms of the position interface ([`super::peak`], [`super::arc`]) end in
+//! The closed forms of the position interface ([`super::peak`]) end in
 //! polynomials of degree up to six whose roots must all be found inside a known interval, a
 //! touching (double) root included, without allocation. Between two neighbouring roots of the
 //! derivative a polynomial is monotonic, so the derivative's roots (found the same way, one
