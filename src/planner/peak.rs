@@ -28,7 +28,7 @@
 use std::ops::ControlFlow;
 
 use super::position::PositionLimits;
-use super::profile::DofState;
+use super::profile::{DofState, settled};
 use super::roots::{add_product, evaluate, roots_in};
 
 /// Relative margin by which a root may lie outside its shape's domain (a border shared with
@@ -80,6 +80,11 @@ struct Shape {
     /// For neither part at a limit: the sign of the second part's peak `q` (negative only
     /// where the middle ramps merge).
     q_sign: f64,
+    /// For neither part at a limit: whether the unknown is `q` (its sign its own) instead of
+    /// `s`, and then the sign of `s`. The smaller of the two is the better unknown: the other
+    /// is the square root of a difference that cancels near its zero.
+    by_q: bool,
+    s_sign: f64,
 }
 
 /// A problem in the frame where the first part raises the velocity (`+J`, then `-J`).
@@ -277,6 +282,8 @@ impl Frame {
                     first_limited,
                     second_limited,
                     q_sign: 1.0,
+                    by_q: false,
+                    s_sign: 1.0,
                 };
                 match (first_limited, second_limited) {
                     (false, false) => self.neither_limited(shape, window, found),
@@ -320,6 +327,17 @@ impl Frame {
     fn phases(&self, shape: Shape, x: f64) -> Option<[(f64, f64); 7]> {
         let tau = shape.tau;
         let (first, second) = match (shape.first_limited, shape.second_limited) {
+            (false, false) if shape.by_q => {
+                // q^2 = C(s) = c0 - tau s^2, so s^2 = tau (c0 - q^2).
+                let s_squared = tau * (self.q_squared(0.0, tau) - x * x);
+                if s_squared < -margin(s_squared) {
+                    return None;
+                }
+                (
+                    Part::Peak(shape.s_sign * s_squared.max(0.0).sqrt()),
+                    Part::Peak(x),
+                )
+            }
             (false, false) => {
                 let q_squared = self.q_squared(x, tau);
                 if q_squared < -margin(q_squared) {
@@ -368,7 +386,23 @@ impl Frame {
     /// The position error of `shape`'s phases at `x` (as [`Self::phases`] has them).
     fn phases_error(&self, shape: Shape, x: f64) -> Option<f64> {
         let phases = self.phases(shape, x)?;
-        Some(self.reach(&phases) - self.distance)
+        // Integrated as the profile will be: a cruise holds the peak exactly (a long one
+        // would carry the rounding of the first part's end acceleration into 1e-12 metres).
+        let mut state = DofState::new(0.0, self.v0, self.a0).after_all(&phases[..3]);
+        if phases[3].1 > 0.0 {
+            state = settled(state, self.peak_of(shape, x), 0.0);
+        }
+        Some(state.after_all(&phases[3..]).position - self.distance)
+    }
+
+    /// The peak velocity of `shape` at its unknown `x`.
+    fn peak_of(&self, shape: Shape, x: f64) -> f64 {
+        match (shape.first_limited, shape.second_limited) {
+            (false, true) => self.peak_from_first(x),
+            (false, false) if !shape.by_q => self.peak_from_first(x),
+            (_, false) => self.peak_from_second(x, shape.tau),
+            (true, true) => x,
+        }
     }
 
     /// Offers the profile of `shape` at root `x` (searched in `range`) to `found`, polished
@@ -382,6 +416,16 @@ impl Frame {
         tolerance: f64,
         found: &mut impl FnMut(&PeakProfile) -> ControlFlow<()>,
     ) -> ControlFlow<()> {
+        let (mut shape, mut x, mut range) = (shape, x, range);
+        if !shape.first_limited && !shape.second_limited {
+            let q = shape.q_sign * self.q_squared(x, shape.tau).max(0.0).sqrt();
+            if q.abs() < x.abs() {
+                shape.by_q = true;
+                shape.s_sign = x.signum();
+                let bound = self.up + self.down;
+                (x, range) = (q, (-bound, bound));
+            }
+        }
         let error = |x: f64| self.phases_error(shape, x);
         let Some(x) = polished(x, range, &error, tolerance) else {
             return ControlFlow::Continue(());
@@ -389,14 +433,10 @@ impl Frame {
         let Some(mut phases) = self.phases(shape, x) else {
             return ControlFlow::Continue(());
         };
+        let peak = self.peak_of(shape, x);
         for phase in &mut phases {
             phase.0 *= self.direction;
         }
-        let peak = match (shape.first_limited, shape.second_limited) {
-            (false, _) => self.peak_from_first(x),
-            (true, false) => self.peak_from_second(x, shape.tau),
-            (true, true) => x,
-        };
         found(&PeakProfile {
             phases,
             peak: self.direction * peak,

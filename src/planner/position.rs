@@ -1256,6 +1256,75 @@ mod tests {
     }
 
     #[test]
+    fn a_root_whose_second_peak_is_nearly_zero_is_polished_in_that_peak() {
+        // From the 10-million-plan run: the second part's peak acceleration is 3.5e-5, where
+        // the peak as a function of the first part's is a square root at its zero, and
+        // polishing in the first part's peak could not reach the target.
+        let start = DofState::new(-1.8952705184806562, 0.6900651284744369, -1.6617328260721311);
+        let target = DofState::new(
+            -2.1628406647886305,
+            -0.5984666580442963,
+            -0.6664130009979548,
+        );
+        let limits = PositionLimits {
+            max_velocity: 2.912049937228064,
+            min_velocity: -4.243994690987309,
+            acceleration: AccelerationLimits {
+                max: 2.550878380519189,
+                min: -3.717626599007696,
+                jerk: 1.9996987938260276,
+            },
+        };
+        let profile = step_time_optimal(&start, &target, &limits).expect("a profile");
+        let end = profile.end();
+        assert!((end.position - target.position).abs() < 1e-10, "{end:?}");
+        assert!((end.velocity - target.velocity).abs() < 1e-10, "{end:?}");
+        assert!(
+            (end.acceleration - target.acceleration).abs() < 1e-10,
+            "{end:?}"
+        );
+        assert!(
+            (profile.duration() - 1.435_283_631).abs() < 1e-8,
+            "{profile:?}"
+        );
+    }
+
+    #[test]
+    fn a_long_cruise_is_checked_as_the_profile_integrates_it() {
+        // From the 10-million-plan run: a 206 s cruise at 0.02 m/s after a first part whose
+        // end acceleration is 1e-16 from zero. The profile holds the peak exactly; the root's
+        // check must too, or it sees 2e-12 m of drift the profile does not have.
+        let start = DofState::new(
+            -1.2167010829411744,
+            -1.2829433086125528,
+            -0.5839319819612941,
+        );
+        let target = DofState::new(
+            -0.041866770061174695,
+            -1.1118431633034696,
+            -0.08632537283381835,
+        );
+        let limits = PositionLimits {
+            max_velocity: 1.1082507312281038,
+            min_velocity: -1.654074133867393,
+            acceleration: AccelerationLimits {
+                max: 0.41058186865160895,
+                min: -0.6127971131758129,
+                jerk: 13.858457637212352,
+            },
+        };
+        let duration = 211.3143133298901;
+        let profile = step_with_duration(&start, &target, &limits, duration).expect("a profile");
+        let end = profile.end();
+        assert!((end.position - target.position).abs() < 1e-10, "{end:?}");
+        assert!((end.velocity - target.velocity).abs() < 1e-10, "{end:?}");
+        assert!(
+            (profile.duration() - duration).abs() < 1e-9 * duration,
+            "{profile:?}"
+        );
+    }
+
+    #[test]
     fn a_flat_bottom_ends_the_dip_search() {
         // As an arc family whose arc is the first phase of the motion after it anyway.
         let (found, evaluations) = roots(|x| 0.3 + 2.0 * ((x - 0.45).abs() - 0.05).max(0.0));

@@ -187,7 +187,7 @@ impl Profile {
 
 /// `state` with its velocity and acceleration set to `velocity` and `acceleration` if it is
 /// within rounding (1e-12, relative above 1) of them, else unchanged.
-fn settled(mut state: DofState, velocity: f64, acceleration: f64) -> DofState {
+pub(super) fn settled(mut state: DofState, velocity: f64, acceleration: f64) -> DofState {
     let close = |x: f64, y: f64| (x - y).abs() <= 1e-12 * x.abs().max(1.0);
     if close(state.velocity, velocity) && close(state.acceleration, acceleration) {
         state.velocity = velocity;
