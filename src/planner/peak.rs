@@ -29,7 +29,7 @@ use std::ops::ControlFlow;
 
 use super::position::PositionLimits;
 use super::profile::{DofState, settled};
-use super::roots::{add_product, evaluate, roots_in};
+use super::roots::{add_product, evaluate, roots_in, taylor_reach};
 
 /// Relative margin by which a root may lie outside its shape's domain (a border shared with
 /// the neighbouring shape, reached with rounding).
@@ -559,12 +559,15 @@ impl Frame {
     ) -> ControlFlow<()> {
         let tau = shape.tau;
         let (even, odd, c0) = self.neither_limited_error(tau);
+        let range = self.first_peak_range(window, tau);
+        if range.0 > range.1 || self.cannot_vanish(&even, &odd, c0, tau, range) {
+            return ControlFlow::Continue(());
+        }
         // E^2 - (c0 - tau s^2) O^2
         let mut squared = [0.0; 7];
         add_product(&mut squared, &even, &even, 1.0);
         add_product(&mut squared, &odd, &odd, -c0);
         add_product(&mut squared[2..], &odd, &odd, tau);
-        let range = self.first_peak_range(window, tau);
         for s in roots_in(&squared, range.0, range.1) {
             let q = (c0 - tau * s * s).max(0.0).sqrt();
             let (e, o) = (evaluate(&even, s), evaluate(&odd, s));
@@ -578,6 +581,47 @@ impl Frame {
             found(Shape { q_sign, ..shape }, s, range)?;
         }
         ControlFlow::Continue(())
+    }
+
+    /// Whether the position error `E + q O` (and, where the middle ramps merge, `E - q O`)
+    /// is bounded away from zero over the range of `s`, from bounds of `E`, `O` and `q`
+    /// there: cheaper than the squared polynomial's roots, and tighter than its own bound
+    /// (squaring adds the cancelling terms' sizes).
+    fn cannot_vanish(
+        &self,
+        even: &[f64],
+        odd: &[f64],
+        c0: f64,
+        tau: f64,
+        (lo, hi): (f64, f64),
+    ) -> bool {
+        let (e, e_reach) = taylor_reach(even, lo, hi);
+        let (o, o_reach) = taylor_reach(odd, lo, hi);
+        // q^2 = c0 - tau s^2 is monotonic in |s|.
+        let q_at = |s: f64| (c0 - tau * s * s).max(0.0).sqrt();
+        let nearest = if lo <= 0.0 && hi >= 0.0 {
+            0.0
+        } else {
+            lo.abs().min(hi.abs())
+        };
+        let (q_near, q_far) = (q_at(nearest), q_at(lo.abs().max(hi.abs())));
+        let (q_lo, q_hi) = (q_near.min(q_far), q_near.max(q_far));
+        let products = [
+            q_lo * (o - o_reach),
+            q_lo * (o + o_reach),
+            q_hi * (o - o_reach),
+            q_hi * (o + o_reach),
+        ];
+        let (p_lo, p_hi) = products
+            .iter()
+            .fold((f64::INFINITY, f64::NEG_INFINITY), |(l, h), &p| {
+                (l.min(p), h.max(p))
+            });
+        // Generous against the rounding of the bounds themselves.
+        let slack = 1e-9 * (e.abs() + e_reach + q_hi * (o.abs() + o_reach));
+        let away = |low: f64, high: f64| low > slack || high < -slack;
+        away(e - e_reach + p_lo, e + e_reach + p_hi)
+            && (!self.merges(tau) || away(e - e_reach - p_hi, e + e_reach - p_lo))
     }
 
     /// The first part at its limit, the second not: the position error times `J^2`, a

@@ -9,7 +9,10 @@
 //! exactly the nearly double roots that matter here (a profile that just reaches its target);
 //! this way every root is found to the float resolution and no case is special. A bound from
 //! the Taylor coefficients about the interval's middle rules most intervals out before any of
-//! that.
+//! that, and Descartes' rule of signs on the interval (and on its halves) tells most of the
+//! rest, which have one simple root or none, without the derivative's roots; where its signs
+//! cannot be read through the rounding (a root at an end, nearly double roots) the
+//! derivative's roots decide.
 
 use arrayvec::ArrayVec;
 
@@ -54,30 +57,65 @@ pub fn roots_in(coefficients: &[f64], lo: f64, hi: f64) -> Roots {
     for (k, slot) in derivative.iter_mut().enumerate().take(c.len() - 1) {
         *slot = (k + 1) as f64 * c[k + 1];
     }
-    let critical = roots_in(&derivative[..c.len() - 1], lo, hi);
-    let push = |root: f64, roots: &mut Roots| {
-        if roots.last().is_none_or(|&last| root > last) && !roots.is_full() {
-            roots.push(root);
+    isolated(c, &derivative[..c.len() - 1], (lo, hi), 0, &mut roots);
+    roots
+}
+
+/// How often an interval is halved for Descartes' rule before its roots are isolated by the
+/// derivative's.
+const MAX_HALVINGS: u32 = 2;
+
+/// Appends the roots of `c` (degree 3 or more) in `[lo, hi]` to `roots`, ascending. Most
+/// intervals have one simple root or none, which Descartes' rule of signs tells without the
+/// derivative's roots; two sign variations (two roots or none) are halved, a few times. The
+/// rest, and any interval whose rule cannot be read through the rounding (a root at an end),
+/// are cut at the derivative's roots into monotonic pieces.
+fn isolated(c: &[f64], derivative: &[f64], (lo, hi): (f64, f64), halvings: u32, roots: &mut Roots) {
+    match sign_variations(c, lo, hi) {
+        Some(0) => return,
+        Some(1) => {
+            let (value_lo, value_hi) = (evaluate(c, lo), evaluate(c, hi));
+            if value_lo != 0.0 && value_hi != 0.0 && value_lo.signum() != value_hi.signum() {
+                push(
+                    bracketed(c, derivative, (lo, value_lo), (hi, value_hi)),
+                    roots,
+                );
+                return;
+            }
         }
-    };
+        Some(_) if halvings < MAX_HALVINGS => {
+            let middle = 0.5 * (lo + hi);
+            isolated(c, derivative, (lo, middle), halvings + 1, roots);
+            isolated(c, derivative, (middle, hi), halvings + 1, roots);
+            return;
+        }
+        _ => {}
+    }
+    let critical = roots_in(derivative, lo, hi);
     let (mut left, mut value_left) = (lo, evaluate(c, lo));
     if value_left == 0.0 {
-        push(lo, &mut roots);
+        push(lo, roots);
     }
     for (index, right) in critical.iter().copied().chain([hi]).enumerate() {
         let value_right = evaluate(c, right);
         if value_left != 0.0 && value_right != 0.0 && value_left.signum() != value_right.signum() {
-            let derivative = &derivative[..c.len() - 1];
             let root = bracketed(c, derivative, (left, value_left), (right, value_right));
-            push(root, &mut roots);
+            push(root, roots);
         } else if value_right == 0.0
             || (index < critical.len() && value_right.abs() <= rounding(c, right))
         {
-            push(right, &mut roots);
+            push(right, roots);
         }
         (left, value_left) = (right, value_right);
     }
-    roots
+}
+
+/// Appends `root` if it lies above the last one (a root at the border of two pieces is found
+/// by both).
+fn push(root: f64, roots: &mut Roots) {
+    if roots.last().is_none_or(|&last| root > last) && !roots.is_full() {
+        roots.push(root);
+    }
 }
 
 /// The real roots of `c[0] + c[1] x + c[2] x^2` (`c[2]` not zero), ascending, each from the
@@ -104,11 +142,18 @@ fn quadratic(c: &[f64]) -> ArrayVec<f64, 2> {
     roots
 }
 
-/// Whether the polynomial is bounded away from zero on `[lo, hi]`: about the interval's
-/// middle `m`, with half-width `h`, `p(m + y) = b0 + b1 y + ...`, and `|b0|` beyond
-/// `|b1| h + |b2| h^2 + ...` (with the rounding of `b0` added) rules out a root. Most shapes'
-/// polynomials have none where their profiles exist; this spares them the derivative's roots.
+/// Whether the polynomial is bounded away from zero on `[lo, hi]` ([`taylor_reach`], with the
+/// rounding of the middle's value added). Most shapes' polynomials have no root where their
+/// profiles exist; this spares them the derivative's roots.
 fn has_no_root(c: &[f64], lo: f64, hi: f64) -> bool {
+    let (middle, reach) = taylor_reach(c, lo, hi);
+    middle.abs() - rounding(c, 0.5 * (lo + hi)) > reach * (1.0 + 1e-12)
+}
+
+/// Bounds of the polynomial's values on `[lo, hi]`: about the interval's middle `m`, with
+/// half-width `h`, `p(m + y) = b0 + b1 y + ...`, so every value lies within
+/// `|b1| h + |b2| h^2 + ...` of `b0`. Returns `b0` and that reach.
+pub fn taylor_reach(c: &[f64], lo: f64, hi: f64) -> (f64, f64) {
     let (middle, half) = (0.5 * (lo + hi), 0.5 * (hi - lo));
     let mut b = [0.0; MAX_DEGREE + 1];
     b[..c.len()].copy_from_slice(c);
@@ -125,7 +170,56 @@ fn has_no_root(c: &[f64], lo: f64, hi: f64) -> bool {
         power *= half;
         reach += coefficient.abs() * power;
     }
-    b[0].abs() - rounding(c, middle) > reach * (1.0 + 1e-12)
+    (b[0], reach)
+}
+
+/// The sign variations of the coefficients of `(1 + t)^n p((lo + hi t) / (1 + t))`, which
+/// bound the number of roots of `p` in `(lo, hi)` and have its parity (Descartes' rule of
+/// signs: none means no root, one means exactly one, simple); `None` where a coefficient is
+/// too near zero for its sign to be told from the rounding (a root at an end, say), and the
+/// caller must isolate the roots itself.
+fn sign_variations(c: &[f64], lo: f64, hi: f64) -> Option<usize> {
+    let n = c.len() - 1;
+    // The transform alongside the same one of the magnitudes, which bounds its rounding.
+    let mut b = [0.0; MAX_DEGREE + 1];
+    let mut size = [0.0; MAX_DEGREE + 1];
+    for k in 0..=n {
+        (b[k], size[k]) = (c[k], c[k].abs());
+    }
+    // p(lo + (hi - lo) y): a Taylor shift by lo, then a scaling.
+    for i in 0..n {
+        for k in (i..n).rev() {
+            b[k] += lo * b[k + 1];
+            size[k] += lo.abs() * size[k + 1];
+        }
+    }
+    let width = hi - lo;
+    let mut power = 1.0;
+    for k in 0..=n {
+        b[k] *= power;
+        size[k] *= power;
+        power *= width;
+    }
+    // y = 1 / (1 + t): the coefficients reversed, then a Taylor shift by 1.
+    b[..=n].reverse();
+    size[..=n].reverse();
+    for i in 0..n {
+        for k in (i..n).rev() {
+            b[k] += b[k + 1];
+            size[k] += size[k + 1];
+        }
+    }
+    let tolerance = 8.0 * (n + 1) as f64 * f64::EPSILON;
+    let mut variations = 0;
+    for k in 0..=n {
+        if b[k].abs() <= tolerance * size[k] {
+            return None;
+        }
+        if k > 0 && b[k].signum() != b[k - 1].signum() {
+            variations += 1;
+        }
+    }
+    Some(variations)
 }
 
 /// Adds `scale` times the product of the polynomials `a` and `b` to `sum` (all lowest order
@@ -260,6 +354,29 @@ mod tests {
         // A root at an end is never ruled out.
         assert!(!has_no_root(&c, 2.0, 2.5));
         assert_eq!(roots_in(&c, 2.0, 2.5).as_slice(), &[2.0]);
+    }
+
+    #[test]
+    fn descartes_rule_counts_the_roots_in_an_interval_or_says_it_cannot() {
+        let c = from_roots(&[-3.0, -1.0, 0.5, 2.0, 4.0, 7.0], -2.5);
+        assert_eq!(sign_variations(&c, 1.0, 1.5), Some(0));
+        assert_eq!(sign_variations(&c, 0.0, 1.0), Some(1));
+        // Two roots: two variations (or more, never fewer); halving tells them apart.
+        assert!(sign_variations(&c, 0.0, 3.0).is_some_and(|v| v >= 2 && v % 2 == 0));
+        assert_eq!(sign_variations(&c, 0.0, 1.5), Some(1));
+        assert_eq!(sign_variations(&c, 1.5, 3.0), Some(1));
+        // A root at an end: the sign of the end's coefficient is rounding.
+        assert_eq!(sign_variations(&c, 2.0, 3.0), None);
+        // A double root inside: never one variation or none.
+        let double = from_roots(&[0.4, 0.4, 3.0], 1.0);
+        assert!(sign_variations(&double, 0.0, 1.0).is_none_or(|v| v >= 2));
+        // Found to the resolution of a double root (the square root of the rounding): once,
+        // or as the two roots rounding splits it into.
+        let found = roots_in(&double, 0.0, 1.0);
+        assert!(
+            !found.is_empty() && found.iter().all(|r| (r - 0.4).abs() < 1e-7),
+            "{found:?}"
+        );
     }
 
     #[test]
