@@ -70,6 +70,60 @@ pub fn peak_profiles(
     ControlFlow::Continue(())
 }
 
+/// The profile with a cruise at the velocity limit `peak` (either sign): the time-optimal
+/// motion to `(peak, 0)`, the cruise, the time-optimal one from there to the target (which
+/// lowers the velocity again), the cruise as long as the displacement asks; `None` if that is
+/// negative or a part cannot start or end at the limit that way. The velocity limits are the
+/// caller's to check.
+pub fn cruise_profile(
+    start: &DofState,
+    target: &DofState,
+    limits: &PositionLimits,
+    peak: f64,
+) -> Option<PeakProfile> {
+    let direction = peak.signum();
+    let frame = Frame::new(start, target, limits, direction, None);
+    let vp = direction * peak;
+    let tau = -1.0;
+    // The parts' own limits: a cruise between them, so no merged ramps (`Frame::merges`).
+    let first_lo = frame.peak_from_first(frame.a0.max(0.0));
+    let first_at_limit = frame.peak_from_first(frame.up);
+    let second_lo = frame.peak_from_second((-frame.af).max(0.0), tau);
+    let second_at_limit = frame.peak_from_second(frame.down, tau);
+    if vp < first_lo - margin(first_lo) || vp < second_lo - margin(second_lo) {
+        return None;
+    }
+    let first = if vp >= first_at_limit {
+        Part::Plateau(vp)
+    } else {
+        Part::Peak(frame.first_peak(vp))
+    };
+    let second = if vp >= second_at_limit {
+        Part::Plateau(vp)
+    } else {
+        Part::Peak(frame.second_peak(vp, tau))
+    };
+    let [p0, p1, p2] = frame.first_part(first);
+    let [p3, p4, p5] = frame.second_part(second, tau);
+    let mut phases = [p0, p1, p2, (0.0, 0.0), p3, p4, p5];
+    let duration_margin = margin(frame.up + frame.down) / frame.jerk;
+    for phase in &mut phases {
+        if phase.1 < -duration_margin {
+            return None;
+        }
+        phase.1 = phase.1.max(0.0);
+    }
+    let cruise = (frame.distance - frame.reach(&phases)) / vp;
+    if cruise < 0.0 {
+        return None;
+    }
+    phases[3].1 = cruise;
+    for phase in &mut phases {
+        phase.0 *= direction;
+    }
+    Some(PeakProfile { phases, peak })
+}
+
 /// Which parts of a profile reach an acceleration limit, and the sign `tau` of the second
 /// part's first jerk.
 #[derive(Clone, Copy, Debug)]

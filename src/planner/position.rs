@@ -127,7 +127,9 @@ pub const MAX_BRAKE_PHASES: usize = 5;
 enum Cruise {
     /// No cruise.
     None,
-    /// A cruise of this length [s].
+    /// A cruise of this length [s] (the generic build `peak::cruise_profile` is tested
+    /// against).
+    #[cfg(test)]
     For(f64),
     /// A cruise that makes the whole profile last this long [s] (the search the closed
     /// form of `peak` is tested against).
@@ -165,8 +167,9 @@ fn through_peak<S: PhaseSink>(
     ) else {
         return false;
     };
-    let cruise = match cruise {
+    let cruise: f64 = match cruise {
         Cruise::None => 0.0,
+        #[cfg(test)]
         Cruise::For(duration) => duration,
         #[cfg(test)]
         Cruise::Filling(total) => {
@@ -323,6 +326,10 @@ pub fn candidates_into(
         if found.is_full() {
             return ControlFlow::Continue(());
         }
+        if braking.is_empty() {
+            found.push(candidate.clone());
+            return ControlFlow::Continue(());
+        }
         let mut profile = Profile::new(*start, &[]);
         for &(jerk, duration) in &braking {
             profile.push(jerk, duration);
@@ -355,35 +362,15 @@ fn candidates_from_inside(
     let mut scratch = Profile::new(*start, &[]);
     // With a cruise at a velocity limit, its length from the displacement.
     for peak in [limits.max_velocity, limits.min_velocity] {
-        if through_peak(
-            start,
-            target,
-            peak,
-            (None, None),
-            Cruise::None,
-            limits,
-            &mut scratch,
-        ) && within_velocity_limits(&scratch, limits)
-        {
-            let cruise = (target.position - scratch.end().position) / peak;
-            if cruise >= 0.0
-                && through_peak(
-                    start,
-                    target,
-                    peak,
-                    (None, None),
-                    Cruise::For(cruise),
-                    limits,
-                    &mut scratch,
-                )
-                && within_velocity_limits(&scratch, limits)
-            {
+        if let Some(found) = peak::cruise_profile(start, target, limits, peak) {
+            build(&found, start, &mut scratch);
+            if within_velocity_limits(&scratch, limits) {
                 let _ = keep(&scratch);
             }
         }
     }
     // Without a cruise: the peak velocity is the unknown, in closed form.
-    let _ = through_peak_roots(start, target, limits, None, keep);
+    let _ = through_peak_roots(start, target, limits, None, &mut scratch, keep);
 }
 
 /// The profiles through a peak velocity with time-optimal parts (and, given `duration`, a
@@ -395,31 +382,36 @@ fn through_peak_roots(
     target: &DofState,
     limits: &PositionLimits,
     duration: Option<f64>,
+    scratch: &mut Profile,
     keep: &mut Keep,
 ) -> ControlFlow<()> {
     let tolerance = root_tolerance(start, target);
-    let mut scratch = Profile::new(*start, &[]);
     let mut kept: arrayvec::ArrayVec<f64, MAX_CANDIDATES> = arrayvec::ArrayVec::new();
     peak::peak_profiles(start, target, limits, duration, tolerance, &mut |found| {
-        scratch.reset(*start);
-        for (index, &(jerk, length)) in found.phases.iter().enumerate() {
-            if index == 3 && length > 0.0 {
-                // A cruise holds the peak velocity exactly, not the rounding before it.
-                scratch.settle(found.peak, 0.0);
-            }
-            scratch.push(jerk, length);
-        }
+        build(found, start, scratch);
         let length = scratch.duration();
         let seen = |other: &f64| (length - other).abs() <= 1e-12 * length.max(1.0);
         if (scratch.end().position - target.position).abs() > tolerance
-            || !within_velocity_limits(&scratch, limits)
+            || !within_velocity_limits(scratch, limits)
             || kept.iter().any(seen)
         {
             return ControlFlow::Continue(());
         }
         let _ = kept.try_push(length);
-        keep(&scratch)
+        keep(scratch)
     })
+}
+
+/// Builds `found`'s phases from `start` into `profile`.
+fn build(found: &peak::PeakProfile, start: &DofState, profile: &mut Profile) {
+    profile.reset(*start);
+    for (index, &(jerk, length)) in found.phases.iter().enumerate() {
+        if index == 3 && length > 0.0 {
+            // A cruise holds the peak velocity exactly, not the rounding before it.
+            profile.settle(found.peak, 0.0);
+        }
+        profile.push(jerk, length);
+    }
 }
 
 /// How near the target's position a root of a closed form, polished on its family, must end:
@@ -466,7 +458,15 @@ pub fn step_with_duration(
         }
     };
     let start = &braked;
-    let _ = through_peak_roots(start, target, limits, Some(remaining), &mut keep);
+    let mut scratch = Profile::new(*start, &[]);
+    let _ = through_peak_roots(
+        start,
+        target,
+        limits,
+        Some(remaining),
+        &mut scratch,
+        &mut keep,
+    );
     let kinks = peak_kinks(start, target, limits);
     // A first (or last) jerk arc and a velocity-interface motion of the remaining duration.
     if found.borrow().is_none() {
@@ -496,6 +496,9 @@ pub fn step_with_duration(
         );
     }
     let main = found.into_inner()?;
+    if braking.is_empty() {
+        return Some(main);
+    }
     let mut profile = Profile::new(*original_start, &[]);
     for &(jerk, t) in &braking {
         profile.push(jerk, t);
@@ -1193,10 +1196,18 @@ mod tests {
                 },
             );
             let mut closed = Vec::new();
-            let _ = through_peak_roots(&start, &target, &limits, duration, &mut |profile| {
-                closed.push(fingerprint(profile));
-                ControlFlow::Continue(())
-            });
+            let mut scratch = Profile::new(start, &[]);
+            let _ = through_peak_roots(
+                &start,
+                &target,
+                &limits,
+                duration,
+                &mut scratch,
+                &mut |profile| {
+                    closed.push(fingerprint(profile));
+                    ControlFlow::Continue(())
+                },
+            );
             let context = format!("case {case}: {start:?} -> {target:?}, {limits:?}, {duration:?}");
             let kind = usize::from(duration.is_some());
             searched[kind] += by_search.len();
@@ -1243,16 +1254,81 @@ mod tests {
                 }
             }
             let mut closed = Vec::new();
-            let _ = through_peak_roots(&start, &target, &limits, None, &mut |profile| {
-                closed.push(fingerprint(profile));
-                ControlFlow::Continue(())
-            });
+            let mut scratch = Profile::new(start, &[]);
+            let _ = through_peak_roots(
+                &start,
+                &target,
+                &limits,
+                None,
+                &mut scratch,
+                &mut |profile| {
+                    closed.push(fingerprint(profile));
+                    ControlFlow::Continue(())
+                },
+            );
             let context = format!("case {case}: {start:?} -> {target:?}, {limits:?}");
             searched += by_search.len();
             extra += closed_beyond_search(&by_search, &closed, &context);
         }
         assert!(searched > 10_000, "{searched}");
         println!("profiles with an arc by the search: {searched}; {extra} more in closed form");
+    }
+
+    #[test]
+    fn a_cruise_at_a_velocity_limit_is_the_one_the_velocity_interface_builds() {
+        use rand::SeedableRng;
+        let mut rng = rand::rngs::SmallRng::seed_from_u64(0x00c2_0153);
+        let mut found = 0;
+        for case in 0..100_000 {
+            let (start, target, limits) = random_problem(&mut rng, case % 2 == 0);
+            for peak in [limits.max_velocity, limits.min_velocity] {
+                // The generic build: both parts from the velocity interface, then the cruise.
+                let mut generic = Profile::new(start, &[]);
+                let parts = (None, None);
+                let by_parts = through_peak(
+                    &start,
+                    &target,
+                    peak,
+                    parts,
+                    Cruise::None,
+                    &limits,
+                    &mut generic,
+                ) && within_velocity_limits(&generic, &limits)
+                    && {
+                        let cruise = (target.position - generic.end().position) / peak;
+                        cruise >= 0.0
+                            && through_peak(
+                                &start,
+                                &target,
+                                peak,
+                                parts,
+                                Cruise::For(cruise),
+                                &limits,
+                                &mut generic,
+                            )
+                            && within_velocity_limits(&generic, &limits)
+                    };
+                let mut closed = Profile::new(start, &[]);
+                let in_closed_form = peak::cruise_profile(&start, &target, &limits, peak)
+                    .is_some_and(|profile| {
+                        build(&profile, &start, &mut closed);
+                        within_velocity_limits(&closed, &limits)
+                    });
+                assert_eq!(
+                    by_parts, in_closed_form,
+                    "case {case}, peak {peak}: {start:?} -> {target:?}, {limits:?}"
+                );
+                if by_parts {
+                    found += 1;
+                    assert!(
+                        same(&fingerprint(&generic), &fingerprint(&closed)),
+                        "case {case}, peak {peak}: {generic:?} vs {closed:?}"
+                    );
+                    assert!((closed.end().position - target.position).abs() < 1e-10);
+                }
+            }
+        }
+        assert!(found > 10_000, "{found}");
     }
 
     #[test]
