@@ -337,13 +337,13 @@ fn time_synchronised_position_motions_against_ruckig() {
         println!(
             "time-synchronised position motions, {label}: {longer} of 200 longer than Ruckig's"
         );
-        assert!(longer <= 2, "{label}: {longer} of 200 longer");
+        assert_eq!(longer, 0, "{label}: {longer} of 200 longer");
     }
 }
 
-/// The long run: `cargo test --release --test planner_vs_ruckig -- --ignored --nocapture`.
+/// 30,000 synchronised 7-DoF plans, every duration Ruckig's (about a second in a release
+/// build, so in CI since the closed forms).
 #[test]
-#[ignore = "30,000 synchronised 7-DoF plans at about a millisecond each: run by hand"]
 fn time_synchronised_position_motions_against_ruckig_long() {
     for (label, velocity_scale, acceleration_scale, seed) in [
         ("targets at rest", 0.0, 0.0, 61),
@@ -354,6 +354,7 @@ fn time_synchronised_position_motions_against_ruckig_long() {
         println!(
             "time-synchronised position motions, {label}: {longer} of 10000 longer than Ruckig's"
         );
+        assert_eq!(longer, 0, "{label}: {longer} of 10000 longer");
     }
 }
 
