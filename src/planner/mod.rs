@@ -18,7 +18,7 @@
 //! Limits hold to [`LIMIT_TOLERANCE`] (rounding) from the first moment a state is inside them.
 //! Durations equal Ruckig's (1e-9 relative) on every problem of the tests against it, and no
 //! valid problem is left unsolved (10 million synchronised 7-DoF position plans by hand). Still
-//! to come (issue 3): speed. A synchronised 7-DoF position plan costs about 3 times Ruckig's
+//! to come (issue 3): speed. A synchronised 7-DoF position plan costs about twice Ruckig's
 //! (`docs/PERFORMANCE.md`); the velocity interface is as fast as Ruckig's.
 
 mod peak;

@@ -61,10 +61,10 @@
 //! [`Reach`] (the end state, integrated as a profile integrates it), and a root's profile is
 //! built once. A prescribed-duration search ends at its first profile of the duration.
 //!
-//! Still to come: speed. A synchronised 7-DoF plan costs about 3 times Ruckig's
-//! (`docs/PERFORMANCE.md`): each shape's polynomial is solved by an iterative root finder
-//! over an interval and each root built through the generic velocity-interface parts, where
-//! Ruckig evaluates its closed forms directly.
+//! Still to come: speed. A synchronised 7-DoF plan costs about twice Ruckig's
+//! (`docs/PERFORMANCE.md`): the shapes' setup (windows, coefficients) and the root finder
+//! take most of it, and a prescribed duration inside a blocked interval is refused only after
+//! every searched family has been tried.
 
 use std::cell::Cell;
 use std::ops::ControlFlow;
@@ -1150,6 +1150,22 @@ mod tests {
             .all(|(x, y)| (x - y).abs() <= 1e-7 * (1.0 + y.abs()))
     }
 
+    /// The fingerprints of the profiles the closed forms find.
+    fn closed_forms(
+        start: &DofState,
+        target: &DofState,
+        limits: &PositionLimits,
+        duration: Option<f64>,
+    ) -> Vec<[f64; 3]> {
+        let mut closed = Vec::new();
+        let mut scratch = Profile::new(*start, &[]);
+        let _ = through_peak_roots(start, target, limits, duration, &mut scratch, &mut |p| {
+            closed.push(fingerprint(p));
+            ControlFlow::Continue(())
+        });
+        closed
+    }
+
     /// Asserts that the closed forms found every profile the search found; the number of
     /// those they found beyond it.
     fn closed_beyond_search(by_search: &[[f64; 3]], closed: &[[f64; 3]], context: &str) -> usize {
@@ -1195,19 +1211,7 @@ mod tests {
                     ControlFlow::Continue(())
                 },
             );
-            let mut closed = Vec::new();
-            let mut scratch = Profile::new(start, &[]);
-            let _ = through_peak_roots(
-                &start,
-                &target,
-                &limits,
-                duration,
-                &mut scratch,
-                &mut |profile| {
-                    closed.push(fingerprint(profile));
-                    ControlFlow::Continue(())
-                },
-            );
+            let closed = closed_forms(&start, &target, &limits, duration);
             let context = format!("case {case}: {start:?} -> {target:?}, {limits:?}, {duration:?}");
             let kind = usize::from(duration.is_some());
             searched[kind] += by_search.len();
@@ -1253,19 +1257,7 @@ mod tests {
                     let _ = solve_family(0.0, longest, &[], &target, &limits, &family, &mut record);
                 }
             }
-            let mut closed = Vec::new();
-            let mut scratch = Profile::new(start, &[]);
-            let _ = through_peak_roots(
-                &start,
-                &target,
-                &limits,
-                None,
-                &mut scratch,
-                &mut |profile| {
-                    closed.push(fingerprint(profile));
-                    ControlFlow::Continue(())
-                },
-            );
+            let closed = closed_forms(&start, &target, &limits, None);
             let context = format!("case {case}: {start:?} -> {target:?}, {limits:?}");
             searched += by_search.len();
             extra += closed_beyond_search(&by_search, &closed, &context);
