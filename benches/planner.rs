@@ -15,7 +15,7 @@ use criterion::{Criterion, criterion_group, criterion_main};
 use ruckig::{ControlInterface, InputParameter, Ruckig, Trajectory as RuckigTrajectory};
 use selfcal::planner::{
     AccelerationLimits, DofState, PositionInput, Synchronization, VelocityInput, plan_position,
-    plan_velocity, plan_velocity_into,
+    plan_position_into, plan_velocity, plan_velocity_into,
 };
 
 const N: usize = 7;
@@ -128,10 +128,12 @@ const POSITION_PROBLEMS: usize = 64;
 fn position(c: &mut Criterion) {
     let problems = position_problems();
     let mut i = 0;
+    // As the velocity interface's: into a trajectory the caller owns, like Ruckig's.
+    let mut ours = plan_position(&problems[0]).expect("a valid problem");
     c.bench_function("position_7dof_ours", |b| {
         b.iter(|| {
             i = (i + 1) & (POSITION_PROBLEMS - 1);
-            black_box(plan_position(black_box(&problems[i]))).ok();
+            black_box(plan_position_into(black_box(&problems[i]), &mut ours)).ok();
         })
     });
     let mut inputs: Vec<InputParameter> = problems.iter().map(ruckig_position_input).collect();

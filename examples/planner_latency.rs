@@ -22,7 +22,9 @@ use rand::{RngExt, SeedableRng};
 use rand_distr::{Distribution, Normal};
 use ruckig::{InputParameter, Ruckig, Trajectory};
 use selfcal::planner::position::PositionLimits;
-use selfcal::planner::{DofState, PositionInput, Synchronization, plan_position};
+use selfcal::planner::{
+    DofState, PositionInput, Synchronization, plan_position, plan_position_into,
+};
 
 #[path = "shared/planner_problems.rs"]
 mod planner_problems;
@@ -112,6 +114,8 @@ fn main() {
     ];
     let mut ruckig = Ruckig::new_offline(N, 0);
     let mut trajectory = Trajectory::new(N, 0);
+    // Ours, like Ruckig's, into a trajectory the caller owns.
+    let mut plan = plan_position(&distributions[0].1[0]).expect("a valid problem");
     for (name, inputs) in &distributions {
         let mut ruckig_inputs: Vec<InputParameter> =
             inputs.iter().map(ruckig_position_input).collect();
@@ -120,7 +124,7 @@ fn main() {
         for round in 0..ROUNDS {
             for (problem, ruckig_problem) in inputs.iter().zip(&mut ruckig_inputs) {
                 let start = Instant::now();
-                let planned = black_box(plan_position(black_box(problem)));
+                let planned = black_box(plan_position_into(black_box(problem), &mut plan));
                 ours.push(start.elapsed());
                 let start = Instant::now();
                 let result =
@@ -135,7 +139,7 @@ fn main() {
                 match (&planned, their_duration) {
                     (Err(_), _) => ours_failed += 1,
                     (_, None) => theirs_failed += 1,
-                    (Ok(plan), Some(duration)) => {
+                    (Ok(()), Some(duration)) => {
                         if (plan.duration - duration).abs() <= 1e-9 * duration.max(1e-9) {
                             equal += 1;
                         } else {

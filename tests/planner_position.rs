@@ -273,6 +273,33 @@ fn time_synchronised_7_dof_position_plans_on_10m_problems() {
     assert_eq!(inside_unsolved + unsolved, 0, "plans unsolved");
 }
 
+/// Planning into a trajectory the caller owns (reused from plan to plan, whatever it held)
+/// gives the plan `plan_position` returns, to the bit.
+#[test]
+fn planning_in_place_is_planning_afresh() {
+    let reused: std::cell::RefCell<Option<selfcal::planner::Trajectory<N>>> = Default::default();
+    runner(2_000, 76)
+        .run(&synchronised_problem(1.3), |input| {
+            let fresh = plan_position(&input);
+            let mut reused = reused.borrow_mut();
+            if let Some(trajectory) = reused.as_mut() {
+                let in_place = selfcal::planner::plan_position_into(&input, trajectory);
+                match &fresh {
+                    Ok(fresh) => {
+                        prop_assert!(in_place.is_ok(), "{in_place:?}");
+                        prop_assert_eq!(fresh, &*trajectory);
+                    }
+                    Err(error) => prop_assert_eq!(Err(*error), in_place),
+                }
+            }
+            if reused.is_none() {
+                *reused = fresh.ok();
+            }
+            Ok(())
+        })
+        .unwrap();
+}
+
 /// Bad input and unreachable targets are error values that name the DoF and the quantity.
 #[test]
 fn bad_input_and_unreachable_targets_are_errors_naming_the_dof() {

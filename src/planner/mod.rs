@@ -361,7 +361,21 @@ const BLOCKED_RESOLUTION: f64 = 1e-13;
 /// feasible durations begin again: one of its candidates' durations, or else the edge found by
 /// a geometric scan and bisection.
 pub fn plan_position<const N: usize>(input: &PositionInput<N>) -> Result<Trajectory<N>, PlanError> {
-    let (mut trajectory, minimum) = plan_position_timed(input)?;
+    let mut trajectory = Trajectory {
+        profiles: std::array::from_fn(|_| Profile::new(DofState::default(), &[])),
+        duration: 0.0,
+    };
+    plan_position_into(input, &mut trajectory)?;
+    Ok(trajectory)
+}
+
+/// [`plan_position`] into a trajectory the caller owns, in place (as [`plan_velocity_into`]).
+/// On an error the trajectory holds no plan.
+pub fn plan_position_into<const N: usize>(
+    input: &PositionInput<N>,
+    trajectory: &mut Trajectory<N>,
+) -> Result<(), PlanError> {
+    let minimum = plan_position_timed(input, trajectory)?;
     if input.synchronization == Synchronization::Phase {
         let motions = std::array::from_fn(|dof| {
             let (start, target) = (&input.current[dof], &input.target[dof]);
@@ -386,14 +400,15 @@ pub fn plan_position<const N: usize>(input: &PositionInput<N>) -> Result<Traject
             &mut trajectory.profiles,
         );
     }
-    Ok(trajectory)
+    Ok(())
 }
 
-/// [`plan_position`] without phase synchronisation (which it treats as time
-/// synchronisation), with each DoF's minimum duration.
+/// [`plan_position_into`] without phase synchronisation (which it treats as time
+/// synchronisation); returns each DoF's minimum duration.
 fn plan_position_timed<const N: usize>(
     input: &PositionInput<N>,
-) -> Result<(Trajectory<N>, [f64; N]), PlanError> {
+    trajectory: &mut Trajectory<N>,
+) -> Result<[f64; N], PlanError> {
     for dof in 0..N {
         let values = [
             input.current[dof].position,
@@ -449,7 +464,7 @@ fn plan_position_timed<const N: usize>(
     }
     // Filled in place: N arrays of MAX_CANDIDATES profiles are tens of kilobytes to move.
     let mut candidates: [arrayvec::ArrayVec<Profile, { position::MAX_CANDIDATES }>; N] =
-        std::array::from_fn(|_| arrayvec::ArrayVec::new());
+        [const { arrayvec::ArrayVec::new_const() }; N];
     for (dof, found) in candidates.iter_mut().enumerate() {
         position::candidates_into(
             &input.current[dof],
@@ -458,8 +473,7 @@ fn plan_position_timed<const N: usize>(
             found,
         );
     }
-    let mut profiles: [Profile; N] =
-        std::array::from_fn(|_| Profile::new(DofState::default(), &[]));
+    let profiles = &mut trajectory.profiles;
     for dof in 0..N {
         profiles[dof] = candidates[dof]
             .iter()
@@ -473,17 +487,13 @@ fn plan_position_timed<const N: usize>(
     let minimum: [f64; N] = std::array::from_fn(|dof| profiles[dof].duration());
     let slowest = minimum.iter().copied().fold(0.0, f64::max);
     if input.synchronization == Synchronization::None {
-        return Ok((
-            Trajectory {
-                profiles,
-                duration: slowest,
-            },
-            minimum,
-        ));
+        trajectory.duration = slowest;
+        return Ok(minimum);
     }
     // A DoF meets a duration with one of its own candidates (exactly at the start of one of its
     // feasible intervals, where the prescribed-duration families can miss by rounding) or with
-    // a prescribed-duration profile.
+    // a prescribed-duration profile; a duration all DoFs meet has every profile written (a
+    // trial that fails leaves some written, which the next trial overwrites).
     // The DoF that failed last is asked first: a duration inside one DoF's blocked interval is
     // most often inside it for the next trial too, and a failing prescribed-duration search is
     // the costly one (every family tried).
@@ -515,15 +525,9 @@ fn plan_position_timed<const N: usize>(
             }
         })
     };
-    let fastest = profiles.clone();
-    if meets(slowest, &mut profiles) {
-        return Ok((
-            Trajectory {
-                profiles,
-                duration: slowest,
-            },
-            minimum,
-        ));
+    if meets(slowest, profiles) {
+        trajectory.duration = slowest;
+        return Ok(minimum);
     }
     // Where some DoF's feasible durations begin again: first the durations of its other
     // candidates, then a geometric scan up to 50 times the slowest minimum, bisected.
@@ -545,15 +549,9 @@ fn plan_position_timed<const N: usize>(
         }
         tried = start;
         for (retry, duration) in edge_and_next(start).into_iter().enumerate() {
-            let mut trial = fastest.clone();
-            if meets(duration, &mut trial) {
-                return Ok((
-                    Trajectory {
-                        profiles: trial,
-                        duration,
-                    },
-                    minimum,
-                ));
+            if meets(duration, profiles) {
+                trajectory.duration = duration;
+                return Ok(minimum);
             }
             // The retries a few ulps up are for a DoF whose feasible durations begin right at
             // `start` (one of its own candidates) and which missed it by rounding; a DoF with
@@ -569,35 +567,26 @@ fn plan_position_timed<const N: usize>(
     let mut step = 1e-6 * slowest.max(1e-3);
     while failing < 50.0 * slowest.max(1e-3) {
         let candidate = failing + step;
-        let mut trial = fastest.clone();
-        if meets(candidate, &mut trial) {
+        if meets(candidate, profiles) {
             let (mut lo, mut hi) = (failing, candidate);
             while hi - lo > BLOCKED_RESOLUTION * hi {
                 let mid = 0.5 * (lo + hi);
-                let mut probe = fastest.clone();
-                if meets(mid, &mut probe) {
+                if meets(mid, profiles) {
                     hi = mid;
                 } else {
                     lo = mid;
                 }
             }
-            let mut last = fastest.clone();
-            if meets(hi, &mut last) {
-                return Ok((
-                    Trajectory {
-                        profiles: last,
-                        duration: hi,
-                    },
-                    minimum,
-                ));
-            }
-            return Ok((
-                Trajectory {
-                    profiles: trial,
-                    duration: candidate,
-                },
-                minimum,
-            ));
+            // The bisection's last trial may have failed: the edge, or else the scan's point
+            // again (each DoF's profile of a duration is the same every time it is asked).
+            trajectory.duration = if meets(hi, profiles) {
+                hi
+            } else if meets(candidate, profiles) {
+                candidate
+            } else {
+                break;
+            };
+            return Ok(minimum);
         }
         failing = candidate;
         step *= 1.5;
