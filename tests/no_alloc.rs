@@ -184,14 +184,18 @@ fn position_planning_allocates_nothing() {
         })
         .collect();
     let mut planned = 0;
+    let mut in_place = plan_position(&problems[1]).expect("a valid problem");
     let allocations = count_allocations(|| {
         for problem in &problems {
             if plan_position(problem).is_ok() {
                 planned += 1;
             }
+            if selfcal::planner::plan_position_into(problem, &mut in_place).is_ok() {
+                planned += 1;
+            }
         }
     });
-    assert!(planned > 30, "only {planned} planned");
+    assert!(planned > 60, "only {planned} planned");
     assert_eq!(
         allocations, 0,
         "{allocations} allocations in position planning"
