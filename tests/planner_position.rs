@@ -186,6 +186,55 @@ fn time_optimal_position_profiles_on_100k_problems() {
     assert_eq!(unsolved, 0, "braking starts unsolved");
 }
 
+/// Online use: re-planned from a state the plan passes through, to the same target, the
+/// time-optimal profile takes the rest of the plan's time (what is left of a time-optimal
+/// profile is time-optimal), though the state is the plan's own rounding and often sits on a
+/// border between two shapes (a phase just ended, or a part with nothing left of it).
+///
+/// Except from a state that gets a brake: towards a target with acceleration, the plan can
+/// pass states whose velocity would leave its limits if the acceleration were jerked to zero
+/// (the target comes first), and from those a new plan brakes first, as Ruckig's does.
+#[test]
+fn replanning_from_the_plans_own_states_takes_the_rest_of_its_time() {
+    use selfcal::planner::position::brake;
+    let replans = std::cell::Cell::new(0u32);
+    runner(50_000, 77)
+        .run(&problem(), |(start, target, limits)| {
+            let Some(profile) = step_time_optimal(&start, &target, &limits) else {
+                return Ok(());
+            };
+            let total = profile.duration();
+            let mut elapsed = 0.0;
+            let phase_ends = profile.phases().iter().map(|phase| {
+                elapsed += phase.duration;
+                elapsed
+            });
+            let fractions = [0.3, 0.7].map(|f| f * total);
+            for t in phase_ends.chain(fractions) {
+                if t >= total * (1.0 - 1e-9) {
+                    continue;
+                }
+                let (state, _) = profile.at(t);
+                if !brake(&state, &limits).is_empty() {
+                    continue;
+                }
+                let rest = step_time_optimal(&state, &target, &limits).ok_or_else(|| {
+                    TestCaseError::fail(format!("no profile from {state:?} at {t} of {total}"))
+                })?;
+                prop_assert!(
+                    (rest.duration() - (total - t)).abs() <= 1e-7 * total.max(1.0),
+                    "from {state:?} at {t}: {} s, {} s left of {profile:?}",
+                    rest.duration(),
+                    total - t
+                );
+                replans.set(replans.get() + 1);
+            }
+            Ok(())
+        })
+        .unwrap();
+    assert!(replans.get() > 150_000, "only {} re-plans", replans.get());
+}
+
 const N: usize = 7;
 
 /// Seven DoFs of [`scaled_problem`] each, time-synchronised.
