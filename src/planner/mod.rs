@@ -462,9 +462,11 @@ fn plan_position_timed<const N: usize>(
             });
         }
     }
-    // Filled in place: N arrays of MAX_CANDIDATES profiles are tens of kilobytes to move.
+    // Filled in place: N arrays of MAX_CANDIDATES profiles are tens of kilobytes to move (and
+    // made empty with `from_fn`: `[const { ArrayVec::new_const() }; N]` zero-fills all of them,
+    // a memset of 59 KB a plan, a quarter of the instructions in callgrind).
     let mut candidates: [arrayvec::ArrayVec<Profile, { position::MAX_CANDIDATES }>; N] =
-        [const { arrayvec::ArrayVec::new_const() }; N];
+        std::array::from_fn(|_| arrayvec::ArrayVec::new());
     for (dof, found) in candidates.iter_mut().enumerate() {
         position::candidates_into(
             &input.current[dof],
