@@ -112,6 +112,14 @@ pub struct Trajectory<const N: usize> {
 }
 
 impl<const N: usize> Trajectory<N> {
+    /// A trajectory to plan into: every DoF at rest at zero, no duration.
+    fn empty() -> Self {
+        Self {
+            profiles: std::array::from_fn(|_| Profile::new(DofState::default(), &[])),
+            duration: 0.0,
+        }
+    }
+
     /// State and jerk of every DoF at time `t` from the start.
     pub fn at(&self, t: f64) -> [(DofState, f64); N] {
         std::array::from_fn(|i| self.profiles[i].at(t))
@@ -208,10 +216,7 @@ fn synchronise<const N: usize>(
 /// Plans a velocity-interface motion: each DoF reaches its target velocity and acceleration,
 /// time-optimally (unsynchronised) or all at the earliest common time.
 pub fn plan_velocity<const N: usize>(input: &VelocityInput<N>) -> Result<Trajectory<N>, PlanError> {
-    let mut trajectory = Trajectory {
-        profiles: std::array::from_fn(|_| Profile::new(DofState::default(), &[])),
-        duration: 0.0,
-    };
+    let mut trajectory = Trajectory::empty();
     plan_velocity_into(input, &mut trajectory)?;
     Ok(trajectory)
 }
@@ -361,10 +366,7 @@ const BLOCKED_RESOLUTION: f64 = 1e-13;
 /// feasible durations begin again: one of its candidates' durations, or else the edge found by
 /// a geometric scan and bisection.
 pub fn plan_position<const N: usize>(input: &PositionInput<N>) -> Result<Trajectory<N>, PlanError> {
-    let mut trajectory = Trajectory {
-        profiles: std::array::from_fn(|_| Profile::new(DofState::default(), &[])),
-        duration: 0.0,
-    };
+    let mut trajectory = Trajectory::empty();
     plan_position_into(input, &mut trajectory)?;
     Ok(trajectory)
 }
