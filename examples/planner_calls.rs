@@ -1,6 +1,7 @@
 //! Plans N seeded 7-DoF velocity-interface motions (or, with `position` after N, time-
 //! synchronised position-interface motions), for counting instructions with callgrind:
-//! `valgrind --tool=callgrind target/release/examples/planner_calls 10000 [position]`.
+//! `valgrind --tool=callgrind target/release/examples/planner_calls 10000 [position|ruckig]`;
+//! `ruckig` plans the position problems with the `ruckig` crate, for the bar to compare with.
 
 use std::hint::black_box;
 
@@ -18,9 +19,9 @@ fn main() {
         .nth(1)
         .and_then(|n| n.parse().ok())
         .unwrap_or(10_000);
-    let position = std::env::args()
-        .nth(2)
-        .is_some_and(|mode| mode == "position");
+    let mode = std::env::args().nth(2);
+    let position = mode.as_deref() == Some("position");
+    let ruckig = mode.as_deref() == Some("ruckig");
     let mut state = 0x9e37_79b9_7f4a_7c15u64;
     let mut uniform = move |lo: f64, hi: f64| {
         state ^= state << 13;
@@ -51,6 +52,28 @@ fn main() {
         })
         .collect();
     let mut total = 0.0;
+    if ruckig {
+        // The same position problems, planned by Ruckig: its instruction count is the bar.
+        let mut inputs: Vec<ruckig::InputParameter> = (0..64)
+            .map(|_| {
+                planner_problems::ruckig_position_input(&planner_problems::moderate_problem(
+                    &mut uniform,
+                    1.0,
+                ))
+            })
+            .collect();
+        let mut planner = ruckig::Ruckig::new_offline(7, 0);
+        let mut trajectory = ruckig::Trajectory::new(7, 0);
+        for i in 0..calls {
+            if let ruckig::Result::Working | ruckig::Result::Finished =
+                black_box(planner.calculate(black_box(&mut inputs[i & 63]), &mut trajectory))
+            {
+                total += trajectory.get_duration();
+            }
+        }
+        println!("{calls} Ruckig position plans, total duration {total}");
+        return;
+    }
     if position {
         let problems: Vec<PositionInput<7>> = (0..64)
             .map(|_| planner_problems::moderate_problem(&mut uniform, 1.0))
