@@ -27,6 +27,8 @@
 
 use std::ops::ControlFlow;
 
+use arrayvec::ArrayVec;
+
 use super::position::PositionLimits;
 use super::profile::{DofState, settled};
 use super::roots::{add_product, evaluate, roots_in, taylor_reach};
@@ -63,8 +65,29 @@ pub fn peak_profiles(
     } else {
         -1.0
     };
-    for direction in [towards, -towards] {
-        let frame = Frame::new(start, target, limits, direction, duration);
+    // With a cruise taking up a prescribed duration, the cruise's velocity is near the mean
+    // velocity, and it tells the likeliest shapes: the first part heads from the start's
+    // velocity to it, the second on to the target's (and `Frame::peaks` searches the shapes
+    // whose peak velocities lie nearest it first).
+    let mean = duration
+        .filter(|&total| total > 0.0)
+        .map(|total| (target.position - start.position) / total);
+    let (first_direction, first_tau) = match mean {
+        Some(mean) => {
+            let direction = if mean >= start.velocity { 1.0 } else { -1.0 };
+            let tau = if direction * (target.velocity - mean) > 0.0 {
+                1.0
+            } else {
+                -1.0
+            };
+            (direction, tau)
+        }
+        None => (towards, -1.0),
+    };
+    for direction in [first_direction, -first_direction] {
+        let mut frame = Frame::new(start, target, limits, direction, duration);
+        frame.taus = [first_tau, -first_tau];
+        frame.estimate = mean.map(|mean| direction * mean);
         frame.peaks(&mut |shape, x, (lo, hi)| frame.offer(shape, x, (lo, hi), tolerance, found))?;
     }
     ControlFlow::Continue(())
@@ -160,6 +183,11 @@ struct Frame {
     duration: Option<f64>,
     /// +1 if the frame is the problem's own, -1 if mirrored.
     direction: f64,
+    /// The signs of the second part's first jerk, in the order their shapes are searched.
+    taus: [f64; 2],
+    /// An estimate of the peak velocity: the shapes whose peak velocities lie nearest it are
+    /// searched first.
+    estimate: Option<f64>,
 }
 
 impl Frame {
@@ -199,6 +227,8 @@ impl Frame {
             max_velocity,
             duration,
             direction,
+            taus: [-1.0, 1.0],
+            estimate: None,
         }
     }
 
@@ -302,7 +332,8 @@ impl Frame {
         &self,
         found: &mut impl FnMut(Shape, f64, (f64, f64)) -> ControlFlow<()>,
     ) -> ControlFlow<()> {
-        for tau in [-1.0, 1.0] {
+        let mut shapes: ArrayVec<(Shape, (f64, f64)), 4> = ArrayVec::new();
+        for tau in self.taus {
             let merges = self.merges(tau);
             for (first_limited, second_limited) in
                 [(false, false), (true, false), (false, true), (true, true)]
@@ -339,7 +370,14 @@ impl Frame {
                     by_q: false,
                     s_sign: 1.0,
                 };
-                match (first_limited, second_limited) {
+                shapes.push((shape, window));
+            }
+            if let Some(estimate) = self.estimate {
+                let distance = |(lo, hi): (f64, f64)| (lo - estimate).max(estimate - hi).max(0.0);
+                shapes.sort_unstable_by(|a, b| distance(a.1).total_cmp(&distance(b.1)));
+            }
+            for (shape, window) in shapes.drain(..) {
+                match (shape.first_limited, shape.second_limited) {
                     (false, false) => self.neither_limited(shape, window, found),
                     (true, false) => self.first_limited(shape, window, found),
                     (false, true) => self.second_limited(shape, window, found),
