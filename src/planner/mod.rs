@@ -357,6 +357,38 @@ fn edge_and_next(duration: f64) -> [f64; 3] {
     ]
 }
 
+/// Every candidate of `dof` into `candidates`, its fastest into `profile`; the fastest's
+/// duration.
+fn fastest_candidate<const N: usize>(
+    input: &PositionInput<N>,
+    dof: usize,
+    candidates: &mut arrayvec::ArrayVec<Profile, { position::MAX_CANDIDATES }>,
+    profile: &mut Profile,
+) -> Result<f64, PlanError> {
+    position::candidates_into(
+        &input.current[dof],
+        &input.target[dof],
+        &input.limits[dof],
+        candidates,
+    );
+    let fastest = candidates
+        .iter()
+        .min_by(|a, b| a.duration().total_cmp(&b.duration()))
+        .ok_or(PlanError::NoProfile {
+            dof,
+            duration: f64::NAN,
+        })?;
+    profile.clone_from(fastest);
+    Ok(fastest.duration())
+}
+
+/// The DoF's candidate that lasts `duration` (to the rounding), if one does.
+fn own_candidate(candidates: &[Profile], duration: f64) -> Option<&Profile> {
+    candidates
+        .iter()
+        .find(|c| (c.duration() - duration).abs() <= 1e-12 * duration.max(1.0))
+}
+
 /// Relative resolution of the search for the end of a blocked interval.
 const BLOCKED_RESOLUTION: f64 = 1e-13;
 
@@ -377,7 +409,7 @@ pub fn plan_position_into<const N: usize>(
     input: &PositionInput<N>,
     trajectory: &mut Trajectory<N>,
 ) -> Result<(), PlanError> {
-    let minimum = plan_position_timed(input, trajectory)?;
+    let reference = plan_position_timed(input, trajectory)?;
     if input.synchronization == Synchronization::Phase {
         let motions = std::array::from_fn(|dof| {
             let (start, target) = (&input.current[dof], &input.target[dof]);
@@ -395,7 +427,7 @@ pub fn plan_position_into<const N: usize>(
             acceleration: limits.acceleration,
         });
         phase::synchronise(
-            limiting(&minimum),
+            reference,
             &motions,
             &input.current,
             &bounds,
@@ -406,11 +438,12 @@ pub fn plan_position_into<const N: usize>(
 }
 
 /// [`plan_position_into`] without phase synchronisation (which it treats as time
-/// synchronisation); returns each DoF's minimum duration.
+/// synchronisation); returns a DoF whose minimum duration is the slowest (the reference of
+/// phase synchronisation).
 fn plan_position_timed<const N: usize>(
     input: &PositionInput<N>,
     trajectory: &mut Trajectory<N>,
-) -> Result<[f64; N], PlanError> {
+) -> Result<usize, PlanError> {
     for dof in 0..N {
         let values = [
             input.current[dof].position,
@@ -469,31 +502,81 @@ fn plan_position_timed<const N: usize>(
     // a memset of 59 KB a plan, a quarter of the instructions in callgrind).
     let mut candidates: [arrayvec::ArrayVec<Profile, { position::MAX_CANDIDATES }>; N] =
         std::array::from_fn(|_| arrayvec::ArrayVec::new());
-    for (dof, found) in candidates.iter_mut().enumerate() {
-        position::candidates_into(
-            &input.current[dof],
-            &input.target[dof],
-            &input.limits[dof],
-            found,
-        );
-    }
+    // NaN until the DoF is searched.
+    let mut minimum = [f64::NAN; N];
     let profiles = &mut trajectory.profiles;
-    for dof in 0..N {
-        profiles[dof] = candidates[dof]
-            .iter()
-            .min_by(|a, b| a.duration().total_cmp(&b.duration()))
-            .cloned()
-            .ok_or(PlanError::NoProfile {
-                dof,
-                duration: f64::NAN,
-            })?;
-    }
-    let minimum: [f64; N] = std::array::from_fn(|dof| profiles[dof].duration());
-    let slowest = minimum.iter().copied().fold(0.0, f64::max);
     if input.synchronization == Synchronization::None {
-        trajectory.duration = slowest;
-        return Ok(minimum);
+        for dof in 0..N {
+            minimum[dof] = fastest_candidate(input, dof, &mut candidates[dof], &mut profiles[dof])?;
+        }
+        trajectory.duration = minimum.iter().copied().fold(0.0, f64::max);
+        return Ok(limiting(&minimum));
     }
+    // Time sync needs only the slowest DoF's time-optimal profile: a profile of its duration
+    // for each of the others proves theirs no longer. So the DoFs are searched in turn, from
+    // the largest lower bound of the duration down, as long as a bound exceeds the slowest
+    // minimum so far; the rest get prescribed-duration profiles from the closed forms. A DoF
+    // that has none there is searched: a slower one restarts the round, any other (a blocked
+    // interval, or one of the searched families) sends the plan to the full search below.
+    let mut order: [usize; N] = std::array::from_fn(|dof| dof);
+    let bounds: [f64; N] = std::array::from_fn(|dof| {
+        position::duration_bound(&input.current[dof], &input.target[dof], &input.limits[dof])
+    });
+    order.sort_unstable_by(|&a, &b| bounds[b].total_cmp(&bounds[a]));
+    let mut slowest = 0.0;
+    let mut reference = order[0];
+    for &dof in &order {
+        if dof == order[0] || bounds[dof] > slowest {
+            let duration = fastest_candidate(input, dof, &mut candidates[dof], &mut profiles[dof])?;
+            minimum[dof] = duration;
+            if duration > slowest {
+                (slowest, reference) = (duration, dof);
+            }
+        }
+    }
+    'round: loop {
+        for &dof in &order {
+            if dof == reference {
+                continue;
+            }
+            if !minimum[dof].is_nan()
+                && let Some(own) = own_candidate(&candidates[dof], slowest)
+            {
+                profiles[dof] = own.clone();
+                continue;
+            }
+            if let Some(profile) = position::step_with_duration_of(
+                &input.current[dof],
+                &input.target[dof],
+                &input.limits[dof],
+                slowest,
+                position::Families::ClosedForm,
+            ) {
+                profiles[dof] = profile;
+                continue;
+            }
+            if minimum[dof].is_nan() {
+                let duration =
+                    fastest_candidate(input, dof, &mut candidates[dof], &mut profiles[dof])?;
+                minimum[dof] = duration;
+                if duration > slowest {
+                    (slowest, reference) = (duration, dof);
+                    continue 'round;
+                }
+            }
+            break 'round;
+        }
+        // Every DoF has a profile of the slowest minimum: the reference its fastest, written
+        // when it was searched and never since, the others one of that duration.
+        trajectory.duration = slowest;
+        return Ok(reference);
+    }
+    for dof in 0..N {
+        if minimum[dof].is_nan() {
+            minimum[dof] = fastest_candidate(input, dof, &mut candidates[dof], &mut profiles[dof])?;
+        }
+    }
+    let slowest = minimum.iter().copied().fold(0.0, f64::max);
     // A DoF meets a duration with one of its own candidates (exactly at the start of one of its
     // feasible intervals, where the prescribed-duration families can miss by rounding) or with
     // a prescribed-duration profile; a duration all DoFs meet has every profile written (a
@@ -505,10 +588,7 @@ fn plan_position_timed<const N: usize>(
     let meets = |duration: f64, profiles: &mut [Profile; N]| {
         let first = failed_last.get();
         (first..N).chain(0..first).all(|dof| {
-            let own = candidates[dof]
-                .iter()
-                .find(|c| (c.duration() - duration).abs() <= 1e-12 * duration.max(1.0));
-            if let Some(own) = own {
+            if let Some(own) = own_candidate(&candidates[dof], duration) {
                 profiles[dof] = own.clone();
                 return true;
             }
@@ -531,7 +611,7 @@ fn plan_position_timed<const N: usize>(
     };
     if meets(slowest, profiles) {
         trajectory.duration = slowest;
-        return Ok(minimum);
+        return Ok(limiting(&minimum));
     }
     // Where some DoF's feasible durations begin again: first the durations of its other
     // candidates, then a geometric scan up to 50 times the slowest minimum, bisected.
@@ -555,7 +635,7 @@ fn plan_position_timed<const N: usize>(
         for (retry, duration) in edge_and_next(start).into_iter().enumerate() {
             if meets(duration, profiles) {
                 trajectory.duration = duration;
-                return Ok(minimum);
+                return Ok(limiting(&minimum));
             }
             // The retries a few ulps up are for a DoF whose feasible durations begin right at
             // `start` (one of its own candidates) and which missed it by rounding; a DoF with
@@ -590,7 +670,7 @@ fn plan_position_timed<const N: usize>(
             } else {
                 break;
             };
-            return Ok(minimum);
+            return Ok(limiting(&minimum));
         }
         failing = candidate;
         step *= 1.5;

@@ -296,6 +296,53 @@ pub fn brake(
     phases
 }
 
+/// A lower bound of the time-optimal duration from `start` to `target`, cheap to compute: that
+/// of the motion without a jerk limit (acceleration and velocity limited, bang-bang), and that
+/// of the velocity-interface motion to the target's velocity and acceleration (any profile to
+/// the target is one). Zero where the start needs a [`brake`] (no bound is claimed).
+pub fn duration_bound(start: &DofState, target: &DofState, limits: &PositionLimits) -> f64 {
+    if !brake(start, limits).is_empty() {
+        return 0.0;
+    }
+    let acceleration = limits.acceleration.max.max(-limits.acceleration.min);
+    let velocity = limits.max_velocity.max(-limits.min_velocity);
+    let distance = target.position - start.position;
+    // Up to a peak velocity and down again, or the mirror image; the peak at the limit with a
+    // cruise where it would pass it.
+    let mut unjerked = f64::INFINITY;
+    for direction in [1.0, -1.0] {
+        let (d, v0, vf) = (
+            direction * distance,
+            direction * start.velocity,
+            direction * target.velocity,
+        );
+        let squared = acceleration * d + 0.5 * (v0 * v0 + vf * vf);
+        if squared < 0.0 {
+            continue;
+        }
+        let peak = squared.sqrt();
+        if peak < v0.max(vf) {
+            continue;
+        }
+        unjerked = unjerked.min(if peak <= velocity {
+            (2.0 * peak - v0 - vf) / acceleration
+        } else {
+            let ramps = (2.0 * velocity * velocity - v0 * v0 - vf * vf) / (2.0 * acceleration);
+            (2.0 * velocity - v0 - vf) / acceleration + (d - ramps) / velocity
+        });
+    }
+    let velocity_motion = velocity::time_optimal_phases(
+        start,
+        target.velocity,
+        target.acceleration,
+        &limits.acceleration,
+    )
+    .map_or(0.0, |phases| phases.duration());
+    let bound = if unjerked.is_finite() { unjerked } else { 0.0 };
+    // Rounding must not lift the bound over the duration it bounds.
+    bound.max(velocity_motion) * (1.0 - 1e-9)
+}
+
 /// Most candidate profiles kept for one DoF.
 pub const MAX_CANDIDATES: usize = 16;
 
@@ -435,6 +482,27 @@ pub fn step_with_duration(
     limits: &PositionLimits,
     duration: f64,
 ) -> Option<Profile> {
+    step_with_duration_of(original_start, target, limits, duration, Families::All)
+}
+
+/// Which families a prescribed-duration search ([`step_with_duration_of`]) tries.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Families {
+    /// The closed forms only (a cruise at the peak velocity takes up the spare time): they have
+    /// the profile in all but a few plans in a thousand, and refuse a duration cheaply.
+    ClosedForm,
+    /// Every family, the searched ones too.
+    All,
+}
+
+/// [`step_with_duration`] with only the `families` given.
+pub fn step_with_duration_of(
+    original_start: &DofState,
+    target: &DofState,
+    limits: &PositionLimits,
+    duration: f64,
+    families: Families,
+) -> Option<Profile> {
     let braking = brake(original_start, limits);
     let braked = original_start.after_all(&braking);
     let brake_duration: f64 = braking.iter().map(|phase| phase.1).sum();
@@ -467,6 +535,9 @@ pub fn step_with_duration(
         &mut scratch,
         &mut keep,
     );
+    if families == Families::ClosedForm && found.borrow().is_none() {
+        return None;
+    }
     let kinks = peak_kinks(start, target, limits);
     // A first (or last) jerk arc and a velocity-interface motion of the remaining duration.
     if found.borrow().is_none() {
