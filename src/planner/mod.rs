@@ -534,6 +534,8 @@ fn plan_position_timed<const N: usize>(
             }
         }
     }
+    // The DoF that refused the slowest minimum, once the round ends without a plan.
+    let refused;
     'round: loop {
         for &dof in &order {
             if dof == reference {
@@ -564,6 +566,7 @@ fn plan_position_timed<const N: usize>(
                     continue 'round;
                 }
             }
+            refused = dof;
             break 'round;
         }
         // Every DoF has a profile of the slowest minimum: the reference its fastest, written
@@ -584,7 +587,7 @@ fn plan_position_timed<const N: usize>(
     // The DoF that failed last is asked first: a duration inside one DoF's blocked interval is
     // most often inside it for the next trial too, and a failing prescribed-duration search is
     // the costly one (every family tried).
-    let failed_last = std::cell::Cell::new(0usize);
+    let failed_last = std::cell::Cell::new(refused);
     let meets = |duration: f64, profiles: &mut [Profile; N]| {
         let first = failed_last.get();
         (first..N).chain(0..first).all(|dof| {
