@@ -76,10 +76,7 @@ fn isolated(c: &[f64], derivative: &[f64], (lo, hi): (f64, f64), halvings: u32, 
         Some(1) => {
             let (value_lo, value_hi) = (evaluate(c, lo), evaluate(c, hi));
             if value_lo != 0.0 && value_hi != 0.0 && value_lo.signum() != value_hi.signum() {
-                push(
-                    bracketed(c, derivative, (lo, value_lo), (hi, value_hi)),
-                    roots,
-                );
+                push(bracketed(c, (lo, value_lo), (hi, value_hi)), roots);
                 return;
             }
         }
@@ -99,7 +96,7 @@ fn isolated(c: &[f64], derivative: &[f64], (lo, hi): (f64, f64), halvings: u32, 
     for (index, right) in critical.iter().copied().chain([hi]).enumerate() {
         let value_right = evaluate(c, right);
         if value_left != 0.0 && value_right != 0.0 && value_left.signum() != value_right.signum() {
-            let root = bracketed(c, derivative, (left, value_left), (right, value_right));
+            let root = bracketed(c, (left, value_left), (right, value_right));
             push(root, roots);
         } else if value_right == 0.0
             || (index < critical.len() && value_right.abs() <= rounding(c, right))
@@ -154,10 +151,26 @@ fn has_no_root(c: &[f64], lo: f64, hi: f64) -> bool {
 /// half-width `h`, `p(m + y) = b0 + b1 y + ...`, so every value lies within
 /// `|b1| h + |b2| h^2 + ...` of `b0`. Returns `b0` and that reach.
 pub fn taylor_reach(c: &[f64], lo: f64, hi: f64) -> (f64, f64) {
+    // Of a fixed length, the loops unroll.
+    match c.len() {
+        1 => (c[0], 0.0),
+        2 => taylor_reach_of::<2>(c, lo, hi),
+        3 => taylor_reach_of::<3>(c, lo, hi),
+        4 => taylor_reach_of::<4>(c, lo, hi),
+        5 => taylor_reach_of::<5>(c, lo, hi),
+        6 => taylor_reach_of::<6>(c, lo, hi),
+        7 => taylor_reach_of::<7>(c, lo, hi),
+        // No polynomial here is longer (`MAX_DEGREE`), or empty: nothing is ruled out.
+        _ => (0.0, f64::INFINITY),
+    }
+}
+
+/// [`taylor_reach`] for `N` coefficients.
+fn taylor_reach_of<const N: usize>(c: &[f64], lo: f64, hi: f64) -> (f64, f64) {
     let (middle, half) = (0.5 * (lo + hi), 0.5 * (hi - lo));
-    let mut b = [0.0; MAX_DEGREE + 1];
-    b[..c.len()].copy_from_slice(c);
-    let n = c.len() - 1;
+    let mut b = [0.0; N];
+    b.copy_from_slice(&c[..N]);
+    let n = N - 1;
     // Taylor shift by `middle`: repeated synthetic division.
     for i in 0..n {
         for k in (i..n).rev() {
@@ -179,47 +192,61 @@ pub fn taylor_reach(c: &[f64], lo: f64, hi: f64) -> (f64, f64) {
 /// too near zero for its sign to be told from the rounding (a root at an end, say), and the
 /// caller must isolate the roots itself.
 fn sign_variations(c: &[f64], lo: f64, hi: f64) -> Option<usize> {
-    let n = c.len() - 1;
+    // Of a fixed length, the loops unroll: this runs several times for every polynomial.
+    match c.len() {
+        2 => sign_variations_of::<2>(c, lo, hi),
+        3 => sign_variations_of::<3>(c, lo, hi),
+        4 => sign_variations_of::<4>(c, lo, hi),
+        5 => sign_variations_of::<5>(c, lo, hi),
+        6 => sign_variations_of::<6>(c, lo, hi),
+        7 => sign_variations_of::<7>(c, lo, hi),
+        _ => None,
+    }
+}
+
+/// [`sign_variations`] for `N` coefficients (degree `N - 1`).
+fn sign_variations_of<const N: usize>(c: &[f64], lo: f64, hi: f64) -> Option<usize> {
+    let n = N - 1;
     // The transform alongside the same one of the magnitudes, which bounds its rounding.
-    let mut b = [0.0; MAX_DEGREE + 1];
-    let mut size = [0.0; MAX_DEGREE + 1];
-    for k in 0..=n {
+    let mut b = [0.0; N];
+    let mut size = [0.0; N];
+    for k in 0..N {
         (b[k], size[k]) = (c[k], c[k].abs());
     }
     // p(lo + (hi - lo) y): a Taylor shift by lo, then a scaling.
+    let lo_size = lo.abs();
     for i in 0..n {
         for k in (i..n).rev() {
             b[k] += lo * b[k + 1];
-            size[k] += lo.abs() * size[k + 1];
+            size[k] += lo_size * size[k + 1];
         }
     }
     let width = hi - lo;
     let mut power = 1.0;
-    for k in 0..=n {
+    for k in 0..N {
         b[k] *= power;
         size[k] *= power;
         power *= width;
     }
     // y = 1 / (1 + t): the coefficients reversed, then a Taylor shift by 1.
-    b[..=n].reverse();
-    size[..=n].reverse();
+    b.reverse();
+    size.reverse();
     for i in 0..n {
         for k in (i..n).rev() {
             b[k] += b[k + 1];
             size[k] += size[k + 1];
         }
     }
-    let tolerance = 8.0 * (n + 1) as f64 * f64::EPSILON;
+    let tolerance = 8.0 * N as f64 * f64::EPSILON;
     let mut variations = 0;
-    for k in 0..=n {
-        if b[k].abs() <= tolerance * size[k] {
-            return None;
-        }
-        if k > 0 && b[k].signum() != b[k - 1].signum() {
+    let mut unreadable = false;
+    for k in 0..N {
+        unreadable |= b[k].abs() <= tolerance * size[k];
+        if k > 0 && (b[k] < 0.0) != (b[k - 1] < 0.0) {
             variations += 1;
         }
     }
-    Some(variations)
+    (!unreadable).then_some(variations)
 }
 
 /// Adds `scale` times the product of the polynomials `a` and `b` to `sum` (all lowest order
@@ -248,12 +275,38 @@ fn rounding(c: &[f64], x: f64) -> f64 {
 /// the root (a secant step of the bracket where Newton's would leave it, bisection where that
 /// would too), until a step is at the float resolution of the interval's scale (a root at zero
 /// needs no digits below that).
-fn bracketed(
-    c: &[f64],
-    derivative: &[f64],
+fn bracketed(c: &[f64], a: (f64, f64), b: (f64, f64)) -> f64 {
+    // Of a fixed length, the loops unroll: Newton's steps are most of the root finder's work.
+    match c.len() {
+        2 => bracketed_of::<2>(c, a, b),
+        3 => bracketed_of::<3>(c, a, b),
+        4 => bracketed_of::<4>(c, a, b),
+        5 => bracketed_of::<5>(c, a, b),
+        6 => bracketed_of::<6>(c, a, b),
+        7 => bracketed_of::<7>(c, a, b),
+        // Not a polynomial `roots_in` passes on (its degree is capped).
+        _ => 0.5 * (a.0 + b.0),
+    }
+}
+
+/// The value and the slope of `c` at `x` (Horner, both in one pass).
+fn value_and_slope<const N: usize>(c: &[f64; N], x: f64) -> (f64, f64) {
+    let (mut value, mut slope) = (c[N - 1], 0.0);
+    for k in (0..N - 1).rev() {
+        slope = slope * x + value;
+        value = value * x + c[k];
+    }
+    (value, slope)
+}
+
+/// [`bracketed`] for `N` coefficients.
+fn bracketed_of<const N: usize>(
+    coefficients: &[f64],
     (a, value_a): (f64, f64),
     (b, value_b): (f64, f64),
 ) -> f64 {
+    let mut c = [0.0; N];
+    c.copy_from_slice(&coefficients[..N]);
     // `low` has the negative value, `high` the positive one.
     let ((mut low, mut value_low), (mut high, mut value_high)) = if value_a < 0.0 {
         ((a, value_a), (b, value_b))
@@ -273,7 +326,7 @@ fn bracketed(
     let mut x = secant(low, value_low, high, value_high);
     let mut fell_back = false;
     for _ in 0..100 {
-        let value = evaluate(c, x);
+        let (value, slope) = value_and_slope(&c, x);
         if value == 0.0 {
             return x;
         }
@@ -282,12 +335,13 @@ fn bracketed(
         } else {
             (high, value_high) = (x, value);
         }
-        let newton = x - value / evaluate(derivative, x);
+        let newton = x - value / slope;
+        // Newton's steps shrink quadratically: one at the resolution is the last (and may
+        // round onto the end of the bracket that `x` has just become).
+        if (newton - x).abs() <= resolution.max(2.0 * f64::EPSILON * x.abs()) {
+            return if inside(newton, low, high) { newton } else { x };
+        }
         if inside(newton, low, high) {
-            // Newton's steps shrink quadratically: one at the resolution is the last.
-            if (newton - x).abs() <= resolution.max(2.0 * f64::EPSILON * x.abs()) {
-                return newton;
-            }
             (x, fell_back) = (newton, false);
         } else {
             if (high - low).abs() <= resolution.max(2.0 * f64::EPSILON * x.abs()) {
