@@ -112,6 +112,13 @@ const DIP_SETTLED: f64 = 1e-3;
 /// The golden-section step, `2 - phi`.
 const GOLDEN: f64 = 0.381_966_011_250_105_1;
 
+/// How many times the last halving's change of the error, towards the edge of a family's
+/// domain, its value must exceed for the search for the edge to end there: the error is no
+/// steeper near an edge than a square root of the distance to it (a part's duration ending at
+/// its minimum), so what remains to the edge is at most about 2.4 times the last change, and
+/// cannot reach zero.
+const EDGE_MARGIN: f64 = 16.0;
+
 /// Grid on which a family's position error is bracketed before narrowing (kinks join it).
 const GRID: usize = 6;
 
@@ -848,10 +855,13 @@ fn solve_family<F: Family>(
         }
     };
     // The edge of the family's domain between a defined and an undefined point, to the float
-    // resolution: a root can hide in a sliver of the domain narrower than a grid cell.
+    // resolution (a root can hide in a sliver of the domain narrower than a grid cell), unless
+    // the error on the way there changes sign (a root before the edge) or is so far from zero
+    // that what remains to the edge cannot reach it (`EDGE_MARGIN`).
     let edge = |defined: f64, undefined: f64| {
         let (mut inside, mut outside) = (defined, undefined);
         let mut value = error(inside)?;
+        let start_sign = value.signum();
         for _ in 0..200 {
             let m = 0.5 * (inside + outside);
             if m == inside || m == outside {
@@ -859,8 +869,12 @@ fn solve_family<F: Family>(
             }
             match error(m) {
                 Some(fm) => {
+                    let change = (fm - value).abs();
                     inside = m;
                     value = fm;
+                    if fm == 0.0 || fm.signum() != start_sign || fm.abs() > EDGE_MARGIN * change {
+                        break;
+                    }
                 }
                 None => outside = m,
             }
