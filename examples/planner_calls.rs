@@ -1,9 +1,12 @@
 //! Plans N seeded 7-DoF velocity-interface motions (or, with `position` after N, time-
 //! synchronised position-interface motions), for counting instructions with callgrind:
-//! `valgrind --tool=callgrind target/release/examples/planner_calls 10000 [position|ruckig]`;
-//! `ruckig` plans the position problems with the `ruckig` crate, for the bar to compare with.
+//! `valgrind --tool=callgrind target/release/examples/planner_calls 10000 [position|ruckig
+//! [benchmark]]`; `ruckig` plans the position problems with the `ruckig` crate, for the bar to
+//! compare with, and `benchmark` draws them from Ruckig's own benchmark distribution.
 
 use std::hint::black_box;
+
+use rand::SeedableRng;
 
 #[path = "shared/planner_problems.rs"]
 #[allow(dead_code)] // Each user takes what it needs.
@@ -22,6 +25,10 @@ fn main() {
     let mode = std::env::args().nth(2);
     let position = mode.as_deref() == Some("position");
     let ruckig = mode.as_deref() == Some("ruckig");
+    // The position problems: the benchmark's (targets with velocity), or Ruckig's own
+    // benchmark distribution.
+    let ruckig_distribution = std::env::args().nth(3).as_deref() == Some("benchmark");
+    let mut rng = rand::rngs::SmallRng::seed_from_u64(0x5e1f_ca1e);
     let mut state = 0x9e37_79b9_7f4a_7c15u64;
     let mut uniform = move |lo: f64, hi: f64| {
         state ^= state << 13;
@@ -56,10 +63,11 @@ fn main() {
         // The same position problems, planned by Ruckig: its instruction count is the bar.
         let mut inputs: Vec<ruckig::InputParameter> = (0..64)
             .map(|_| {
-                planner_problems::ruckig_position_input(&planner_problems::moderate_problem(
-                    &mut uniform,
-                    1.0,
-                ))
+                planner_problems::ruckig_position_input(&if ruckig_distribution {
+                    planner_problems::ruckig_benchmark(&mut rng)
+                } else {
+                    planner_problems::moderate_problem(&mut uniform, 1.0)
+                })
             })
             .collect();
         let mut planner = ruckig::Ruckig::new_offline(7, 0);
@@ -76,7 +84,13 @@ fn main() {
     }
     if position {
         let problems: Vec<PositionInput<7>> = (0..64)
-            .map(|_| planner_problems::moderate_problem(&mut uniform, 1.0))
+            .map(|_| {
+                if ruckig_distribution {
+                    planner_problems::ruckig_benchmark(&mut rng)
+                } else {
+                    planner_problems::moderate_problem(&mut uniform, 1.0)
+                }
+            })
             .collect();
         for i in 0..calls {
             if let Ok(trajectory) = black_box(plan_position(black_box(&problems[i & 63]))) {

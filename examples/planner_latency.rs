@@ -19,60 +19,14 @@ use std::time::{Duration, Instant};
 
 use rand::rngs::SmallRng;
 use rand::{RngExt, SeedableRng};
-use rand_distr::{Distribution, Normal};
 use ruckig::{InputParameter, Ruckig, Trajectory};
-use selfcal::planner::position::PositionLimits;
-use selfcal::planner::{
-    DofState, PositionInput, Synchronization, plan_position, plan_position_into,
-};
+use selfcal::planner::{PositionInput, plan_position, plan_position_into};
 
 #[path = "shared/planner_problems.rs"]
 mod planner_problems;
-use planner_problems::{N, moderate_problem, ruckig_position_input};
+use planner_problems::{N, moderate_problem, ruckig_benchmark, ruckig_position_input};
 
 const ROUNDS: usize = 3;
-
-/// The input distribution of Ruckig's benchmark (see the module's documentation).
-fn ruckig_benchmark(rng: &mut SmallRng) -> PositionInput<N> {
-    let position = Normal::new(0.0, 4.0).expect("a valid normal distribution");
-    let dynamic = Normal::new(0.0, 0.8).expect("a valid normal distribution");
-    let dofs: [(DofState, DofState, PositionLimits); N] = std::array::from_fn(|_| {
-        loop {
-            let limits = PositionLimits::symmetric(
-                rng.random_range(0.1..12.0),
-                rng.random_range(0.1..12.0),
-                rng.random_range(0.1..12.0),
-            );
-            let start = DofState::new(
-                position.sample(rng),
-                dynamic.sample(rng),
-                dynamic.sample(rng),
-            );
-            let target = DofState::new(
-                position.sample(rng),
-                dynamic.sample(rng),
-                dynamic.sample(rng),
-            );
-            let arriving = target.arrival_velocity(limits.acceleration.jerk);
-            let reachable = target.velocity.abs() <= limits.max_velocity
-                && arriving.abs() <= limits.max_velocity
-                && target.acceleration.abs() <= limits.acceleration.max;
-            if reachable {
-                break (start, target, limits);
-            }
-        }
-    });
-    input(dofs)
-}
-
-fn input(dofs: [(DofState, DofState, PositionLimits); N]) -> PositionInput<N> {
-    PositionInput {
-        current: dofs.map(|d| d.0),
-        target: dofs.map(|d| d.1),
-        limits: dofs.map(|d| d.2),
-        synchronization: Synchronization::Time,
-    }
-}
 
 /// Mean, median, p99 and max of the calls, in microseconds.
 fn summary(times: &mut [Duration]) -> String {

@@ -2,6 +2,9 @@
 //! (`benches/planner.rs`), the planner examples and the planner tests (`tests/common`) through
 //! `#[path]`, so all of them measure the same distribution and ask Ruckig the same way.
 
+use rand::RngExt;
+use rand::rngs::SmallRng;
+use rand_distr::{Distribution, Normal};
 use ruckig::InputParameter;
 use selfcal::planner::position::PositionLimits;
 use selfcal::planner::{DofState, PositionInput, Synchronization};
@@ -59,3 +62,49 @@ pub fn ruckig_position_input<const M: usize>(problem: &PositionInput<M>) -> Inpu
     input.max_jerk = problem.limits.iter().map(|l| l.acceleration.jerk).collect();
     input
 }
+
+/// The input distribution of Ruckig's benchmark: positions normal with sigma 4, current and
+/// target velocities and accelerations normal with sigma 0.8, every limit uniform in
+/// [0.1, 12]; targets that no motion within the limits can reach are drawn again, starts are
+/// left as drawn (brakes included).
+pub fn ruckig_benchmark(rng: &mut SmallRng) -> PositionInput<N> {
+    let position = Normal::new(0.0, 4.0).expect("a valid normal distribution");
+    let dynamic = Normal::new(0.0, 0.8).expect("a valid normal distribution");
+    let dofs: [(DofState, DofState, PositionLimits); N] = std::array::from_fn(|_| {
+        loop {
+            let limits = PositionLimits::symmetric(
+                rng.random_range(0.1..12.0),
+                rng.random_range(0.1..12.0),
+                rng.random_range(0.1..12.0),
+            );
+            let start = DofState::new(
+                position.sample(rng),
+                dynamic.sample(rng),
+                dynamic.sample(rng),
+            );
+            let target = DofState::new(
+                position.sample(rng),
+                dynamic.sample(rng),
+                dynamic.sample(rng),
+            );
+            let arriving = target.arrival_velocity(limits.acceleration.jerk);
+            let reachable = target.velocity.abs() <= limits.max_velocity
+                && arriving.abs() <= limits.max_velocity
+                && target.acceleration.abs() <= limits.acceleration.max;
+            if reachable {
+                break (start, target, limits);
+            }
+        }
+    });
+    input(dofs)
+}
+
+fn input(dofs: [(DofState, DofState, PositionLimits); N]) -> PositionInput<N> {
+    PositionInput {
+        current: dofs.map(|d| d.0),
+        target: dofs.map(|d| d.1),
+        limits: dofs.map(|d| d.2),
+        synchronization: Synchronization::Time,
+    }
+}
+
