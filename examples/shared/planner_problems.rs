@@ -107,4 +107,3 @@ fn input(dofs: [(DofState, DofState, PositionLimits); N]) -> PositionInput<N> {
         synchronization: Synchronization::Time,
     }
 }
-

@@ -31,7 +31,7 @@ use arrayvec::ArrayVec;
 
 use super::position::PositionLimits;
 use super::profile::{DofState, settled};
-use super::roots::{add_product, evaluate, roots_in, taylor_reach};
+use super::roots::{add_product, evaluate, roots_in, roots_wanted_in, taylor_reach};
 
 /// Relative margin by which a root may lie outside its shape's domain (a border shared with
 /// the neighbouring shape, reached with rounding).
@@ -660,7 +660,23 @@ impl Frame {
         add_product(&mut squared, &even, &even, 1.0);
         add_product(&mut squared, &odd, &odd, -c0);
         add_product(&mut squared[2..], &odd, &odd, tau);
-        for s in roots_in(&squared, range.0, range.1) {
+        // Where the middle ramps do not merge only the roots of `E + q O` are of use: a root
+        // of the product isolated in `[a, b]` is one of them if that factor changes sign
+        // there (or is too near zero at an end to tell).
+        let merges = self.merges(tau);
+        let factor = |s: f64| {
+            let q = (c0 - tau * s * s).max(0.0).sqrt();
+            let (e, o) = (evaluate(&even, s), evaluate(&odd, s));
+            (e + q * o, 1e-9 * (e.abs() + q * o.abs()))
+        };
+        let wanted = |a: f64, b: f64| {
+            if merges {
+                return true;
+            }
+            let ((at_a, size_a), (at_b, size_b)) = (factor(a), factor(b));
+            at_a.abs() <= size_a || at_b.abs() <= size_b || (at_a < 0.0) != (at_b < 0.0)
+        };
+        for s in roots_wanted_in(&squared, range.0, range.1, &wanted) {
             let q = (c0 - tau * s * s).max(0.0).sqrt();
             let (e, o) = (evaluate(&even, s), evaluate(&odd, s));
             let q_sign = if (e + q * o).abs() <= (e - q * o).abs() {

@@ -306,11 +306,16 @@ pub fn brake(
 /// A lower bound of the time-optimal duration from `start` to `target`, cheap to compute: that
 /// of the motion without a jerk limit (acceleration and velocity limited, bang-bang), and that
 /// of the velocity-interface motion to the target's velocity and acceleration (any profile to
-/// the target is one). Zero where the start needs a [`brake`] (no bound is claimed).
-pub fn duration_bound(start: &DofState, target: &DofState, limits: &PositionLimits) -> f64 {
-    if !brake(start, limits).is_empty() {
-        return 0.0;
-    }
+/// the target is one), after the [`brake`] where the start needs one (the profile begins with
+/// it).
+pub fn duration_bound(
+    original_start: &DofState,
+    target: &DofState,
+    limits: &PositionLimits,
+) -> f64 {
+    let braking = brake(original_start, limits);
+    let start = &original_start.after_all(&braking);
+    let brake_duration: f64 = braking.iter().map(|phase| phase.1).sum();
     let acceleration = limits.acceleration.max.max(-limits.acceleration.min);
     let velocity = limits.max_velocity.max(-limits.min_velocity);
     let distance = target.position - start.position;
@@ -347,7 +352,7 @@ pub fn duration_bound(start: &DofState, target: &DofState, limits: &PositionLimi
     .map_or(0.0, |phases| phases.duration());
     let bound = if unjerked.is_finite() { unjerked } else { 0.0 };
     // Rounding must not lift the bound over the duration it bounds.
-    bound.max(velocity_motion) * (1.0 - 1e-9)
+    (brake_duration + bound.max(velocity_motion)) * (1.0 - 1e-9)
 }
 
 /// Most candidate profiles kept for one DoF.
@@ -1349,6 +1354,40 @@ mod tests {
         }
         assert!(searched > 10_000, "{searched}");
         println!("profiles with an arc by the search: {searched}; {extra} more in closed form");
+    }
+
+    #[test]
+    fn the_duration_bound_never_exceeds_the_time_optimal_duration() {
+        use rand::{RngExt, SeedableRng};
+        let mut rng = rand::rngs::SmallRng::seed_from_u64(0x00b0_0d5e);
+        let (mut checked, mut braking, mut ratios) = (0, 0, 0.0);
+        for case in 0..100_000 {
+            let (mut start, target, limits) = random_problem(&mut rng, case % 4 == 0);
+            // A third of the starts outside the limits, or unable to stay inside: a brake.
+            if case % 3 == 0 {
+                start.velocity *= rng.random_range(1.0..1.6);
+                start.acceleration *= rng.random_range(1.0..1.6);
+            }
+            let Some(optimal) = step_time_optimal(&start, &target, &limits) else {
+                continue;
+            };
+            let bound = duration_bound(&start, &target, &limits);
+            assert!(
+                bound <= optimal.duration(),
+                "case {case}: bound {bound} above the time-optimal {} ({start:?} -> {target:?}, {limits:?})",
+                optimal.duration()
+            );
+            checked += 1;
+            braking += usize::from(!brake(&start, &limits).is_empty());
+            ratios += bound / optimal.duration().max(1e-12);
+        }
+        // A bound of zero would pass: it must be near enough to order the DoFs.
+        let mean = ratios / checked as f64;
+        assert!(checked > 90_000 && braking > 10_000, "{checked}, {braking}");
+        assert!(mean > 0.5, "mean bound / duration {mean}");
+        println!(
+            "{checked} problems ({braking} with a brake): bound / duration {mean:.3} on average"
+        );
     }
 
     #[test]

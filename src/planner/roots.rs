@@ -26,6 +26,20 @@ pub type Roots = ArrayVec<f64, MAX_DEGREE>;
 /// changes, and the local extrema whose value is zero to the rounding (a double root).
 /// Trailing zero coefficients lower the degree; a zero polynomial has no roots reported.
 pub fn roots_in(coefficients: &[f64], lo: f64, hi: f64) -> Roots {
+    roots_wanted_in(coefficients, lo, hi, &|_, _| true)
+}
+
+/// [`roots_in`], but a simple root isolated in an interval `[a, b]` (one sign change of the
+/// polynomial there, and no other root) is narrowed and reported only if `wanted(a, b)`: where
+/// the polynomial is a product and only one factor's roots are of use, that factor's sign at
+/// `a` and `b` tells, and the others cost nothing more. Roots at an end, double roots and
+/// those of a quadratic are always reported.
+pub fn roots_wanted_in(
+    coefficients: &[f64],
+    lo: f64,
+    hi: f64,
+    wanted: &impl Fn(f64, f64) -> bool,
+) -> Roots {
     let mut degree = coefficients.len().min(MAX_DEGREE + 1);
     while degree > 0 && coefficients[degree - 1] == 0.0 {
         degree -= 1;
@@ -57,7 +71,14 @@ pub fn roots_in(coefficients: &[f64], lo: f64, hi: f64) -> Roots {
     for (k, slot) in derivative.iter_mut().enumerate().take(c.len() - 1) {
         *slot = (k + 1) as f64 * c[k + 1];
     }
-    isolated(c, &derivative[..c.len() - 1], (lo, hi), 0, &mut roots);
+    isolated(
+        c,
+        &derivative[..c.len() - 1],
+        (lo, hi),
+        0,
+        wanted,
+        &mut roots,
+    );
     roots
 }
 
@@ -70,20 +91,29 @@ const MAX_HALVINGS: u32 = 2;
 /// derivative's roots; two sign variations (two roots or none) are halved, a few times. The
 /// rest, and any interval whose rule cannot be read through the rounding (a root at an end),
 /// are cut at the derivative's roots into monotonic pieces.
-fn isolated(c: &[f64], derivative: &[f64], (lo, hi): (f64, f64), halvings: u32, roots: &mut Roots) {
+fn isolated(
+    c: &[f64],
+    derivative: &[f64],
+    (lo, hi): (f64, f64),
+    halvings: u32,
+    wanted: &impl Fn(f64, f64) -> bool,
+    roots: &mut Roots,
+) {
     match sign_variations(c, lo, hi) {
         Some(0) => return,
         Some(1) => {
             let (value_lo, value_hi) = (evaluate(c, lo), evaluate(c, hi));
             if value_lo != 0.0 && value_hi != 0.0 && value_lo.signum() != value_hi.signum() {
-                push(bracketed(c, (lo, value_lo), (hi, value_hi)), roots);
+                if wanted(lo, hi) {
+                    push(bracketed(c, (lo, value_lo), (hi, value_hi)), roots);
+                }
                 return;
             }
         }
         Some(_) if halvings < MAX_HALVINGS => {
             let middle = 0.5 * (lo + hi);
-            isolated(c, derivative, (lo, middle), halvings + 1, roots);
-            isolated(c, derivative, (middle, hi), halvings + 1, roots);
+            isolated(c, derivative, (lo, middle), halvings + 1, wanted, roots);
+            isolated(c, derivative, (middle, hi), halvings + 1, wanted, roots);
             return;
         }
         _ => {}
@@ -96,8 +126,12 @@ fn isolated(c: &[f64], derivative: &[f64], (lo, hi): (f64, f64), halvings: u32, 
     for (index, right) in critical.iter().copied().chain([hi]).enumerate() {
         let value_right = evaluate(c, right);
         if value_left != 0.0 && value_right != 0.0 && value_left.signum() != value_right.signum() {
-            let root = bracketed(c, (left, value_left), (right, value_right));
-            push(root, roots);
+            if wanted(left, right) {
+                push(
+                    bracketed(c, (left, value_left), (right, value_right)),
+                    roots,
+                );
+            }
         } else if value_right == 0.0
             || (index < critical.len() && value_right.abs() <= rounding(c, right))
         {
@@ -431,6 +465,17 @@ mod tests {
             !found.is_empty() && found.iter().all(|r| (r - 0.4).abs() < 1e-7),
             "{found:?}"
         );
+    }
+
+    #[test]
+    fn only_the_wanted_simple_roots_are_reported() {
+        let c = from_roots(&[-3.0, -1.0, 0.5, 2.0, 4.0, 7.0], -2.5);
+        // As a product's factor would: only the intervals around 0.5 and 4 are wanted.
+        let wanted = |a: f64, b: f64| (a <= 0.5 && b >= 0.5) || (a <= 4.0 && b >= 4.0);
+        let found = roots_wanted_in(&c, -5.0, 10.0, &wanted);
+        assert_eq!(found.len(), 2, "{found:?}");
+        assert!((found[0] - 0.5).abs() < 1e-12 && (found[1] - 4.0).abs() < 1e-12);
+        assert_eq!(roots_in(&c, -5.0, 10.0).len(), 6);
     }
 
     #[test]
