@@ -1,5 +1,7 @@
 //! The planner against Ruckig in the same run: one 7-DoF velocity-interface plan, and one
-//! time-synchronised 7-DoF position plan, on seeded random problems.
+//! time-synchronised 7-DoF position plan, on seeded random problems (for the position
+//! interface three distributions: targets with velocity, at rest, and Ruckig's own
+//! benchmark's inputs).
 //! Run: `cargo bench --bench planner`.
 //!
 //! Ruckig's time includes its Rust wrapper copying the input into C++ on every call (a few
@@ -9,9 +11,10 @@ use std::hint::black_box;
 
 #[path = "../examples/shared/planner_problems.rs"]
 mod planner_problems;
-use planner_problems::{moderate_problem, ruckig_position_input};
+use planner_problems::{moderate_problem, ruckig_benchmark, ruckig_position_input};
 
 use criterion::{Criterion, criterion_group, criterion_main};
+use rand::SeedableRng;
 use ruckig::{ControlInterface, InputParameter, Ruckig, Trajectory as RuckigTrajectory};
 use selfcal::planner::{
     AccelerationLimits, DofState, PositionInput, Synchronization, VelocityInput, plan_position,
@@ -109,8 +112,8 @@ fn planner(c: &mut Criterion) {
 }
 
 /// Time-synchronised 7-DoF position problems: starts whose velocity can stay within its
-/// limits, targets with velocity.
-fn position_problems() -> Vec<PositionInput<N>> {
+/// limits, targets with velocity (`target_velocity` 1) or at rest (0).
+fn position_problems(target_velocity: f64) -> Vec<PositionInput<N>> {
     let mut state = 0x2545_f491_4f6c_dd1du64;
     let mut uniform = move |lo: f64, hi: f64| {
         state ^= state << 13;
@@ -119,32 +122,44 @@ fn position_problems() -> Vec<PositionInput<N>> {
         lo + (hi - lo) * ((state >> 11) as f64 / (1u64 << 53) as f64)
     };
     (0..POSITION_PROBLEMS)
-        .map(|_| moderate_problem(&mut uniform, 1.0))
+        .map(|_| moderate_problem(&mut uniform, target_velocity))
         .collect()
 }
 
 const POSITION_PROBLEMS: usize = 64;
 
-fn position(c: &mut Criterion) {
-    let problems = position_problems();
+/// Ours and Ruckig's on the same position problems, each into a trajectory it owns (as the
+/// velocity interface's are).
+fn position_pair(c: &mut Criterion, name: &str, problems: &[PositionInput<N>]) {
     let mut i = 0;
-    // As the velocity interface's: into a trajectory the caller owns, like Ruckig's.
     let mut ours = plan_position(&problems[0]).expect("a valid problem");
-    c.bench_function("position_7dof_ours", |b| {
+    c.bench_function(&format!("{name}_ours"), |b| {
         b.iter(|| {
-            i = (i + 1) & (POSITION_PROBLEMS - 1);
+            i = (i + 1) % problems.len();
             black_box(plan_position_into(black_box(&problems[i]), &mut ours)).ok();
         })
     });
     let mut inputs: Vec<InputParameter> = problems.iter().map(ruckig_position_input).collect();
     let mut ruckig = Ruckig::new_offline(N, 0);
     let mut trajectory = RuckigTrajectory::new(N, 0);
-    c.bench_function("position_7dof_ruckig", |b| {
+    c.bench_function(&format!("{name}_ruckig"), |b| {
         b.iter(|| {
-            i = (i + 1) & (POSITION_PROBLEMS - 1);
+            i = (i + 1) % inputs.len();
             black_box(ruckig.calculate(black_box(&mut inputs[i]), &mut trajectory))
         })
     });
+}
+
+fn position(c: &mut Criterion) {
+    // Targets with velocity (the first benchmark of this interface, kept under its name),
+    // targets at rest, and the input distribution of Ruckig's own benchmark.
+    position_pair(c, "position_7dof", &position_problems(1.0));
+    position_pair(c, "position_at_rest_7dof", &position_problems(0.0));
+    let mut rng = rand::rngs::SmallRng::seed_from_u64(0x5e1f_ca1e);
+    let benchmark: Vec<PositionInput<N>> = (0..POSITION_PROBLEMS)
+        .map(|_| ruckig_benchmark(&mut rng))
+        .collect();
+    position_pair(c, "position_ruckig_inputs_7dof", &benchmark);
 }
 
 criterion_group!(benches, planner, position);
