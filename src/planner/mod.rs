@@ -17,9 +17,21 @@
 //!
 //! Limits hold to [`LIMIT_TOLERANCE`] (rounding) from the first moment a state is inside them.
 //! Durations equal Ruckig's (1e-9 relative) on every problem of the tests against it, and no
-//! valid problem is left unsolved (10 million synchronised 7-DoF position plans by hand). Still
-//! to come (issue 3): speed. A synchronised 7-DoF position plan costs about twice Ruckig's
-//! (`docs/PERFORMANCE.md`); the velocity interface is as fast as Ruckig's.
+//! valid problem is left unsolved (10 million synchronised 7-DoF position plans by hand). Both
+//! interfaces plan a synchronised 7-DoF motion in less time than Ruckig on average
+//! (`docs/PERFORMANCE.md`); the position interface's slowest plans (p99) are those where a DoF
+//! cannot meet the slowest minimum (a blocked interval), which Ruckig knows from its profiles
+//! and we learn by a failing search.
+//!
+//! Time synchronisation of the position interface needs the slowest DoF's time-optimal
+//! profile only: every other DoF that has a profile of that duration is proved no slower by
+//! it. So the DoFs are searched (every candidate, [`position::candidates_into`]) in the order
+//! of a cheap lower bound of their durations ([`position::duration_bound`]), while a bound
+//! exceeds the slowest minimum found; each other DoF gets a prescribed-duration profile from
+//! the closed forms alone ([`position::Families::ClosedForm`]). A DoF without one is
+//! searched: slower, it becomes the reference and the round starts again; not slower (a
+//! blocked interval, or a profile only the searched families have), the plan goes on with
+//! every DoF's candidates and every family, as it did before.
 
 mod peak;
 mod phase;

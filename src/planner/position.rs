@@ -61,10 +61,11 @@
 //! [`Reach`] (the end state, integrated as a profile integrates it), and a root's profile is
 //! built once. A prescribed-duration search ends at its first profile of the duration.
 //!
-//! Still to come: speed. A synchronised 7-DoF plan costs about twice Ruckig's
-//! (`docs/PERFORMANCE.md`): the shapes' setup (windows, coefficients) and the root finder
-//! take most of it, and a prescribed duration inside a blocked interval is refused only after
-//! every searched family has been tried.
+//! A prescribed duration's shapes are searched in the order the mean velocity suggests (the
+//! cruise's velocity lies near it), so the first shape searched has the profile in most steps.
+//! A synchronised 7-DoF plan costs less than Ruckig's on average (`docs/PERFORMANCE.md`); a
+//! prescribed duration inside a blocked interval is still refused only after every searched
+//! family has been tried, which is the p99.
 
 use std::cell::Cell;
 use std::ops::ControlFlow;
