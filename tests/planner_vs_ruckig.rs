@@ -358,6 +358,23 @@ fn time_synchronised_position_motions_against_ruckig_long() {
     }
 }
 
+/// 300,000 synchronised 7-DoF plans, by hand (`-- --ignored`): every duration Ruckig's.
+#[test]
+#[ignore]
+fn time_synchronised_position_motions_against_ruckig_300k() {
+    for (label, velocity_scale, acceleration_scale, seed) in [
+        ("targets at rest", 0.0, 0.0, 71),
+        ("non-zero target velocity", 1.0, 0.0, 72),
+        ("non-zero target velocity and acceleration", 1.0, 1.0, 73),
+    ] {
+        let longer = synchronised_against_ruckig(100_000, seed, velocity_scale, acceleration_scale);
+        println!(
+            "time-synchronised position motions, {label}: {longer} of 100000 longer than Ruckig's"
+        );
+        assert_eq!(longer, 0, "{label}: {longer} of 100000 longer");
+    }
+}
+
 /// Time-synchronised 7-DoF position motions (starts that need no brake). Every problem is
 /// planned, every DoF reaches its target exactly at the common duration, which is never
 /// shorter than Ruckig's; returns how often it is longer (a duration our prescribed-duration
