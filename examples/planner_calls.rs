@@ -59,16 +59,17 @@ fn main() {
         })
         .collect();
     let mut total = 0.0;
+    let mut position_problem = || {
+        if ruckig_distribution {
+            planner_problems::ruckig_benchmark(&mut rng)
+        } else {
+            planner_problems::moderate_problem(&mut uniform, 1.0)
+        }
+    };
     if ruckig {
         // The same position problems, planned by Ruckig: its instruction count is the bar.
         let mut inputs: Vec<ruckig::InputParameter> = (0..64)
-            .map(|_| {
-                planner_problems::ruckig_position_input(&if ruckig_distribution {
-                    planner_problems::ruckig_benchmark(&mut rng)
-                } else {
-                    planner_problems::moderate_problem(&mut uniform, 1.0)
-                })
-            })
+            .map(|_| planner_problems::ruckig_position_input(&position_problem()))
             .collect();
         let mut planner = ruckig::Ruckig::new_offline(7, 0);
         let mut trajectory = ruckig::Trajectory::new(7, 0);
@@ -83,15 +84,7 @@ fn main() {
         return;
     }
     if position {
-        let problems: Vec<PositionInput<7>> = (0..64)
-            .map(|_| {
-                if ruckig_distribution {
-                    planner_problems::ruckig_benchmark(&mut rng)
-                } else {
-                    planner_problems::moderate_problem(&mut uniform, 1.0)
-                }
-            })
-            .collect();
+        let problems: Vec<PositionInput<7>> = (0..64).map(|_| position_problem()).collect();
         for i in 0..calls {
             if let Ok(trajectory) = black_box(plan_position(black_box(&problems[i & 63]))) {
                 total += trajectory.duration;

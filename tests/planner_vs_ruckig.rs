@@ -328,50 +328,38 @@ fn after_a_brake(cases: u32, seed: u64) {
 /// prescribed-duration families miss) is reported and may not grow.
 #[test]
 fn time_synchronised_position_motions_against_ruckig() {
-    for (label, velocity_scale, acceleration_scale, seed) in [
-        ("targets at rest", 0.0, 0.0, 51),
-        ("non-zero target velocity", 1.0, 0.0, 52),
-        ("non-zero target velocity and acceleration", 1.0, 1.0, 53),
-    ] {
-        let longer = synchronised_against_ruckig(200, seed, velocity_scale, acceleration_scale);
-        println!(
-            "time-synchronised position motions, {label}: {longer} of 200 longer than Ruckig's"
-        );
-        assert_eq!(longer, 0, "{label}: {longer} of 200 longer");
-    }
+    assert_none_longer_than_ruckig(200, [51, 52, 53]);
 }
 
 /// 30,000 synchronised 7-DoF plans, every duration Ruckig's (about a second in a release
 /// build, so in CI since the closed forms).
 #[test]
 fn time_synchronised_position_motions_against_ruckig_long() {
-    for (label, velocity_scale, acceleration_scale, seed) in [
-        ("targets at rest", 0.0, 0.0, 61),
-        ("non-zero target velocity", 1.0, 0.0, 62),
-        ("non-zero target velocity and acceleration", 1.0, 1.0, 63),
-    ] {
-        let longer = synchronised_against_ruckig(10_000, seed, velocity_scale, acceleration_scale);
-        println!(
-            "time-synchronised position motions, {label}: {longer} of 10000 longer than Ruckig's"
-        );
-        assert_eq!(longer, 0, "{label}: {longer} of 10000 longer");
-    }
+    assert_none_longer_than_ruckig(10_000, [61, 62, 63]);
 }
 
 /// 300,000 synchronised 7-DoF plans, by hand (`-- --ignored`): every duration Ruckig's.
 #[test]
 #[ignore]
 fn time_synchronised_position_motions_against_ruckig_300k() {
-    for (label, velocity_scale, acceleration_scale, seed) in [
-        ("targets at rest", 0.0, 0.0, 71),
-        ("non-zero target velocity", 1.0, 0.0, 72),
-        ("non-zero target velocity and acceleration", 1.0, 1.0, 73),
-    ] {
-        let longer = synchronised_against_ruckig(100_000, seed, velocity_scale, acceleration_scale);
+    assert_none_longer_than_ruckig(100_000, [71, 72, 73]);
+}
+
+/// [`synchronised_against_ruckig`] on `cases` problems of each distribution (targets at rest,
+/// with velocity, with velocity and acceleration; one seed each): none longer than Ruckig's.
+fn assert_none_longer_than_ruckig(cases: u32, seeds: [u64; 3]) {
+    let distributions = [
+        ("targets at rest", 0.0, 0.0),
+        ("non-zero target velocity", 1.0, 0.0),
+        ("non-zero target velocity and acceleration", 1.0, 1.0),
+    ];
+    for ((label, velocity_scale, acceleration_scale), seed) in distributions.into_iter().zip(seeds)
+    {
+        let longer = synchronised_against_ruckig(cases, seed, velocity_scale, acceleration_scale);
         println!(
-            "time-synchronised position motions, {label}: {longer} of 100000 longer than Ruckig's"
+            "time-synchronised position motions, {label}: {longer} of {cases} longer than Ruckig's"
         );
-        assert_eq!(longer, 0, "{label}: {longer} of 100000 longer");
+        assert_eq!(longer, 0, "{label}: {longer} of {cases} longer");
     }
 }
 

@@ -664,10 +664,14 @@ impl Frame {
         // of the product isolated in `[a, b]` is one of them if that factor changes sign
         // there (or is too near zero at an end to tell).
         let merges = self.merges(tau);
-        let factor = |s: f64| {
+        // `E` and `q O` at `s`.
+        let terms = |s: f64| {
             let q = (c0 - tau * s * s).max(0.0).sqrt();
-            let (e, o) = (evaluate(&even, s), evaluate(&odd, s));
-            (e + q * o, 1e-9 * (e.abs() + q * o.abs()))
+            (evaluate(&even, s), q * evaluate(&odd, s))
+        };
+        let factor = |s: f64| {
+            let (e, qo) = terms(s);
+            (e + qo, 1e-9 * (e.abs() + qo.abs()))
         };
         let wanted = |a: f64, b: f64| {
             if merges {
@@ -677,11 +681,10 @@ impl Frame {
             at_a.abs() <= size_a || at_b.abs() <= size_b || (at_a < 0.0) != (at_b < 0.0)
         };
         for s in roots_wanted_in(&squared, range.0, range.1, &wanted) {
-            let q = (c0 - tau * s * s).max(0.0).sqrt();
-            let (e, o) = (evaluate(&even, s), evaluate(&odd, s));
-            let q_sign = if (e + q * o).abs() <= (e - q * o).abs() {
+            let (e, qo) = terms(s);
+            let q_sign = if (e + qo).abs() <= (e - qo).abs() {
                 1.0
-            } else if self.merges(tau) {
+            } else if merges {
                 -1.0
             } else {
                 continue;

@@ -386,16 +386,11 @@ pub fn candidates_into(
         if found.is_full() {
             return ControlFlow::Continue(());
         }
-        if braking.is_empty() {
-            found.push(candidate.clone());
-            return ControlFlow::Continue(());
-        }
-        let mut profile = Profile::new(*start, &[]);
-        for &(jerk, duration) in &braking {
-            profile.push(jerk, duration);
-        }
-        profile.append(candidate);
-        found.push(profile);
+        found.push(if braking.is_empty() {
+            candidate.clone()
+        } else {
+            after_brake(start, &braking, candidate)
+        });
         ControlFlow::Continue(())
     });
 }
@@ -580,15 +575,18 @@ pub fn step_with_duration_of(
         );
     }
     let main = found.into_inner()?;
-    if braking.is_empty() {
-        return Some(main);
-    }
-    let mut profile = Profile::new(*original_start, &[]);
-    for &(jerk, t) in &braking {
-        profile.push(jerk, t);
-    }
-    profile.append(&main);
-    Some(profile)
+    Some(if braking.is_empty() {
+        main
+    } else {
+        after_brake(original_start, &braking, &main)
+    })
+}
+
+/// `profile`, planned from the end of the brake, after the brake's phases from `start`.
+fn after_brake(start: &DofState, braking: &[(f64, f64)], profile: &Profile) -> Profile {
+    let mut whole = Profile::new(*start, braking);
+    whole.append(profile);
+    whole
 }
 
 /// The phases of a velocity-interface motion: time-optimal, or lasting `duration`.
