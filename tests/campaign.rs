@@ -9,7 +9,7 @@ use selfcal::campaign::{Progress, Quiet};
 use selfcal::config::Config;
 use selfcal::model::JointVector;
 use selfcal::run::dry_run::{self, DryRunOptions, DryRunReport};
-use selfcal::store::{PoseKey, Store};
+use selfcal::store::{EventKind, PoseKey, PoseStatus, Store, StreamKind};
 
 fn options(poses: usize, scenario: Option<&str>, folder: &std::path::Path) -> DryRunOptions {
     std::fs::create_dir_all(folder).unwrap();
@@ -58,7 +58,7 @@ fn check_recordings(report: &DryRunReport) -> Vec<PoseKey> {
         .cell();
     let mut recorded = Vec::new();
     for row in store.poses().unwrap() {
-        if row.status != "recorded" {
+        if row.status != PoseStatus::Recorded {
             continue;
         }
         let key = row.planned.key;
@@ -124,7 +124,7 @@ fn a_reduced_campaign_records_every_reachable_pose_on_the_true_centres() {
     for sphere in 0..3 {
         // The contact move: at (50, 50, 100) N/m, ending on the first cycle whose averaged
         // force against the motion exceeds 7.5 N.
-        let contact = store.streams(sphere, "contact").unwrap();
+        let contact = store.streams(sphere, StreamKind::Contact).unwrap();
         let last = contact.last().expect("a contact move was recorded");
         assert!(last.iter().all(|s| s.stiffness == [50.0, 50.0, 100.0]));
         let push = |s: &selfcal::control::Sample| Vector3::from(s.filtered_force).norm();
@@ -135,13 +135,13 @@ fn a_reduced_campaign_records_every_reachable_pose_on_the_true_centres() {
         );
         assert!(push(&last[n - 2]) <= 7.5, "and on the first cycle above it");
         // The settle: 5 s at 5 N/m.
-        let settle = store.streams(sphere, "settle").unwrap();
+        let settle = store.streams(sphere, StreamKind::Settle).unwrap();
         let last = settle.last().expect("a settle was recorded");
         assert_eq!(last.len(), 5000);
         assert!(last.iter().all(|s| s.stiffness == [5.0; 3]));
     }
     // The schedule: every sweep move at 20 N/m, every hold at 5 N/m.
-    let motions = store.events("motion").unwrap();
+    let motions = store.events(EventKind::Motion).unwrap();
     assert!(
         motions
             .iter()
@@ -183,7 +183,7 @@ fn fault_sphere_missing_skips_the_sphere_with_its_reason_and_carries_on() {
         .iter()
         .filter(|r| r.planned.key.sphere == 1)
     {
-        assert_eq!(row.status, "skipped");
+        assert_eq!(row.status, PoseStatus::Skipped);
         assert!(
             row.reason
                 .as_deref()
@@ -192,7 +192,7 @@ fn fault_sphere_missing_skips_the_sphere_with_its_reason_and_carries_on() {
         );
     }
     // Retreat and retry, bounded by max_retries (3): four contact attempts.
-    assert_eq!(store.streams(1, "contact").unwrap().len(), 4);
+    assert_eq!(store.streams(1, StreamKind::Contact).unwrap().len(), 4);
 }
 
 #[test]
@@ -201,7 +201,7 @@ fn fault_approach_five_millimetres_off_self_centres() {
     let text = "[[fault]]\nkind = \"approach_offset\"\nsphere = 1\noffset_mm = [5.0, 0.0, 0.0]\n";
     let report = run(4, Some(text), dir.path());
     let store = Store::open(&report.store_path).unwrap();
-    let faults = store.events("fault").unwrap();
+    let faults = store.events(EventKind::Fault).unwrap();
     assert!(
         !faults.iter().any(|f| f.starts_with("sphere 1:")),
         "{faults:?}"
@@ -231,10 +231,10 @@ fn fault_coupling_slip_is_detected_and_the_pose_resumed_once() {
     // The slipped pose was re-recorded after re-coupling (its second attempt).
     assert!(
         rows.iter()
-            .any(|r| r.status == "recorded" && r.attempts == 2),
+            .any(|r| r.status == PoseStatus::Recorded && r.attempts == 2),
         "{rows:?}"
     );
-    let faults = store.events("fault").unwrap();
+    let faults = store.events(EventKind::Fault).unwrap();
     assert!(
         faults.iter().any(|f| f.contains("TravelLimit")),
         "the slip shows as the TCP leaving the centre: {faults:?}"
@@ -245,7 +245,7 @@ fn fault_coupling_slip_is_detected_and_the_pose_resumed_once() {
     // recording hold (the fourth hold of the run, after the settle); the fault follows within
     // 250 cycles.
     let holds: Vec<f64> = store
-        .timed_events("motion")
+        .timed_events(EventKind::Motion)
         .unwrap()
         .into_iter()
         .filter(|(_, d)| d.starts_with("hold: stiffness 5 5 5"))
@@ -253,7 +253,7 @@ fn fault_coupling_slip_is_detected_and_the_pose_resumed_once() {
         .collect();
     let slip_at = holds[3] + 0.2;
     let (detected_at, _) = store
-        .timed_events("fault")
+        .timed_events(EventKind::Fault)
         .unwrap()
         .into_iter()
         .find(|(t, _)| *t >= slip_at)
@@ -273,7 +273,7 @@ fn fault_force_spike_ends_the_motion_and_is_recovered() {
     let text = "[[fault]]\nkind = \"force_spike\"\nat_s = 13.0\nforce_n = [0.0, 0.0, 80.0]\nduration_ms = 100.0\n";
     let report = run(6, Some(text), dir.path());
     let store = Store::open(&report.store_path).unwrap();
-    let faults = store.events("fault").unwrap();
+    let faults = store.events(EventKind::Fault).unwrap();
     assert!(
         faults.iter().any(|f| f.contains("ForceLimit")),
         "{faults:?}"
@@ -289,7 +289,10 @@ fn fault_unreachable_pose_is_skipped_with_its_reason() {
     let report = run(6, Some(text), dir.path());
     let store = Store::open(&report.store_path).unwrap();
     let rows = store.poses().unwrap();
-    let skipped: Vec<_> = rows.iter().filter(|r| r.status == "skipped").collect();
+    let skipped: Vec<_> = rows
+        .iter()
+        .filter(|r| r.status == PoseStatus::Skipped)
+        .collect();
     assert!(!skipped.is_empty(), "some pose needs joint 7 beyond 30 deg");
     for row in &skipped {
         let reason = row.reason.as_deref().unwrap_or("");
@@ -318,7 +321,7 @@ fn fault_protective_stop_is_waited_out_and_recovered() {
         1
     );
     let store = Store::open(&report.store_path).unwrap();
-    let faults = store.events("fault").unwrap();
+    let faults = store.events(EventKind::Fault).unwrap();
     assert!(
         faults.iter().any(|f| f.contains("ProtectiveStop")),
         "{faults:?}"
@@ -397,7 +400,7 @@ fn an_abort_during_the_settle_pulls_the_coupling_off_and_goes_home() {
     assert!(report.summary.aborted);
     assert_eq!(report.summary.recorded, 4, "sphere 1 only");
     let store = Store::open_read_only(&report.store_path).unwrap();
-    let faults = store.events("fault").unwrap();
+    let faults = store.events(EventKind::Fault).unwrap();
     assert!(
         faults.is_empty(),
         "the pull-off and the way home run clean: {faults:?}"

@@ -5,7 +5,7 @@ use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
 use rand::{RngExt, SeedableRng};
-use selfcal::store::Store;
+use selfcal::store::{PoseStatus, Store};
 
 const POSES_PER_SPHERE: &str = "9";
 
@@ -39,7 +39,11 @@ fn recorded_count(folder: &std::path::Path) -> Option<usize> {
     }
     let store = Store::open_read_only(&path).ok()?;
     let rows = store.poses().ok()?;
-    Some(rows.iter().filter(|r| r.status == "recorded").count())
+    Some(
+        rows.iter()
+            .filter(|r| r.status == PoseStatus::Recorded)
+            .count(),
+    )
 }
 
 /// Checks the store of a finished campaign: every planned pose once, finished, each recorded
@@ -54,10 +58,13 @@ fn check_finished(folder: &std::path::Path) {
     );
     assert!(
         rows.iter()
-            .all(|r| r.status == "recorded" || r.status == "skipped"),
+            .all(|r| r.status == PoseStatus::Recorded || r.status == PoseStatus::Skipped),
         "every pose finished"
     );
-    let recorded: Vec<_> = rows.iter().filter(|r| r.status == "recorded").collect();
+    let recorded: Vec<_> = rows
+        .iter()
+        .filter(|r| r.status == PoseStatus::Recorded)
+        .collect();
     assert!(recorded.len() >= 25, "{} recorded", recorded.len());
     for row in &recorded {
         let samples = store
@@ -111,7 +118,7 @@ fn killed_at_random_instants_and_resumed_the_store_holds_every_pose_once() {
             .poses()
             .unwrap()
             .iter()
-            .filter(|r| r.status == "recorded")
+            .filter(|r| r.status == PoseStatus::Recorded)
             .count();
         assert!(recorded < 27, "trial {trial}: killed mid-campaign");
         assert_eq!(

@@ -11,7 +11,7 @@ use selfcal::campaign::Quiet;
 use selfcal::config::Config;
 use selfcal::emit::{POSE_COLUMNS, SAMPLE_COLUMNS, TOPICS};
 use selfcal::run::dry_run::{self, DryRunOptions};
-use selfcal::store::{FinishedPose, Store};
+use selfcal::store::{FinishedPose, PoseStatus, Store};
 
 /// A small campaign with a skipped pose among the recorded ones (a joint limit the robot has
 /// and the daemon does not know).
@@ -70,7 +70,7 @@ fn csv_and_mcap_exports_match_the_store_pose_for_pose() {
     let total_samples: usize = samples.values().map(Vec::len).sum();
     let skipped = finished
         .iter()
-        .filter(|p| p.row.status == "skipped")
+        .filter(|p| p.row.status == PoseStatus::Skipped)
         .count();
     assert!(
         skipped > 0 && skipped < finished.len(),
@@ -97,7 +97,7 @@ fn csv_and_mcap_exports_match_the_store_pose_for_pose() {
             );
         }
         assert_eq!(row[7].parse::<f64>().unwrap(), pose.row.planned.arm_angle);
-        assert_eq!(&row[22], pose.row.status);
+        assert_eq!(&row[22], pose.row.status.as_str());
         match &pose.summary {
             Some(summary) => {
                 for joint in 0..7 {

@@ -20,7 +20,7 @@ use selfcal::campaign::Quiet;
 use selfcal::config::Config;
 use selfcal::hal::fault_proxy::Faults;
 use selfcal::run::dry_run::{self, DryRunOptions, DryRunReport, RobotSide};
-use selfcal::store::{PoseKey, Store};
+use selfcal::store::{EventKind, PoseKey, PoseStatus, Store};
 
 static ONE_AT_A_TIME: Mutex<()> = Mutex::new(());
 const SEED: u64 = 21;
@@ -52,11 +52,11 @@ fn recordings(report: &DryRunReport) -> Vec<(PoseKey, [f64; 7])> {
     let store = Store::open_read_only(&report.store_path).unwrap();
     let poses = store.poses().unwrap();
     assert!(
-        poses.iter().all(|p| p.status == "recorded"),
+        poses.iter().all(|p| p.status == PoseStatus::Recorded),
         "{:?}",
         poses
             .iter()
-            .filter(|p| p.status != "recorded")
+            .filter(|p| p.status != PoseStatus::Recorded)
             .collect::<Vec<_>>()
     );
     let mut out = Vec::new();
@@ -194,7 +194,7 @@ fn a_200_ms_silence_makes_the_robot_hold_and_the_campaign_recover() {
         report.summary, link.proxy, link.client, link.robot_side
     );
     let store = Store::open_read_only(&report.store_path).unwrap();
-    println!("{:?}", &store.timed_events("fault").unwrap()[..]);
+    println!("{:?}", &store.timed_events(EventKind::Fault).unwrap()[..]);
     recordings(&report);
     assert!(link.proxy.unwrap().silenced > 100);
     // The robot side left commanding and held; the daemon saw the link go within its
@@ -202,7 +202,7 @@ fn a_200_ms_silence_makes_the_robot_hold_and_the_campaign_recover() {
     assert!(robot_counter(&report, "dropouts") >= 1);
     assert!(report.summary.recoveries >= 1, "{:?}", report.summary);
     let store = Store::open_read_only(&report.store_path).unwrap();
-    let faults = store.timed_events("fault").unwrap();
+    let faults = store.timed_events(EventKind::Fault).unwrap();
     let detected = faults
         .iter()
         .find(|(t, detail)| {

@@ -209,8 +209,8 @@ fn the_control_cycle_allocates_nothing_in_any_motion() {
     use nalgebra::{Translation3, Vector3};
     use selfcal::config::Config;
     use selfcal::control::{
-        ControlLoop, EVENT_CAPACITY, Event, LoopSettings, Motion, MotionKind, MotionLimits,
-        Outcome, REQUEST_CAPACITY, Request,
+        CartesianMove, ControlLoop, Decouple, EVENT_CAPACITY, Event, Hold, JointMove, LoopSettings,
+        Motion, MotionKind, MotionLimits, Outcome, REQUEST_CAPACITY, Request, UntilForce,
     };
     use selfcal::hal::Impedance;
     use selfcal::model::rotation_xyz;
@@ -238,6 +238,7 @@ fn the_control_cycle_allocates_nothing_in_any_motion() {
         model: model.clone(),
         max_lost_cycles: 20,
         receive_timeout_periods: 2.0,
+        hold_impedance: Impedance::uniform(500.0, 50.0, 0.7),
         virtual_clock: true,
     };
     let mut control = ControlLoop::new(
@@ -254,11 +255,11 @@ fn the_control_cycle_allocates_nothing_in_any_motion() {
     };
     let soft = Impedance::uniform(5.0, 50.0, 0.7);
     let kinds = [
-        MotionKind::Joint {
+        MotionKind::Joint(JointMove {
             target: approach_joints,
             velocity_fraction: 0.3,
-        },
-        MotionKind::UntilForce {
+        }),
+        MotionKind::UntilForce(UntilForce {
             direction: -Vector3::z(),
             speed_mm_s: 25.0,
             impedance: Impedance {
@@ -267,13 +268,13 @@ fn the_control_cycle_allocates_nothing_in_any_motion() {
                 damping_ratio: 0.7,
             },
             trigger_n: 7.5,
-        },
-        MotionKind::SetImpedance { impedance: soft },
-        MotionKind::Hold {
+        }),
+        MotionKind::SetImpedance(soft),
+        MotionKind::Hold(Hold {
             duration_s: 5.0,
             impedance: soft,
-        },
-        MotionKind::Cartesian {
+        }),
+        MotionKind::Cartesian(CartesianMove {
             pose: Pose::from_parts(
                 Translation3::from(centre),
                 rotation_xyz(0.2, 0.0, 0.0) * down,
@@ -282,20 +283,20 @@ fn the_control_cycle_allocates_nothing_in_any_motion() {
             impedance: Impedance::uniform(20.0, 50.0, 0.7),
             linear_mm_s: 150.0,
             angular_rad_s: 0.26,
-        },
-        MotionKind::Hold {
+        }),
+        MotionKind::Hold(Hold {
             duration_s: 1.0,
             impedance: soft,
-        },
-        MotionKind::Decouple {
+        }),
+        MotionKind::Decouple(Decouple {
             distance_mm: 30.0,
             speed_mm_s: 50.0,
             impedance: Impedance::uniform(2000.0, 50.0, 0.7),
-        },
-        MotionKind::Joint {
+        }),
+        MotionKind::Joint(JointMove {
             target: home,
             velocity_fraction: 0.3,
-        },
+        }),
     ];
     let mut allocations = 0;
     let mut outcomes = Vec::new();
@@ -304,14 +305,14 @@ fn the_control_cycle_allocates_nothing_in_any_motion() {
     while cycles < 100_000 || round == 0 {
         for (id, kind) in kinds.iter().enumerate() {
             let limits = MotionLimits {
-                travel_mm: if matches!(kind, MotionKind::UntilForce { .. }) {
+                travel_mm: if matches!(kind, MotionKind::UntilForce(_)) {
                     60.0
                 } else {
                     5.0
                 },
                 ..limits
             };
-            let limits = if matches!(kind, MotionKind::Decouple { .. } | MotionKind::Joint { .. }) {
+            let limits = if matches!(kind, MotionKind::Decouple(_) | MotionKind::Joint(_)) {
                 MotionLimits {
                     travel_mm: f64::INFINITY,
                     ..limits

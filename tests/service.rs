@@ -13,7 +13,7 @@ use selfcal::service::client::{self, BearerToken, Client};
 use selfcal::service::proto::{
     AbortCampaignRequest, GetStatusRequest, PoseRecord, StartCampaignRequest, StreamPosesRequest,
 };
-use selfcal::store::Store;
+use selfcal::store::{EventKind, PoseStatus, Store};
 
 /// Robot seconds per wall second of the simulated cell in these tests.
 const SPEED: f64 = 20.0;
@@ -239,7 +239,10 @@ fn a_campaign_over_grpc_streams_every_pose_once_through_a_reconnect_a_stop_and_a
         .join("campaign.sqlite");
     {
         let store = Store::open_read_only(&store_path).unwrap();
-        assert_eq!(store.campaign_status().unwrap().as_deref(), Some("aborted"));
+        assert_eq!(
+            store.campaign_status().unwrap(),
+            Some(selfcal::store::CampaignStatus::Aborted)
+        );
         let finished = store.finished_since(1, usize::MAX).unwrap();
         let recorded = finished.iter().filter(|p| p.summary.is_some()).count() as u64;
         assert_eq!(
@@ -256,10 +259,10 @@ fn a_campaign_over_grpc_streams_every_pose_once_through_a_reconnect_a_stop_and_a
         assert_eq!(sequences, (1..=finished.len() as u64).collect::<Vec<_>>());
         let got: Vec<u64> = received.iter().map(|p| p.sequence).collect();
         assert_eq!(got, sequences, "the subscriber got what the store holds");
-        let stop = store.events("service-stop").unwrap();
+        let stop = store.events(EventKind::ServiceStop).unwrap();
         assert_eq!(stop.len(), 1, "{stop:?}");
         assert!(stop[0].contains("coupling is free"), "{}", stop[0]);
-        assert!(store.events("fault").unwrap().is_empty());
+        assert!(store.events(EventKind::Fault).unwrap().is_empty());
     }
 
     // A restart resumes the campaign on request; the subscriber continues from where it was;
@@ -329,7 +332,11 @@ fn a_campaign_over_grpc_streams_every_pose_once_through_a_reconnect_a_stop_and_a
     keys.sort_unstable();
     keys.dedup();
     assert_eq!(keys.len(), 18, "18 different poses");
-    assert!(received.iter().all(|p| p.status == "recorded"));
+    assert!(
+        received
+            .iter()
+            .all(|p| p.status == PoseStatus::Recorded.as_str())
+    );
     daemon.expect_line("calibrated", Duration::from_secs(60));
     daemon.signal(libc::SIGTERM);
     let (status, _) = daemon.wait(Duration::from_secs_f64(STOP_BOUND_S + 5.0));

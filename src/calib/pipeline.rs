@@ -226,7 +226,13 @@ pub fn calibrate_store(
     plot::residuals(&residuals, &fit.deviations)?;
     plots.push(residuals);
     if let Some(contact) = (0..3)
-        .filter_map(|s| store.streams(s, "contact").ok()?.into_iter().next())
+        .filter_map(|s| {
+            store
+                .streams(s, crate::store::StreamKind::Contact)
+                .ok()?
+                .into_iter()
+                .next()
+        })
         .find(|stream| !stream.is_empty())
     {
         let path = plots_folder.join("contact-force.svg");

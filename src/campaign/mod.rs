@@ -1,23 +1,29 @@
 //! Algorithm 2 as an explicit state machine, driven from the supervisor's thread.
 //!
 //! ```text
-//!            +-------------------------------------------------------------+
-//!            v                                                             |
-//! Home -> Approach(s) -> Contact(s) -> Settle(s) -> Move(s,p) -> Record(s,p) -+-> (next pose) Move
-//!            ^              |             |            |            |         |
-//!            |              +------+------+------+-----+------------+         +-> (sphere done) Release(s)
-//!            |                     v (fault)                                           |
-//!            +---------------- Recover(s): decouple, retreat to the approach frame     v
-//!                              (retries bounded; then skip the pose / the sphere)   Approach(s+1) | Home -> Done
+//!                        no contact, approach move failed
+//!                     +-------- Retreat(s) <--------+
+//!                     v                             |
+//!  start -> Approach(s) -> Contact(s) -> Settle(s) -> Move(s,p) <-> Record(s,p) -> Release(s)
+//!                     ^        |            |          |             |              |
+//!                     |        +------------+----------+-------------+              v
+//!                     |             | fault (the coupling may be seated)       Home(then)
+//!                     |             v                                           |      |
+//!                     |        Recover(s) -> Contact(s)  (aborted: Home)        |      v
+//!                     |                                                         |     Done
+//!                     +------------------------- next sphere -------------------+
+//!
+//!  out of coupling attempts (Approach, Contact, Settle) or approach frame unreachable:
+//!      SkipSphere(s) -> Approach(next sphere) | Home
 //! ```
 //!
-//! Every state runs one motion of the control loop and moves on by its outcome. A fault at
-//! any step (no contact within the travel limit, the force limit, the coupling lost, a
-//! protective stop, communication lost) decouples, moves away, re-approaches and re-couples,
-//! then resumes at the pose that failed; a pose that fails `max_retries` times is skipped with
-//! its reason, and so is a sphere whose contact fails that often. An abort request decouples
-//! and goes home. Each recorded pose is stored in one transaction; a resumed campaign skips
-//! what the store already holds.
+//! Every state runs its work (one function named for it: a motion of the control loop or a
+//! few) and [`Campaign::step`] picks the next state from how it ended: every transition is in
+//! that one match. A failed pose is logged and counted, the coupling recovered, and the pose
+//! tried again after re-coupling; a pose that fails `max_retries` times is skipped with its
+//! reason, and so is a sphere whose coupling fails that often. An abort request takes any
+//! state that has moved the robot to `Recover` and then home. Each recorded pose is stored in
+//! one transaction; a resumed campaign skips what the store already holds.
 
 pub mod sweep;
 
@@ -30,13 +36,16 @@ use nalgebra::{Rotation3, Translation3, Vector3};
 
 use crate::config::{Config, ProcessConfig};
 use crate::control::{
-    ControlHandle, Event, Motion, MotionKind, MotionLimits, Outcome, Request, Sample,
+    CartesianMove, ControlHandle, Decouple, Event, Hold, JointMove, Motion, MotionKind,
+    MotionLimits, Outcome, Request, Sample, UntilForce,
 };
 use crate::hal::{Backend, Impedance, RobotState, SafetyState, SessionState};
-use crate::model::rotation_xyz;
 use crate::model::{ArmConfig, JointVector, Pose, RobotModel};
-use crate::store::{PlannedPose, PoseKey, Store, StoreError};
-use sweep::SweepPose;
+use crate::store::{
+    CampaignStatus, EventKind, PlannedPose, PoseKey, PoseRow, PoseStatus, SphereStatus, Store,
+    StoreError, StreamKind,
+};
+use sweep::{SweepPoint, SweepPose};
 
 /// Stiffness of free moves between home and the approach frames [N/m].
 const FREE_STIFFNESS: f64 = 1000.0;
@@ -44,12 +53,25 @@ const FREE_STIFFNESS: f64 = 1000.0;
 const FREE_ROTATIONAL_STIFFNESS: f64 = 150.0;
 /// Joint moves run at this share of the joint velocity limits.
 const JOINT_MOVE_VELOCITY_FRACTION: f64 = 0.3;
+/// Longest a joint move may take: the longest between home and an approach posture at that
+/// share of the limits is well under half of it [s].
+const JOINT_MOVE_TIME_S: f64 = 60.0;
 /// Pull-off stiffness: with the configured distance it pulls well beyond the magnet [N/m].
 const DECOUPLE_STIFFNESS: f64 = 2000.0;
 const DECOUPLE_SPEED_MM_S: f64 = 50.0;
+/// A retreat reorients at this multiple of the sweep's angular velocity: it is uncoupled.
+const RETREAT_ANGULAR_SPEED_FACTOR: f64 = 2.0;
+/// Longest a retreat to the approach frame may take [s].
+const RETREAT_TIME_S: f64 = 30.0;
 /// How far the controller's TCP may wander from the coupled centre before the coupling
 /// counts as lost [mm] (the nominal model's own error moves it about 1 mm over a sweep).
 const COUPLED_TRAVEL_MM: f64 = 2.5;
+/// The settle may move the TCP further while the coupling seats [mm].
+const SETTLE_TRAVEL_MM: f64 = COUPLED_TRAVEL_MM * 4.0;
+/// A coupled move's time limit covers this reorientation (wider than any grid step) at the
+/// sweep's angular velocity, this many times over, plus the margin [deg].
+const COUPLED_MOVE_SPAN_DEG: f64 = 80.0;
+const COUPLED_MOVE_TIME_FACTOR: f64 = 2.0;
 /// Extra time a motion may take beyond its plan [s].
 const TIME_MARGIN_S: f64 = 5.0;
 /// Samples at the end of the settle averaged for the coupled centre.
@@ -57,6 +79,9 @@ const CENTRE_SAMPLES: usize = 500;
 /// How long to wait for a protective stop (or the commanding session) to clear before
 /// recovering anyway [s].
 const STOP_WAIT_S: f64 = 10.0;
+/// One hold of a wait for a stop, a push or the link [s], and its time limit [s].
+const WAITING_HOLD_S: f64 = 0.05;
+const WAITING_HOLD_TIME_LIMIT_S: f64 = 1.0;
 /// Share of a recording's cycles that must arrive for the pose to be kept: a link that loses
 /// a datagram now and then (UDP) costs samples, not poses; the mean of the rest is as good.
 const RECORDING_MIN_FRACTION: f64 = 0.9;
@@ -138,18 +163,87 @@ struct SpherePlan {
     poses: Vec<(SweepPose, Result<(), String>)>,
 }
 
-/// Where the state machine is.
-#[derive(Clone, Copy, Debug, PartialEq)]
+/// Where the state machine is. The diagram in the module doc is this enum with [`Campaign::step`].
+#[derive(Clone, Debug, PartialEq)]
 enum State {
-    Approach { sphere: usize },
-    Contact { sphere: usize },
-    Settle { sphere: usize },
-    Move { sphere: usize, pose: usize },
-    Record { sphere: usize, pose: usize },
-    Recover { sphere: usize, coupled: bool },
-    Release { sphere: usize },
-    Home,
+    /// Joint move to the sphere's approach posture.
+    Approach {
+        sphere: usize,
+    },
+    /// Along the approach axis until the trigger force.
+    Contact {
+        sphere: usize,
+    },
+    /// The coupling seats under a low stiffness; its end gives the coupled centre.
+    Settle {
+        sphere: usize,
+    },
+    /// Coupled reorientation to the pose.
+    Move {
+        sphere: usize,
+        pose: usize,
+    },
+    /// Hold and record the pose.
+    Record {
+        sphere: usize,
+        pose: usize,
+    },
+    /// Uncoupled after a failed approach or contact: back to the approach frame.
+    Retreat {
+        sphere: usize,
+    },
+    /// Perhaps coupled after a fault: wait for the link and a stop, decouple, retreat.
+    Recover {
+        sphere: usize,
+    },
+    /// Out of coupling attempts: leave the sphere and skip what is left of it.
+    SkipSphere {
+        sphere: usize,
+        leave: Leave,
+        reason: String,
+    },
+    /// Every pose of the sphere finished: decouple and retreat.
+    Release {
+        sphere: usize,
+    },
+    /// Joint move home, then the next sphere (`then`) or the end.
+    Home {
+        then: Option<usize>,
+    },
     Done,
+}
+
+/// How a skipped sphere is left.
+#[derive(Clone, Copy, Debug, PartialEq)]
+enum Leave {
+    /// The robot never moved towards it (its approach frame is unreachable).
+    AsIs,
+    /// Uncoupled: back to the approach frame.
+    Retreat,
+    /// Perhaps coupled: wait for a stop to clear, decouple, back to the approach frame.
+    Decouple,
+}
+
+/// How the approach ended.
+enum Approached {
+    Reached,
+    /// The approach frame has no inverse kinematics solution.
+    Unreachable(String),
+    Failed,
+}
+
+/// How the contact move ended.
+enum Contacted {
+    Triggered,
+    /// The travel limit passed without the trigger force: nothing is there.
+    NoContact,
+    Failed(Outcome),
+}
+
+/// A pose's move or recording that failed, with what to log.
+struct PoseFailure {
+    what: String,
+    outcome: Outcome,
 }
 
 struct MotionResult {
@@ -176,7 +270,7 @@ pub struct Campaign<'a, B: Backend> {
     /// The coupled centre as the controller sees it, per sphere.
     centre: Vector3<f64>,
     /// Where the coupled setpoint is in the sweep's coordinates.
-    at: sweep::SweepPoint,
+    at: SweepPoint,
     last_state: RobotState,
 }
 
@@ -281,7 +375,7 @@ impl<'a, B: Backend> Campaign<'a, B> {
             finished: HashSet::new(),
             contact_failures: [0; 3],
             centre: Vector3::zeros(),
-            at: ([0.0; 3], 0.0),
+            at: SweepPoint::COUPLED,
             last_state: RobotState::default(),
         }
     }
@@ -308,73 +402,211 @@ impl<'a, B: Backend> Campaign<'a, B> {
                 }
             }
         }
-        let mut state = self.next_sphere(0)?;
+        for sphere in 0..3 {
+            if self.poses_left(sphere) == 0 {
+                self.store.set_sphere(sphere, SphereStatus::Done, None)?;
+            }
+        }
+        let mut state = match self.sphere_from(0) {
+            Some(sphere) => State::Approach { sphere },
+            None => State::Home { then: None },
+        };
         while state != State::Done {
             if self.abort.load(Ordering::Relaxed) && !self.summary.aborted {
-                self.summary.aborted = true;
-                self.store
-                    .event(self.last_state.time, "abort", None, "abort requested")?;
-                // Before the first motion the robot is where it was: nothing to undo.
-                let moved = self.next_motion > 1;
-                state = match state {
-                    _ if !moved => State::Done,
-                    State::Approach { sphere }
-                    | State::Contact { sphere }
-                    | State::Settle { sphere }
-                    | State::Move { sphere, .. }
-                    | State::Record { sphere, .. }
-                    | State::Release { sphere } => State::Recover {
-                        sphere,
-                        coupled: true,
-                    },
-                    other => other,
-                };
+                state = self.on_abort(state)?;
             }
             state = self.step(state)?;
         }
         let poses = self.store.poses()?;
-        self.summary.recorded = poses.iter().filter(|p| p.status == "recorded").count();
-        self.summary.skipped = poses.iter().filter(|p| p.status == "skipped").count();
+        let recorded = |p: &&PoseRow| p.status == PoseStatus::Recorded;
+        self.summary.recorded = poses.iter().filter(recorded).count();
+        self.summary.skipped = poses
+            .iter()
+            .filter(|p| p.status == PoseStatus::Skipped)
+            .count();
         self.summary.retried = poses
             .iter()
-            .filter(|p| p.status == "recorded" && p.attempts > 1)
+            .filter(recorded)
+            .filter(|p| p.attempts > 1)
             .count();
         self.summary.robot_time_s = self.last_state.time;
         let status = if self.summary.aborted {
-            "aborted"
+            CampaignStatus::Aborted
         } else {
-            "complete"
+            CampaignStatus::Complete
         };
         self.store.set_status(status)?;
         Ok(self.summary)
     }
 
-    /// The first sphere from `from` with poses left, or home.
-    fn next_sphere(&mut self, from: usize) -> Result<State, CampaignError> {
-        for sphere in from..3 {
-            let left = self.plans[sphere]
-                .poses
-                .iter()
-                .filter(|(pose, _)| {
-                    !self.finished.contains(&PoseKey {
+    /// Where an abort request takes the campaign from `state`: the robot decouples and goes
+    /// home from wherever it is, unless it has not moved yet.
+    fn on_abort(&mut self, state: State) -> Result<State, CampaignError> {
+        self.summary.aborted = true;
+        self.store.event(
+            self.last_state.time,
+            EventKind::Abort,
+            None,
+            "abort requested",
+        )?;
+        let moved = self.next_motion > 1;
+        Ok(match state {
+            _ if !moved => State::Done,
+            State::Approach { sphere }
+            | State::Contact { sphere }
+            | State::Settle { sphere }
+            | State::Move { sphere, .. }
+            | State::Record { sphere, .. }
+            | State::Retreat { sphere }
+            | State::SkipSphere { sphere, .. }
+            | State::Release { sphere } => State::Recover { sphere },
+            State::Recover { .. } | State::Home { .. } | State::Done => state,
+        })
+    }
+
+    /// Runs `state`'s work and returns the next state: every transition of the diagram is here.
+    fn step(&mut self, state: State) -> Result<State, CampaignError> {
+        let max_retries = self.settings.process.max_retries;
+        Ok(match state {
+            State::Approach { sphere } => match self.approach(sphere)? {
+                Approached::Reached => State::Contact { sphere },
+                Approached::Unreachable(reason) => State::SkipSphere {
+                    sphere,
+                    leave: Leave::AsIs,
+                    reason: format!("approach frame unreachable: {reason}"),
+                },
+                Approached::Failed => match self.count_contact_failure(sphere) {
+                    attempts if attempts > max_retries => State::SkipSphere {
                         sphere,
-                        index: pose.index,
-                    })
-                })
-                .count();
-            if left > 0 {
-                self.progress.sphere_started(sphere, left);
-                self.store.set_sphere(sphere, "running", None)?;
-                return Ok(State::Approach { sphere });
+                        leave: Leave::Retreat,
+                        reason: format!("the approach move failed ({attempts} attempts)"),
+                    },
+                    _ => State::Retreat { sphere },
+                },
+            },
+            State::Contact { sphere } => match self.contact(sphere)? {
+                Contacted::Triggered => State::Settle { sphere },
+                Contacted::NoContact => match self.count_contact_failure(sphere) {
+                    attempts if attempts > max_retries => State::SkipSphere {
+                        sphere,
+                        leave: Leave::Retreat,
+                        reason: format!("no contact within the travel limit ({attempts} attempts)"),
+                    },
+                    _ => State::Retreat { sphere },
+                },
+                Contacted::Failed(outcome) => self.coupling_failed(sphere, outcome),
+            },
+            State::Settle { sphere } => match self.settle(sphere)? {
+                Ok(()) => {
+                    self.contact_failures[sphere] = 0;
+                    match self.next_pose(sphere, 0) {
+                        Some(pose) => State::Move { sphere, pose },
+                        None => State::Release { sphere },
+                    }
+                }
+                Err(outcome) => self.coupling_failed(sphere, outcome),
+            },
+            State::Move { sphere, pose } => match self.move_to(sphere, pose)? {
+                Ok(()) => State::Record { sphere, pose },
+                Err(failure) => {
+                    self.pose_failed(sphere, pose, failure)?;
+                    State::Recover { sphere }
+                }
+            },
+            State::Record { sphere, pose } => match self.record(sphere, pose)? {
+                Ok(()) => match self.next_pose(sphere, pose + 1) {
+                    Some(next) => State::Move { sphere, pose: next },
+                    None => State::Release { sphere },
+                },
+                Err(failure) => {
+                    self.pose_failed(sphere, pose, failure)?;
+                    State::Recover { sphere }
+                }
+            },
+            State::Retreat { sphere } => {
+                self.retreat_to_try_again(sphere)?;
+                State::Contact { sphere }
             }
-            self.store.set_sphere(sphere, "done", None)?;
+            State::Recover { sphere } => {
+                self.recover(sphere)?;
+                if self.summary.aborted {
+                    State::Home { then: None }
+                } else {
+                    State::Contact { sphere }
+                }
+            }
+            State::SkipSphere {
+                sphere,
+                leave,
+                reason,
+            } => {
+                self.skip_sphere(sphere, leave, &reason)?;
+                match self.sphere_from(sphere + 1) {
+                    Some(next) => State::Approach { sphere: next },
+                    None => State::Home { then: None },
+                }
+            }
+            State::Release { sphere } => {
+                self.release(sphere)?;
+                // Algorithm 2 starts and ends every sphere at the safe home frame.
+                State::Home {
+                    then: self.sphere_from(sphere + 1),
+                }
+            }
+            State::Home { then } => {
+                self.go_home()?;
+                match then {
+                    Some(sphere) if !self.summary.aborted => State::Approach { sphere },
+                    _ => State::Done,
+                }
+            }
+            State::Done => State::Done,
+        })
+    }
+
+    /// Counts a failed attempt at coupling `sphere`; returns the attempts so far.
+    fn count_contact_failure(&mut self, sphere: usize) -> u32 {
+        self.contact_failures[sphere] += 1;
+        self.contact_failures[sphere]
+    }
+
+    /// After a fault that may have left the coupling seated: recover and couple again, or
+    /// leave the sphere when out of attempts.
+    fn coupling_failed(&mut self, sphere: usize, outcome: Outcome) -> State {
+        let attempts = self.count_contact_failure(sphere);
+        if attempts > self.settings.process.max_retries {
+            State::SkipSphere {
+                sphere,
+                leave: Leave::Decouple,
+                reason: format!("coupling failed {attempts} times, last: {outcome:?}"),
+            }
+        } else {
+            State::Recover { sphere }
         }
-        Ok(State::Home)
+    }
+
+    /// Poses of `sphere` not finished yet (recorded or skipped).
+    fn poses_left(&self, sphere: usize) -> usize {
+        self.plans[sphere]
+            .poses
+            .iter()
+            .filter(|(pose, _)| {
+                !self.finished.contains(&PoseKey {
+                    sphere,
+                    index: pose.index,
+                })
+            })
+            .count()
+    }
+
+    /// The first sphere from `from` on with poses left.
+    fn sphere_from(&self, from: usize) -> Option<usize> {
+        (from..3).find(|&sphere| self.poses_left(sphere) > 0)
     }
 
     /// The next pose of `sphere` from position `from` in its order that is still to record.
-    fn next_pose(&self, sphere: usize, from: usize) -> Result<Option<usize>, CampaignError> {
-        Ok(self.plans[sphere]
+    fn next_pose(&self, sphere: usize, from: usize) -> Option<usize> {
+        self.plans[sphere]
             .poses
             .iter()
             .enumerate()
@@ -386,7 +618,7 @@ impl<'a, B: Backend> Campaign<'a, B> {
                         index: pose.index,
                     })
             })
-            .map(|(position, _)| position))
+            .map(|(position, _)| position)
     }
 
     fn approach_pose(&self, sphere: usize) -> Pose {
@@ -408,279 +640,245 @@ impl<'a, B: Backend> Campaign<'a, B> {
         }
     }
 
+    /// Logs a failed step (`sphere: None` for the moves home, which belong to no sphere).
     fn fault(
         &mut self,
-        sphere: usize,
+        sphere: Option<usize>,
         pose: Option<PoseKey>,
         what: &str,
         outcome: Outcome,
     ) -> Result<(), CampaignError> {
         self.summary.faults += 1;
-        let detail = format!("sphere {}: {what}: {outcome:?}", sphere + 1);
+        let detail = match sphere {
+            Some(sphere) => format!("sphere {}: {what}: {outcome:?}", sphere + 1),
+            None => format!("{what}: {outcome:?}"),
+        };
         self.store
-            .event(self.last_state.time, "fault", pose, &detail)?;
+            .event(self.last_state.time, EventKind::Fault, pose, &detail)?;
         self.progress.fault(&detail);
         Ok(())
     }
 
-    fn step(&mut self, state: State) -> Result<State, CampaignError> {
-        let process = self.settings.process.clone();
-        Ok(match state {
-            State::Approach { sphere } => {
-                let target = self.approach_pose(sphere);
-                let plan_config = self.plans[sphere].config;
-                let q = self
-                    .settings
-                    .model
-                    .inverse(&target, 0.0, plan_config)
-                    .map_err(|e| e.to_string());
-                let result = match q {
-                    Ok(q) => self.joint_move(q)?,
-                    Err(reason) => {
-                        self.skip_sphere(sphere, &format!("approach frame unreachable: {reason}"))?;
-                        return self.next_sphere(sphere + 1);
-                    }
-                };
-                match result.outcome {
-                    Outcome::Done => State::Contact { sphere },
-                    outcome => {
-                        self.fault(sphere, None, "approach", outcome)?;
-                        self.retry_contact(sphere, "the approach move failed")?
-                    }
-                }
-            }
-            State::Contact { sphere } => {
-                let axis = self.plans[sphere].approach * Vector3::z();
-                let kind = MotionKind::UntilForce {
-                    direction: axis,
-                    speed_mm_s: process.contact_velocity_mm_s,
-                    impedance: impedance(process.contact_stiffness, &process),
-                    trigger_n: process.contact_force_trigger_n,
-                };
-                // The setpoint runs on past the contact until the spring builds the trigger force.
-                let spring_travel_mm =
-                    1e3 * process.contact_force_trigger_n / process.contact_stiffness.z;
-                let time = (process.contact_travel_limit_mm + spring_travel_mm)
-                    / process.contact_velocity_mm_s
-                    + TIME_MARGIN_S;
-                let limits = self.limits(time, process.contact_travel_limit_mm, None);
-                let result = self.run_motion(kind, limits, true)?;
-                self.store.stream(sphere, "contact", &self.samples)?;
-                match result.outcome {
-                    Outcome::Triggered => {
-                        self.store.event(
-                            result.state.time,
-                            "trigger",
-                            None,
-                            &format!("sphere {}: contact force reached", sphere + 1),
-                        )?;
-                        self.progress.contact(sphere);
-                        State::Settle { sphere }
-                    }
-                    Outcome::TravelLimit => {
-                        self.fault(
-                            sphere,
-                            None,
-                            "no contact within the travel limit",
-                            Outcome::TravelLimit,
-                        )?;
-                        self.retry_contact(sphere, "no contact within the travel limit")?
-                    }
-                    outcome => {
-                        self.fault(sphere, None, "contact", outcome)?;
-                        self.recover_then_contact(sphere, outcome)?
-                    }
-                }
-            }
-            State::Settle { sphere } => {
-                let kind = MotionKind::Hold {
-                    duration_s: process.settle_hold_s,
-                    impedance: impedance(Vector3::repeat(process.settle_stiffness), &process),
-                };
-                let limits = self.limits(
-                    process.settle_hold_s + TIME_MARGIN_S,
-                    COUPLED_TRAVEL_MM * 4.0,
+    // Each state's work, in the order of the diagram.
+
+    fn approach(&mut self, sphere: usize) -> Result<Approached, CampaignError> {
+        self.progress
+            .sphere_started(sphere, self.poses_left(sphere));
+        self.store.set_sphere(sphere, SphereStatus::Running, None)?;
+        let target = self.approach_pose(sphere);
+        let q = match self
+            .settings
+            .model
+            .inverse(&target, 0.0, self.plans[sphere].config)
+        {
+            Ok(q) => q,
+            Err(reason) => return Ok(Approached::Unreachable(reason.to_string())),
+        };
+        let result = self.joint_move(q)?;
+        if result.outcome == Outcome::Done {
+            return Ok(Approached::Reached);
+        }
+        self.fault(Some(sphere), None, "approach", result.outcome)?;
+        Ok(Approached::Failed)
+    }
+
+    fn contact(&mut self, sphere: usize) -> Result<Contacted, CampaignError> {
+        let process = &self.settings.process;
+        let kind = MotionKind::UntilForce(UntilForce {
+            direction: self.plans[sphere].approach * Vector3::z(),
+            speed_mm_s: process.contact_velocity_mm_s,
+            impedance: impedance(process.contact_stiffness, process),
+            trigger_n: process.contact_force_trigger_n,
+        });
+        // The setpoint runs on past the contact until the spring builds the trigger force.
+        let spring_travel_mm = 1e3 * process.contact_force_trigger_n / process.contact_stiffness.z;
+        let time = (process.contact_travel_limit_mm + spring_travel_mm)
+            / process.contact_velocity_mm_s
+            + TIME_MARGIN_S;
+        let limits = self.limits(time, process.contact_travel_limit_mm, None);
+        let result = self.run_motion(kind, limits, true)?;
+        self.store
+            .stream(sphere, StreamKind::Contact, &self.samples)?;
+        Ok(match result.outcome {
+            Outcome::Triggered => {
+                self.store.event(
+                    result.state.time,
+                    EventKind::Trigger,
                     None,
-                );
-                let result = self.run_motion(kind, limits, true)?;
-                self.store.stream(sphere, "settle", &self.samples)?;
-                match result.outcome {
-                    Outcome::Done => {
-                        let tail =
-                            &self.samples[self.samples.len().saturating_sub(CENTRE_SAMPLES)..];
-                        let mean = JointVector::from_fn(|j, _| {
-                            tail.iter().map(|s| s.joints[j]).sum::<f64>() / tail.len().max(1) as f64
-                        });
-                        self.centre = self.settings.model.tcp_position(&mean);
-                        // Coupled at the approach orientation and arm angle 0.
-                        self.at = ([0.0; 3], 0.0);
-                        self.contact_failures[sphere] = 0;
-                        match self.next_pose(sphere, 0)? {
-                            Some(pose) => State::Move { sphere, pose },
-                            None => State::Release { sphere },
-                        }
-                    }
-                    outcome => {
-                        self.fault(sphere, None, "settle", outcome)?;
-                        self.recover_then_contact(sphere, outcome)?
-                    }
-                }
+                    &format!("sphere {}: contact force reached", sphere + 1),
+                )?;
+                self.progress.contact(sphere);
+                Contacted::Triggered
             }
-            State::Move { sphere, pose } => {
-                let (sweep_pose, _) = self.plans[sphere].poses[pose];
-                let plan = &self.plans[sphere];
-                let target_point = (sweep_pose.rotation, sweep_pose.arm_angle);
-                let coupled = sweep::Coupled {
-                    model: &self.settings.model,
-                    centre: &self.centre,
-                    approach: &plan.approach,
-                    config: plan.config,
-                };
-                let waypoints = coupled.path(self.at, target_point);
-                let approach = plan.approach;
-                let mut outcome = Outcome::Done;
-                let mut last_state = self.last_state;
-                for point in waypoints {
-                    let orientation = rotation_xyz(point.0[0], point.0[1], point.0[2]) * approach;
-                    let target = Pose::from_parts(Translation3::from(self.centre), orientation);
-                    let kind = MotionKind::Cartesian {
-                        pose: target,
-                        arm_angle: Some(point.1),
-                        impedance: impedance(Vector3::repeat(process.move_stiffness), &process),
-                        linear_mm_s: process.free_velocity_mm_s,
-                        angular_rad_s: process.sweep_angular_velocity,
-                    };
-                    // Generous: a full-range reorientation at the sweep speed, plus settling.
-                    let time =
-                        2.0 * (80f64.to_radians() / process.sweep_angular_velocity) + TIME_MARGIN_S;
-                    let limits = self.limits(time, COUPLED_TRAVEL_MM, Some(self.centre));
-                    let result = self.run_motion(kind, limits, false)?;
-                    last_state = result.state;
-                    outcome = result.outcome;
-                    if outcome != Outcome::Done {
-                        break;
-                    }
-                    self.at = point;
-                }
-                let orientation = sweep_pose.orientation(&approach);
-                match outcome {
-                    Outcome::Done => State::Record { sphere, pose },
-                    outcome => {
-                        let q = last_state.measured_joints;
-                        let model = &self.settings.model;
-                        let tcp = model.tcp(&q);
-                        let orientation_error =
-                            crate::model::rotation_vector(&(orientation * tcp.rotation.inverse()))
-                                .norm();
-                        let arm_error = model
-                            .arm_angle(&q)
-                            .map_or(f64::NAN, |(psi, _)| psi - sweep_pose.arm_angle);
-                        let what = format!(
-                            "move (orientation {:.2} deg and arm angle {:.2} deg from the target, TCP {:.2} mm from the centre)",
-                            orientation_error.to_degrees(),
-                            arm_error.to_degrees(),
-                            (tcp.translation.vector - self.centre).norm()
-                        );
-                        self.pose_failed(sphere, pose, &what, outcome)?
-                    }
-                }
+            Outcome::TravelLimit => {
+                self.fault(
+                    Some(sphere),
+                    None,
+                    "no contact within the travel limit",
+                    Outcome::TravelLimit,
+                )?;
+                Contacted::NoContact
             }
-            State::Record { sphere, pose } => {
-                let kind = MotionKind::Hold {
-                    duration_s: process.record_hold_s,
-                    impedance: impedance(Vector3::repeat(process.record_stiffness), &process),
-                };
-                let limits = self.limits(
-                    process.record_hold_s + TIME_MARGIN_S,
-                    COUPLED_TRAVEL_MM,
-                    Some(self.centre),
-                );
-                let result = self.run_motion(kind, limits, true)?;
-                let expected = (process.record_hold_s * process.record_rate_hz).round() as usize;
-                let key = PoseKey {
-                    sphere,
-                    index: self.plans[sphere].poses[pose].0.index,
-                };
-                match result.outcome {
-                    Outcome::Done
-                        if self.samples.len() as f64
-                            >= RECORDING_MIN_FRACTION * expected as f64
-                            && self.samples.len() <= expected
-                            && on_the_cycle_grid(&self.samples) =>
-                    {
-                        let attempts = self.pose_attempts.get(&key).copied().unwrap_or(0) + 1;
-                        self.store.record_pose(key, attempts, &self.samples)?;
-                        self.finished.insert(key);
-                        self.progress.pose_finished(key, true);
-                        match self.next_pose(sphere, pose + 1)? {
-                            Some(next) => State::Move { sphere, pose: next },
-                            None => State::Release { sphere },
-                        }
-                    }
-                    Outcome::Done => self.pose_failed(
-                        sphere,
-                        pose,
-                        "recording had lost cycles",
-                        Outcome::CommunicationLost,
-                    )?,
-                    outcome => self.pose_failed(sphere, pose, "record", outcome)?,
-                }
+            outcome => {
+                self.fault(Some(sphere), None, "contact", outcome)?;
+                Contacted::Failed(outcome)
             }
-            State::Recover { sphere, coupled } => {
-                self.summary.recoveries += 1;
-                self.wait_for_the_link()?;
-                self.wait_for_stop_to_clear()?;
-                if coupled {
-                    self.decouple_and_retreat(sphere, "decouple during recovery")?;
-                } else {
-                    self.retreat(sphere)?;
-                }
-                if self.summary.aborted {
-                    State::Home
-                } else {
-                    State::Contact { sphere }
-                }
-            }
-            State::Release { sphere } => {
-                self.decouple_and_retreat(sphere, "decouple")?;
-                self.store.set_sphere(sphere, "done", None)?;
-                match self.next_sphere(sphere + 1)? {
-                    // Algorithm 2 starts and ends every sphere at the safe home frame.
-                    next @ State::Approach { .. } => {
-                        let result = self.joint_move(process.home_joints)?;
-                        if result.outcome != Outcome::Done {
-                            self.fault(sphere, None, "return home", result.outcome)?;
-                        }
-                        next
-                    }
-                    next => next,
-                }
-            }
-            State::Home => {
-                let home = process.home_joints;
-                let result = self.joint_move(home)?;
-                if result.outcome != Outcome::Done {
-                    self.fault(0, None, "return home", result.outcome)?;
-                }
-                State::Done
-            }
-            State::Done => State::Done,
         })
     }
 
-    /// A failed pose: count the attempt, skip it when out of attempts, and recover.
-    fn pose_failed(
+    /// Holds while the coupling seats; on success the coupled centre is the mean of the end.
+    fn settle(&mut self, sphere: usize) -> Result<Result<(), Outcome>, CampaignError> {
+        let process = &self.settings.process;
+        let kind = MotionKind::Hold(Hold {
+            duration_s: process.settle_hold_s,
+            impedance: impedance(Vector3::repeat(process.settle_stiffness), process),
+        });
+        let limits = self.limits(
+            process.settle_hold_s + TIME_MARGIN_S,
+            SETTLE_TRAVEL_MM,
+            None,
+        );
+        let result = self.run_motion(kind, limits, true)?;
+        self.store
+            .stream(sphere, StreamKind::Settle, &self.samples)?;
+        if result.outcome != Outcome::Done {
+            self.fault(Some(sphere), None, "settle", result.outcome)?;
+            return Ok(Err(result.outcome));
+        }
+        let tail = &self.samples[self.samples.len().saturating_sub(CENTRE_SAMPLES)..];
+        let mean = JointVector::from_fn(|j, _| {
+            tail.iter().map(|s| s.joints[j]).sum::<f64>() / tail.len().max(1) as f64
+        });
+        self.centre = self.settings.model.tcp_position(&mean);
+        self.at = SweepPoint::COUPLED;
+        Ok(Ok(()))
+    }
+
+    /// The coupled reorientation to pose `pose` of `sphere`, through the staircase's waypoints.
+    fn move_to(
         &mut self,
         sphere: usize,
         pose: usize,
-        what: &str,
-        outcome: Outcome,
-    ) -> Result<State, CampaignError> {
+    ) -> Result<Result<(), PoseFailure>, CampaignError> {
+        let (sweep_pose, _) = self.plans[sphere].poses[pose];
+        let plan = &self.plans[sphere];
+        let approach = plan.approach;
+        let coupled = sweep::Coupled {
+            model: &self.settings.model,
+            centre: &self.centre,
+            approach: &approach,
+            config: plan.config,
+        };
+        let waypoints = coupled.path(self.at, SweepPoint::from(&sweep_pose));
+        let process = &self.settings.process;
+        let move_impedance = impedance(Vector3::repeat(process.move_stiffness), process);
+        let (linear_mm_s, angular_rad_s) =
+            (process.free_velocity_mm_s, process.sweep_angular_velocity);
+        // Generous: the largest reorientation at the sweep speed, with room to settle.
+        let time = COUPLED_MOVE_TIME_FACTOR * (COUPLED_MOVE_SPAN_DEG.to_radians() / angular_rad_s)
+            + TIME_MARGIN_S;
+        let mut last = None;
+        for point in waypoints {
+            let target = Pose::from_parts(
+                Translation3::from(self.centre),
+                point.orientation(&approach),
+            );
+            let kind = MotionKind::Cartesian(CartesianMove {
+                pose: target,
+                arm_angle: Some(point.arm_angle),
+                impedance: move_impedance,
+                linear_mm_s,
+                angular_rad_s,
+            });
+            let limits = self.limits(time, COUPLED_TRAVEL_MM, Some(self.centre));
+            let result = self.run_motion(kind, limits, false)?;
+            if result.outcome != Outcome::Done {
+                last = Some(result);
+                break;
+            }
+            self.at = point;
+        }
+        let Some(failed) = last else {
+            return Ok(Ok(()));
+        };
+        let q = failed.state.measured_joints;
+        let model = &self.settings.model;
+        let tcp = model.tcp(&q);
+        let orientation = sweep_pose.orientation(&approach);
+        let orientation_error =
+            crate::model::rotation_vector(&(orientation * tcp.rotation.inverse())).norm();
+        let arm_error = model
+            .arm_angle(&q)
+            .map_or(f64::NAN, |(psi, _)| psi - sweep_pose.arm_angle);
+        let what = format!(
+            "move (orientation {:.2} deg and arm angle {:.2} deg from the target, TCP {:.2} mm from the centre)",
+            orientation_error.to_degrees(),
+            arm_error.to_degrees(),
+            (tcp.translation.vector - self.centre).norm()
+        );
+        Ok(Err(PoseFailure {
+            what,
+            outcome: failed.outcome,
+        }))
+    }
+
+    /// Holds pose `pose` of `sphere` and stores its recording: whole, or not at all.
+    fn record(
+        &mut self,
+        sphere: usize,
+        pose: usize,
+    ) -> Result<Result<(), PoseFailure>, CampaignError> {
+        let process = &self.settings.process;
+        let kind = MotionKind::Hold(Hold {
+            duration_s: process.record_hold_s,
+            impedance: impedance(Vector3::repeat(process.record_stiffness), process),
+        });
+        let expected = (process.record_hold_s * process.record_rate_hz).round() as usize;
+        let limits = self.limits(
+            process.record_hold_s + TIME_MARGIN_S,
+            COUPLED_TRAVEL_MM,
+            Some(self.centre),
+        );
+        let result = self.run_motion(kind, limits, true)?;
+        if result.outcome != Outcome::Done {
+            return Ok(Err(PoseFailure {
+                what: "record".into(),
+                outcome: result.outcome,
+            }));
+        }
+        let whole = self.samples.len() as f64 >= RECORDING_MIN_FRACTION * expected as f64
+            && self.samples.len() <= expected
+            && on_the_cycle_grid(&self.samples);
+        if !whole {
+            return Ok(Err(PoseFailure {
+                what: "recording had lost cycles".into(),
+                outcome: Outcome::CommunicationLost,
+            }));
+        }
         let key = PoseKey {
             sphere,
             index: self.plans[sphere].poses[pose].0.index,
         };
-        self.fault(sphere, Some(key), what, outcome)?;
+        let attempts = self.pose_attempts.get(&key).copied().unwrap_or(0) + 1;
+        self.store.record_pose(key, attempts, &self.samples)?;
+        self.finished.insert(key);
+        self.progress.pose_finished(key, true);
+        Ok(Ok(()))
+    }
+
+    /// A failed pose: log it, count the attempt, and skip the pose when out of attempts.
+    fn pose_failed(
+        &mut self,
+        sphere: usize,
+        pose: usize,
+        failure: PoseFailure,
+    ) -> Result<(), CampaignError> {
+        let PoseFailure { what, outcome } = failure;
+        let key = PoseKey {
+            sphere,
+            index: self.plans[sphere].poses[pose].0.index,
+        };
+        self.fault(Some(sphere), Some(key), &what, outcome)?;
         let attempts = self.pose_attempts.entry(key).or_insert(0);
         *attempts += 1;
         let attempts = *attempts;
@@ -690,55 +888,42 @@ impl<'a, B: Backend> Campaign<'a, B> {
             self.finished.insert(key);
             self.progress.pose_finished(key, false);
         }
-        Ok(State::Recover {
-            sphere,
-            coupled: true,
-        })
+        Ok(())
     }
 
-    /// After a failed contact: retreat and try again, or skip the sphere.
-    fn retry_contact(&mut self, sphere: usize, reason: &str) -> Result<State, CampaignError> {
-        self.contact_failures[sphere] += 1;
-        if self.contact_failures[sphere] > self.settings.process.max_retries {
-            self.retreat(sphere)?;
-            self.skip_sphere(
-                sphere,
-                &format!("{reason} ({} attempts)", self.contact_failures[sphere]),
-            )?;
-            return self.next_sphere(sphere + 1);
-        }
+    /// Uncoupled after a failed approach or contact: once a stop has cleared, back to the
+    /// approach frame to try the contact again.
+    fn retreat_to_try_again(&mut self, sphere: usize) -> Result<(), CampaignError> {
         self.summary.recoveries += 1;
         self.wait_for_stop_to_clear()?;
-        self.retreat(sphere)?;
-        Ok(State::Contact { sphere })
+        self.retreat(sphere)
     }
 
-    fn recover_then_contact(
+    /// After a fault that may have left the coupling seated: waits for the link and for a stop
+    /// to clear (moving before would spend every retry at once), then decouples and retreats.
+    fn recover(&mut self, sphere: usize) -> Result<(), CampaignError> {
+        self.summary.recoveries += 1;
+        self.wait_for_the_link()?;
+        self.wait_for_stop_to_clear()?;
+        self.decouple_and_retreat(sphere, "decouple during recovery")
+    }
+
+    /// Leaves `sphere` as `leave` says and skips every pose of it not finished yet.
+    fn skip_sphere(
         &mut self,
         sphere: usize,
-        outcome: Outcome,
-    ) -> Result<State, CampaignError> {
-        self.contact_failures[sphere] += 1;
-        if self.contact_failures[sphere] > self.settings.process.max_retries {
-            self.summary.recoveries += 1;
-            self.wait_for_stop_to_clear()?;
-            self.decouple_and_retreat(sphere, "decouple before skipping the sphere")?;
-            self.skip_sphere(
-                sphere,
-                &format!(
-                    "coupling failed {} times, last: {outcome:?}",
-                    self.contact_failures[sphere]
-                ),
-            )?;
-            return self.next_sphere(sphere + 1);
+        leave: Leave,
+        reason: &str,
+    ) -> Result<(), CampaignError> {
+        match leave {
+            Leave::AsIs => {}
+            Leave::Retreat => self.retreat(sphere)?,
+            Leave::Decouple => {
+                self.summary.recoveries += 1;
+                self.wait_for_stop_to_clear()?;
+                self.decouple_and_retreat(sphere, "decouple before skipping the sphere")?;
+            }
         }
-        Ok(State::Recover {
-            sphere,
-            coupled: true,
-        })
-    }
-
-    fn skip_sphere(&mut self, sphere: usize, reason: &str) -> Result<(), CampaignError> {
         for (pose, _) in &self.plans[sphere].poses {
             let key = PoseKey {
                 sphere,
@@ -750,26 +935,43 @@ impl<'a, B: Backend> Campaign<'a, B> {
                 self.progress.pose_finished(key, false);
             }
         }
-        self.store.set_sphere(sphere, "skipped", Some(reason))?;
+        self.store
+            .set_sphere(sphere, SphereStatus::Skipped, Some(reason))?;
         self.summary
             .skipped_spheres
             .push((sphere, reason.to_owned()));
         Ok(())
     }
 
+    fn release(&mut self, sphere: usize) -> Result<(), CampaignError> {
+        self.decouple_and_retreat(sphere, "decouple")?;
+        self.store.set_sphere(sphere, SphereStatus::Done, None)?;
+        Ok(())
+    }
+
+    fn go_home(&mut self) -> Result<(), CampaignError> {
+        let result = self.joint_move(self.settings.process.home_joints)?;
+        if result.outcome != Outcome::Done {
+            self.fault(None, None, "return home", result.outcome)?;
+        }
+        Ok(())
+    }
+
+    // The motions the states are made of.
+
     /// Pulls the coupling off the sphere and moves back to its approach frame.
     fn decouple_and_retreat(&mut self, sphere: usize, what: &str) -> Result<(), CampaignError> {
         let process = &self.settings.process;
-        let kind = MotionKind::Decouple {
+        let kind = MotionKind::Decouple(Decouple {
             distance_mm: process.decouple_distance_mm,
             speed_mm_s: DECOUPLE_SPEED_MM_S,
             impedance: impedance(Vector3::repeat(DECOUPLE_STIFFNESS), process),
-        };
+        });
         let time = process.decouple_distance_mm / DECOUPLE_SPEED_MM_S + TIME_MARGIN_S;
         let limits = self.limits(time, f64::INFINITY, None);
         let result = self.run_motion(kind, limits, false)?;
         if result.outcome != Outcome::Done {
-            self.fault(sphere, None, what, result.outcome)?;
+            self.fault(Some(sphere), None, what, result.outcome)?;
         }
         self.retreat(sphere)
     }
@@ -778,9 +980,9 @@ impl<'a, B: Backend> Campaign<'a, B> {
     /// impedance, then a joint move onto the approach posture, which also restores the arm's
     /// configuration if a fault left it in another one.
     fn retreat(&mut self, sphere: usize) -> Result<(), CampaignError> {
-        let process = self.settings.process.clone();
+        let process = &self.settings.process;
         let target = self.approach_pose(sphere);
-        let kind = MotionKind::Cartesian {
+        let kind = MotionKind::Cartesian(CartesianMove {
             pose: target,
             arm_angle: None,
             impedance: Impedance::uniform(
@@ -789,25 +991,31 @@ impl<'a, B: Backend> Campaign<'a, B> {
                 process.damping_ratio,
             ),
             linear_mm_s: process.free_velocity_mm_s,
-            angular_rad_s: process.sweep_angular_velocity * 2.0,
-        };
-        let limits = self.limits(30.0, f64::INFINITY, None);
+            angular_rad_s: process.sweep_angular_velocity * RETREAT_ANGULAR_SPEED_FACTOR,
+        });
+        let limits = self.limits(RETREAT_TIME_S, f64::INFINITY, None);
         let result = self.run_motion(kind, limits, false)?;
         if result.outcome != Outcome::Done {
-            self.fault(sphere, None, "retreat", result.outcome)?;
+            self.fault(Some(sphere), None, "retreat", result.outcome)?;
         }
         let config = self.plans[sphere].config;
         if let Ok(q) = self.settings.model.inverse(&target, 0.0, config) {
             let result = self.joint_move(q)?;
             if result.outcome != Outcome::Done {
-                self.fault(sphere, None, "move to the approach posture", result.outcome)?;
+                self.fault(
+                    Some(sphere),
+                    None,
+                    "move to the approach posture",
+                    result.outcome,
+                )?;
             }
         }
         Ok(())
     }
 
     /// Before recovering: holds until a protective stop has cleared and the external force
-    /// (a push, a collision) has fallen below half the force limit, for at most 10 s.
+    /// (a push, a collision) has fallen below half the force limit, for at most
+    /// [`STOP_WAIT_S`].
     fn wait_for_stop_to_clear(&mut self) -> Result<(), CampaignError> {
         let threshold = 0.5 * self.settings.process.force_limit_n;
         // A stop, a push, or a robot that is not (yet) back in its commanding session.
@@ -819,12 +1027,7 @@ impl<'a, B: Backend> Campaign<'a, B> {
         if !blocked(&self.last_state) {
             return Ok(());
         }
-        let limits = self.limits(STOP_WAIT_S + 1.0, f64::INFINITY, None);
-        let limits = MotionLimits {
-            force_n: f64::INFINITY,
-            ..limits
-        };
-        let kind = self.short_hold();
+        let (kind, limits) = self.waiting_hold();
         let start = self.last_state.time;
         // The robot's clock bounds the wait while states arrive; the count bounds it when
         // none do (a silent link: each attempt then ends after the loop's lost-cycle limit).
@@ -839,27 +1042,11 @@ impl<'a, B: Backend> Campaign<'a, B> {
         Ok(())
     }
 
-    /// A 50 ms hold at the settle stiffness: what waiting for a stop, a push or the link does.
-    fn short_hold(&self) -> MotionKind {
-        MotionKind::Hold {
-            duration_s: 0.05,
-            impedance: Impedance::uniform(
-                self.settings.process.settle_stiffness,
-                self.settings.process.rotational_stiffness,
-                self.settings.process.damping_ratio,
-            ),
-        }
-    }
-
     /// Holds until a motion gets through the link again (states arriving, the session
     /// commanding), for at most [`LINK_WAIT`] of wall time: while the link is down every
     /// motion ends on its first cycle, and recovering then would spend every retry at once.
     fn wait_for_the_link(&mut self) -> Result<(), CampaignError> {
-        let kind = self.short_hold();
-        let limits = MotionLimits {
-            force_n: f64::INFINITY,
-            ..self.limits(1.0, f64::INFINITY, None)
-        };
+        let (kind, limits) = self.waiting_hold();
         let began = std::time::Instant::now();
         loop {
             let result = self.run_motion(kind, limits, false)?;
@@ -875,12 +1062,31 @@ impl<'a, B: Backend> Campaign<'a, B> {
         }
     }
 
+    /// A short hold at the settle stiffness, with no force limit: what waiting for a stop, a
+    /// push or the link does.
+    fn waiting_hold(&self) -> (MotionKind, MotionLimits) {
+        let process = &self.settings.process;
+        let kind = MotionKind::Hold(Hold {
+            duration_s: WAITING_HOLD_S,
+            impedance: Impedance::uniform(
+                process.settle_stiffness,
+                process.rotational_stiffness,
+                process.damping_ratio,
+            ),
+        });
+        let limits = MotionLimits {
+            force_n: f64::INFINITY,
+            ..self.limits(WAITING_HOLD_TIME_LIMIT_S, f64::INFINITY, None)
+        };
+        (kind, limits)
+    }
+
     fn joint_move(&mut self, target: JointVector) -> Result<MotionResult, CampaignError> {
-        let kind = MotionKind::Joint {
+        let kind = MotionKind::Joint(JointMove {
             target,
             velocity_fraction: JOINT_MOVE_VELOCITY_FRACTION,
-        };
-        let limits = self.limits(60.0, f64::INFINITY, None);
+        });
+        let limits = self.limits(JOINT_MOVE_TIME_S, f64::INFINITY, None);
         self.run_motion(kind, limits, false)
     }
 
@@ -901,29 +1107,23 @@ impl<'a, B: Backend> Campaign<'a, B> {
             record,
         };
         // The stiffness schedule, for the record.
-        let detail = match kind {
-            MotionKind::Joint { .. } => "joint move".to_owned(),
-            MotionKind::Cartesian { impedance, .. }
-            | MotionKind::UntilForce { impedance, .. }
-            | MotionKind::Hold { impedance, .. }
-            | MotionKind::Decouple { impedance, .. }
-            | MotionKind::SetImpedance { impedance } => {
+        let detail = match kind.impedance() {
+            None => kind.name().to_owned(),
+            Some(impedance) => {
                 let k = impedance.translational;
-                let name = match kind {
-                    MotionKind::Cartesian { .. } => "cartesian move",
-                    MotionKind::UntilForce { .. } => "move until force",
-                    MotionKind::Hold { .. } => "hold",
-                    MotionKind::SetImpedance { .. } => "set impedance",
-                    _ => "decouple",
-                };
                 format!(
-                    "{name}: stiffness {} {} {} N/m, {} Nm/rad, damping {}",
-                    k.x, k.y, k.z, impedance.rotational, impedance.damping_ratio
+                    "{}: stiffness {} {} {} N/m, {} Nm/rad, damping {}",
+                    kind.name(),
+                    k.x,
+                    k.y,
+                    k.z,
+                    impedance.rotational,
+                    impedance.damping_ratio
                 )
             }
         };
         self.store
-            .event(self.last_state.time, "motion", None, &detail)?;
+            .event(self.last_state.time, EventKind::Motion, None, &detail)?;
         let mut request = Request::Start(motion);
         loop {
             match self.control.requests.push(request) {

@@ -34,7 +34,7 @@ pub struct SweepPose {
 impl SweepPose {
     /// The coupled setpoint orientation for the approach orientation `approach`.
     pub fn orientation(&self, approach: &Rotation3<f64>) -> Rotation3<f64> {
-        rotation_xyz(self.rotation[0], self.rotation[1], self.rotation[2]) * approach
+        SweepPoint::from(self).orientation(approach)
     }
 }
 
@@ -247,7 +247,33 @@ pub fn plan_sphere(
 }
 
 /// A point of a sweep path: rotations about the base axes and arm angle [rad].
-pub type SweepPoint = ([f64; 3], f64);
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct SweepPoint {
+    pub rotation: [f64; 3],
+    pub arm_angle: f64,
+}
+
+impl SweepPoint {
+    /// Where a sphere's sweep begins: coupled at the approach orientation, arm angle 0.
+    pub const COUPLED: SweepPoint = SweepPoint {
+        rotation: [0.0; 3],
+        arm_angle: 0.0,
+    };
+
+    /// The coupled setpoint orientation for the approach orientation `approach`.
+    pub fn orientation(&self, approach: &Rotation3<f64>) -> Rotation3<f64> {
+        rotation_xyz(self.rotation[0], self.rotation[1], self.rotation[2]) * approach
+    }
+}
+
+impl From<&SweepPose> for SweepPoint {
+    fn from(pose: &SweepPose) -> Self {
+        SweepPoint {
+            rotation: pose.rotation,
+            arm_angle: pose.arm_angle,
+        }
+    }
+}
 
 /// What a coupled move on one sphere is checked against: the daemon's model, the coupled
 /// centre, the approach orientation and the arm's configuration.
@@ -267,14 +293,14 @@ impl Coupled<'_> {
     pub fn leg_is_safe(&self, from: SweepPoint, to: SweepPoint) -> bool {
         const POINTS: usize = 16;
         const MAX_STEP: f64 = 15.0 * std::f64::consts::PI / 180.0;
-        let orientation = |p: &SweepPoint| rotation_xyz(p.0[0], p.0[1], p.0[2]) * self.approach;
-        let start = orientation(&from);
-        let turn = crate::model::rotation_vector(&(orientation(&to) * start.inverse()));
+        let start = from.orientation(self.approach);
+        let turn =
+            crate::model::rotation_vector(&(to.orientation(self.approach) * start.inverse()));
         let mut previous: Option<JointVector> = None;
         for i in 0..=POINTS {
             let s = i as f64 / POINTS as f64;
             let rotation = Rotation3::new(turn * s) * start;
-            let psi = from.1 + (to.1 - from.1) * s;
+            let psi = from.arm_angle + (to.arm_angle - from.arm_angle) * s;
             let pose = Pose::from_parts(Translation3::from(*self.centre), rotation);
             let Ok(q) = self.model.inverse(&pose, psi, self.config) else {
                 return false;
@@ -304,9 +330,9 @@ impl Coupled<'_> {
             for &coordinate in &order {
                 let mut next = point;
                 if coordinate < 3 {
-                    next.0[coordinate] = to.0[coordinate];
+                    next.rotation[coordinate] = to.rotation[coordinate];
                 } else {
-                    next.1 = to.1;
+                    next.arm_angle = to.arm_angle;
                 }
                 if next == point {
                     continue;

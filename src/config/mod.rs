@@ -103,6 +103,10 @@ pub struct CellConfig {
     pub base: Pose,
 }
 
+/// The hold stiffness of a configuration written before `process.hold_stiffness_n_per_m`
+/// existed (a campaign stored with one resumes as it ran) [N/m].
+pub const HOLD_STIFFNESS_BEFORE_THE_KEY: f64 = 500.0;
+
 /// Algorithm 2's parameters, in SI-with-millimetres units.
 #[derive(Clone, Debug)]
 pub struct ProcessConfig {
@@ -141,6 +145,8 @@ pub struct ProcessConfig {
     pub force_limit_n: f64,
     /// [mm]
     pub decouple_distance_mm: f64,
+    /// Translational stiffness the control loop holds the TCP with when no motion runs [N/m].
+    pub hold_stiffness: f64,
     pub max_retries: u32,
     pub sweep: SweepGrid,
 }
@@ -790,6 +796,10 @@ fn resolve_process(
             300.0,
             "a distance above 0 and at most 300 mm",
         )?,
+        hold_stiffness: match &p.hold_stiffness_n_per_m {
+            Some(value) => stiffness(value, "hold_stiffness_n_per_m")?,
+            None => HOLD_STIFFNESS_BEFORE_THE_KEY,
+        },
         max_retries: *p.max_retries.get_ref(),
         sweep: SweepGrid {
             rotation_x: grid(&sweep.rotation_x_deg, "rotation_x_deg")?,

@@ -120,6 +120,9 @@ pub struct RawProcess {
     pub sweep_angular_velocity_deg_s: Spanned<f64>,
     pub force_limit_n: Spanned<f64>,
     pub decouple_distance_mm: Spanned<f64>,
+    /// Absent in configurations written before it existed: those held at
+    /// [`super::HOLD_STIFFNESS_BEFORE_THE_KEY`].
+    pub hold_stiffness_n_per_m: Option<Spanned<f64>>,
     pub max_retries: Spanned<u32>,
     pub sweep: RawSweep,
 }

@@ -25,7 +25,9 @@ use crate::hal::{
 use crate::model::{JointVector, RobotModel};
 
 use motion::Active;
-pub use motion::{Motion, MotionKind, MotionLimits};
+pub use motion::{
+    CartesianMove, Decouple, Hold, JointMove, Motion, MotionKind, MotionLimits, UntilForce,
+};
 pub use stats::{Histogram, LoopStats};
 
 /// How a motion ended.
@@ -106,6 +108,9 @@ pub struct LoopSettings {
     pub max_lost_cycles: u32,
     /// How long `receive` waits for a state [s], as a multiple of the period.
     pub receive_timeout_periods: f64,
+    /// The impedance the loop holds the TCP with when no motion runs: from the first state,
+    /// after a stop request.
+    pub hold_impedance: Impedance,
     /// Virtual clock: the robot's time runs only while a motion does, so a run is the same
     /// whatever the machine's pace. With no motion the loop waits for the next request, and
     /// when the event ring is full it waits for the supervisor instead of dropping. In real
@@ -312,7 +317,8 @@ impl<B: Backend> ControlLoop<B> {
                 self.state = state;
                 if !self.have_state {
                     self.have_state = true;
-                    self.command = hold_here(&self.settings.model, &state);
+                    self.command =
+                        hold_here(&self.settings.model, &state, self.settings.hold_impedance);
                 }
                 self.filter_force();
                 self.telemetry
@@ -353,7 +359,7 @@ impl<B: Backend> ControlLoop<B> {
             match request {
                 Request::Start(motion) => {
                     if let Some(active) = self.active.take() {
-                        self.end(active.motion.id, Outcome::Stopped);
+                        self.end(active.id, Outcome::Stopped);
                     }
                     if !self.have_state {
                         self.end(motion.id, Outcome::CommunicationLost);
@@ -366,13 +372,17 @@ impl<B: Backend> ControlLoop<B> {
                 }
                 Request::Stop => {
                     if let Some(active) = self.active.take() {
-                        self.end(active.motion.id, Outcome::Stopped);
+                        self.end(active.id, Outcome::Stopped);
                     }
-                    self.command = hold_here(&self.settings.model, &self.state);
+                    self.command = hold_here(
+                        &self.settings.model,
+                        &self.state,
+                        self.settings.hold_impedance,
+                    );
                 }
                 Request::Shutdown => {
                     if let Some(active) = self.active.take() {
-                        self.end(active.motion.id, Outcome::Stopped);
+                        self.end(active.id, Outcome::Stopped);
                     }
                     self.shutdown = true;
                 }
@@ -399,10 +409,10 @@ impl<B: Backend> ControlLoop<B> {
                 self.backend.period(),
                 &mut self.command,
             );
-            if active.motion.record && self.lost_in_a_row == 0 {
+            if active.record && self.lost_in_a_row == 0 {
                 let sample = sample_of(&self.state, &self.command.impedance, &filtered);
                 self.push(Event::Sample {
-                    motion: active.motion.id,
+                    motion: active.id,
                     sample,
                 });
             }
@@ -418,11 +428,10 @@ impl<B: Backend> ControlLoop<B> {
                         | Outcome::ForceLimit
                 ) {
                     // Hold where the robot is, at the motion's own impedance.
-                    let impedance = self.command.impedance;
-                    self.command = hold_here(&self.settings.model, &self.state);
-                    self.command.impedance = impedance;
+                    self.command =
+                        hold_here(&self.settings.model, &self.state, self.command.impedance);
                 }
-                self.end(active.motion.id, outcome);
+                self.end(active.id, outcome);
             }
             None => self.active = Some(active),
         }
@@ -455,8 +464,8 @@ impl<B: Backend> ControlLoop<B> {
     }
 }
 
-/// A Cartesian command that holds the TCP where the controller sees it now.
-pub fn hold_here(model: &RobotModel, state: &RobotState) -> Command {
+/// A Cartesian command that holds the TCP where the controller sees it now, at `impedance`.
+pub fn hold_here(model: &RobotModel, state: &RobotState, impedance: Impedance) -> Command {
     let q = state.measured_joints;
     let psi = model.arm_angle(&q).map_or(0.0, |(psi, _)| psi);
     Command {
@@ -464,7 +473,7 @@ pub fn hold_here(model: &RobotModel, state: &RobotState) -> Command {
         joints: q,
         pose: model.tcp(&q),
         arm_angle: psi,
-        impedance: Impedance::default(),
+        impedance,
     }
 }
 

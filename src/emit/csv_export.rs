@@ -126,7 +126,7 @@ pub fn write_csv(store: &Store, campaign: &str, folder: &Path) -> Result<ExportR
             }
             None => record.extend(std::iter::repeat_n(String::new(), 14)),
         }
-        record.push(pose.row.status.clone());
+        record.push(pose.row.status.as_str().to_owned());
         record.push(pose.row.attempts.to_string());
         record.push(pose.row.reason.clone().unwrap_or_default());
         poses.write_record(&record).map_err(failed(&poses_path))?;

@@ -18,7 +18,7 @@ use std::path::Path;
 use serde_json::json;
 
 use super::{EmitError, ExportReport, for_each_finished};
-use crate::store::Store;
+use crate::store::{PoseStatus, Store};
 
 /// The channels, in the order they are added.
 pub const TOPICS: [&str; 4] = ["/joint_states", "/torques", "/wrench", "/pose_events"];
@@ -85,7 +85,7 @@ fn schemas() -> [(&'static str, serde_json::Value); 4] {
                     "sequence": { "type": "integer" },
                     "sphere": { "type": "integer", "description": "1-based" },
                     "pose_index": { "type": "integer" },
-                    "status": { "type": "string", "enum": ["recorded", "skipped"] },
+                    "status": { "type": "string", "enum": [PoseStatus::Recorded.as_str(), PoseStatus::Skipped.as_str()] },
                     "attempts": { "type": "integer" },
                     "reason": { "type": "string" },
                     "target_rotation": vector("rotations about the base x, y, z", "rad", 3),
@@ -178,7 +178,7 @@ pub fn write_mcap(store: &Store, campaign: &str, path: &Path) -> Result<ExportRe
             "sequence": pose.sequence,
             "sphere": sphere,
             "pose_index": index,
-            "status": pose.row.status,
+            "status": pose.row.status.as_str(),
             "attempts": pose.row.attempts,
             "reason": pose.row.reason.clone().unwrap_or_default(),
             "target_rotation": pose.row.planned.rotation,

@@ -116,12 +116,6 @@ impl Impedance {
     }
 }
 
-impl Default for Impedance {
-    fn default() -> Self {
-        Self::uniform(500.0, 50.0, 0.7)
-    }
-}
-
 /// One command, once per cycle.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Command {
@@ -136,6 +130,8 @@ pub struct Command {
     pub impedance: Impedance,
 }
 
+/// No command yet: the robot holds where it is. The setpoints are unused in that mode, and the
+/// impedance is zero so that a Cartesian command built from it must set one.
 impl Default for Command {
     fn default() -> Self {
         Self {
@@ -143,7 +139,7 @@ impl Default for Command {
             joints: JointVector::zeros(),
             pose: Pose::identity(),
             arm_angle: 0.0,
-            impedance: Impedance::default(),
+            impedance: Impedance::uniform(0.0, 0.0, 0.0),
         }
     }
 }

@@ -68,6 +68,11 @@ pub fn loop_settings(config: &Config, virtual_clock: bool) -> LoopSettings {
         model: config.robot_model(),
         max_lost_cycles: config.link.max_lost_cycles,
         receive_timeout_periods: config.link.receive_timeout_periods,
+        hold_impedance: crate::hal::Impedance::uniform(
+            config.process.hold_stiffness,
+            config.process.rotational_stiffness,
+            config.process.damping_ratio,
+        ),
         virtual_clock,
     }
 }

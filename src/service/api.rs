@@ -112,7 +112,7 @@ impl Cell for Api {
         let request = request.into_inner();
         self.shared
             .claim()
-            .map_err(RpcStatus::failed_precondition)?;
+            .map_err(|e| RpcStatus::failed_precondition(e.to_string()))?;
         let (reply, answer) = tokio::sync::oneshot::channel();
         let start = StartRequest {
             new_campaign: request.new_campaign,
@@ -132,7 +132,7 @@ impl Cell for Api {
             Ok(Ok((campaign, resumed))) => {
                 Ok(Response::new(StartCampaignReply { campaign, resumed }))
             }
-            Ok(Err(message)) => Err(RpcStatus::failed_precondition(message)),
+            Ok(Err(refused)) => Err(RpcStatus::failed_precondition(refused.to_string())),
             Err(_) => Err(RpcStatus::unavailable("the supervisor stopped")),
         }
     }
@@ -197,7 +197,7 @@ impl Cell for Api {
         tokio::task::spawn_blocking(move || {
             let (name, folder) = shared
                 .campaign_folder(&request.campaign)
-                .map_err(RpcStatus::not_found)?;
+                .map_err(|e| RpcStatus::not_found(e.to_string()))?;
             let store = Store::open_read_only(&folder.join(STORE_FILE))
                 .map_err(|e| RpcStatus::internal(e.to_string()))?;
             if shared.pose_streams.fetch_add(1, Ordering::SeqCst) >= MAX_POSE_STREAMS {
@@ -248,7 +248,7 @@ impl Cell for Api {
 fn calibration(shared: &Shared, campaign: &str) -> Result<Calibration, RpcStatus> {
     let (campaign, folder) = shared
         .campaign_folder(campaign)
-        .map_err(RpcStatus::not_found)?;
+        .map_err(|e| RpcStatus::not_found(e.to_string()))?;
     match std::fs::read_to_string(folder.join(MODEL_FILE)) {
         Ok(model_toml) => Ok(Calibration {
             campaign,
@@ -358,7 +358,7 @@ fn pose_record(campaign: &str, pose: &FinishedPose, samples: &[Sample]) -> PoseR
         campaign: campaign.to_owned(),
         sphere: key.sphere as u32 + 1,
         pose_index: key.index as u32,
-        status: pose.row.status.clone(),
+        status: pose.row.status.as_str().to_owned(),
         attempts: pose.row.attempts,
         reason: pose.row.reason.clone().unwrap_or_default(),
         target_rotation: pose.row.planned.rotation.to_vec(),

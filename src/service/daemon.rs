@@ -16,14 +16,19 @@ use tokio::sync::watch;
 
 use super::proto::{DaemonState, Status};
 use super::shared::{
-    ServiceError, Shared, StartRequest, latest_campaign, next_campaign_name, read_token,
+    ResumeError, ServiceError, Shared, StartError, StartRequest, latest_campaign,
+    next_campaign_name, read_token,
 };
 use super::{notify, realtime};
 use crate::campaign::{self, Campaign, CampaignError, Progress};
 use crate::config::{Autostart, Config};
 use crate::control::{self, ControlHandle};
 use crate::run::{AnyBackend, OpenCampaign, backend_from_config, loop_settings, open_campaign};
-use crate::store::{PoseKey, STORE_FILE, Store};
+use crate::store::{CampaignStatus, EventKind, PoseKey, PoseStatus, STORE_FILE, Store};
+
+/// The status's outcome of a campaign that ended in an error (the others are the store's
+/// [`CampaignStatus`] words).
+const OUTCOME_FAILED: &str = "failed";
 
 /// Longest the API may take to close its connections at the end.
 const API_DRAIN: Duration = Duration::from_secs(5);
@@ -170,7 +175,7 @@ fn serve(
     if !campaign.is_empty() {
         let path = root.join(&campaign).join(STORE_FILE);
         if let Ok(mut store) = Store::open(&path) {
-            let _ = store.event(robot_time, "service-stop", None, &detail);
+            let _ = store.event(robot_time, EventKind::ServiceStop, None, &detail);
             let _ = store.flush();
         }
     }
@@ -227,8 +232,8 @@ impl Supervisor {
     fn unfinished(&self, name: &str) -> Option<String> {
         let store =
             Store::open_read_only(&self.shared.store_root.join(name).join(STORE_FILE)).ok()?;
-        match store.campaign_status().ok()?.as_deref() {
-            Some("complete") => None,
+        match store.campaign_status().ok()? {
+            Some(CampaignStatus::Complete) => None,
             _ => Some(name.to_owned()),
         }
     }
@@ -237,7 +242,7 @@ impl Supervisor {
     fn start(&mut self, request: StartRequest) {
         if self.shared.stopping.load(Ordering::SeqCst) {
             if let Some(reply) = request.reply {
-                let _ = reply.send(Err("the daemon is stopping".into()));
+                let _ = reply.send(Err(StartError::Stopping));
             }
             self.shared.release();
             return;
@@ -264,21 +269,27 @@ impl Supervisor {
         // reloaded since: one campaign, one set of parameters.
         let config = if resumed {
             self.resume_config(&name, &folder)
+                .map_err(|source| StartError::Resume {
+                    name: name.clone(),
+                    source,
+                })
         } else {
             Ok(self.config.clone())
         };
         let opened = config.and_then(|config| {
             open_campaign(&folder, &config, poses, None, scenario.as_deref())
                 .map(|opened| (opened, config))
-                .map_err(|e| e.to_string())
+                .map_err(|source| StartError::Open {
+                    name: name.clone(),
+                    source,
+                })
         });
         let (opened, config) = match opened {
             Ok(opened) => opened,
-            Err(e) => {
-                let message = format!("cannot start campaign {name}: {e}");
-                self.report_error(&message);
+            Err(refused) => {
+                self.report_error(&refused.to_string());
                 if let Some(reply) = request.reply {
-                    let _ = reply.send(Err(message));
+                    let _ = reply.send(Err(refused));
                 }
                 self.shared.release();
                 return;
@@ -302,8 +313,14 @@ impl Supervisor {
     /// for right after finds it).
     fn announce(&self, name: &str, folder: &Path, opened: &OpenCampaign) {
         let counts = opened.store.poses().map(|poses| {
-            let recorded = poses.iter().filter(|p| p.status == "recorded").count();
-            let skipped = poses.iter().filter(|p| p.status == "skipped").count();
+            let recorded = poses
+                .iter()
+                .filter(|p| p.status == PoseStatus::Recorded)
+                .count();
+            let skipped = poses
+                .iter()
+                .filter(|p| p.status == PoseStatus::Skipped)
+                .count();
             (recorded as u32, skipped as u32)
         });
         let last_sequence = opened.store.last_sequence().unwrap_or(0);
@@ -328,12 +345,9 @@ impl Supervisor {
 
     /// The configuration to resume campaign `name` with: the running one with the process the
     /// campaign was started with; refused when the campaign was started in another cell.
-    fn resume_config(&self, name: &str, folder: &Path) -> Result<Config, String> {
-        let store = Store::open_read_only(&folder.join(STORE_FILE)).map_err(|e| e.to_string())?;
-        let text = store
-            .campaign_config()
-            .map_err(|e| e.to_string())?
-            .unwrap_or_default();
+    fn resume_config(&self, name: &str, folder: &Path) -> Result<Config, ResumeError> {
+        let store = Store::open_read_only(&folder.join(STORE_FILE))?;
+        let text = store.campaign_config()?.unwrap_or_default();
         let base = self
             .config
             .source
@@ -341,9 +355,7 @@ impl Supervisor {
             .map(Path::to_owned)
             .unwrap_or_default();
         let label = folder.join("(configuration stored with the campaign)");
-        let stored = Config::parse(&text, &label, &base).map_err(|e| {
-            format!("its stored configuration does not load ({e}); start a new campaign")
-        })?;
+        let stored = Config::parse(&text, &label, &base).map_err(ResumeError::StoredConfig)?;
         let running = &self.config;
         let same_cell = stored.robot.nominal == running.robot.nominal
             && stored.robot.limits == running.robot.limits
@@ -353,10 +365,9 @@ impl Supervisor {
             && stored.cell.sphere_centres == running.cell.sphere_centres
             && stored.cell.base == running.cell.base;
         if !same_cell {
-            return Err(format!(
-                "campaign {name} was started with another robot, tool or cell than the daemon \
-                 runs now; start a new campaign (StartCampaign with new_campaign)"
-            ));
+            return Err(ResumeError::OtherCell {
+                name: name.to_owned(),
+            });
         }
         Ok(Config {
             process: stored.process,
@@ -393,7 +404,7 @@ impl Supervisor {
                 );
                 self.shared
                     .status
-                    .send_modify(|s| s.outcome = "aborted".into());
+                    .send_modify(|s| s.outcome = CampaignStatus::Aborted.to_string());
             }
             Ok(summary) => {
                 eprintln!(
@@ -402,7 +413,7 @@ impl Supervisor {
                 );
                 self.shared
                     .status
-                    .send_modify(|s| s.outcome = "complete".into());
+                    .send_modify(|s| s.outcome = CampaignStatus::Complete.to_string());
                 if self.config.service.calibrate && !self.shared.stopping.load(Ordering::Relaxed) {
                     self.calibrate(name, folder, config);
                 }
@@ -411,7 +422,7 @@ impl Supervisor {
                 self.report_error(&format!("campaign {name} failed: {e}"));
                 self.shared
                     .status
-                    .send_modify(|s| s.outcome = "failed".into());
+                    .send_modify(|s| s.outcome = OUTCOME_FAILED.to_owned());
             }
         }
         notify::status("idle");

@@ -13,7 +13,8 @@ use super::proto::{DaemonState, Status};
 use crate::config::{Config, ConfigError};
 use crate::control::Telemetry;
 use crate::hal::SessionState;
-use crate::store::STORE_FILE;
+use crate::run::RunError;
+use crate::store::{STORE_FILE, StoreError};
 
 /// Prefix of the campaign folders the daemon creates under the store path, followed by the
 /// campaign's number (1, 2, ...; six digits).
@@ -40,11 +41,52 @@ pub enum ServiceError {
     ControlLost(String),
 }
 
+/// Why a campaign did not start.
+#[derive(Debug, thiserror::Error)]
+pub enum StartError {
+    #[error("campaign {campaign} is running: abort it first (AbortCampaign, selfcal ctl abort)")]
+    Busy { campaign: String },
+    #[error("the daemon is stopping")]
+    Stopping,
+    #[error("cannot start campaign {name}: {source}")]
+    Resume { name: String, source: ResumeError },
+    #[error("cannot start campaign {name}: {source}")]
+    Open { name: String, source: RunError },
+}
+
+/// Why an unfinished campaign cannot be resumed by the daemon as it runs now.
+#[derive(Debug, thiserror::Error)]
+pub enum ResumeError {
+    #[error(transparent)]
+    Store(#[from] StoreError),
+    #[error("its stored configuration does not load ({0}); start a new campaign")]
+    StoredConfig(ConfigError),
+    #[error(
+        "campaign {name} was started with another robot, tool or cell than the daemon runs \
+         now; start a new campaign (StartCampaign with new_campaign)"
+    )]
+    OtherCell { name: String },
+}
+
+/// Why a campaign named in a request has no folder.
+#[derive(Debug, thiserror::Error)]
+pub enum FolderError {
+    #[error("no campaign has been run yet")]
+    NoneYet,
+    #[error("{0:?} is not a campaign name")]
+    NotAName(String),
+    #[error("there is no campaign {0:?}")]
+    Missing(String),
+}
+
+/// A started campaign's name, and whether it was resumed.
+pub(crate) type Started = (String, bool);
+
 /// A request to start (or resume) a campaign, and where to say how it went.
 pub(crate) struct StartRequest {
     pub new_campaign: bool,
     pub poses_per_sphere: Option<usize>,
-    pub reply: Option<oneshot::Sender<Result<(String, bool), String>>>,
+    pub reply: Option<oneshot::Sender<Result<Started, StartError>>>,
 }
 
 /// What the supervisor, the API and the signal thread share.
@@ -75,21 +117,19 @@ impl Shared {
     /// daemon is stopping. The abort flag is cleared here, before the stop check, so a stop
     /// signal (which sets `stopping` first, then `abort`) is either seen here or lands on the
     /// new campaign: never lost.
-    pub fn claim(&self) -> Result<(), String> {
+    pub fn claim(&self) -> Result<(), StartError> {
         if self
             .busy
             .compare_exchange(false, true, Ordering::SeqCst, Ordering::SeqCst)
             .is_err()
         {
             let campaign = self.status.borrow().campaign.clone();
-            return Err(format!(
-                "campaign {campaign} is running: abort it first (AbortCampaign, selfcal ctl abort)"
-            ));
+            return Err(StartError::Busy { campaign });
         }
         self.abort.store(false, Ordering::SeqCst);
         if self.stopping.load(Ordering::SeqCst) {
             self.release();
-            return Err("the daemon is stopping".into());
+            return Err(StartError::Stopping);
         }
         Ok(())
     }
@@ -142,12 +182,11 @@ impl Shared {
     }
 
     /// The folder of campaign `name` (empty: the current or last one).
-    pub fn campaign_folder(&self, name: &str) -> Result<(String, PathBuf), String> {
+    pub fn campaign_folder(&self, name: &str) -> Result<(String, PathBuf), FolderError> {
         let name = if name.is_empty() {
             let current = self.status.borrow().campaign.clone();
             if current.is_empty() {
-                latest_campaign(&self.store_root)
-                    .ok_or_else(|| "no campaign has been run yet".to_owned())?
+                latest_campaign(&self.store_root).ok_or(FolderError::NoneYet)?
             } else {
                 current
             }
@@ -155,11 +194,11 @@ impl Shared {
             name.to_owned()
         };
         if name.contains(['/', '\\']) || name.starts_with('.') {
-            return Err(format!("{name:?} is not a campaign name"));
+            return Err(FolderError::NotAName(name));
         }
         let folder = self.store_root.join(&name);
         if !folder.join(STORE_FILE).is_file() {
-            return Err(format!("there is no campaign {name:?}"));
+            return Err(FolderError::Missing(name));
         }
         Ok((name, folder))
     }

@@ -15,8 +15,19 @@ use signal_hook::iterator::Signals;
 
 use super::notify;
 use super::proto::DaemonState;
-use super::shared::{Shared, read_token};
-use crate::config::Config;
+use super::shared::{ServiceError, Shared, read_token};
+use crate::config::{Config, ConfigError};
+
+/// Why a SIGHUP reloaded nothing.
+#[derive(Debug, thiserror::Error)]
+enum ReloadError {
+    #[error(transparent)]
+    Config(#[from] ConfigError),
+    #[error("{} changed: restart the service to apply them", .0.join(", "))]
+    NeedsRestart(Vec<&'static str>),
+    #[error(transparent)]
+    Token(#[from] ServiceError),
+}
 
 pub(crate) fn start(
     config_path: PathBuf,
@@ -32,8 +43,8 @@ pub(crate) fn start(
                 if signal == SIGHUP {
                     match reload(&config_path, &shared) {
                         Ok(message) => eprintln!("selfcal: SIGHUP: {message}"),
-                        Err(message) => {
-                            eprintln!("selfcal: SIGHUP: nothing reloaded: {message}")
+                        Err(refused) => {
+                            eprintln!("selfcal: SIGHUP: nothing reloaded: {refused}")
                         }
                     }
                     continue;
@@ -75,8 +86,8 @@ pub(crate) fn start(
 /// campaign, the service's poses per sphere, calibrate and the stop timeout take effect
 /// (autostart is read at start only); a file that changes anything else (robot, tool, cell, backend, store, listen
 /// address, real-time set-up) is refused whole, naming what needs a restart.
-fn reload(config_path: &std::path::Path, shared: &Shared) -> Result<String, String> {
-    let new = Config::load(config_path).map_err(|e| e.to_string())?;
+fn reload(config_path: &std::path::Path, shared: &Shared) -> Result<&'static str, ReloadError> {
+    let new = Config::load(config_path)?;
     let old = shared.running_config();
     let mut restart = Vec::new();
     if new.robot.nominal != old.robot.nominal
@@ -109,13 +120,10 @@ fn reload(config_path: &std::path::Path, shared: &Shared) -> Result<String, Stri
         restart.push("service.realtime");
     }
     if !restart.is_empty() {
-        return Err(format!(
-            "{} changed: restart the service to apply them",
-            restart.join(", ")
-        ));
+        return Err(ReloadError::NeedsRestart(restart));
     }
     let token = match &new.service.token_file {
-        Some(path) => Some(read_token(path).map_err(|e| e.to_string())?),
+        Some(path) => Some(read_token(path)?),
         None => None,
     };
     if let Ok(mut current) = shared.token.write() {
@@ -124,7 +132,7 @@ fn reload(config_path: &std::path::Path, shared: &Shared) -> Result<String, Stri
     if let Ok(mut running) = shared.config.write() {
         *running = new;
     }
-    Ok("token, process and service settings reloaded (the running campaign keeps its own)".into())
+    Ok("token, process and service settings reloaded (the running campaign keeps its own)")
 }
 
 impl Shared {

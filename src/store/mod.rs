@@ -17,6 +17,10 @@ use rusqlite::{Connection, OptionalExtension, params};
 
 use crate::control::Sample;
 
+pub mod status;
+
+pub use status::{CampaignStatus, EventKind, PoseStatus, SphereStatus, StreamKind};
+
 /// File name of the store inside a campaign folder.
 pub const STORE_FILE: &str = "campaign.sqlite";
 
@@ -104,7 +108,7 @@ pub struct FinishedPose {
 #[derive(Clone, Debug, PartialEq)]
 pub struct PoseRow {
     pub planned: PlannedPose,
-    pub status: String,
+    pub status: PoseStatus,
     pub attempts: u32,
     pub reason: Option<String>,
 }
@@ -172,11 +176,12 @@ CREATE TABLE IF NOT EXISTS events (
 );
 ";
 
-/// Numbers the finished poses the pose log misses (only a store from before the log has any).
+/// Numbers the finished poses the pose log misses (only a store from before the log has any);
+/// `?1`, `?2`: the recorded and skipped statuses.
 const BACKFILL_POSE_LOG: &str = "
 INSERT OR IGNORE INTO pose_log (sphere, pose_index)
 SELECT p.sphere, p.pose_index FROM poses p
-WHERE p.status IN ('recorded', 'skipped')
+WHERE p.status IN (?1, ?2)
   AND NOT EXISTS (SELECT 1 FROM pose_log l WHERE l.sphere = p.sphere AND l.pose_index = p.pose_index)
 ORDER BY p.sphere, p.pose_index;
 ";
@@ -184,7 +189,7 @@ ORDER BY p.sphere, p.pose_index;
 /// An event waiting for the next transaction.
 struct PendingEvent {
     robot_time: f64,
-    kind: String,
+    kind: EventKind,
     pose: Option<PoseKey>,
     detail: String,
 }
@@ -248,7 +253,10 @@ impl Store {
         // A store written before the pose log existed: its finished poses get numbers in
         // sphere and pose order (the order they were recorded in is not known).
         connection
-            .execute_batch(BACKFILL_POSE_LOG)
+            .execute(
+                BACKFILL_POSE_LOG,
+                params![PoseStatus::Recorded, PoseStatus::Skipped],
+            )
             .map_err(sqlite)?;
         Ok(Self {
             connection,
@@ -284,13 +292,16 @@ impl Store {
             )
             .map_err(sqlite)?;
         if !has_log {
+            // A view takes no parameters: the words are this module's own constants.
             connection
-                .execute_batch(
+                .execute_batch(&format!(
                     "CREATE TEMP VIEW pose_log AS
                      SELECT ROW_NUMBER() OVER (ORDER BY sphere, pose_index) AS sequence,
                             sphere, pose_index
-                     FROM poses WHERE status IN ('recorded', 'skipped')",
-                )
+                     FROM poses WHERE status IN ('{}', '{}')",
+                    PoseStatus::Recorded,
+                    PoseStatus::Skipped
+                ))
                 .map_err(sqlite)?;
         }
         Ok(Self {
@@ -338,15 +349,22 @@ impl Store {
             .map_err(&err)?;
         tx.execute(
             "INSERT OR IGNORE INTO campaign (id, created, seed, poses_per_sphere, scenario, config, status)
-             VALUES (1, ?1, ?2, ?3, ?4, ?5, 'running')",
-            params![created, seed as i64, poses_per_sphere.map(|n| n as i64), scenario, config],
+             VALUES (1, ?1, ?2, ?3, ?4, ?5, ?6)",
+            params![
+                created,
+                seed as i64,
+                poses_per_sphere.map(|n| n as i64),
+                scenario,
+                config,
+                CampaignStatus::Running
+            ],
         )
         .map_err(&err)?;
         for (i, c) in spheres.iter().enumerate() {
             tx.execute(
                 "INSERT OR IGNORE INTO spheres (sphere, x_mm, y_mm, z_mm, status)
-                 VALUES (?1, ?2, ?3, ?4, 'pending')",
-                params![i as i64, c[0], c[1], c[2]],
+                 VALUES (?1, ?2, ?3, ?4, ?5)",
+                params![i as i64, c[0], c[1], c[2], SphereStatus::Pending],
             )
             .map_err(&err)?;
         }
@@ -408,7 +426,7 @@ impl Store {
             let mut insert = tx
                 .prepare(
                     "INSERT OR IGNORE INTO poses (sphere, pose_index, rx, ry, rz, arm_angle, status)
-                     VALUES (?1, ?2, ?3, ?4, ?5, ?6, 'pending')",
+                     VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7)",
                 )
                 .map_err(&err)?;
             for pose in poses {
@@ -419,7 +437,8 @@ impl Store {
                         pose.rotation[0],
                         pose.rotation[1],
                         pose.rotation[2],
-                        pose.arm_angle
+                        pose.arm_angle,
+                        PoseStatus::Pending
                     ])
                     .map_err(&err)?;
             }
@@ -431,10 +450,10 @@ impl Store {
     pub fn finished(&self) -> Result<HashSet<PoseKey>, StoreError> {
         let mut query = self
             .connection
-            .prepare("SELECT sphere, pose_index FROM poses WHERE status IN ('recorded', 'skipped')")
+            .prepare("SELECT sphere, pose_index FROM poses WHERE status IN (?1, ?2)")
             .map_err(|e| self.sqlite(e))?;
         let rows = query
-            .query_map([], |row| {
+            .query_map(params![PoseStatus::Recorded, PoseStatus::Skipped], |row| {
                 Ok(PoseKey {
                     sphere: row.get::<_, i64>(0)? as usize,
                     index: row.get::<_, i64>(1)? as usize,
@@ -478,9 +497,9 @@ impl Store {
         .map_err(&err)?;
         let updated = tx
             .execute(
-                "UPDATE poses SET status = 'recorded', attempts = ?3, reason = NULL
+                "UPDATE poses SET status = ?4, attempts = ?3, reason = NULL
                  WHERE sphere = ?1 AND pose_index = ?2",
-                params![sphere, index, attempts],
+                params![sphere, index, attempts, PoseStatus::Recorded],
             )
             .map_err(&err)?;
         if updated != 1 {
@@ -503,9 +522,15 @@ impl Store {
     ) -> Result<(), StoreError> {
         self.in_transaction(|tx, err| {
             tx.execute(
-                "UPDATE poses SET status = 'skipped', attempts = ?3, reason = ?4
+                "UPDATE poses SET status = ?5, attempts = ?3, reason = ?4
                  WHERE sphere = ?1 AND pose_index = ?2",
-                params![key.sphere as i64, key.index as i64, attempts, reason],
+                params![
+                    key.sphere as i64,
+                    key.index as i64,
+                    attempts,
+                    reason,
+                    PoseStatus::Skipped
+                ],
             )
             .map_err(err)?;
             Self::log_finished(tx, key, err)
@@ -586,7 +611,7 @@ impl Store {
             .map_err(|e| self.sqlite(e))?;
         rows.into_iter()
             .map(|(sequence, row, blobs)| {
-                let summary = match blobs.filter(|_| row.status == "recorded") {
+                let summary = match blobs.filter(|_| row.status == PoseStatus::Recorded) {
                     Some([mean, std, torque]) => Some(PoseSummary {
                         mean_joints: self.summary_floats(&mean, row.planned.key)?,
                         std_joints: self.summary_floats(&std, row.planned.key)?,
@@ -615,8 +640,8 @@ impl Store {
         })
     }
 
-    /// The campaign's status (`running`, `complete`, `aborted`), if it was begun.
-    pub fn campaign_status(&self) -> Result<Option<String>, StoreError> {
+    /// The campaign's status, if it was begun.
+    pub fn campaign_status(&self) -> Result<Option<CampaignStatus>, StoreError> {
         self.connection
             .query_row("SELECT status FROM campaign WHERE id = 1", [], |row| {
                 row.get(0)
@@ -628,7 +653,7 @@ impl Store {
     pub fn set_sphere(
         &mut self,
         sphere: usize,
-        status: &str,
+        status: SphereStatus,
         reason: Option<&str>,
     ) -> Result<(), StoreError> {
         self.in_transaction(|tx, err| {
@@ -641,7 +666,7 @@ impl Store {
         })
     }
 
-    pub fn set_status(&mut self, status: &str) -> Result<(), StoreError> {
+    pub fn set_status(&mut self, status: CampaignStatus) -> Result<(), StoreError> {
         self.in_transaction(|tx, err| {
             tx.execute(
                 "UPDATE campaign SET status = ?1 WHERE id = 1",
@@ -656,13 +681,13 @@ impl Store {
     pub fn event(
         &mut self,
         robot_time: f64,
-        kind: &str,
+        kind: EventKind,
         pose: Option<PoseKey>,
         detail: &str,
     ) -> Result<(), StoreError> {
         self.pending.push(PendingEvent {
             robot_time,
-            kind: kind.to_owned(),
+            kind,
             pose,
             detail: detail.to_owned(),
         });
@@ -727,7 +752,7 @@ impl Store {
     pub fn stream(
         &mut self,
         sphere: usize,
-        kind: &str,
+        kind: StreamKind,
         samples: &[Sample],
     ) -> Result<(), StoreError> {
         let blob = self.encode(samples)?;
@@ -778,12 +803,12 @@ impl Store {
                 "SELECT s.sphere, s.pose_index, s.mean_q, s.std_q, s.mean_tau
                  FROM summaries s JOIN poses p
                    ON p.sphere = s.sphere AND p.pose_index = s.pose_index
-                 WHERE p.status = 'recorded'
+                 WHERE p.status = ?1
                  ORDER BY s.sphere, s.pose_index",
             )
             .map_err(|e| self.sqlite(e))?;
         let rows = query
-            .query_map([], |row| {
+            .query_map(params![PoseStatus::Recorded], |row| {
                 Ok((
                     row.get::<_, i64>(0)?,
                     row.get::<_, i64>(1)?,
@@ -829,7 +854,7 @@ impl Store {
     }
 
     /// The streams (`contact`, `settle`) of a sphere, in order.
-    pub fn streams(&self, sphere: usize, kind: &str) -> Result<Vec<Vec<Sample>>, StoreError> {
+    pub fn streams(&self, sphere: usize, kind: StreamKind) -> Result<Vec<Vec<Sample>>, StoreError> {
         let mut query = self
             .connection
             .prepare("SELECT data FROM streams WHERE sphere = ?1 AND kind = ?2 ORDER BY id")
@@ -843,7 +868,7 @@ impl Store {
     }
 
     /// Details of the events of one kind, in order.
-    pub fn events(&self, kind: &str) -> Result<Vec<String>, StoreError> {
+    pub fn events(&self, kind: EventKind) -> Result<Vec<String>, StoreError> {
         let mut query = self
             .connection
             .prepare("SELECT detail FROM events WHERE kind = ?1 ORDER BY id")
@@ -855,7 +880,7 @@ impl Store {
     }
 
     /// The robot time and detail of the events of one kind, in order.
-    pub fn timed_events(&self, kind: &str) -> Result<Vec<(f64, String)>, StoreError> {
+    pub fn timed_events(&self, kind: EventKind) -> Result<Vec<(f64, String)>, StoreError> {
         let mut query = self
             .connection
             .prepare("SELECT robot_time, detail FROM events WHERE kind = ?1 ORDER BY id")
@@ -867,7 +892,7 @@ impl Store {
     }
 
     /// Counts of events by kind.
-    pub fn event_count(&self, kind: &str) -> Result<u64, StoreError> {
+    pub fn event_count(&self, kind: EventKind) -> Result<u64, StoreError> {
         self.connection
             .query_row(
                 "SELECT COUNT(*) FROM events WHERE kind = ?1",
