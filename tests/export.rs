@@ -269,3 +269,65 @@ fn a_store_from_before_the_pose_log_is_numbered_in_pose_order() {
         vec![(1, key(0, 7)), (2, key(1, 5)), (3, key(0, 3))]
     );
 }
+
+#[test]
+fn a_store_names_its_sample_format_and_one_from_a_newer_build_is_refused() {
+    use selfcal::control::Sample;
+    use selfcal::store::{PlannedPose, PoseKey, record};
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("campaign.sqlite");
+    let key = PoseKey {
+        sphere: 0,
+        index: 0,
+    };
+    let sample = Sample {
+        time: 2.5,
+        joints: [0.5; 7],
+        ..Sample::default()
+    };
+    {
+        let mut store = Store::open(&path).unwrap();
+        store
+            .begin_campaign(1, Some(1), "", "", &[[0.0; 3]; 3])
+            .unwrap();
+        store
+            .plan(&[PlannedPose {
+                key,
+                rotation: [0.0; 3],
+                arm_angle: 0.0,
+            }])
+            .unwrap();
+        store.record_pose(key, 1, &[sample; 3]).unwrap();
+    }
+    let user_version = |path: &Path| -> i64 {
+        rusqlite::Connection::open(path)
+            .unwrap()
+            .query_row("PRAGMA user_version", [], |row| row.get(0))
+            .unwrap()
+    };
+    assert_eq!(user_version(&path), record::SAMPLE_FORMAT);
+    // A store from before the format had a version holds the same bytes: it reads.
+    rusqlite::Connection::open(&path)
+        .unwrap()
+        .pragma_update(None, "user_version", 0)
+        .unwrap();
+    let reader = Store::open_read_only(&path).unwrap();
+    assert_eq!(reader.samples(key).unwrap().unwrap(), vec![sample; 3]);
+    drop(reader);
+    // One from a newer build is refused by a reader and a writer alike, and left as it was.
+    rusqlite::Connection::open(&path)
+        .unwrap()
+        .pragma_update(None, "user_version", record::SAMPLE_FORMAT + 1)
+        .unwrap();
+    for opened in [Store::open_read_only(&path), Store::open(&path)] {
+        let message = opened
+            .err()
+            .expect("a newer format must be refused")
+            .to_string();
+        assert!(
+            message.contains("campaign.sqlite") && message.contains("newer than this build"),
+            "{message}"
+        );
+    }
+    assert_eq!(user_version(&path), record::SAMPLE_FORMAT + 1);
+}

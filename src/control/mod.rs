@@ -70,8 +70,9 @@ pub enum Request {
     Shutdown,
 }
 
-/// One recorded cycle.
-#[derive(Clone, Copy, Debug, Default, PartialEq, serde::Serialize, serde::Deserialize)]
+/// One recorded cycle. The store keeps it in a format of its own (`store::record`), so this
+/// struct can change with the loop.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
 pub struct Sample {
     /// The robot's clock [s].
     pub time: f64,

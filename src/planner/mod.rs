@@ -8,20 +8,20 @@
 //!
 //! - [`profile`]: a DoF's trajectory as constant-jerk phases, sampled exactly at any time.
 //! - [`velocity`]: the velocity interface of one DoF (reach a velocity and acceleration).
-//! - [`position`]: the position interface of one DoF (reach a full state), with the closed
-//!   forms of its families in `peak` and their polynomials' roots in `roots`.
+//! - [`position`]: the position interface of one DoF (reach a full state), in files by step
+//!   (brake, time-optimal, prescribed duration, searched families), with the closed forms of
+//!   its families in `peak` and their polynomials' roots in `roots`.
 //! - `phase`: phase synchronisation (a straight line through the DoFs' space).
 //!
 //! Online use: plan once, sample at any time with [`Trajectory::at`] (every cycle, without
 //! re-planning), and re-plan from the sampled state whenever the target changes.
 //!
 //! Limits hold to [`LIMIT_TOLERANCE`] (rounding) from the first moment a state is inside them.
-//! Durations equal Ruckig's (1e-9 relative) on every problem of the tests against it, and no
-//! valid problem is left unsolved (10 million synchronised 7-DoF position plans by hand). Both
-//! interfaces plan a synchronised 7-DoF motion in less time than Ruckig on average
-//! (`docs/PERFORMANCE.md`); the position interface's slowest plans (p99) are those where a DoF
-//! cannot meet the slowest minimum (a blocked interval), which Ruckig knows from its profiles
-//! and we learn by a failing search.
+//! Durations are meant to equal Ruckig's to rounding and no valid problem to be left unsolved;
+//! `tests/planner_vs_ruckig.rs` checks both against the official library, and
+//! `docs/PERFORMANCE.md` holds the speed figures. The position interface's slowest plans are
+//! those where a DoF cannot meet the slowest minimum (a blocked interval), which Ruckig knows
+//! from its profiles and we learn by a failing search.
 //!
 //! Time synchronisation of the position interface needs the slowest DoF's time-optimal
 //! profile only: every other DoF that has a profile of that duration is proved no slower by

@@ -6,7 +6,7 @@
 //!
 //! Tables: `campaign` (one row: seed, scenario, the effective configuration, status), `spheres`,
 //! `poses` (target, status, attempts, reason), `samples` (per pose, the raw 1 kHz samples as a
-//! postcard blob of [`Sample`]s), `summaries` (per pose: mean and standard deviation of each
+//! blob in the versioned format of [`record`], not the loop's struct), `summaries` (per pose: mean and standard deviation of each
 //! joint [rad], mean of each measured torque [Nm]), `streams` (the contact moves' samples, so
 //! the trigger can be audited), `events` (stiffness changes, triggers, faults, recoveries).
 
@@ -17,6 +17,7 @@ use rusqlite::{Connection, OptionalExtension, params};
 
 use crate::control::Sample;
 
+pub mod record;
 pub mod status;
 
 pub use status::{CampaignStatus, EventKind, PoseStatus, SphereStatus, StreamKind};
@@ -34,7 +35,7 @@ pub enum StoreError {
     #[error("store {path}: cannot encode or decode samples: {source}")]
     Encoding {
         path: String,
-        source: postcard::Error,
+        source: record::RecordError,
     },
     #[error("store {path} is not a selfcal campaign store ({reason})")]
     NotACampaign { path: String, reason: String },
@@ -202,6 +203,8 @@ struct PendingEvent {
 pub struct Store {
     connection: Connection,
     path: String,
+    /// The sample format of the file's blobs (its `user_version`, checked at opening).
+    sample_format: i64,
     pending: Vec<PendingEvent>,
 }
 
@@ -229,6 +232,18 @@ pub fn blob_floats(blob: &[u8]) -> Option<[f64; 7]> {
     Some(out)
 }
 
+/// The sample format of an open file (its `user_version`), refused if this build cannot read it.
+fn sample_format(connection: &Connection, path: &str) -> Result<i64, StoreError> {
+    let format: i64 = connection
+        .query_row("PRAGMA user_version", [], |row| row.get(0))
+        .map_err(wrap(path))?;
+    record::check_format(format).map_err(|source| StoreError::Encoding {
+        path: path.to_owned(),
+        source,
+    })?;
+    Ok(format)
+}
+
 impl Store {
     /// Opens (creating if needed) the store at `path`.
     pub fn open(path: &Path) -> Result<Self, StoreError> {
@@ -249,7 +264,14 @@ impl Store {
         connection
             .pragma_update(None, "synchronous", "FULL")
             .map_err(sqlite)?;
+        let sample_format = sample_format(&connection, &name)?;
         connection.execute_batch(SCHEMA).map_err(sqlite)?;
+        if sample_format != record::SAMPLE_FORMAT {
+            // A new file, or one from before the format had a version (the same bytes).
+            connection
+                .pragma_update(None, "user_version", record::SAMPLE_FORMAT)
+                .map_err(sqlite)?;
+        }
         // A store written before the pose log existed: its finished poses get numbers in
         // sphere and pose order (the order they were recorded in is not known).
         connection
@@ -261,6 +283,7 @@ impl Store {
         Ok(Self {
             connection,
             path: name,
+            sample_format: record::SAMPLE_FORMAT,
             pending: Vec::new(),
         })
     }
@@ -281,6 +304,7 @@ impl Store {
         connection
             .busy_timeout(std::time::Duration::from_secs(30))
             .map_err(sqlite)?;
+        let sample_format = sample_format(&connection, &name)?;
         // A store written before the pose log existed, never opened for writing since: read it
         // through a temporary view in the order the backfill would give (the file is not
         // touched).
@@ -307,19 +331,20 @@ impl Store {
         Ok(Self {
             connection,
             path: name,
+            sample_format,
             pending: Vec::new(),
         })
     }
 
     fn encode(&self, samples: &[Sample]) -> Result<Vec<u8>, StoreError> {
-        postcard::to_allocvec(samples).map_err(|source| StoreError::Encoding {
+        record::encode(samples).map_err(|source| StoreError::Encoding {
             path: self.path.clone(),
             source,
         })
     }
 
     fn decode(&self, blob: &[u8]) -> Result<Vec<Sample>, StoreError> {
-        postcard::from_bytes(blob).map_err(|source| StoreError::Encoding {
+        record::decode(self.sample_format, blob).map_err(|source| StoreError::Encoding {
             path: self.path.clone(),
             source,
         })

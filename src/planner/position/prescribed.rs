@@ -1,0 +1,183 @@
+//! The prescribed-duration step (synchronisation): a profile that lasts exactly the common
+//! duration. The families are tried in turn until one has it: a cruise at the peak velocity
+//! that takes up the spare time (closed form, which has the profile in almost every plan); a
+//! first or last jerk arc and a velocity-interface motion of the rest, the arc's length
+//! searched; two velocity-interface motions of prescribed durations split at fixed fractions,
+//! the peak velocity searched. A duration no family reaches lies in a blocked interval.
+
+use std::ops::ControlFlow;
+
+use super::search::{Arc, First, Last, ThroughPeak, peak_kinks, solve_family};
+use super::time_optimal::through_peak_roots;
+use super::{Cruise, Keep, PositionLimits, after_brake, brake};
+use crate::planner::profile::{DofState, Profile};
+use crate::planner::velocity::AccelerationLimits;
+
+/// A profile from `start` to `target` that lasts exactly `duration`, or `None` if none of the
+/// families below has one (then `duration` lies in a blocked interval, or below the minimum).
+///
+/// In turn, until one has a profile: a time-optimal velocity-interface motion to a peak
+/// velocity `vp` (zero acceleration), a cruise at `vp` that takes up the spare time, and one to
+/// the target, `vp` in closed form; a first or last jerk arc and a motion of the rest of the
+/// duration, the arc's length searched; two velocity-interface motions of prescribed durations
+/// split at a few fractions of the total, `vp` searched.
+pub fn step_with_duration(
+    original_start: &DofState,
+    target: &DofState,
+    limits: &PositionLimits,
+    duration: f64,
+) -> Option<Profile> {
+    step_with_duration_of(original_start, target, limits, duration, Families::All)
+}
+
+/// Which families a prescribed-duration search ([`step_with_duration_of`]) tries.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Families {
+    /// The closed forms only (a cruise at the peak velocity takes up the spare time): they have
+    /// the profile in all but a few plans in a thousand, and refuse a duration cheaply.
+    ClosedForm,
+    /// Every family, the searched ones too.
+    All,
+}
+
+/// [`step_with_duration`] with only the `families` given.
+pub fn step_with_duration_of(
+    original_start: &DofState,
+    target: &DofState,
+    limits: &PositionLimits,
+    duration: f64,
+    families: Families,
+) -> Option<Profile> {
+    let braking = brake(original_start, limits);
+    let braked = original_start.after_all(&braking);
+    let brake_duration: f64 = braking.iter().map(|phase| phase.1).sum();
+    let remaining = duration - brake_duration;
+    if remaining < -1e-12 {
+        return None;
+    }
+    let remaining = remaining.max(0.0);
+    let found: std::cell::RefCell<Option<Profile>> = std::cell::RefCell::new(None);
+    // The first profile of the duration ends the search.
+    let mut keep = |candidate: &Profile| {
+        let mut found = found.borrow_mut();
+        if found.is_none() && (candidate.duration() - remaining).abs() <= 1e-9 * remaining.max(1.0)
+        {
+            *found = Some(candidate.clone());
+        }
+        if found.is_some() {
+            ControlFlow::Break(())
+        } else {
+            ControlFlow::Continue(())
+        }
+    };
+    let start = &braked;
+    let mut scratch = Profile::new(*start, &[]);
+    let _ = through_peak_roots(
+        start,
+        target,
+        limits,
+        Some(remaining),
+        &mut scratch,
+        &mut keep,
+    );
+    if families == Families::ClosedForm && found.borrow().is_none() {
+        return None;
+    }
+    let kinks = peak_kinks(start, target, limits);
+    // A first (or last) jerk arc and a velocity-interface motion of the remaining duration.
+    if found.borrow().is_none() {
+        let _ = arc_families(start, target, limits, remaining, &mut keep);
+    }
+    for fraction in [0.5, 0.25, 0.75, 0.1, 0.9, 0.02, 0.98] {
+        if found.borrow().is_some() {
+            break;
+        }
+        let first = fraction * remaining;
+        let parts = (Some(first), Some(remaining - first));
+        let split = ThroughPeak {
+            start,
+            target,
+            limits,
+            parts,
+            cruise: Cruise::None,
+        };
+        let _ = solve_family(
+            limits.min_velocity,
+            limits.max_velocity,
+            &kinks,
+            target,
+            limits,
+            &split,
+            &mut keep,
+        );
+    }
+    let main = found.into_inner()?;
+    Some(if braking.is_empty() {
+        main
+    } else {
+        after_brake(original_start, &braking, &main)
+    })
+}
+
+/// The profiles of a prescribed `duration` whose velocity is monotonic while the acceleration
+/// dips or peaks without reaching zero: a first jerk arc, then a velocity-interface motion of
+/// whatever the arc leaves of the duration, and its mirror image in time, a velocity-interface
+/// motion, then a last jerk arc into the target (integrated backwards from it). The arc's
+/// length is the unknown, searched. (Without a duration, `peak`'s shapes with merged middle
+/// ramps have them in closed form.)
+pub(super) fn arc_families(
+    start: &DofState,
+    target: &DofState,
+    limits: &PositionLimits,
+    duration: f64,
+    keep: &mut Keep,
+) -> ControlFlow<()> {
+    let acceleration = &limits.acceleration;
+    let longest = |room: f64| (room / acceleration.jerk).min(duration);
+    for jerk in [acceleration.jerk, -acceleration.jerk] {
+        let arc = Arc {
+            start,
+            target,
+            limits,
+            jerk,
+            duration: Some(duration),
+        };
+        let (room, last_room) = arc_rooms(start, target, acceleration, jerk);
+        if room > 0.0 {
+            solve_family(0.0, longest(room), &[], target, limits, &First(arc), keep)?;
+        }
+        if last_room > 0.0 {
+            solve_family(
+                0.0,
+                longest(last_room),
+                &[],
+                target,
+                limits,
+                &Last(arc),
+                keep,
+            )?;
+        }
+    }
+    ControlFlow::Continue(())
+}
+
+/// How much acceleration an arc at `jerk` has before it reaches a limit: a first arc from the
+/// start's acceleration, and a last arc (backwards in time) from the target's.
+pub(super) fn arc_rooms(
+    start: &DofState,
+    target: &DofState,
+    acceleration: &AccelerationLimits,
+    jerk: f64,
+) -> (f64, f64) {
+    if jerk > 0.0 {
+        (
+            acceleration.max - start.acceleration,
+            target.acceleration - acceleration.min,
+        )
+    } else {
+        (
+            start.acceleration - acceleration.min,
+            acceleration.max - target.acceleration,
+        )
+    }
+}
