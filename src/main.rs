@@ -7,7 +7,6 @@ use std::process::ExitCode;
 use anyhow::{Context, Result, bail};
 use clap::{Parser, Subcommand};
 use nalgebra::{Rotation3, Translation3};
-use selfcal::calib::fit::FitOptions;
 use selfcal::calib::pipeline;
 use selfcal::config::{Config, DEFAULT_CONFIG_NAME, DEFAULT_CONFIG_TOML};
 use selfcal::model::{ArmConfig, JOINTS, JointVector, Pose, Sign};
@@ -359,30 +358,12 @@ fn run(out: &mut impl Write, command: Command) -> Result<ExitCode> {
 }
 
 fn export(out: &mut impl Write, args: ExportArgs) -> Result<ExitCode> {
-    use selfcal::store::STORE_FILE;
-    let path = args.store.join(STORE_FILE);
-    if !path.is_file() {
-        bail!(
-            "{} holds no campaign ({STORE_FILE} is missing)",
-            args.store.display()
-        );
-    }
-    let store = selfcal::store::Store::open_read_only(&path)?;
-    let campaign = args
-        .store
-        .file_name()
-        .map(|name| name.to_string_lossy().into_owned())
-        .unwrap_or_default();
-    let report = match args.format {
-        ExportFormat::Csv => {
-            let folder = args.out.unwrap_or_else(|| args.store.join("export-csv"));
-            selfcal::emit::write_csv(&store, &campaign, &folder)?
-        }
-        ExportFormat::Mcap => {
-            let file = args.out.unwrap_or_else(|| args.store.join("campaign.mcap"));
-            selfcal::emit::write_mcap(&store, &campaign, &file)?
-        }
+    use selfcal::emit::ExportFormat as Format;
+    let format = match args.format {
+        ExportFormat::Csv => Format::Csv,
+        ExportFormat::Mcap => Format::Mcap,
     };
+    let (campaign, report) = selfcal::emit::export_campaign(&args.store, format, args.out)?;
     writeln!(
         out,
         "exported {} poses and {} samples of campaign {campaign}:",
@@ -599,33 +580,10 @@ impl selfcal::campaign::Progress for Bar {
 }
 
 fn dry_run(out: &mut impl Write, args: DryRunArgs) -> Result<ExitCode> {
-    use selfcal::run::dry_run::{self, DryRunOptions};
-    use selfcal::store::STORE_FILE;
-    use std::sync::Arc;
-    use std::sync::atomic::AtomicBool;
+    use selfcal::run::dry_run::{self, DryRunOptions, VALIDATION_POSES};
 
     let config = load_or_default(args.config.as_deref())?;
-    let folder = match (&args.resume, &args.out) {
-        (Some(folder), _) => {
-            let store = folder.join(STORE_FILE);
-            if !store.is_file() {
-                bail!(
-                    "--resume {}: no campaign store ({}) in that folder",
-                    folder.display(),
-                    store.display()
-                );
-            }
-            folder.clone()
-        }
-        (None, Some(folder)) => folder.clone(),
-        (None, None) => {
-            let stamp = std::time::SystemTime::now()
-                .duration_since(std::time::UNIX_EPOCH)
-                .map(|d| d.as_secs())
-                .unwrap_or(0);
-            config.store.path.join(format!("dry-run-{stamp}"))
-        }
-    };
+    let folder = dry_run::campaign_folder(args.resume.as_deref(), args.out.as_deref(), &config)?;
     let options = DryRunOptions {
         config,
         poses_per_sphere: args.poses_per_sphere,
@@ -642,16 +600,8 @@ fn dry_run(out: &mut impl Write, args: DryRunArgs) -> Result<ExitCode> {
             },
         },
     };
-    let abort = Arc::new(AtomicBool::new(false));
-    for signal in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
-        signal_hook::flag::register(signal, Arc::clone(&abort))
-            .context("cannot install the signal handlers")?;
-    }
-    let per_sphere = options
-        .poses_per_sphere
-        .unwrap_or(options.config.process.sweep.len())
-        .min(options.config.process.sweep.len());
-    let bar = indicatif::ProgressBar::new(3 * per_sphere as u64);
+    let abort = selfcal::run::stop_on_signals()?;
+    let bar = indicatif::ProgressBar::new(3 * options.planned_per_sphere() as u64);
     bar.set_style(
         indicatif::ProgressStyle::with_template("{bar:40} {pos}/{len} poses | {msg} | ETA {eta}")
             .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
@@ -741,123 +691,67 @@ fn dry_run(out: &mut impl Write, args: DryRunArgs) -> Result<ExitCode> {
     if args.no_calibrate {
         return Ok(ExitCode::SUCCESS);
     }
-    let folder = report
-        .store_path
-        .parent()
-        .map(Path::to_owned)
-        .unwrap_or_default();
-    let calibration = pipeline::calibrate_store(&folder, None, &pipeline::MethodSpec::Ours, None)
-        .with_context(|| {
-        format!(
-            "the campaign's recordings are kept in {}, but its calibration failed",
-            report.store_path.display()
-        )
-    })?;
+    let calibration = dry_run::calibrate_and_validate(&report)?;
     writeln!(out)?;
-    print_fit(out, &calibration)?;
-    // The paper's method on the same recordings, for the comparison; its failure is reported,
-    // not fatal: ours is the cell's model.
-    let paper_method = selfcal::calib::method::Method::paper();
-    let paper = pipeline::calibrate_store(
-        &folder,
-        None,
-        &pipeline::MethodSpec::Paper,
-        Some(&pipeline::model_file_name(&paper_method, false)),
-    );
+    print_fit(out, &calibration.ours)?;
     writeln!(out)?;
-    let paper = match paper {
-        Ok(paper) => {
-            print_fit_brief(out, &paper)?;
-            Some(paper)
-        }
-        Err(e) => {
-            writeln!(out, "calibration: the paper's method failed: {e}")?;
-            None
-        }
-    };
-    let scenario = report.scenario.clone();
-    let (validation, plots) = pipeline::validate_in_simulator(
-        &calibration,
-        paper.as_ref(),
-        &scenario,
-        report.seed,
-        VALIDATION_POSES,
-    )
-    .context("validation failed")?;
+    match &calibration.paper {
+        Ok(paper) => print_fit_brief(out, paper)?,
+        Err(e) => writeln!(out, "calibration: the paper's method failed: {e}")?,
+    }
     writeln!(out)?;
     writeln!(
         out,
         "validation: the simulated laser tracker (+/-{:.0} um) at {VALIDATION_POSES} configurations spread like Table 4, on the warm arm ({})",
-        scenario.tracker.mpe_mm * 1e3,
-        folder.join(pipeline::MEASUREMENTS_FILE).display()
+        report.scenario.tracker.mpe_mm * 1e3,
+        calibration.measurements.display()
     )?;
     writeln!(
         out,
         "  rows share the frames the tracker measures (the simulator's true base and tool), as the paper's did; \"nominal, configured frames\" is the nominal model placed as the configuration says"
     )?;
-    write!(out, "{}", validation.table)?;
-    writeln!(out, "model  {}", calibration.model_path.display())?;
-    if let Some(paper) = &paper {
+    write!(out, "{}", calibration.validation.table)?;
+    writeln!(out, "model  {}", calibration.ours.model_path.display())?;
+    if let Ok(paper) = &calibration.paper {
         writeln!(out, "model  {}", paper.model_path.display())?;
     }
-    for plot in calibration.plots.iter().chain(&plots) {
+    for plot in calibration.ours.plots.iter().chain(&calibration.plots) {
         writeln!(out, "plot   {}", plot.display())?;
     }
     Ok(ExitCode::SUCCESS)
 }
 
-/// Configurations the simulated tracker measures, as the paper's validation (Table 4).
-const VALIDATION_POSES: usize = 125;
-
 fn sim_robot(out: &mut impl Write, args: SimRobotArgs) -> Result<ExitCode> {
-    use selfcal::sim::fri_server::{FriServer, ServerSettings};
-    use std::sync::Arc;
-    use std::sync::atomic::{AtomicBool, Ordering};
+    use selfcal::run::robot_process::{LISTENING, STOPPED};
+    use selfcal::run::sim_robot::{self, SimRobotOptions};
 
-    let config = load_or_default(args.config.as_deref())?;
-    let (scenario, _) = selfcal::run::scenario_of(args.scenario.as_deref(), None)?;
-    let seed = args.seed.unwrap_or(match &config.backend {
-        selfcal::config::BackendConfig::Sim(sim) => sim.seed,
-        selfcal::config::BackendConfig::FriUdp(_) => 1,
-    });
-    let simulator = selfcal::run::simulator_of(&config, scenario, seed)?;
-    let mut settings = ServerSettings::new(args.listen, args.peer);
-    settings.max_missed_in_a_row = args.max_missed;
-    let mut server = FriServer::bind(settings, simulator)
-        .with_context(|| format!("cannot listen on {}", args.listen))?;
-    let stop = Arc::new(AtomicBool::new(false));
-    for signal in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
-        signal_hook::flag::register(signal, Arc::clone(&stop))
-            .context("cannot install the signal handlers")?;
-    }
+    let options = SimRobotOptions {
+        config: load_or_default(args.config.as_deref())?,
+        scenario: args.scenario,
+        seed: args.seed,
+        listen: args.listen,
+        peer: args.peer,
+        max_missed: args.max_missed,
+    };
+    let mut server = sim_robot::bind(&options)?;
+    let stop = selfcal::run::stop_on_signals()?;
     if args.stop_on_stdin_close {
-        let flag = Arc::clone(&stop);
-        std::thread::spawn(move || {
-            let mut sink = Vec::new();
-            let _ = std::io::Read::read_to_end(&mut std::io::stdin(), &mut sink);
-            flag.store(true, Ordering::Relaxed);
-        });
+        sim_robot::stop_when_stdin_closes(std::sync::Arc::clone(&stop));
     }
     writeln!(
         out,
-        "{}{} period {}",
-        selfcal::run::robot_process::LISTENING,
+        "{LISTENING}{} period {}",
         server.local_addr()?,
         server.simulator().cell().step_s
     )?;
     out.flush()?;
     server.serve(&stop)?;
-    writeln!(
-        out,
-        "{}{}",
-        selfcal::run::robot_process::STOPPED,
-        server.stats()
-    )?;
+    writeln!(out, "{STOPPED}{}", server.stats())?;
     Ok(ExitCode::SUCCESS)
 }
 
 fn print_fit(out: &mut impl Write, calibration: &pipeline::StoreCalibration) -> Result<()> {
-    use selfcal::model::jacobian::{COMPLIANCE_COLUMN, MDH_PARAMETERS, parameter_name};
+    use selfcal::model::jacobian::{parameter_name, parameter_unit};
     let fit = &calibration.fit;
     let per_sphere = calibration.set.per_sphere();
     writeln!(
@@ -938,13 +832,7 @@ fn print_fit(out: &mut impl Write, calibration: &pipeline::StoreCalibration) -> 
     )?;
     writeln!(out, "  parameter              value  unit     std dev")?;
     for (k, (&column, &value)) in fit.columns.iter().zip(&fit.values).enumerate() {
-        let unit = if column >= COMPLIANCE_COLUMN {
-            "rad/Nm"
-        } else if column < MDH_PARAMETERS && column % 2 == 0 {
-            "rad"
-        } else {
-            "mm"
-        };
+        let unit = parameter_unit(column);
         let std = match &fit.std_devs {
             Some(d) => format!("{:.3e}", d[k]),
             None => "(not converged)".to_owned(),
@@ -988,33 +876,24 @@ fn print_fit_brief(out: &mut impl Write, calibration: &pipeline::StoreCalibratio
 
 fn calibrate(out: &mut impl Write, args: CalibrateArgs) -> Result<ExitCode> {
     use selfcal::calib::fit::{Loss, Solver};
-    use selfcal::calib::method::Method;
+    use selfcal::calib::method::MethodRequest;
     let config = args.config.as_deref().map(Config::load).transpose()?;
-    // The fits asked for, from the campaign's configuration (or the one given).
-    let methods = |config: &Config| {
-        let mut methods = Vec::new();
-        if args.method != MethodArg::Paper {
-            let solvers: &[Solver] = match args.solver {
-                SolverArg::Lm => &[Solver::LevenbergMarquardt],
-                SolverArg::NelderMead => &[Solver::NelderMead],
-                SolverArg::Both => &[Solver::LevenbergMarquardt, Solver::NelderMead],
-            };
-            for &solver in solvers {
-                let mut method = Method::ours(&config.calibration);
-                method.options.solver = solver;
-                method.options.loss = match args.loss {
-                    LossArg::Huber => Loss::Huber,
-                    LossArg::Squared => Loss::Squared,
-                };
-                method.sample_per_sphere = args.sample_per_sphere.map(|n| n as usize);
-                methods.push(method);
-            }
-        }
-        if args.method != MethodArg::Ours {
-            methods.push(Method::paper());
-        }
-        methods
+    let request = MethodRequest {
+        ours_solvers: match (args.method, args.solver) {
+            (MethodArg::Paper, _) => Vec::new(),
+            (_, SolverArg::Lm) => vec![Solver::LevenbergMarquardt],
+            (_, SolverArg::NelderMead) => vec![Solver::NelderMead],
+            (_, SolverArg::Both) => vec![Solver::LevenbergMarquardt, Solver::NelderMead],
+        },
+        loss: match args.loss {
+            LossArg::Huber => Loss::Huber,
+            LossArg::Squared => Loss::Squared,
+        },
+        sample_per_sphere: args.sample_per_sphere.map(|n| n as usize),
+        paper: args.method != MethodArg::Ours,
     };
+    // The fits asked for, from the campaign's configuration (or the one given).
+    let methods = |config: &Config| request.methods(&config.calibration);
     let job =
         pipeline::calibrate_folder(&args.store, config, methods, args.measurements.as_deref())?;
     for (k, calibration) in job.calibrations.iter().enumerate() {
@@ -1052,52 +931,28 @@ fn identify(
     config: Option<&Path>,
     configurations: usize,
 ) -> Result<ExitCode> {
-    use selfcal::calib::fit::Problem;
-    use selfcal::calib::identify::{
-        flange_model, halton_configurations, observability_of, paper_candidates,
-        redundant_parameters,
-    };
-    use selfcal::model::jacobian::BASE_ROTATION_COLUMN;
-    let (config, set) = match store {
-        Some(folder) => {
-            let (opened, path) = pipeline::open_store(folder)?;
-            let folder = path.parent().map(Path::to_owned).unwrap_or_default();
-            let config = match config {
-                Some(file) => Config::load(file)?,
-                None => pipeline::stored_config(&opened, &folder)?,
-            };
-            let set = selfcal::calib::PoseSet::from_store(&opened, config.cell.sphere_centres)?;
-            (config, set)
-        }
-        None => {
-            let config = load_or_default(config)?;
-            let set = selfcal::calib::ideal_sweep(&config, &config.nominal_model(), None)?;
-            (config, set)
-        }
-    };
-    let nominal = config.nominal_model();
-    for (what, model) in [
-        ("TCP at the flange, as the paper", flange_model(&nominal)),
-        ("the configured tool", nominal.clone()),
-    ] {
-        let q = halton_configurations(&model, configurations);
-        let result = redundant_parameters(&model, &q, &paper_candidates())?;
+    let config = config.map(Config::load).transpose()?;
+    let report = pipeline::identify(store, config, configurations)?;
+    for tool in &report.algorithm1 {
+        let result = &tool.result;
         writeln!(
             out,
-            "Algorithm 1, {configurations} Halton configurations, {what}: rank {} of {}, condition {:.4e} -> {:.4e}; redundant: {}",
+            "Algorithm 1, {} Halton configurations, {}: rank {} of {}, condition {:.4e} -> {:.4e}; redundant: {}",
+            report.configurations,
+            tool.tool,
             result.rank,
-            paper_candidates().len(),
+            report.candidates,
             result.initial_condition,
             result.condition,
             result.redundant_names().join(", ")
         )?;
     }
-    let per_sphere = set.per_sphere();
+    let per_sphere = report.per_sphere;
     writeln!(
         out,
         "\nrelative-distance identification Jacobian of {} {} poses ({} / {} / {} per sphere), the paper's 21 parameters and the world's rotation:",
-        set.poses.len(),
-        if store.is_some() {
+        report.poses,
+        if report.recorded {
             "recorded"
         } else {
             "planned"
@@ -1106,16 +961,7 @@ fn identify(
         per_sphere[1],
         per_sphere[2]
     )?;
-    let columns = FitOptions::default().columns;
-    let problem = Problem::new(&nominal, &set, &columns)?;
-    let mut unknowns = columns;
-    unknowns.extend(BASE_ROTATION_COLUMN..BASE_ROTATION_COLUMN + 3);
-    let report = observability_of(
-        &problem.jacobian(&problem.start_point()),
-        set.poses.len(),
-        &unknowns,
-    );
-    write!(out, "{report}")?;
+    write!(out, "{}", report.observability)?;
     Ok(ExitCode::SUCCESS)
 }
 

@@ -69,6 +69,31 @@ pub struct Method {
     pub holdout_folds: usize,
 }
 
+/// The fits a user asks for (`selfcal calibrate`): ours with each of `ours_solvers` (none:
+/// not ours), then the paper's if `paper`.
+#[derive(Clone, Debug, PartialEq)]
+pub struct MethodRequest {
+    pub ours_solvers: Vec<Solver>,
+    pub loss: Loss,
+    /// See [`Method::sample_per_sphere`] (ours only: the paper's is its own 100).
+    pub sample_per_sphere: Option<usize>,
+    pub paper: bool,
+}
+
+impl MethodRequest {
+    /// The methods asked for, ours from `calibration` (the campaign's configuration).
+    pub fn methods(&self, calibration: &CalibrationConfig) -> Vec<Method> {
+        let ours = self.ours_solvers.iter().map(|&solver| {
+            let mut method = Method::ours(calibration);
+            method.options.solver = solver;
+            method.options.loss = self.loss;
+            method.sample_per_sphere = self.sample_per_sphere;
+            method
+        });
+        ours.chain(self.paper.then(Method::paper)).collect()
+    }
+}
+
 impl Method {
     /// The paper's method (Sections 3.2 and 4.2).
     pub fn paper() -> Self {
@@ -225,6 +250,59 @@ mod tests {
     use crate::calib::RecordedPose;
     use crate::model::JointVector;
     use crate::store::PoseKey;
+
+    #[test]
+    fn a_request_gives_ours_with_each_solver_then_the_papers() {
+        let calibration = Config::paper_default().unwrap().calibration;
+        let request = MethodRequest {
+            ours_solvers: vec![Solver::LevenbergMarquardt, Solver::NelderMead],
+            loss: Loss::Squared,
+            sample_per_sphere: Some(27),
+            paper: true,
+        };
+        let methods = request.methods(&calibration);
+        let described: Vec<_> = methods
+            .iter()
+            .map(|m| {
+                (
+                    m.name,
+                    m.options.solver,
+                    m.options.loss,
+                    m.sample_per_sphere,
+                )
+            })
+            .collect();
+        assert_eq!(
+            described,
+            [
+                (
+                    MethodName::Ours,
+                    Solver::LevenbergMarquardt,
+                    Loss::Squared,
+                    Some(27)
+                ),
+                (
+                    MethodName::Ours,
+                    Solver::NelderMead,
+                    Loss::Squared,
+                    Some(27)
+                ),
+                (
+                    MethodName::Paper,
+                    Solver::NelderMead,
+                    Loss::Squared,
+                    Some(100)
+                ),
+            ]
+        );
+        assert_eq!(methods[2], Method::paper());
+        let paper_only = MethodRequest {
+            ours_solvers: Vec::new(),
+            paper: true,
+            ..request
+        };
+        assert_eq!(paper_only.methods(&calibration), [Method::paper()]);
+    }
 
     fn set_with_torques(torques: &[[f64; 7]]) -> PoseSet {
         PoseSet {

@@ -137,6 +137,89 @@ pub fn stored_config(store: &Store, folder: &Path) -> Result<Config, CalibError>
     })
 }
 
+/// Algorithm 1 on one placement of the tool, as `selfcal identify` reports it.
+pub struct ToolIdentifiability {
+    /// Which tool: the paper's (the TCP at the flange) or the configured one.
+    pub tool: &'static str,
+    pub result: super::identify::Identifiability,
+}
+
+/// What `selfcal identify` reports: Algorithm 1 on Halton-spread configurations for the
+/// paper's tool and the configured one, then the observability of the relative-distance
+/// identification Jacobian of a pose set in the paper's 21 parameters and the world's rotation.
+pub struct IdentifyReport {
+    pub configurations: usize,
+    /// Algorithm 1's candidates (the paper's).
+    pub candidates: usize,
+    pub algorithm1: Vec<ToolIdentifiability>,
+    /// True for a campaign's recorded poses, false for the planned sweep of the ideal cell.
+    pub recorded: bool,
+    pub poses: usize,
+    pub per_sphere: [usize; 3],
+    pub observability: super::identify::Observability,
+}
+
+/// Runs `selfcal identify`: on a campaign's recorded poses (`store`, its configuration or
+/// `config`), or on the planned sweep of `config`'s ideal cell (the paper's cell if `None`).
+pub fn identify(
+    store: Option<&Path>,
+    config: Option<Config>,
+    configurations: usize,
+) -> Result<IdentifyReport, CalibError> {
+    use super::identify::{
+        flange_model, halton_configurations, paper_candidates, redundant_parameters,
+    };
+    let (config, set) = match store {
+        Some(folder) => {
+            let (opened, path) = open_store(folder)?;
+            let folder = path.parent().map(Path::to_owned).unwrap_or_default();
+            let config = match config {
+                Some(config) => config,
+                None => stored_config(&opened, &folder)?,
+            };
+            let set = PoseSet::from_store(&opened, config.cell.sphere_centres)?;
+            (config, set)
+        }
+        None => {
+            let config = match config {
+                Some(config) => config,
+                None => Config::paper_default()?,
+            };
+            let set = super::ideal_sweep(&config, &config.nominal_model(), None)?;
+            (config, set)
+        }
+    };
+    let nominal = config.nominal_model();
+    let candidates = paper_candidates();
+    let mut algorithm1 = Vec::new();
+    for (tool, model) in [
+        ("TCP at the flange, as the paper", flange_model(&nominal)),
+        ("the configured tool", nominal.clone()),
+    ] {
+        let q = halton_configurations(&model, configurations);
+        let result = redundant_parameters(&model, &q, &candidates)?;
+        algorithm1.push(ToolIdentifiability { tool, result });
+    }
+    let columns = FitOptions::default().columns;
+    let problem = Problem::new(&nominal, &set, &columns)?;
+    let mut unknowns = columns;
+    unknowns.extend(BASE_ROTATION_COLUMN..BASE_ROTATION_COLUMN + 3);
+    let observability = observability_of(
+        &problem.jacobian(&problem.start_point()),
+        set.poses.len(),
+        &unknowns,
+    );
+    Ok(IdentifyReport {
+        configurations,
+        candidates: candidates.len(),
+        algorithm1,
+        recorded: store.is_some(),
+        poses: set.poses.len(),
+        per_sphere: set.per_sphere(),
+        observability,
+    })
+}
+
 /// Calibrates the campaign in `folder` by `method`: fit, held-out check, base registration,
 /// model file (`file_name`, or `calibrated.rejected.toml` for a refused fit) and figures.
 /// `config` overrides the configuration stored with the campaign.

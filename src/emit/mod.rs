@@ -8,9 +8,9 @@
 mod csv_export;
 mod mcap_export;
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
-use crate::store::{FinishedPose, Store, StoreError};
+use crate::store::{FinishedPose, STORE_FILE, Store, StoreError};
 
 pub use csv_export::{POSE_COLUMNS, SAMPLE_COLUMNS, write_csv};
 pub use mcap_export::{TOPICS, write_mcap};
@@ -26,6 +26,48 @@ pub enum EmitError {
     },
     #[error("cannot write {path}: {message}")]
     Format { path: PathBuf, message: String },
+    #[error("{folder} holds no campaign ({STORE_FILE} is missing)")]
+    NoCampaign { folder: PathBuf },
+}
+
+/// The formats of `selfcal export`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum ExportFormat {
+    /// `poses.csv` and `samples.csv` in a folder (default `<campaign>/export-csv`).
+    Csv,
+    /// One MCAP file (default `<campaign>/campaign.mcap`).
+    Mcap,
+}
+
+/// Exports the campaign in `folder` as `format` to `out` (or the format's default place in
+/// the folder); returns the campaign's name (its folder's) and what was written.
+pub fn export_campaign(
+    folder: &Path,
+    format: ExportFormat,
+    out: Option<PathBuf>,
+) -> Result<(String, ExportReport), EmitError> {
+    let path = folder.join(STORE_FILE);
+    if !path.is_file() {
+        return Err(EmitError::NoCampaign {
+            folder: folder.to_owned(),
+        });
+    }
+    let store = Store::open_read_only(&path)?;
+    let campaign = folder
+        .file_name()
+        .map(|name| name.to_string_lossy().into_owned())
+        .unwrap_or_default();
+    let report = match format {
+        ExportFormat::Csv => {
+            let target = out.unwrap_or_else(|| folder.join("export-csv"));
+            write_csv(&store, &campaign, &target)?
+        }
+        ExportFormat::Mcap => {
+            let target = out.unwrap_or_else(|| folder.join("campaign.mcap"));
+            write_mcap(&store, &campaign, &target)?
+        }
+    };
+    Ok((campaign, report))
 }
 
 /// What an export wrote.

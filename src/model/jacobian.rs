@@ -74,6 +74,17 @@ pub fn parameter_name(column: usize) -> String {
     }
 }
 
+/// Unit of a parameter column's value as a fit reports it: angles in rad, lengths in mm,
+/// compliances in rad/Nm.
+pub fn parameter_unit(column: usize) -> &'static str {
+    match column {
+        c if c < MDH_PARAMETERS && c % 2 == 0 => "rad",
+        c if c < BASE_ROTATION_COLUMN => "mm",
+        c if c < PARAMETERS => "rad",
+        _ => "rad/Nm",
+    }
+}
+
 /// Geometric Jacobian of a point moving with the last of `frames`: column `j` is
 /// `[z_j x (point - o_j); z_j]`, in whatever frame `frames` and `point` are given.
 pub fn geometric_jacobian(frames: &[Pose; JOINTS], point: &Vector3<f64>) -> JointJacobian {
@@ -168,6 +179,15 @@ mod tests {
         assert_eq!(parameter_name(mdh_column(6, 2)), "theta7");
         assert_eq!(parameter_name(TOOL_COLUMN + 2), "tool_z");
         assert_eq!(parameter_name(BASE_ROTATION_COLUMN), "base_rx");
+        let units: Vec<&str> = [0, 1, 2, 3, TOOL_COLUMN, BASE_TRANSLATION_COLUMN]
+            .into_iter()
+            .chain([BASE_ROTATION_COLUMN + 2, COMPLIANCE_COLUMN + 6])
+            .map(parameter_unit)
+            .collect();
+        assert_eq!(
+            units,
+            ["rad", "mm", "rad", "mm", "mm", "mm", "rad", "rad/Nm"]
+        );
         assert_eq!(parameter_name(PARAMETERS - 1), "base_rz");
     }
 }

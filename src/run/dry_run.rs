@@ -1,6 +1,8 @@
-//! The campaign against the built-in simulator: `selfcal dry-run`.
+//! The campaign against the built-in simulator: `selfcal dry-run`. [`run`] runs (or resumes)
+//! it; [`calibrate_and_validate`] fits our method and the paper's to its recordings and
+//! measures both with the simulated tracker, as the paper's Table 5 does.
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use std::sync::atomic::AtomicBool;
 use std::time::Instant;
@@ -8,10 +10,13 @@ use std::time::Instant;
 use super::backend::{child_client, sim_backend, simulator_of};
 use super::robot_process::{LOOPBACK_MAX_MISSED, RobotProcess};
 use super::{OpenCampaign, RunError, loop_settings, open_campaign};
+use crate::calib::pipeline::{self, MethodSpec, StoreCalibration, Validation};
+use crate::calib::{CalibError, method::Method};
 use crate::campaign::{Campaign, Progress, Summary, shutdown};
 use crate::config::Config;
 use crate::control::{self, LoopStats};
 use crate::sim::{Scenario, Simulator};
+use crate::store::STORE_FILE;
 
 /// Where the simulated robot runs.
 #[derive(Clone, Debug, Default, PartialEq)]
@@ -66,6 +71,98 @@ pub struct LinkReport {
     /// The robot side's statistics line (`selfcal sim-robot` prints it when it stops).
     pub robot_side: String,
     pub proxy: Option<crate::hal::fault_proxy::ProxyStats>,
+}
+
+impl DryRunOptions {
+    /// Poses per sphere the campaign plans: the requested count, at most the whole grid.
+    pub fn planned_per_sphere(&self) -> usize {
+        let grid = self.config.process.sweep.len();
+        self.poses_per_sphere.unwrap_or(grid).min(grid)
+    }
+}
+
+/// The campaign folder of a dry-run: the one `resume`d (it must hold a store), the one given
+/// as `out`, or a new one under the configuration's store path named for the time.
+pub fn campaign_folder(
+    resume: Option<&Path>,
+    out: Option<&Path>,
+    config: &Config,
+) -> Result<PathBuf, RunError> {
+    Ok(match (resume, out) {
+        (Some(folder), _) => {
+            let store = folder.join(STORE_FILE);
+            if !store.is_file() {
+                return Err(RunError::NothingToResume {
+                    folder: folder.to_owned(),
+                    store,
+                });
+            }
+            folder.to_owned()
+        }
+        (None, Some(folder)) => folder.to_owned(),
+        (None, None) => {
+            let stamp = std::time::SystemTime::now()
+                .duration_since(std::time::UNIX_EPOCH)
+                .map(|d| d.as_secs())
+                .unwrap_or(0);
+            config.store.path.join(format!("dry-run-{stamp}"))
+        }
+    })
+}
+
+/// Configurations the simulated tracker measures, as the paper's validation (Table 4).
+pub const VALIDATION_POSES: usize = 125;
+
+/// A finished dry-run's calibration and validation.
+pub struct DryRunCalibration {
+    /// Our method: the cell's model.
+    pub ours: StoreCalibration,
+    /// The paper's method on the same recordings, for the comparison; its failure is
+    /// reported, not fatal.
+    pub paper: Result<StoreCalibration, CalibError>,
+    /// Table 5's rows from the simulated tracker.
+    pub validation: Validation,
+    pub plots: Vec<PathBuf>,
+    /// Where the tracker's measurements were written.
+    pub measurements: PathBuf,
+}
+
+/// Fits our method and the paper's to a finished dry-run's recordings and validates both
+/// with the simulated tracker at [`VALIDATION_POSES`] configurations.
+pub fn calibrate_and_validate(report: &DryRunReport) -> Result<DryRunCalibration, RunError> {
+    let folder = report
+        .store_path
+        .parent()
+        .map(Path::to_owned)
+        .unwrap_or_default();
+    let ours =
+        pipeline::calibrate_store(&folder, None, &MethodSpec::Ours, None).map_err(|source| {
+            RunError::Calibration {
+                store: report.store_path.clone(),
+                source: Box::new(source),
+            }
+        })?;
+    let paper = pipeline::calibrate_store(
+        &folder,
+        None,
+        &MethodSpec::Paper,
+        Some(&pipeline::model_file_name(&Method::paper(), false)),
+    );
+    let (validation, plots) = pipeline::validate_in_simulator(
+        &ours,
+        paper.as_ref().ok(),
+        &report.scenario,
+        report.seed,
+        VALIDATION_POSES,
+    )
+    .map_err(|error| RunError::Validation(Box::new(error)))?;
+    Ok(DryRunCalibration {
+        ours,
+        paper,
+        validation,
+        plots,
+        measurements: folder.join(pipeline::MEASUREMENTS_FILE),
+    })
 }
 
 impl DryRunReport {

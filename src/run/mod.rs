@@ -5,11 +5,14 @@
 //!
 //! - [`backend`]: the simulated cell and the robot backends, from the configuration.
 //! - [`robot_process`]: the dry-run's robot in its own process, over UDP on loopback.
-//! - [`dry_run`]: `selfcal dry-run`, the campaign against the built-in simulator.
+//! - [`dry_run`]: `selfcal dry-run`, the campaign against the built-in simulator, then its
+//!   calibration and validation.
+//! - [`sim_robot`]: `selfcal sim-robot`, the simulated cell served over UDP.
 
 pub mod backend;
 pub mod dry_run;
 pub mod robot_process;
+pub mod sim_robot;
 
 use std::path::{Path, PathBuf};
 
@@ -22,6 +25,16 @@ use crate::sim::{Scenario, ScenarioError, SimError};
 use crate::store::{STORE_FILE, Store, StoreError};
 
 pub use backend::{AnyBackend, backend_from_config, scenario_of, simulator_of};
+
+/// A flag set by the first SIGINT or SIGTERM: a command that runs until stopped checks it.
+pub fn stop_on_signals() -> Result<std::sync::Arc<std::sync::atomic::AtomicBool>, RunError> {
+    let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+    for signal in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
+        signal_hook::flag::register(signal, std::sync::Arc::clone(&stop))
+            .map_err(RunError::Signals)?;
+    }
+    Ok(stop)
+}
 
 /// Why a campaign could not be put together or run.
 #[derive(Debug, thiserror::Error)]
@@ -41,6 +54,23 @@ pub enum RunError {
     },
     #[error("cannot start the robot side: {0}")]
     Robot(String),
+    #[error("cannot listen on {address}: {source}")]
+    Listen {
+        address: std::net::SocketAddr,
+        source: std::io::Error,
+    },
+    #[error("cannot install the signal handlers: {0}")]
+    Signals(std::io::Error),
+    #[error("--resume {folder}: no campaign store ({store}) in that folder")]
+    NothingToResume { folder: PathBuf, store: PathBuf },
+    #[error("the campaign's recordings are kept in {store}, but its calibration failed: {source}")]
+    Calibration {
+        store: PathBuf,
+        // Boxed: a calibration's error is large, and every RunError would carry its size.
+        source: Box<crate::calib::CalibError>,
+    },
+    #[error("validation failed: {0}")]
+    Validation(Box<crate::calib::CalibError>),
     #[error("cannot start the control thread: {0}")]
     Thread(std::io::Error),
     #[error(
