@@ -16,4 +16,5 @@ pub mod run;
 pub mod service;
 pub mod sim;
 pub mod store;
+pub mod text;
 pub mod wire;

@@ -202,8 +202,8 @@ struct SimRobotArgs {
     /// Seed of every noise source (default: the configuration's).
     #[arg(long)]
     seed: Option<u64>,
-    /// Answers missed in a row after which commanding ends.
-    #[arg(long, default_value_t = 20)]
+    /// Answers missed in a row after which commanding ends (1 to 10000).
+    #[arg(long, default_value_t = 20, value_parser = clap::value_parser!(u32).range(1..=10_000))]
     max_missed: u32,
     /// Also stop when standard input closes (for a parent process that owns this one).
     #[arg(long)]
@@ -471,6 +471,16 @@ fn model_fk(out: &mut impl Write, joints_deg: &[f64], config: Option<&Path>) -> 
             joints_deg.len()
         );
     };
+    if let Some((k, bad)) = joints
+        .iter()
+        .enumerate()
+        .find(|(_, x)| !(x.is_finite() && x.abs() <= 360.0))
+    {
+        bail!(
+            "--joints-deg: joint {} is {bad}: each joint must be a finite angle within +/-360 deg",
+            k + 1
+        );
+    }
     let q = JointVector::from(joints.map(f64::to_radians));
     if let Some(v) = model.limits.position_violation(&q) {
         writeln!(
@@ -509,6 +519,9 @@ fn model_ik(
             tcp.len()
         );
     };
+    if let Some(bad) = tcp.iter().chain([&arm_angle_deg]).find(|v| !v.is_finite()) {
+        bail!("--tcp and --arm-angle-deg must be finite numbers, got {bad}");
+    }
     let target = Pose::from_parts(
         Translation3::new(x, y, z),
         Rotation3::from_euler_angles(roll.to_radians(), pitch.to_radians(), yaw.to_radians()),
@@ -591,6 +604,11 @@ fn dry_run(out: &mut impl Write, args: DryRunArgs) -> Result<ExitCode> {
         seed: args.seed,
         scenario: args.scenario.clone(),
         folder,
+        opening: if args.resume.is_some() {
+            selfcal::run::Opening::Resume
+        } else {
+            selfcal::run::Opening::New
+        },
         robot: match args.backend {
             BackendArg::Sim => dry_run::RobotSide::InProcess,
             BackendArg::FriUdp => dry_run::RobotSide::Udp {

@@ -86,6 +86,7 @@ fn campaign(poses: Option<usize>, scenario: Option<&str>, name: &str) -> PathBuf
         seed: Some(11),
         scenario,
         folder: folder.join("campaign"),
+        opening: selfcal::run::Opening::New,
         robot: dry_run::RobotSide::InProcess,
     };
     let report = dry_run::run(&options, &mut Quiet, Arc::new(AtomicBool::new(false)))

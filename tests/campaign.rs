@@ -25,6 +25,7 @@ fn options(poses: usize, scenario: Option<&str>, folder: &std::path::Path) -> Dr
         seed: Some(3),
         scenario,
         folder: folder.join("campaign"),
+        opening: selfcal::run::Opening::New,
         robot: dry_run::RobotSide::InProcess,
     }
 }

@@ -172,3 +172,45 @@ fn dry_run_prints_its_summary_and_resume_needs_a_store() {
     assert!(!output.status.success());
     assert!(stderr.contains("no campaign store"), "{stderr}");
 }
+
+#[test]
+fn out_of_range_command_line_values_are_refused_before_anything_runs() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("campaign");
+    let out = out.to_str().unwrap();
+    for (args, says) in [
+        (
+            vec!["dry-run", "--poses-per-sphere", "0", "--out", out],
+            "0 poses per sphere: the sweep has 625",
+        ),
+        (
+            vec!["dry-run", "--poses-per-sphere", "626", "--out", out],
+            "626 poses per sphere: the sweep has 625",
+        ),
+        (
+            vec!["model", "fk", "--joints-deg=nan,0,0,0,0,0,0"],
+            "joint 1 is NaN",
+        ),
+        (
+            vec!["model", "fk", "--joints-deg=0,0,0,1e9,0,0,0"],
+            "joint 4 is 1000000000",
+        ),
+        (
+            vec!["model", "ik", "--tcp=500,0,inf,180,0,0"],
+            "must be finite numbers, got inf",
+        ),
+        (
+            vec!["sim-robot", "--peer", "127.0.0.1:9", "--max-missed", "0"],
+            "0 is not in 1..=10000",
+        ),
+    ] {
+        let output = selfcal(&args);
+        let stderr = String::from_utf8_lossy(&output.stderr);
+        assert!(!output.status.success(), "{args:?}: {stderr}");
+        assert!(stderr.contains(says), "{args:?}: {stderr}");
+    }
+    assert!(
+        !dir.path().join("campaign").exists(),
+        "a refused campaign creates no folder"
+    );
+}

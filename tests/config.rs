@@ -474,3 +474,51 @@ fn calibration_settings_default_and_are_checked() {
         );
     }
 }
+
+#[test]
+fn retries_and_sweeps_beyond_any_campaign_are_refused() {
+    let (result, path, text, _dir) = load_with("max_retries = 3", "max_retries = 4000000000");
+    check(
+        result,
+        &path,
+        &text,
+        "4000000000",
+        "process.max_retries",
+        "is more than 100",
+    );
+    // 2000 values in one list: 2000 x 5 x 5 x 5 = 250,000 poses a sphere.
+    let many: Vec<String> = (0..2000)
+        .map(|k| format!("{:.3}", -20.0 + k as f64 * 0.02))
+        .collect();
+    let (result, path, text, _dir) = load_with(
+        "rotation_x_deg = [-20.0, -10.0, 0.0, 10.0, 20.0]",
+        &format!("rotation_x_deg = [{}]", many.join(", ")),
+    );
+    check(
+        result,
+        &path,
+        &text,
+        "[-20.000",
+        "process.sweep",
+        "250000 poses a sphere",
+    );
+}
+
+#[test]
+fn a_huge_value_is_quoted_in_an_error_only_as_an_excerpt() {
+    let huge = "x".repeat(5_000_000);
+    let (result, _path, _text, _dir) =
+        load_with("max_retries = 3", &format!("max_retries = \"{huge}\""));
+    let printed = result.expect_err("a string is no count").to_string();
+    assert!(
+        printed.contains("process.max_retries"),
+        "{}",
+        &printed[..200.min(printed.len())]
+    );
+    assert!(
+        printed.len() < 1000,
+        "{} bytes: {}",
+        printed.len(),
+        &printed[..300]
+    );
+}

@@ -133,3 +133,89 @@ fn killed_at_random_instants_and_resumed_the_store_holds_every_pose_once() {
         check_finished(&folder);
     }
 }
+
+/// A store file that `--resume` must refuse, saying `why`, without writing to it; a new
+/// campaign with `--out` refuses `foreign` files the same way.
+fn resume_is_refused(name: &str, make: impl Fn(&std::path::Path), why: &str, foreign: bool) {
+    let dir = tempfile::tempdir().unwrap();
+    let folder = dir.path().join(name);
+    std::fs::create_dir_all(&folder).unwrap();
+    let store = folder.join("campaign.sqlite");
+    make(&store);
+    let before = std::fs::read(&store).unwrap();
+    let listing = || {
+        let mut names: Vec<_> = std::fs::read_dir(&folder)
+            .unwrap()
+            .map(|entry| entry.unwrap().file_name())
+            .collect();
+        names.sort();
+        names
+    };
+    let files = listing();
+    let mut attempts = vec![("--resume", dry_run(&folder, true))];
+    if foreign {
+        let mut new = Command::new(env!("CARGO_BIN_EXE_selfcal"));
+        new.args([
+            "dry-run",
+            "--no-calibrate",
+            "--poses-per-sphere",
+            "2",
+            "--out",
+        ])
+        .arg(&folder);
+        attempts.push(("--out", new));
+    }
+    for (what, mut command) in attempts {
+        let output = command.stderr(Stdio::piped()).output().unwrap();
+        let stderr = String::from_utf8_lossy(&output.stderr);
+        assert!(!output.status.success(), "{name}, {what}: must fail");
+        assert!(stderr.contains(why), "{name}, {what}: {stderr}");
+        assert_eq!(
+            std::fs::read(&store).unwrap(),
+            before,
+            "{name}, {what}: file changed"
+        );
+        assert_eq!(listing(), files, "{name}, {what}: files added beside it");
+    }
+}
+
+#[test]
+fn resume_refuses_what_is_not_a_resumable_campaign_and_writes_nothing() {
+    // A start killed after creating the tables and before the campaign row.
+    resume_is_refused(
+        "no-campaign",
+        |path| {
+            drop(Store::open(path).unwrap());
+            // Open and close leave the WAL's files behind; fold them into the file.
+            let connection = rusqlite::Connection::open(path).unwrap();
+            connection
+                .pragma_update(None, "journal_mode", "DELETE")
+                .unwrap();
+        },
+        "no campaign was started in it",
+        false,
+    );
+    resume_is_refused(
+        "empty",
+        |path| std::fs::write(path, b"").unwrap(),
+        "no campaign was started in it",
+        false,
+    );
+    resume_is_refused(
+        "foreign",
+        |path| {
+            let connection = rusqlite::Connection::open(path).unwrap();
+            connection
+                .execute_batch("CREATE TABLE invoices (id INTEGER PRIMARY KEY, total REAL);")
+                .unwrap();
+        },
+        "not a selfcal campaign store",
+        true,
+    );
+    resume_is_refused(
+        "not-sqlite",
+        |path| std::fs::write(path, b"this is a text file, not a database\n".repeat(100)).unwrap(),
+        "not a selfcal campaign store",
+        true,
+    );
+}

@@ -30,6 +30,7 @@ fn campaign(dir: &Path) -> (std::path::PathBuf, Vec<FinishedPose>) {
         seed: Some(5),
         scenario: Some(scenario),
         folder: folder.clone(),
+        opening: selfcal::run::Opening::New,
         robot: dry_run::RobotSide::InProcess,
     };
     dry_run::run(&options, &mut Quiet, Arc::new(AtomicBool::new(false))).unwrap();
@@ -313,6 +314,15 @@ fn a_store_names_its_sample_format_and_one_from_a_newer_build_is_refused() {
         .unwrap();
     let reader = Store::open_read_only(&path).unwrap();
     assert_eq!(reader.samples(key).unwrap().unwrap(), vec![sample; 3]);
+    // Sequence numbers beyond SQLite's signed integers hold nothing (they used to wrap to
+    // negative numbers and return every pose).
+    assert_eq!(reader.finished_since(1, usize::MAX).unwrap().len(), 1);
+    for from in [1u64 << 63, u64::MAX] {
+        assert!(
+            reader.finished_since(from, 10).unwrap().is_empty(),
+            "{from}"
+        );
+    }
     drop(reader);
     // One from a newer build is refused by a reader and a writer alike, and left as it was.
     rusqlite::Connection::open(&path)

@@ -33,6 +33,7 @@ fn campaign(folder: &Path, poses: usize, robot: RobotSide) -> DryRunReport {
         seed: Some(SEED),
         scenario: None,
         folder: folder.to_owned(),
+        opening: selfcal::run::Opening::New,
         robot,
     };
     dry_run::run(&options, &mut Quiet, Arc::new(AtomicBool::new(false)))

@@ -68,6 +68,7 @@ fn full_campaign(root: &Path, scenario_text: Option<&str>, seed: u64) -> Outcome
         seed: Some(seed),
         scenario,
         folder: folder.clone(),
+        opening: selfcal::run::Opening::New,
         robot: dry_run::RobotSide::InProcess,
     };
     let report = dry_run::run(&options, &mut Quiet, Arc::new(AtomicBool::new(false)))

@@ -321,6 +321,36 @@ fn a_campaign_over_grpc_streams_every_pose_once_through_a_reconnect_a_stop_and_a
         let status = get_status(&mut client).await;
         assert_eq!(status.outcome, "complete", "{status:?}");
         assert_eq!(status.recorded + status.skipped, 18);
+        // No sequence lies beyond 2^63 - 1 (SQLite's integers): asking for one is an error,
+        // never the whole campaign from the start.
+        for from in [1u64 << 63, u64::MAX] {
+            let refused = client
+                .stream_poses(StreamPosesRequest {
+                    campaign: campaign.clone(),
+                    from_sequence: from,
+                    include_samples: false,
+                })
+                .await
+                .err()
+                .unwrap_or_else(|| panic!("from_sequence {from} must be refused"));
+            assert_eq!(refused.code(), tonic::Code::InvalidArgument, "{refused}");
+        }
+        // A 3 MB campaign name is no campaign, and comes back only as an excerpt.
+        let refused = client
+            .stream_poses(StreamPosesRequest {
+                campaign: "c".repeat(3_000_000),
+                from_sequence: 1,
+                include_samples: false,
+            })
+            .await
+            .err()
+            .unwrap_or_else(|| panic!("a 3 MB name is no campaign"));
+        assert_eq!(refused.code(), tonic::Code::NotFound, "{}", refused.code());
+        assert!(
+            refused.message().len() < 300,
+            "{} bytes",
+            refused.message().len()
+        );
     });
     let sequences: Vec<u64> = received.iter().map(|p| p.sequence).collect();
     assert_eq!(

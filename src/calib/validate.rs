@@ -43,6 +43,19 @@ const TORQUE_COLUMNS: [&str; JOINTS] = [
 const POSITION_COLUMNS: [&str; 3] = ["x_mm", "y_mm", "z_mm"];
 
 /// Reads a measurements file (columns in the module documentation).
+/// The largest magnitude a measurements column may hold, and its unit: a joint beyond a full
+/// turn is degrees written as radians, a position beyond 10 m or a torque beyond 10 kNm is
+/// not this cell's.
+fn bound_of(column: &str) -> (f64, &'static str) {
+    if column.ends_with("_rad") {
+        (std::f64::consts::TAU, "rad")
+    } else if column.ends_with("_mm") {
+        (10_000.0, "mm")
+    } else {
+        (10_000.0, "Nm")
+    }
+}
+
 pub fn read_measurements(path: &Path) -> Result<Vec<Measurement>, CalibError> {
     let name = path.display().to_string();
     let error = |message: String| CalibError::Measurements {
@@ -55,6 +68,14 @@ pub fn read_measurements(path: &Path) -> Result<Vec<Measurement>, CalibError> {
         .from_path(path)
         .map_err(|e| error(e.to_string()))?;
     let headers = reader.headers().map_err(|e| error(e.to_string()))?.clone();
+    for (k, column) in headers.iter().enumerate() {
+        if headers.iter().skip(k + 1).any(|other| other == column) {
+            return Err(error(format!(
+                "column `{}` appears twice in the header",
+                crate::text::excerpt(column)
+            )));
+        }
+    }
     let index_of = |column: &str| {
         headers.iter().position(|h| h == column).ok_or_else(|| {
             error(format!(
@@ -92,12 +113,22 @@ pub fn read_measurements(path: &Path) -> Result<Vec<Measurement>, CalibError> {
             let text = record
                 .get(index)
                 .ok_or_else(|| error(format!("line {line}: no value for `{column}`")))?;
-            let value: f64 = text
-                .parse()
-                .map_err(|_| error(format!("line {line}: `{column}` is `{text}`, not a number")))?;
+            let value: f64 = text.parse().map_err(|_| {
+                error(format!(
+                    "line {line}: `{column}` is `{}`, not a number",
+                    crate::text::excerpt(text)
+                ))
+            })?;
             if !value.is_finite() {
                 return Err(error(format!(
                     "line {line}: `{column}` is {value}: every value must be finite"
+                )));
+            }
+            let (bound, unit) = bound_of(column);
+            if value.abs() > bound {
+                return Err(error(format!(
+                    "line {line}: `{column}` is {}, beyond +/-{bound:.3} {unit}: not a measurement of this cell (wrong unit?)",
+                    crate::text::excerpt(text)
                 )));
             }
             Ok(value)
@@ -383,6 +414,48 @@ pub fn simulated_measurements(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// `read_measurements` on a file of `header` and `row`, as its error's text.
+    fn refused(header: &str, row: &str) -> String {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("measurements.csv");
+        std::fs::write(&path, format!("{header}\n{row}\n")).unwrap();
+        match read_measurements(&path) {
+            Ok(rows) => panic!("{header} / {row}: accepted as {rows:?}"),
+            Err(e) => e.to_string(),
+        }
+    }
+
+    #[test]
+    fn measurements_out_of_any_cell_are_refused_with_the_line_and_column() {
+        let header = "q1_rad,q2_rad,q3_rad,q4_rad,q5_rad,q6_rad,q7_rad,x_mm,y_mm,z_mm";
+        let good = "0.1,0.2,0.3,-1.0,0.5,0.6,0.7,500.0,20.0,300.0";
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("good.csv");
+        std::fs::write(&path, format!("{header}\n{good}\n")).unwrap();
+        assert_eq!(read_measurements(&path).unwrap().len(), 1);
+        let message = refused(header, "0.1,0.2,0.3,-1.0,0.5,0.6,0.7,500.0,1e308,300.0");
+        assert!(
+            message.contains("line 2: `y_mm` is 1e308, beyond +/-10000.000 mm"),
+            "{message}"
+        );
+        let message = refused(header, "1000000,0.2,0.3,-1.0,0.5,0.6,0.7,500.0,20.0,300.0");
+        assert!(
+            message.contains("`q1_rad` is 1000000, beyond +/-6.283 rad"),
+            "{message}"
+        );
+        let message = refused(&format!("{header},y_mm"), &format!("{good},21.0"));
+        assert!(message.contains("column `y_mm` appears twice"), "{message}");
+        let long = "9".repeat(100_000) + "x";
+        let message = refused(
+            header,
+            &format!("{long},0.2,0.3,-1.0,0.5,0.6,0.7,500.0,20.0,300.0"),
+        );
+        assert!(
+            message.contains("not a number") && message.len() < 400,
+            "{message}"
+        );
+    }
 
     #[test]
     fn statistics_are_numpys() {

@@ -107,6 +107,13 @@ pub struct CellConfig {
 /// existed (a campaign stored with one resumes as it ran) [N/m].
 pub const HOLD_STIFFNESS_BEFORE_THE_KEY: f64 = 500.0;
 
+/// Most attempts `process.max_retries` may allow a pose or a coupling.
+pub const MAX_RETRIES: u32 = 100;
+
+/// Most poses a sphere's sweep grid may have: sixteen times the paper's 625 (a campaign of
+/// that size takes about two days of robot time).
+pub const MAX_SWEEP_POSES: usize = 10_000;
+
 /// Algorithm 2's parameters, in SI-with-millimetres units.
 #[derive(Clone, Debug)]
 pub struct ProcessConfig {
@@ -163,7 +170,12 @@ pub struct SweepGrid {
 impl SweepGrid {
     /// Poses per sphere.
     pub fn len(&self) -> usize {
-        self.rotation_x.len() * self.rotation_y.len() * self.rotation_z.len() * self.arm_angle.len()
+        // Saturating: a hostile file's lists must not wrap their product to a small one.
+        self.rotation_x
+            .len()
+            .saturating_mul(self.rotation_y.len())
+            .saturating_mul(self.rotation_z.len())
+            .saturating_mul(self.arm_angle.len())
     }
 
     pub fn is_empty(&self) -> bool {
@@ -800,12 +812,34 @@ fn resolve_process(
             Some(value) => stiffness(value, "hold_stiffness_n_per_m")?,
             None => HOLD_STIFFNESS_BEFORE_THE_KEY,
         },
-        max_retries: *p.max_retries.get_ref(),
-        sweep: SweepGrid {
-            rotation_x: grid(&sweep.rotation_x_deg, "rotation_x_deg")?,
-            rotation_y: grid(&sweep.rotation_y_deg, "rotation_y_deg")?,
-            rotation_z: grid(&sweep.rotation_z_deg, "rotation_z_deg")?,
-            arm_angle: grid(&sweep.arm_angle_deg, "arm_angle_deg")?,
+        max_retries: match *p.max_retries.get_ref() {
+            retries if retries <= MAX_RETRIES => retries,
+            retries => {
+                return Err(source.invalid(
+                    &p.max_retries,
+                    "process.max_retries",
+                    format!("{retries} is more than {MAX_RETRIES}: a pose or coupling that fails that often will not succeed"),
+                ));
+            }
+        },
+        sweep: {
+            let sweep = SweepGrid {
+                rotation_x: grid(&sweep.rotation_x_deg, "rotation_x_deg")?,
+                rotation_y: grid(&sweep.rotation_y_deg, "rotation_y_deg")?,
+                rotation_z: grid(&sweep.rotation_z_deg, "rotation_z_deg")?,
+                arm_angle: grid(&sweep.arm_angle_deg, "arm_angle_deg")?,
+            };
+            if sweep.len() > MAX_SWEEP_POSES {
+                return Err(source.invalid(
+                    &p.sweep.rotation_x_deg,
+                    "process.sweep",
+                    format!(
+                        "{} poses a sphere (the product of the four lists) is more than {MAX_SWEEP_POSES}: the paper's grid is 625",
+                        sweep.len()
+                    ),
+                ));
+            }
+            sweep
         },
     })
 }
@@ -1205,7 +1239,7 @@ impl<'a> Source<'a> {
             } else {
                 key.to_owned()
             },
-            message: message.into(),
+            message: crate::text::bounded_message(&message.into()),
         }
     }
 

@@ -9,7 +9,7 @@ use std::time::Instant;
 
 use super::backend::{child_client, sim_backend, simulator_of};
 use super::robot_process::{LOOPBACK_MAX_MISSED, RobotProcess};
-use super::{OpenCampaign, RunError, loop_settings, open_campaign};
+use super::{OpenCampaign, Opening, RunError, loop_settings, open_campaign};
 use crate::calib::pipeline::{self, MethodSpec, StoreCalibration, Validation};
 use crate::calib::{CalibError, method::Method};
 use crate::campaign::{Campaign, Progress, Summary, shutdown};
@@ -44,6 +44,8 @@ pub struct DryRunOptions {
     pub scenario: Option<PathBuf>,
     /// The campaign folder (created) holding the store.
     pub folder: PathBuf,
+    /// New (or go on with what the folder holds), or strictly resume (`--resume`).
+    pub opening: Opening,
     pub robot: RobotSide,
 }
 
@@ -191,6 +193,7 @@ pub fn run(
     } = open_campaign(
         &options.folder,
         config,
+        options.opening,
         options.poses_per_sphere,
         options.seed,
         options.scenario.as_deref(),

@@ -22,7 +22,7 @@ use crate::campaign::{CampaignError, CampaignSettings, Plan};
 use crate::config::Config;
 use crate::control::LoopSettings;
 use crate::sim::{Scenario, ScenarioError, SimError};
-use crate::store::{STORE_FILE, Store, StoreError};
+use crate::store::{Contents, STORE_FILE, Store, StoreError};
 
 pub use backend::{AnyBackend, backend_from_config, scenario_of, simulator_of};
 
@@ -63,6 +63,12 @@ pub enum RunError {
     Signals(std::io::Error),
     #[error("--resume {folder}: no campaign store ({store}) in that folder")]
     NothingToResume { folder: PathBuf, store: PathBuf },
+    #[error(
+        "{requested} poses per sphere: the sweep has {grid} a sphere; ask for 1 to {grid}, or none for all of them"
+    )]
+    PosesOutOfRange { requested: usize, grid: usize },
+    #[error("cannot resume {path}: {reason}; nothing was written to it")]
+    CannotResume { path: PathBuf, reason: String },
     #[error("the campaign's recordings are kept in {store}, but its calibration failed: {source}")]
     Calibration {
         store: PathBuf,
@@ -118,20 +124,56 @@ pub struct OpenCampaign {
     pub scenario_text: String,
 }
 
-/// Opens (creating it if needed) the campaign in `folder` and plans it: `poses_per_sphere`,
-/// `seed` and `scenario` apply to a new campaign; resuming one with other values is an error.
+/// Whether a campaign folder is to hold a new campaign or go on with the one it holds.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Opening {
+    /// A new campaign (a store with our tables and no campaign yet is taken over).
+    New,
+    /// The campaign the store holds; anything else is refused before a byte is written.
+    Resume,
+}
+
+/// Checks that `store_path` holds a campaign to go on with, reading it only.
+fn check_resumable(store_path: &Path) -> Result<(), RunError> {
+    let reason = match Store::inspect(store_path)? {
+        Contents::Campaign(_) => return Ok(()),
+        Contents::Missing => "there is no store".to_owned(),
+        Contents::Empty | Contents::NoCampaign => {
+            "no campaign was started in it (a start stopped before its first write); start a new one".to_owned()
+        }
+        Contents::Foreign(reason) => format!("it is not a selfcal campaign store ({reason})"),
+    };
+    Err(RunError::CannotResume {
+        path: store_path.to_owned(),
+        reason,
+    })
+}
+
+/// Opens the campaign in `folder` and plans it, creating it for [`Opening::New`]:
+/// `poses_per_sphere`, `seed` and `scenario` apply to a new campaign; resuming one with other
+/// values is an error.
 pub fn open_campaign(
     folder: &Path,
     config: &Config,
+    opening: Opening,
     poses_per_sphere: Option<usize>,
     seed: Option<u64>,
     scenario: Option<&Path>,
 ) -> Result<OpenCampaign, RunError> {
+    let grid = config.process.sweep.len();
+    if let Some(requested) = poses_per_sphere
+        && (requested == 0 || requested > grid)
+    {
+        return Err(RunError::PosesOutOfRange { requested, grid });
+    }
+    let store_path = folder.join(STORE_FILE);
+    if opening == Opening::Resume {
+        check_resumable(&store_path)?;
+    }
     std::fs::create_dir_all(folder).map_err(|source| RunError::Folder {
         path: folder.to_owned(),
         source,
     })?;
-    let store_path = folder.join(STORE_FILE);
     let mut store = Store::open(&store_path)?;
     let stored_seed = store.campaign_seed()?;
     let configured_seed = match &config.backend {

@@ -28,7 +28,7 @@ use super::shared::{ServiceError, Shared, StartRequest};
 use crate::calib::pipeline::{MODEL_FILE, REJECTED_MODEL_FILE};
 use crate::control::Sample;
 use crate::store::STORE_FILE;
-use crate::store::{FinishedPose, Store};
+use crate::store::{FinishedPose, MAX_SEQUENCE, Store};
 
 /// Poses read from the store per query while catching up.
 const BATCH: usize = 64;
@@ -110,6 +110,13 @@ impl Cell for Api {
         request: Request<StartCampaignRequest>,
     ) -> Result<Response<StartCampaignReply>, RpcStatus> {
         let request = request.into_inner();
+        let grid = self.shared.running_config().process.sweep.len();
+        if request.poses_per_sphere as usize > grid {
+            return Err(RpcStatus::invalid_argument(format!(
+                "poses_per_sphere {} is more than the sweep's {grid} poses a sphere (0: all of them)",
+                request.poses_per_sphere
+            )));
+        }
         self.shared
             .claim()
             .map_err(|e| RpcStatus::failed_precondition(e.to_string()))?;
@@ -194,6 +201,12 @@ impl Cell for Api {
         let (sender, receiver) = mpsc::channel(BATCH);
         // SQLite is synchronous: the opening runs off the runtime, and the follower is a thread
         // of its own, one per subscriber, at most MAX_POSE_STREAMS of them.
+        if request.from_sequence > MAX_SEQUENCE {
+            return Err(RpcStatus::invalid_argument(format!(
+                "from_sequence {} is beyond any sequence number (at most {MAX_SEQUENCE}); 0 or 1 is the first pose",
+                request.from_sequence
+            )));
+        }
         tokio::task::spawn_blocking(move || {
             let (name, folder) = shared
                 .campaign_folder(&request.campaign)

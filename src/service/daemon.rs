@@ -23,8 +23,10 @@ use super::{notify, realtime};
 use crate::campaign::{self, Campaign, CampaignError, Progress};
 use crate::config::{Autostart, Config};
 use crate::control::{self, ControlHandle};
-use crate::run::{AnyBackend, OpenCampaign, backend_from_config, loop_settings, open_campaign};
-use crate::store::{CampaignStatus, EventKind, PoseKey, PoseStatus, STORE_FILE, Store};
+use crate::run::{
+    AnyBackend, OpenCampaign, Opening, backend_from_config, loop_settings, open_campaign,
+};
+use crate::store::{CampaignStatus, Contents, EventKind, PoseKey, PoseStatus, STORE_FILE, Store};
 
 /// The status's outcome of a campaign that ended in an error (the others are the store's
 /// [`CampaignStatus`] words).
@@ -228,13 +230,13 @@ impl Supervisor {
         Ok(())
     }
 
-    /// The campaign `name` if it is unfinished.
+    /// The campaign `name` if it holds a campaign that is unfinished; a folder whose start
+    /// was stopped before its campaign was written holds nothing to resume.
     fn unfinished(&self, name: &str) -> Option<String> {
-        let store =
-            Store::open_read_only(&self.shared.store_root.join(name).join(STORE_FILE)).ok()?;
-        match store.campaign_status().ok()? {
-            Some(CampaignStatus::Complete) => None,
-            _ => Some(name.to_owned()),
+        match Store::inspect(&self.shared.store_root.join(name).join(STORE_FILE)).ok()? {
+            Contents::Campaign(Some(CampaignStatus::Complete)) => None,
+            Contents::Campaign(_) => Some(name.to_owned()),
+            _ => None,
         }
     }
 
@@ -277,7 +279,12 @@ impl Supervisor {
             Ok(self.config.clone())
         };
         let opened = config.and_then(|config| {
-            open_campaign(&folder, &config, poses, None, scenario.as_deref())
+            let opening = if resumed {
+                Opening::Resume
+            } else {
+                Opening::New
+            };
+            open_campaign(&folder, &config, opening, poses, None, scenario.as_deref())
                 .map(|opened| (opened, config))
                 .map_err(|source| StartError::Open {
                     name: name.clone(),

@@ -79,6 +79,9 @@ pub enum FolderError {
     Missing(String),
 }
 
+/// Longest campaign name looked up (a file name's limit on Linux) [bytes].
+const MAX_NAME_BYTES: usize = 255;
+
 /// A started campaign's name, and whether it was resumed.
 pub(crate) type Started = (String, bool);
 
@@ -193,12 +196,15 @@ impl Shared {
         } else {
             name.to_owned()
         };
-        if name.contains(['/', '\\']) || name.starts_with('.') {
-            return Err(FolderError::NotAName(name));
+        // The names this daemon gives are short; a name a file system would refuse is no
+        // campaign, and comes back in the error only as an excerpt.
+        if name.contains(['/', '\\', '\0']) || name.starts_with('.') || name.len() > MAX_NAME_BYTES
+        {
+            return Err(FolderError::NotAName(crate::text::excerpt(&name)));
         }
         let folder = self.store_root.join(&name);
         if !folder.join(STORE_FILE).is_file() {
-            return Err(FolderError::Missing(name));
+            return Err(FolderError::Missing(crate::text::excerpt(&name)));
         }
         Ok((name, folder))
     }

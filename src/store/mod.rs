@@ -22,6 +22,9 @@ pub mod status;
 
 pub use status::{CampaignStatus, EventKind, PoseStatus, SphereStatus, StreamKind};
 
+/// The largest sequence number a store can hold (SQLite's integers are signed 64-bit).
+pub const MAX_SEQUENCE: u64 = i64::MAX as u64;
+
 /// File name of the store inside a campaign folder.
 pub const STORE_FILE: &str = "campaign.sqlite";
 
@@ -177,6 +180,24 @@ CREATE TABLE IF NOT EXISTS events (
 );
 ";
 
+/// The tables every campaign store has had (the pose log came later).
+const CAMPAIGN_TABLES: [&str; 5] = ["campaign", "spheres", "poses", "samples", "summaries"];
+
+/// What a file at a store's path holds, judged without writing to it.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub enum Contents {
+    /// No file.
+    Missing,
+    /// An empty file, or an SQLite database without tables: nothing was ever written.
+    Empty,
+    /// Our tables without a campaign row: a start stopped before its campaign was written.
+    NoCampaign,
+    /// A campaign: resumable unless complete.
+    Campaign(Option<CampaignStatus>),
+    /// Something else (another program's database, a damaged file): never to be written to.
+    Foreign(String),
+}
+
 /// Numbers the finished poses the pose log misses (only a store from before the log has any);
 /// `?1`, `?2`: the recorded and skipped statuses.
 const BACKFILL_POSE_LOG: &str = "
@@ -245,9 +266,79 @@ fn sample_format(connection: &Connection, path: &str) -> Result<i64, StoreError>
 }
 
 impl Store {
+    /// What the file at `path` holds, read without writing to it (not even a journal).
+    pub fn inspect(path: &Path) -> Result<Contents, StoreError> {
+        let metadata = match std::fs::metadata(path) {
+            Ok(metadata) => metadata,
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(Contents::Missing),
+            Err(e) => {
+                return Err(StoreError::NotACampaign {
+                    path: path.display().to_string(),
+                    reason: format!("cannot read it: {e}"),
+                });
+            }
+        };
+        if !metadata.is_file() {
+            return Ok(Contents::Foreign("not a file".to_owned()));
+        }
+        if metadata.len() == 0 {
+            return Ok(Contents::Empty);
+        }
+        let connection = match Connection::open_with_flags(
+            path,
+            rusqlite::OpenFlags::SQLITE_OPEN_READ_ONLY | rusqlite::OpenFlags::SQLITE_OPEN_NO_MUTEX,
+        ) {
+            Ok(connection) => connection,
+            Err(e) => return Ok(Contents::Foreign(format!("not an SQLite database ({e})"))),
+        };
+        let tables: Result<Vec<String>, rusqlite::Error> = connection
+            .prepare("SELECT name FROM sqlite_master WHERE type = 'table'")
+            .and_then(|mut query| {
+                query
+                    .query_map([], |row| row.get(0))?
+                    .collect::<Result<Vec<String>, _>>()
+            });
+        let tables = match tables {
+            Ok(tables) => tables,
+            Err(e) => return Ok(Contents::Foreign(format!("not an SQLite database ({e})"))),
+        };
+        let ours = CAMPAIGN_TABLES
+            .iter()
+            .filter(|table| tables.iter().any(|t| t == *table))
+            .count();
+        if tables.is_empty() {
+            return Ok(Contents::Empty);
+        }
+        if ours < CAMPAIGN_TABLES.len() {
+            return Ok(Contents::Foreign(if ours == 0 {
+                "another program's database: none of a campaign's tables".to_owned()
+            } else {
+                "some of a campaign's tables are missing".to_owned()
+            }));
+        }
+        let status: Result<Option<Option<String>>, rusqlite::Error> = connection
+            .query_row("SELECT status FROM campaign WHERE id = 1", [], |row| {
+                row.get(0)
+            })
+            .optional();
+        match status {
+            Ok(None) => Ok(Contents::NoCampaign),
+            Ok(Some(status)) => Ok(Contents::Campaign(
+                status.and_then(|word| word.parse::<CampaignStatus>().ok()),
+            )),
+            Err(e) => Ok(Contents::Foreign(format!(
+                "its campaign table cannot be read ({e})"
+            ))),
+        }
+    }
+
     /// Opens (creating if needed) the store at `path`.
     pub fn open(path: &Path) -> Result<Self, StoreError> {
         let name = path.display().to_string();
+        // Never write our tables into a file that is not ours.
+        if let Contents::Foreign(reason) = Self::inspect(path)? {
+            return Err(StoreError::NotACampaign { path: name, reason });
+        }
         let sqlite = |source| StoreError::Sqlite {
             path: name.clone(),
             source,
@@ -265,7 +356,10 @@ impl Store {
             .pragma_update(None, "synchronous", "FULL")
             .map_err(sqlite)?;
         let sample_format = sample_format(&connection, &name)?;
-        connection.execute_batch(SCHEMA).map_err(sqlite)?;
+        // All tables or none: a kill while creating them leaves no half-made store.
+        connection
+            .execute_batch(&format!("BEGIN IMMEDIATE;{SCHEMA}COMMIT;"))
+            .map_err(sqlite)?;
         if sample_format != record::SAMPLE_FORMAT {
             // A new file, or one from before the format had a version (the same bytes).
             connection
@@ -602,9 +696,14 @@ impl Store {
                  LIMIT ?2",
             )
             .map_err(|e| self.sqlite(e))?;
+        // SQLite's integers are signed: no sequence lies beyond i64::MAX.
+        let Ok(from) = i64::try_from(from) else {
+            return Ok(Vec::new());
+        };
+        let limit = i64::try_from(limit).unwrap_or(i64::MAX);
         type Raw = (i64, PoseRow, Option<[Vec<u8>; 3]>);
         let rows: Vec<Raw> = query
-            .query_map(params![from as i64, limit as i64], |row| {
+            .query_map(params![from, limit], |row| {
                 let blobs = match (
                     row.get::<_, Option<Vec<u8>>>(10)?,
                     row.get::<_, Option<Vec<u8>>>(11)?,
