@@ -9,6 +9,7 @@ pub mod config;
 pub mod control;
 pub mod cpu;
 pub mod emit;
+pub mod files;
 pub mod hal;
 pub mod model;
 pub mod planner;

@@ -214,3 +214,58 @@ fn out_of_range_command_line_values_are_refused_before_anything_runs() {
         "a refused campaign creates no folder"
     );
 }
+
+#[test]
+fn everything_a_campaign_writes_is_its_owners_alone_whatever_the_umask() {
+    use std::os::unix::fs::PermissionsExt;
+    use std::os::unix::process::CommandExt;
+    let dir = tempfile::tempdir().unwrap();
+    let folder = dir.path().join("store/campaign");
+    let wide_open = |args: &[&str]| {
+        let mut command = Command::new(env!("CARGO_BIN_EXE_selfcal"));
+        command.args(args);
+        // SAFETY: umask is async-signal-safe and touches only the child's own state.
+        unsafe {
+            command.pre_exec(|| {
+                libc::umask(0);
+                Ok(())
+            });
+        }
+        let output = command.output().expect("run selfcal");
+        assert!(
+            output.status.success(),
+            "{args:?}: {}",
+            String::from_utf8_lossy(&output.stderr)
+        );
+    };
+    let path = folder.to_str().unwrap();
+    wide_open(&["dry-run", "--poses-per-sphere", "27", "--out", path]);
+    wide_open(&["export", "--store", path, "--format", "csv"]);
+    wide_open(&["export", "--store", path, "--format", "mcap"]);
+    let mut checked = 0;
+    let mut folders = vec![dir.path().join("store")];
+    while let Some(next) = folders.pop() {
+        let mode = std::fs::metadata(&next).unwrap().permissions().mode() & 0o777;
+        assert_eq!(mode, 0o700, "{}", next.display());
+        for entry in std::fs::read_dir(&next).unwrap() {
+            let entry = entry.unwrap().path();
+            if entry.is_dir() {
+                folders.push(entry);
+            } else {
+                let mode = std::fs::metadata(&entry).unwrap().permissions().mode() & 0o777;
+                assert_eq!(mode, 0o600, "{}", entry.display());
+                checked += 1;
+            }
+        }
+    }
+    for written in [
+        "campaign.sqlite",
+        "calibrated.toml",
+        "validation.csv",
+        "campaign.mcap",
+        "export-csv/poses.csv",
+    ] {
+        assert!(folder.join(written).is_file(), "{written} was written");
+    }
+    assert!(checked >= 8, "{checked} files checked");
+}

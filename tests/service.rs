@@ -1,7 +1,9 @@
 //! `selfcal run` as a process: a campaign driven over gRPC with a subscriber that drops and
 //! reconnects, a SIGTERM mid-sweep, a restart that resumes; the token rules; the watchdog.
 
+use std::fs::Permissions;
 use std::io::{BufRead, BufReader};
+use std::os::unix::fs::PermissionsExt;
 use std::os::unix::net::UnixDatagram;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, ExitStatus, Stdio};
@@ -373,6 +375,12 @@ fn a_campaign_over_grpc_streams_every_pose_once_through_a_reconnect_a_stop_and_a
     assert!(status.success(), "{status:?}");
 }
 
+/// A token file as an operator makes one: the owner's alone.
+fn write_token(path: &Path, token: &str) {
+    std::fs::write(path, token).unwrap();
+    std::fs::set_permissions(path, Permissions::from_mode(0o600)).unwrap();
+}
+
 #[test]
 fn a_public_address_needs_a_token_and_calls_without_it_are_unauthenticated() {
     let dir = tempfile::tempdir().unwrap();
@@ -388,13 +396,28 @@ fn a_public_address_needs_a_token_and_calls_without_it_are_unauthenticated() {
     assert!(stderr.contains("service.listen"), "{stderr}");
     assert!(stderr.contains("token_file"), "{stderr}");
 
-    // With one: every call must carry it.
-    std::fs::write(dir.path().join("token"), "s3cret-token\n").unwrap();
+    // A token file others can read is refused, saying how to mend it.
+    write_token(&dir.path().join("token"), "s3cret-token\n");
+    std::fs::set_permissions(dir.path().join("token"), Permissions::from_mode(0o644)).unwrap();
     let config = cell_config(
         dir.path(),
         "listen = \"0.0.0.0:0\"\ntoken_file = \"token\"",
         "",
     );
+    let output = Command::new(env!("CARGO_BIN_EXE_selfcal"))
+        .args(["run", "--config"])
+        .arg(&config)
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&output.stderr);
+    assert!(!output.status.success(), "{stderr}");
+    assert!(
+        stderr.contains("mode 0644") && stderr.contains("chmod 600"),
+        "{stderr}"
+    );
+
+    // With one of its owner's alone: every call must carry it.
+    write_token(&dir.path().join("token"), "s3cret-token\n");
     let mut daemon = Daemon::start(&config, &[]);
     let port = daemon.address.rsplit(':').next().unwrap().to_owned();
     let address = format!("http://127.0.0.1:{port}");
@@ -432,8 +455,8 @@ fn a_public_address_needs_a_token_and_calls_without_it_are_unauthenticated() {
     assert!(stdout.contains("state:          idle"), "{stdout}");
 
     // SIGHUP: a new token takes effect; the old one is refused from then on.
-    std::fs::write(dir.path().join("token"), "the-next-token\n").unwrap();
-    std::fs::write(dir.path().join("old-token"), "s3cret-token\n").unwrap();
+    write_token(&dir.path().join("token"), "the-next-token\n");
+    write_token(&dir.path().join("old-token"), "s3cret-token\n");
     daemon.signal(libc::SIGHUP);
     daemon.expect_line("SIGHUP: token", Duration::from_secs(10));
     assert!(ctl(&dir.path().join("token")).status.success());

@@ -104,6 +104,6 @@ pub fn write(path: &Path, fit: &Fit, base: Option<&Pose>) -> Result<(), CalibErr
         source,
     };
     let temporary = path.with_extension("toml.partial");
-    std::fs::write(&temporary, render(fit, base)).map_err(io)?;
+    crate::files::write(&temporary, render(fit, base)).map_err(io)?;
     std::fs::rename(&temporary, path).map_err(io)
 }

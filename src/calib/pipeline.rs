@@ -289,7 +289,7 @@ pub fn calibrate_store(
     model_file::write(&model_path, &fit, Some(&registration.base_pose))?;
 
     let plots_folder = folder.join(PLOTS_FOLDER);
-    std::fs::create_dir_all(&plots_folder).map_err(|source| CalibError::Io {
+    crate::files::create_dir_all(&plots_folder).map_err(|source| CalibError::Io {
         path: plots_folder.display().to_string(),
         source,
     })?;
@@ -723,7 +723,7 @@ pub fn validation_plots(
     calibrated: &str,
     paper_method: &str,
 ) -> Result<Vec<PathBuf>, CalibError> {
-    std::fs::create_dir_all(folder).map_err(|source| CalibError::Io {
+    crate::files::create_dir_all(folder).map_err(|source| CalibError::Io {
         path: folder.display().to_string(),
         source,
     })?;

@@ -50,6 +50,11 @@ pub fn error_histogram(
 ) -> Result<(), CalibError> {
     let bins = 25usize;
     let height = 60 + 240 * series.len().max(1) as u32;
+    // Created 0600 first: the backend truncates the file and keeps its mode.
+    crate::files::create(path).map_err(|source| CalibError::Io {
+        path: path.display().to_string(),
+        source,
+    })?;
     let root = SVGBackend::new(path, (SIZE.0, height)).into_drawing_area();
     root.fill(&WHITE).map_err(|e| plot_error(path, e))?;
     let root = root
@@ -101,6 +106,11 @@ pub fn residuals(path: &Path, deviations: &[(PoseKey, f64)]) -> Result<(), Calib
         .fold(0.0_f64, f64::max)
         .max(1e-3)
         * 1.1;
+    // Created 0600 first: the backend truncates the file and keeps its mode.
+    crate::files::create(path).map_err(|source| CalibError::Io {
+        path: path.display().to_string(),
+        source,
+    })?;
     let root = SVGBackend::new(path, SIZE).into_drawing_area();
     root.fill(&WHITE).map_err(|e| plot_error(path, e))?;
     let mut chart = ChartBuilder::on(&root)
@@ -143,6 +153,11 @@ pub fn contact_force(path: &Path, samples: &[Sample]) -> Result<(), CalibError> 
         .flat_map(|s| s.force.iter().chain(&s.filtered_force).copied())
         .fold(1.0_f64, |m, f| m.max(f.abs()))
         * 1.1;
+    // Created 0600 first: the backend truncates the file and keeps its mode.
+    crate::files::create(path).map_err(|source| CalibError::Io {
+        path: path.display().to_string(),
+        source,
+    })?;
     let root = SVGBackend::new(path, SIZE).into_drawing_area();
     root.fill(&WHITE).map_err(|e| plot_error(path, e))?;
     let mut chart = ChartBuilder::on(&root)

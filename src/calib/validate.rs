@@ -169,7 +169,7 @@ pub fn write_measurements(path: &Path, measurements: &[Measurement]) -> Result<(
         path: path.display().to_string(),
         source,
     };
-    let mut writer = csv::Writer::from_path(path).map_err(|e| io(e.into()))?;
+    let mut writer = csv::Writer::from_writer(crate::files::create(path).map_err(io)?);
     let with_torque = measurements.iter().all(|m| m.torque.is_some());
     let mut header: Vec<&str> = JOINT_COLUMNS
         .iter()

@@ -75,17 +75,19 @@ pub const SAMPLE_COLUMNS: &[&str] = &[
 /// Writes `poses.csv` and `samples.csv` of `store` into `folder` (created).
 /// Unrecorded poses have empty statistics cells; `reason` is empty unless the pose was skipped.
 pub fn write_csv(store: &Store, campaign: &str, folder: &Path) -> Result<ExportReport, EmitError> {
-    std::fs::create_dir_all(folder).map_err(|source| EmitError::Write {
+    crate::files::create_dir_all(folder).map_err(|source| EmitError::Write {
         path: folder.to_owned(),
         source,
     })?;
     let poses_path = folder.join("poses.csv");
     let samples_path = folder.join("samples.csv");
     let open = |path: &Path| {
-        csv::Writer::from_path(path).map_err(|e| EmitError::Format {
-            path: path.to_owned(),
-            message: e.to_string(),
-        })
+        crate::files::create(path)
+            .map(csv::Writer::from_writer)
+            .map_err(|source| EmitError::Write {
+                path: path.to_owned(),
+                source,
+            })
     };
     let mut poses = open(&poses_path)?;
     let mut samples = open(&samples_path)?;

@@ -11,7 +11,6 @@
 //! Every sample message carries `sphere` and `pose_index`, so a plot can be filtered per pose.
 
 use std::collections::BTreeMap;
-use std::fs::File;
 use std::io::BufWriter;
 use std::path::Path;
 
@@ -108,7 +107,7 @@ pub fn write_mcap(store: &Store, campaign: &str, path: &Path) -> Result<ExportRe
         path: path.to_owned(),
         message: e.to_string(),
     };
-    let file = File::create(path).map_err(|source| EmitError::Write {
+    let file = crate::files::create(path).map_err(|source| EmitError::Write {
         path: path.to_owned(),
         source,
     })?;

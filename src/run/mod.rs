@@ -170,7 +170,7 @@ pub fn open_campaign(
     if opening == Opening::Resume {
         check_resumable(&store_path)?;
     }
-    std::fs::create_dir_all(folder).map_err(|source| RunError::Folder {
+    crate::files::create_dir_all(folder).map_err(|source| RunError::Folder {
         path: folder.to_owned(),
         source,
     })?;

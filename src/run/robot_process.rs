@@ -76,10 +76,10 @@ impl RobotProcess {
         }
         if !scenario_text.is_empty() {
             let path = folder.join("sim-robot-scenario.toml");
-            std::fs::write(&path, scenario_text).map_err(robot_error)?;
+            crate::files::write(&path, scenario_text).map_err(robot_error)?;
             command.arg("--scenario").arg(path);
         }
-        let log = std::fs::File::create(folder.join("sim-robot.log")).map_err(robot_error)?;
+        let log = crate::files::create(&folder.join("sim-robot.log")).map_err(robot_error)?;
         let mut child = command
             .stdin(Stdio::piped())
             .stdout(Stdio::piped())

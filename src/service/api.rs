@@ -81,7 +81,7 @@ fn authenticate(shared: &Shared, request: Request<()>) -> Result<Request<()>, Rp
         .metadata()
         .get("authorization")
         .and_then(|value| value.to_str().ok())
-        .and_then(|value| value.strip_prefix("Bearer "));
+        .and_then(bearer_token);
     match given {
         Some(token) if same_secret(token.as_bytes(), expected.as_bytes()) => Ok(request),
         Some(_) => Err(RpcStatus::unauthenticated(
@@ -94,9 +94,25 @@ fn authenticate(shared: &Shared, request: Request<()>) -> Result<Request<()>, Rp
     }
 }
 
-/// Compares without stopping at the first difference, so timing tells nothing of the token.
+/// Compares in time independent of the contents and of the lengths: both are hashed to the
+/// same length first (SHA-256), and the digests compared in constant time (`subtle`), so
+/// timing tells nothing of the token, not even how long it is.
 fn same_secret(a: &[u8], b: &[u8]) -> bool {
-    a.len() == b.len() && a.iter().zip(b).fold(0u8, |acc, (x, y)| acc | (x ^ y)) == 0
+    use sha2::{Digest, Sha256};
+    use subtle::ConstantTimeEq;
+    Sha256::digest(a)
+        .as_slice()
+        .ct_eq(Sha256::digest(b).as_slice())
+        .into()
+}
+
+/// The token of an `authorization` value: the scheme is matched without regard to case
+/// (RFC 9110, 11.1), the spaces after it skipped.
+fn bearer_token(value: &str) -> Option<&str> {
+    let (scheme, token) = value.split_once(' ')?;
+    scheme
+        .eq_ignore_ascii_case("bearer")
+        .then(|| token.trim_start_matches(' '))
 }
 
 struct Api {
@@ -395,7 +411,17 @@ fn pose_record(campaign: &str, pose: &FinishedPose, samples: &[Sample]) -> PoseR
 
 #[cfg(test)]
 mod tests {
-    use super::same_secret;
+    use super::{bearer_token, same_secret};
+
+    #[test]
+    fn the_bearer_scheme_is_matched_without_regard_to_case() {
+        assert_eq!(bearer_token("Bearer abc"), Some("abc"));
+        assert_eq!(bearer_token("bearer abc"), Some("abc"));
+        assert_eq!(bearer_token("BEARER   abc"), Some("abc"));
+        assert_eq!(bearer_token("Basic abc"), None);
+        assert_eq!(bearer_token("Bearerabc"), None);
+        assert_eq!(bearer_token("Bearer"), None);
+    }
 
     #[test]
     fn secrets_compare_whole() {

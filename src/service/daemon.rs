@@ -80,7 +80,7 @@ fn serve(
         closing: watch::Sender::new(false),
         pose_streams: std::sync::atomic::AtomicUsize::new(0),
     });
-    std::fs::create_dir_all(&config.store.path).map_err(|e| {
+    crate::files::create_dir_all(&config.store.path).map_err(|e| {
         ServiceError::Backend(format!(
             "cannot create the store folder {}: {e}",
             config.store.path.display()

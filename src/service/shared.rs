@@ -243,8 +243,28 @@ pub(crate) fn next_campaign_name(root: &Path) -> String {
     format!("{CAMPAIGN_PREFIX}{next:06}")
 }
 
-/// Reads the token file: its first line, which must not be empty.
+/// Reads the token file: its first line, which must not be empty. A file other users can
+/// read holds no secret: one open to others (or writable by its group) is refused, as ssh
+/// refuses such a key; its group may read it (0640, a systemd credential's 0440).
 pub fn read_token(path: &Path) -> Result<String, ServiceError> {
+    use std::os::unix::fs::PermissionsExt;
+    let mode = std::fs::metadata(path)
+        .map_err(|e| ServiceError::Token {
+            path: path.to_owned(),
+            reason: e.to_string(),
+        })?
+        .permissions()
+        .mode();
+    if mode & 0o027 != 0 {
+        return Err(ServiceError::Token {
+            path: path.to_owned(),
+            reason: format!(
+                "other users can read or write it (mode {:04o}): make it the owner's alone with `chmod 600 {}` (0640 for a group that reads it)",
+                mode & 0o7777,
+                path.display()
+            ),
+        });
+    }
     let text = std::fs::read_to_string(path).map_err(|e| ServiceError::Token {
         path: path.to_owned(),
         reason: e.to_string(),

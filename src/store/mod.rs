@@ -253,6 +253,13 @@ pub fn blob_floats(blob: &[u8]) -> Option<[f64; 7]> {
     Some(out)
 }
 
+/// The file name of `path`, for its journal files' names.
+fn file_name(path: &Path) -> String {
+    path.file_name()
+        .map(|name| name.to_string_lossy().into_owned())
+        .unwrap_or_default()
+}
+
 /// The sample format of an open file (its `user_version`), refused if this build cannot read it.
 fn sample_format(connection: &Connection, path: &str) -> Result<i64, StoreError> {
     let format: i64 = connection
@@ -336,9 +343,26 @@ impl Store {
     pub fn open(path: &Path) -> Result<Self, StoreError> {
         let name = path.display().to_string();
         // Never write our tables into a file that is not ours.
-        if let Contents::Foreign(reason) = Self::inspect(path)? {
+        let contents = Self::inspect(path)?;
+        if let Contents::Foreign(reason) = contents {
             return Err(StoreError::NotACampaign { path: name, reason });
         }
+        // The owner's alone (SQLite gives its journal files the database file's mode).
+        let private = if contents == Contents::Missing {
+            crate::files::create(path).map(drop)
+        } else {
+            // A store an older selfcal left with wider modes, its journal files too.
+            ["-wal", "-shm"]
+                .iter()
+                .map(|suffix| path.with_file_name(format!("{}{suffix}", file_name(path))))
+                .filter(|journal| journal.exists())
+                .try_for_each(|journal| crate::files::restrict(&journal))
+                .and_then(|()| crate::files::restrict(path))
+        };
+        private.map_err(|e| StoreError::NotACampaign {
+            path: name.clone(),
+            reason: format!("cannot create it or make it private: {e}"),
+        })?;
         let sqlite = |source| StoreError::Sqlite {
             path: name.clone(),
             source,
