@@ -430,3 +430,130 @@ fn an_abort_request_decouples_and_goes_home() {
     assert_eq!(recorded.len(), report.summary.recorded);
     assert!(report.summary.recorded >= 17);
 }
+
+/// The simulated robot behind a controller that leaves its commanding session for
+/// `drop_s` of robot time, twice in the recovery after the first fault: when the recovery's
+/// decouple is commanded, and when, after that drop, its move to the approach posture is.
+/// While out of the session the robot reports so and holds, whatever it is sent.
+struct SessionDrops {
+    robot: selfcal::sim::backend::SimBackend,
+    after_s: f64,
+    drop_s: f64,
+    until: Option<f64>,
+    drops: u32,
+    time: f64,
+}
+
+impl selfcal::hal::Backend for SessionDrops {
+    fn receive(
+        &mut self,
+        deadline: std::time::Duration,
+    ) -> Result<selfcal::hal::RobotState, selfcal::hal::BackendError> {
+        let mut state = self.robot.receive(deadline)?;
+        self.time = state.time;
+        if self.until.is_some_and(|until| state.time < until) {
+            state.session = selfcal::hal::SessionState::CommandingWait;
+        }
+        Ok(state)
+    }
+
+    fn send(&mut self, command: &selfcal::hal::Command) -> Result<(), selfcal::hal::BackendError> {
+        use selfcal::hal::CommandMode;
+        let dropped = self.until.is_some_and(|until| self.time < until);
+        if !dropped && self.time > self.after_s {
+            let decouple = command.mode == CommandMode::CartesianImpedance
+                && command.impedance.translational.x == 2000.0;
+            let posture = command.mode == CommandMode::JointPosition;
+            if (self.drops == 0 && decouple) || (self.drops == 1 && posture) {
+                self.drops += 1;
+                self.until = Some(self.time + self.drop_s);
+            }
+        }
+        if self.until.is_some_and(|until| self.time < until) {
+            return self.robot.send(&selfcal::hal::Command::default());
+        }
+        self.robot.send(command)
+    }
+
+    fn period(&self) -> f64 {
+        self.robot.period()
+    }
+}
+
+#[test]
+fn a_session_lost_twice_during_a_recovery_costs_no_coupling_attempt() {
+    use selfcal::campaign::{Campaign, shutdown};
+    use selfcal::run::{Opening, loop_settings, open_campaign, simulator_of};
+    let dir = tempfile::tempdir().unwrap();
+    // One retry only: each coupling attempt the link took would bring the sphere nearer to
+    // being skipped, two of them past it.
+    let text =
+        Config::paper_default()
+            .unwrap()
+            .text
+            .replacen("max_retries = 3", "max_retries = 1", 1);
+    let path = dir.path().join("cell.toml");
+    std::fs::write(&path, text).unwrap();
+    let config = Config::load(&path).unwrap();
+    let scenario = dir.path().join("spike.toml");
+    // During sphere 1's sweep, as in the force-spike test: a pose fails and is recovered.
+    std::fs::write(
+        &scenario,
+        "[[fault]]\nkind = \"force_spike\"\nat_s = 13.0\nforce_n = [0.0, 0.0, 80.0]\nduration_ms = 100.0\n",
+    )
+    .unwrap();
+    let folder = dir.path().join("campaign");
+    let mut opened = open_campaign(
+        &folder,
+        &config,
+        Opening::New,
+        Some(6),
+        Some(3),
+        Some(&scenario),
+    )
+    .unwrap();
+    let simulator = simulator_of(&config, opened.scenario.clone(), opened.seed).unwrap();
+    let robot = SessionDrops {
+        robot: selfcal::run::backend::sim_backend(simulator, false, 1.0),
+        after_s: 13.0,
+        drop_s: 2.5,
+        until: None,
+        drops: 0,
+        time: 0.0,
+    };
+    let mut control = selfcal::control::spawn(robot, loop_settings(&config, true)).unwrap();
+    let summary = Campaign::new(
+        opened.plan,
+        &mut control,
+        &mut opened.store,
+        &mut Quiet,
+        Arc::new(AtomicBool::new(false)),
+    )
+    .run()
+    .unwrap_or_else(|e| panic!("{e}"));
+    let (robot, _) = shutdown(control).unwrap();
+    assert_eq!(robot.drops, 2, "both drops happened");
+    assert!(summary.skipped_spheres.is_empty(), "{summary:?}");
+    let store = Store::open(&opened.store_path).unwrap();
+    let links = store.events(EventKind::Link).unwrap();
+    assert_eq!(links.len(), 4, "each drop waited for and logged: {links:?}");
+    assert!(
+        links[0].contains("lost") && links[1].contains("back"),
+        "{links:?}"
+    );
+    let faults = store.events(EventKind::Fault).unwrap();
+    assert!(
+        faults.iter().any(|f| f.contains("ForceLimit")),
+        "the recovery came from the spike: {faults:?}"
+    );
+    let sphere_1: Vec<_> = store
+        .poses()
+        .unwrap()
+        .into_iter()
+        .filter(|p| p.planned.key.sphere == 0)
+        .collect();
+    assert!(
+        sphere_1.iter().all(|p| p.status == PoseStatus::Recorded),
+        "sphere 1 completed: {sphere_1:?}"
+    );
+}

@@ -85,8 +85,12 @@ const WAITING_HOLD_TIME_LIMIT_S: f64 = 1.0;
 /// Share of a recording's cycles that must arrive for the pose to be kept: a link that loses
 /// a datagram now and then (UDP) costs samples, not poses; the mean of the rest is as good.
 const RECORDING_MIN_FRACTION: f64 = 0.9;
-/// Wall time a recovery waits for a lost link (or commanding session) to return.
-const LINK_WAIT: Duration = Duration::from_secs(10);
+/// Wall time the campaign waits for a lost link (or commanding session) to return before it
+/// stops, resumable: long enough for a robot controller to re-open its session.
+const LINK_WAIT: Duration = Duration::from_secs(30);
+/// Times one motion is tried again after the link returned before the campaign stops: a link
+/// that keeps failing that often is no link to calibrate over.
+const LINK_RETRIES: u32 = 20;
 /// Hold attempts after which that wait gives up when no states arrive to clock it.
 const STOP_WAIT_ATTEMPTS: u32 = 2_000;
 
@@ -98,6 +102,16 @@ pub enum CampaignError {
     ControlLost(String),
     #[error("the home posture is unusable: {0}")]
     Home(String),
+    #[error(
+        "the robot link is down ({0}): the campaign stopped with everything recorded so far; resume it once the robot is back"
+    )]
+    LinkDown(String),
+}
+
+/// Whether a motion ended because the link or the commanding session went away: a wait for
+/// the link, never a failed attempt at a pose or a coupling.
+fn link_lost(outcome: Outcome) -> bool {
+    matches!(outcome, Outcome::CommunicationLost | Outcome::SessionLost)
 }
 
 /// What a campaign reports as it goes.
@@ -573,6 +587,10 @@ impl<'a, B: Backend> Campaign<'a, B> {
     /// After a fault that may have left the coupling seated: recover and couple again, or
     /// leave the sphere when out of attempts.
     fn coupling_failed(&mut self, sphere: usize, outcome: Outcome) -> State {
+        if link_lost(outcome) {
+            // The recovery waits for the link first; the attempt was not the coupling's.
+            return State::Recover { sphere };
+        }
         let attempts = self.count_contact_failure(sphere);
         if attempts > self.settings.process.max_retries {
             State::SkipSphere {
@@ -879,6 +897,10 @@ impl<'a, B: Backend> Campaign<'a, B> {
             index: self.plans[sphere].poses[pose].0.index,
         };
         self.fault(Some(sphere), Some(key), &what, outcome)?;
+        if link_lost(outcome) {
+            // Tried again after the recovery, which waits for the link: not an attempt.
+            return Ok(());
+        }
         let attempts = self.pose_attempts.entry(key).or_insert(0);
         *attempts += 1;
         let attempts = *attempts;
@@ -969,7 +991,7 @@ impl<'a, B: Backend> Campaign<'a, B> {
         });
         let time = process.decouple_distance_mm / DECOUPLE_SPEED_MM_S + TIME_MARGIN_S;
         let limits = self.limits(time, f64::INFINITY, None);
-        let result = self.run_motion(kind, limits, false)?;
+        let result = self.run_motion_through_link(kind, limits, what)?;
         if result.outcome != Outcome::Done {
             self.fault(Some(sphere), None, what, result.outcome)?;
         }
@@ -994,7 +1016,7 @@ impl<'a, B: Backend> Campaign<'a, B> {
             angular_rad_s: process.sweep_angular_velocity * RETREAT_ANGULAR_SPEED_FACTOR,
         });
         let limits = self.limits(RETREAT_TIME_S, f64::INFINITY, None);
-        let result = self.run_motion(kind, limits, false)?;
+        let result = self.run_motion_through_link(kind, limits, "retreat")?;
         if result.outcome != Outcome::Done {
             self.fault(Some(sphere), None, "retreat", result.outcome)?;
         }
@@ -1044,22 +1066,64 @@ impl<'a, B: Backend> Campaign<'a, B> {
 
     /// Holds until a motion gets through the link again (states arriving, the session
     /// commanding), for at most [`LINK_WAIT`] of wall time: while the link is down every
-    /// motion ends on its first cycle, and recovering then would spend every retry at once.
+    /// motion ends on its first cycle, and moving then would fail every step at once. A wait
+    /// is logged with its length; one that runs out stops the campaign, resumable.
     fn wait_for_the_link(&mut self) -> Result<(), CampaignError> {
         let (kind, limits) = self.waiting_hold();
         let began = std::time::Instant::now();
+        let robot_time = self.last_state.time;
+        let mut waited = false;
         loop {
             let result = self.run_motion(kind, limits, false)?;
-            if !matches!(
-                result.outcome,
-                Outcome::CommunicationLost | Outcome::SessionLost
-            ) || began.elapsed() > LINK_WAIT
-            {
+            if !link_lost(result.outcome) {
+                if waited {
+                    let detail = format!(
+                        "back after {:.1} s of wall time ({:.3} s of robot time)",
+                        began.elapsed().as_secs_f64(),
+                        self.last_state.time - robot_time
+                    );
+                    self.store
+                        .event(self.last_state.time, EventKind::Link, None, &detail)?;
+                }
                 return Ok(());
+            }
+            if !waited {
+                waited = true;
+                let detail = format!("lost ({:?}): waiting for it", result.outcome);
+                self.store
+                    .event(self.last_state.time, EventKind::Link, None, &detail)?;
+            }
+            if began.elapsed() > LINK_WAIT {
+                return Err(CampaignError::LinkDown(format!(
+                    "{:?} for {} s",
+                    result.outcome,
+                    LINK_WAIT.as_secs()
+                )));
             }
             // The robot's clock is not running for us: wait on the wall clock.
             std::thread::sleep(Duration::from_millis(1));
         }
+    }
+
+    /// Runs a motion that needs no coupling (a decouple, a retreat, a joint move), waiting for
+    /// the link and running it again whenever the link takes it away: a lost link is never a
+    /// failed step.
+    fn run_motion_through_link(
+        &mut self,
+        kind: MotionKind,
+        limits: MotionLimits,
+        what: &str,
+    ) -> Result<MotionResult, CampaignError> {
+        for _ in 0..LINK_RETRIES {
+            let result = self.run_motion(kind, limits, false)?;
+            if !link_lost(result.outcome) {
+                return Ok(result);
+            }
+            self.wait_for_the_link()?;
+        }
+        Err(CampaignError::LinkDown(format!(
+            "{what} was cut off {LINK_RETRIES} times"
+        )))
     }
 
     /// A short hold at the settle stiffness, with no force limit: what waiting for a stop, a
@@ -1087,7 +1151,7 @@ impl<'a, B: Backend> Campaign<'a, B> {
             velocity_fraction: JOINT_MOVE_VELOCITY_FRACTION,
         });
         let limits = self.limits(JOINT_MOVE_TIME_S, f64::INFINITY, None);
-        self.run_motion(kind, limits, false)
+        self.run_motion_through_link(kind, limits, "joint move")
     }
 
     /// Sends one motion and waits for its end, collecting its samples into `self.samples`.

@@ -129,6 +129,8 @@ stored_as_text! {
         Fault = "fault",
         /// An abort was requested.
         Abort = "abort",
+        /// The robot link (or its commanding session) was lost and waited for, with how long.
+        Link = "link",
         /// The daemon stopped, with the link's last word and the loop's counts.
         ServiceStop = "service-stop",
     }
