@@ -546,6 +546,14 @@ fn a_session_lost_twice_during_a_recovery_costs_no_coupling_attempt() {
         faults.iter().any(|f| f.contains("ForceLimit")),
         "the recovery came from the spike: {faults:?}"
     );
+    // Each wait holds thousands of times; the log has one event for each run of holds.
+    let holds = store
+        .events(EventKind::Motion)
+        .unwrap()
+        .into_iter()
+        .filter(|m| m.starts_with("hold"))
+        .count();
+    assert!(holds < 100, "{holds} hold events (one per hold: about 5,000)");
     let sphere_1: Vec<_> = store
         .poses()
         .unwrap()

@@ -286,6 +286,8 @@ pub struct Campaign<'a, B: Backend> {
     /// Where the coupled setpoint is in the sweep's coordinates.
     at: SweepPoint,
     last_state: RobotState,
+    /// The last motion event written, so that a run of identical waiting holds is one event.
+    last_motion_detail: String,
 }
 
 fn impedance(translational: Vector3<f64>, process: &ProcessConfig) -> Impedance {
@@ -391,6 +393,7 @@ impl<'a, B: Backend> Campaign<'a, B> {
             centre: Vector3::zeros(),
             at: SweepPoint::COUPLED,
             last_state: RobotState::default(),
+            last_motion_detail: String::new(),
         }
     }
 
@@ -1186,8 +1189,15 @@ impl<'a, B: Backend> Campaign<'a, B> {
                 )
             }
         };
-        self.store
-            .event(self.last_state.time, EventKind::Motion, None, &detail)?;
+        // A wait repeats one short hold until the link or a stop clears: one event for the
+        // run of them, not one per hold (a 3 s silence made 1,400).
+        let repeated_hold =
+            matches!(kind, MotionKind::Hold(_)) && detail == self.last_motion_detail;
+        if !repeated_hold {
+            self.store
+                .event(self.last_state.time, EventKind::Motion, None, &detail)?;
+            self.last_motion_detail = detail;
+        }
         let mut request = Request::Start(motion);
         loop {
             match self.control.requests.push(request) {
