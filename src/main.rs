@@ -651,6 +651,19 @@ fn dry_run(out: &mut impl Write, args: DryRunArgs) -> Result<ExitCode> {
             (None, None) => "the built-in real cell, sim/real-cell.toml".to_owned(),
         }
     )?;
+    if let Some(previous) = report.resumed {
+        use selfcal::store::CampaignStatus;
+        writeln!(
+            out,
+            "  resumed         {}",
+            match previous {
+                CampaignStatus::Running =>
+                    "after an interruption (the last run ended without a clean stop)",
+                CampaignStatus::Aborted => "after an abort (the last run stopped safely)",
+                CampaignStatus::Complete => "a complete campaign: nothing was left to record",
+            }
+        )?;
+    }
     writeln!(out, "  poses planned   {}", s.planned)?;
     writeln!(out, "  recorded        {}", s.recorded)?;
     writeln!(out, "  skipped         {}", s.skipped)?;

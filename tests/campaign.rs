@@ -553,7 +553,10 @@ fn a_session_lost_twice_during_a_recovery_costs_no_coupling_attempt() {
         .into_iter()
         .filter(|m| m.starts_with("hold"))
         .count();
-    assert!(holds < 100, "{holds} hold events (one per hold: about 5,000)");
+    assert!(
+        holds < 100,
+        "{holds} hold events (one per hold: about 5,000)"
+    );
     let sphere_1: Vec<_> = store
         .poses()
         .unwrap()

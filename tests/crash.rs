@@ -131,6 +131,13 @@ fn killed_at_random_instants_and_resumed_the_store_holds_every_pose_once() {
         let stderr = std::fs::read_to_string(stderr_file(&folder)).unwrap_or_default();
         assert!(status.success(), "trial {trial}: --resume failed: {stderr}");
         check_finished(&folder);
+        // The resume said how the killed run had ended.
+        let store = Store::open_read_only(&folder.join("campaign.sqlite")).unwrap();
+        let resumes = store.events(selfcal::store::EventKind::Resume).unwrap();
+        assert!(
+            resumes.iter().any(|r| r.contains("interrupted")),
+            "trial {trial}: {resumes:?}"
+        );
     }
 }
 
@@ -218,4 +225,82 @@ fn resume_refuses_what_is_not_a_resumable_campaign_and_writes_nothing() {
         "not a selfcal campaign store",
         true,
     );
+}
+
+/// Waits for `child` at most `bound`; kills it and fails if it is still running then.
+fn exits_within(
+    child: &mut std::process::Child,
+    bound: Duration,
+    what: &str,
+) -> std::process::ExitStatus {
+    let began = Instant::now();
+    loop {
+        if let Some(status) = child.try_wait().unwrap() {
+            return status;
+        }
+        if began.elapsed() > bound {
+            let _ = child.kill();
+            panic!("{what}: still running after {bound:?}");
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+}
+
+#[test]
+fn a_stop_stops_even_when_the_robot_driver_hangs() {
+    let dir = tempfile::tempdir().unwrap();
+    let scenario = concat!(env!("CARGO_MANIFEST_DIR"), "/sim/stall.toml");
+    let mut child = Command::new(env!("CARGO_BIN_EXE_selfcal"))
+        .args([
+            "dry-run",
+            "--no-calibrate",
+            "--poses-per-sphere",
+            "2",
+            "--scenario",
+            scenario,
+            "--out",
+        ])
+        .arg(dir.path().join("stalled"))
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    std::thread::sleep(Duration::from_millis(500));
+    // SAFETY: a signal to our own child.
+    unsafe { libc::kill(child.id() as i32, libc::SIGTERM) };
+    // The hang is found within the loop's stall limit, the stuck thread left behind.
+    let status = exits_within(&mut child, Duration::from_secs(30), "a stalled dry-run");
+    let mut stderr = String::new();
+    std::io::Read::read_to_string(&mut child.stderr.take().unwrap(), &mut stderr).unwrap();
+    assert!(
+        !status.success(),
+        "the safe stop could not complete: {stderr}"
+    );
+    assert!(stderr.contains("robot driver hangs"), "{stderr}");
+}
+
+#[test]
+fn a_second_stop_signal_exits_at_once() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut child = Command::new(env!("CARGO_BIN_EXE_selfcal"))
+        .args([
+            "dry-run",
+            "--no-calibrate",
+            "--realtime",
+            "--poses-per-sphere",
+            "2",
+            "--out",
+        ])
+        .arg(dir.path().join("realtime"))
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    std::thread::sleep(Duration::from_millis(1500));
+    // SAFETY: signals to our own child.
+    unsafe { libc::kill(child.id() as i32, libc::SIGTERM) };
+    std::thread::sleep(Duration::from_millis(200));
+    unsafe { libc::kill(child.id() as i32, libc::SIGTERM) };
+    let status = exits_within(&mut child, Duration::from_secs(5), "after a second SIGTERM");
+    assert_eq!(status.code(), Some(128 + libc::SIGTERM), "{status:?}");
 }

@@ -558,6 +558,16 @@ fn a_stalled_control_loop_stops_the_watchdog_pings() {
     );
     assert!(late.is_empty(), "pings after the loop stalled: {late:?}");
     daemon.expect_line("watchdog pings stopped", Duration::from_secs(1));
+    // The status says so: the session is not "commanding" any more but "stalled".
+    runtime().block_on(async {
+        let mut client = connect(&daemon.address, None).await;
+        let status = get_status(&mut client).await;
+        assert_eq!(status.session, "stalled", "{status:?}");
+        assert!(
+            status.last_error.contains("robot driver hangs"),
+            "{status:?}"
+        );
+    });
     // A stop signal cannot finish the safe stop with the loop hung; a second one exits at once.
     let mut daemon = daemon;
     daemon.signal(libc::SIGTERM);

@@ -91,6 +91,10 @@ const LINK_WAIT: Duration = Duration::from_secs(30);
 /// Times one motion is tried again after the link returned before the campaign stops: a link
 /// that keeps failing that often is no link to calibrate over.
 const LINK_RETRIES: u32 = 20;
+/// Wall time without a cycle of the control loop after which it counts as hung.
+const LOOP_STALL: Duration = Duration::from_secs(3);
+/// Wall time the loop's thread is given to stop after a shutdown request.
+const SHUTDOWN_WAIT: Duration = Duration::from_secs(5);
 /// Hold attempts after which that wait gives up when no states arrive to clock it.
 const STOP_WAIT_ATTEMPTS: u32 = 2_000;
 
@@ -288,6 +292,8 @@ pub struct Campaign<'a, B: Backend> {
     last_state: RobotState,
     /// The last motion event written, so that a run of identical waiting holds is one event.
     last_motion_detail: String,
+    /// The loop's heartbeat as last seen while waiting for it, and when it last moved.
+    heartbeat_seen: std::cell::Cell<(u64, std::time::Instant)>,
 }
 
 fn impedance(translational: Vector3<f64>, process: &ProcessConfig) -> Impedance {
@@ -394,6 +400,7 @@ impl<'a, B: Backend> Campaign<'a, B> {
             at: SweepPoint::COUPLED,
             last_state: RobotState::default(),
             last_motion_detail: String::new(),
+            heartbeat_seen: std::cell::Cell::new((u64::MAX, std::time::Instant::now())),
         }
     }
 
@@ -1233,6 +1240,20 @@ impl<'a, B: Backend> Campaign<'a, B> {
                 "the control thread has exited".into(),
             ));
         }
+        // The loop cycles every period even while the robot is silent (each receive ends at
+        // its deadline), and while it waits for us: a heartbeat that stands still is a loop
+        // stuck inside its backend (a hung driver), which no request can reach.
+        let heartbeat = self.control.telemetry.heartbeat();
+        let (seen, since) = self.heartbeat_seen.get();
+        if heartbeat != seen {
+            self.heartbeat_seen
+                .set((heartbeat, std::time::Instant::now()));
+        } else if since.elapsed() > LOOP_STALL {
+            return Err(CampaignError::ControlLost(format!(
+                "the control loop has not cycled for {} s: the robot driver hangs (restart the robot link, then resume)",
+                LOOP_STALL.as_secs()
+            )));
+        }
         std::thread::sleep(Duration::from_micros(50));
         Ok(())
     }
@@ -1256,12 +1277,29 @@ fn on_the_cycle_grid(samples: &[Sample]) -> bool {
         })
 }
 
-/// Stops the loop and waits for its thread.
+/// Stops the loop and waits for its thread, at most [`SHUTDOWN_WAIT`]: a thread stuck in a
+/// hung driver is left behind (the process ends it) rather than waited for forever.
 pub fn shutdown<B: Backend>(
     mut control: ControlHandle<B>,
 ) -> Result<(B, crate::control::LoopStats), CampaignError> {
+    let began = std::time::Instant::now();
+    let stuck = || {
+        CampaignError::ControlLost(format!(
+            "the control thread did not stop within {} s: its robot driver hangs",
+            SHUTDOWN_WAIT.as_secs()
+        ))
+    };
     while control.requests.push(Request::Shutdown).is_err() {
+        if began.elapsed() > SHUTDOWN_WAIT {
+            return Err(stuck());
+        }
         std::thread::sleep(Duration::from_micros(50));
+    }
+    while !control.thread.is_finished() {
+        if began.elapsed() > SHUTDOWN_WAIT {
+            return Err(stuck());
+        }
+        std::thread::sleep(Duration::from_millis(1));
     }
     control
         .thread

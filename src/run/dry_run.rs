@@ -64,6 +64,8 @@ pub struct DryRunReport {
     pub scenario: Scenario,
     /// Over UDP: the client's link counters, the robot side's report, and the proxy's.
     pub link: Option<LinkReport>,
+    /// For a resumed campaign, how its last run ended (see [`super::OpenCampaign::resumed`]).
+    pub resumed: Option<crate::store::CampaignStatus>,
 }
 
 /// What the UDP link saw, both ends.
@@ -190,6 +192,7 @@ pub fn run(
         seed,
         scenario,
         scenario_text,
+        resumed,
     } = open_campaign(
         &options.folder,
         config,
@@ -208,8 +211,11 @@ pub fn run(
             let backend = sim_backend(simulator, options.realtime, 1.0);
             let mut control = control::spawn(backend, loop_settings).map_err(RunError::Thread)?;
             let outcome = Campaign::new(plan, &mut control, &mut store, progress, abort).run();
-            let (backend, stats) = shutdown(control)?;
-            (outcome?, stats, Some(backend.into_simulator()), None)
+            // The campaign's own error first: a hung loop also fails the shutdown.
+            let shut = shutdown(control);
+            let outcome = outcome?;
+            let (backend, stats) = shut?;
+            (outcome, stats, Some(backend.into_simulator()), None)
         }
         RobotSide::Udp { executable, relay } => {
             let mut robot = RobotProcess::start(
@@ -226,14 +232,16 @@ pub fn run(
             loop_settings.max_lost_cycles = loop_settings.max_lost_cycles.max(LOOPBACK_MAX_MISSED);
             let mut control = control::spawn(backend, loop_settings).map_err(RunError::Thread)?;
             let outcome = Campaign::new(plan, &mut control, &mut store, progress, abort).run();
-            let (backend, stats) = shutdown(control)?;
+            let shut = shutdown(control);
             let (robot_side, proxy) = robot.stop()?;
+            let outcome = outcome?;
+            let (backend, stats) = shut?;
             let link = LinkReport {
                 client: backend.stats(),
                 robot_side,
                 proxy,
             };
-            (outcome?, stats, None, Some(link))
+            (outcome, stats, None, Some(link))
         }
     };
     Ok(DryRunReport {
@@ -245,5 +253,6 @@ pub fn run(
         simulator,
         scenario,
         link,
+        resumed,
     })
 }

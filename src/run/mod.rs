@@ -22,14 +22,23 @@ use crate::campaign::{CampaignError, CampaignSettings, Plan};
 use crate::config::Config;
 use crate::control::LoopSettings;
 use crate::sim::{Scenario, ScenarioError, SimError};
-use crate::store::{Contents, STORE_FILE, Store, StoreError};
+use crate::store::{CampaignStatus, Contents, EventKind, STORE_FILE, Store, StoreError};
 
 pub use backend::{AnyBackend, backend_from_config, scenario_of, simulator_of};
 
-/// A flag set by the first SIGINT or SIGTERM: a command that runs until stopped checks it.
+/// A flag set by the first SIGINT or SIGTERM: a command that runs until stopped checks it
+/// and stops safely. A second signal exits at once with status 128 + the signal, whatever the
+/// command is doing (the robot side holds when commands stop).
 pub fn stop_on_signals() -> Result<std::sync::Arc<std::sync::atomic::AtomicBool>, RunError> {
     let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
     for signal in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
+        // Registered first, so it sees the flag as the first signal left it.
+        signal_hook::flag::register_conditional_shutdown(
+            signal,
+            128 + signal,
+            std::sync::Arc::clone(&stop),
+        )
+        .map_err(RunError::Signals)?;
         signal_hook::flag::register(signal, std::sync::Arc::clone(&stop))
             .map_err(RunError::Signals)?;
     }
@@ -122,6 +131,9 @@ pub struct OpenCampaign {
     pub seed: u64,
     pub scenario: Scenario,
     pub scenario_text: String,
+    /// For a resumed campaign, how its last run ended: `Running` if it never said (a kill,
+    /// a crash, a power cut), `Aborted` after a safe stop.
+    pub resumed: Option<CampaignStatus>,
 }
 
 /// Whether a campaign folder is to hold a new campaign or go on with the one it holds.
@@ -208,6 +220,11 @@ pub fn open_campaign(
     } else {
         (None, poses_per_sphere)
     };
+    let resumed = if stored_seed.is_some() {
+        store.campaign_status()?
+    } else {
+        None
+    };
     let (scenario, scenario_text) = scenario_of(scenario, stored_scenario)?;
     let centres = config.cell.sphere_centres.map(|c| [c.x, c.y, c.z]);
     store.begin_campaign(
@@ -225,6 +242,17 @@ pub fn open_campaign(
             settings.approach_offsets[sphere] = Vector3::from(offset);
         }
     }
+    if let Some(previous) = resumed {
+        let detail = match previous {
+            CampaignStatus::Running => {
+                "the last run was interrupted (it ended without a clean stop)"
+            }
+            CampaignStatus::Aborted => "the last run was aborted and stopped safely",
+            CampaignStatus::Complete => "the campaign was complete",
+        };
+        store.event(0.0, EventKind::Resume, None, detail)?;
+        store.set_status(CampaignStatus::Running)?;
+    }
     let plan = Plan::new(settings, &mut store)?;
     Ok(OpenCampaign {
         store,
@@ -233,5 +261,6 @@ pub fn open_campaign(
         seed,
         scenario,
         scenario_text,
+        resumed,
     })
 }

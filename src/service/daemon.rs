@@ -10,7 +10,7 @@ use std::path::Path;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::mpsc::{Receiver, RecvTimeoutError};
 use std::sync::{Arc, Mutex, RwLock};
-use std::time::Duration;
+use std::time::{Duration, Instant};
 
 use tokio::sync::watch;
 
@@ -79,6 +79,7 @@ fn serve(
         config: RwLock::new(config.clone()),
         closing: watch::Sender::new(false),
         pose_streams: std::sync::atomic::AtomicUsize::new(0),
+        loop_stalled: AtomicBool::new(false),
     });
     crate::files::create_dir_all(&config.store.path).map_err(|e| {
         ServiceError::Backend(format!(
@@ -106,6 +107,7 @@ fn serve(
                 config,
                 control,
                 shared: supervisor_shared,
+                heartbeat_seen: (u64::MAX, Instant::now()),
             };
             supervisor.run(start_requests, autostart);
             let campaign = supervisor.shared.status.borrow().campaign.clone();
@@ -189,7 +191,13 @@ struct Supervisor {
     config: Config,
     control: ControlHandle<AnyBackend>,
     shared: Arc<Shared>,
+    /// The loop's heartbeat as last seen between campaigns, and when it last moved.
+    heartbeat_seen: (u64, Instant),
 }
+
+/// Wall time without a cycle of the control loop after which the status says it has stalled
+/// (the loop cycles every period, the robot silent or not: only a hung driver stops it).
+const LOOP_STALL: Duration = Duration::from_secs(3);
 
 impl Supervisor {
     fn run(&mut self, requests: Receiver<StartRequest>, autostart: Autostart) {
@@ -220,6 +228,18 @@ impl Supervisor {
     /// loop is gone.
     fn drain_events(&mut self) -> Result<(), CampaignError> {
         while self.control.events.pop().is_ok() {}
+        let heartbeat = self.control.telemetry.heartbeat();
+        if heartbeat != self.heartbeat_seen.0 {
+            self.heartbeat_seen = (heartbeat, Instant::now());
+            self.shared.loop_stalled.store(false, Ordering::Relaxed);
+        } else if self.heartbeat_seen.1.elapsed() > LOOP_STALL
+            && !self.shared.loop_stalled.swap(true, Ordering::Relaxed)
+        {
+            self.report_error(&format!(
+                "the control loop has not cycled for {} s: the robot driver hangs (restart the daemon)",
+                LOOP_STALL.as_secs()
+            ));
+        }
         if self.control.thread.is_finished() {
             let message = "the control thread stopped".to_owned();
             self.shared

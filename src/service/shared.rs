@@ -113,6 +113,8 @@ pub(crate) struct Shared {
     pub closing: watch::Sender<bool>,
     /// Pose streams open now (each is a thread).
     pub pose_streams: std::sync::atomic::AtomicUsize,
+    /// The supervisor saw the loop's heartbeat stand still (a hung robot driver).
+    pub loop_stalled: AtomicBool,
 }
 
 impl Shared {
@@ -176,7 +178,9 @@ impl Shared {
         status.heartbeat = self.telemetry.heartbeat();
         status.robot_time = self.telemetry.robot_time();
         status.external_force = self.telemetry.external_force();
-        status.session = if self.telemetry.link_lost() {
+        status.session = if self.loop_stalled.load(Ordering::Relaxed) {
+            "stalled".to_owned()
+        } else if self.telemetry.link_lost() {
             "lost".to_owned()
         } else {
             session_name(self.telemetry.session()).to_owned()

@@ -131,6 +131,8 @@ stored_as_text! {
         Abort = "abort",
         /// The robot link (or its commanding session) was lost and waited for, with how long.
         Link = "link",
+        /// The campaign was resumed, with how its last run had ended.
+        Resume = "resume",
         /// The daemon stopped, with the link's last word and the loop's counts.
         ServiceStop = "service-stop",
     }
