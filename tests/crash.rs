@@ -304,3 +304,105 @@ fn a_second_stop_signal_exits_at_once() {
     let status = exits_within(&mut child, Duration::from_secs(5), "after a second SIGTERM");
     assert_eq!(status.code(), Some(128 + libc::SIGTERM), "{status:?}");
 }
+
+/// A finished small campaign's folder, copied for each kind of damage.
+fn finished_campaign(dir: &std::path::Path) -> std::path::PathBuf {
+    let folder = dir.join("pristine");
+    let status = dry_run(&folder, false).status().unwrap();
+    assert!(status.success());
+    folder
+}
+
+/// `damage` applied to a copy of `pristine`; then calibrate, both exports and resume must
+/// each fail saying `says`.
+fn damage_is_found(
+    pristine: &std::path::Path,
+    name: &str,
+    damage: impl Fn(&std::path::Path),
+    says: &str,
+) {
+    let folder = pristine.with_file_name(name);
+    std::fs::create_dir_all(&folder).unwrap();
+    std::fs::copy(
+        pristine.join("campaign.sqlite"),
+        folder.join("campaign.sqlite"),
+    )
+    .unwrap();
+    damage(&folder.join("campaign.sqlite"));
+    let path = folder.to_str().unwrap();
+    for args in [
+        vec!["calibrate", "--store", path],
+        vec!["export", "--store", path, "--format", "csv"],
+        vec!["export", "--store", path, "--format", "mcap"],
+        vec!["dry-run", "--no-calibrate", "--resume", path],
+    ] {
+        let output = Command::new(env!("CARGO_BIN_EXE_selfcal"))
+            .args(&args)
+            .output()
+            .unwrap();
+        let stderr = String::from_utf8_lossy(&output.stderr);
+        assert!(!output.status.success(), "{name}: {args:?} succeeded");
+        assert!(stderr.contains(says), "{name}: {args:?}: {stderr}");
+    }
+}
+
+#[test]
+fn a_damaged_store_is_named_as_such_by_every_job_that_reads_it() {
+    let dir = tempfile::tempdir().unwrap();
+    let pristine = finished_campaign(dir.path());
+    // The pristine store passes (the jobs run), so what follows is the damage's doing.
+    let output = Command::new(env!("CARGO_BIN_EXE_selfcal"))
+        .args([
+            "export",
+            "--store",
+            pristine.to_str().unwrap(),
+            "--format",
+            "csv",
+        ])
+        .output()
+        .unwrap();
+    assert!(
+        output.status.success(),
+        "{}",
+        String::from_utf8_lossy(&output.stderr)
+    );
+    damage_is_found(
+        &pristine,
+        "random-bytes",
+        |path| {
+            let mut bytes = std::fs::read(path).unwrap();
+            let middle = bytes.len() / 2;
+            let mut rng = rand::rngs::StdRng::seed_from_u64(8);
+            for byte in &mut bytes[middle..middle + 8192] {
+                *byte = rng.random();
+            }
+            std::fs::write(path, bytes).unwrap();
+        },
+        "is damaged",
+    );
+    damage_is_found(
+        &pristine,
+        "truncated-blob",
+        |path| {
+            rusqlite::Connection::open(path)
+                .unwrap()
+                .execute_batch(
+                    "UPDATE samples SET data = substr(data, 1, length(data) - 10)
+                     WHERE sphere = 1 AND pose_index = (SELECT MIN(pose_index) FROM samples WHERE sphere = 1)",
+                )
+                .unwrap();
+        },
+        "the samples of sphere 2 pose",
+    );
+    damage_is_found(
+        &pristine,
+        "missing-from-log",
+        |path| {
+            rusqlite::Connection::open(path)
+                .unwrap()
+                .execute_batch("DELETE FROM pose_log WHERE sequence = 3")
+                .unwrap();
+        },
+        "is finished but not in the pose log",
+    );
+}

@@ -286,34 +286,57 @@ fn a_store_names_its_sample_format_and_one_from_a_newer_build_is_refused() {
         joints: [0.5; 7],
         ..Sample::default()
     };
-    {
-        let mut store = Store::open(&path).unwrap();
-        store
-            .begin_campaign(1, Some(1), "", "", &[[0.0; 3]; 3])
+    let set_version = |path: &Path, version: i64| {
+        rusqlite::Connection::open(path)
+            .unwrap()
+            .pragma_update(None, "user_version", version)
             .unwrap();
-        store
-            .plan(&[PlannedPose {
-                key,
-                rotation: [0.0; 3],
-                arm_angle: 0.0,
-            }])
-            .unwrap();
-        store.record_pose(key, 1, &[sample; 3]).unwrap();
-    }
+    };
     let user_version = |path: &Path| -> i64 {
         rusqlite::Connection::open(path)
             .unwrap()
             .query_row("PRAGMA user_version", [], |row| row.get(0))
             .unwrap()
     };
-    assert_eq!(user_version(&path), record::SAMPLE_FORMAT);
-    // A store from before the format had a version holds the same bytes: it reads.
-    rusqlite::Connection::open(&path)
-        .unwrap()
-        .pragma_update(None, "user_version", 0)
-        .unwrap();
+    // A new store is written in this build's format; a store from before the checksum
+    // (format 1, or 0: before the version was written) goes on in its own.
+    for (name, version_then, written) in [
+        ("new.sqlite", None, record::SAMPLE_FORMAT),
+        ("v1.sqlite", Some(1), record::UNCHECKED_FORMAT),
+        ("v0.sqlite", Some(0), record::UNCHECKED_FORMAT),
+    ] {
+        let path = dir.path().join(name);
+        {
+            let mut store = Store::open(&path).unwrap();
+            store
+                .begin_campaign(1, Some(1), "", "", &[[0.0; 3]; 3])
+                .unwrap();
+            store
+                .plan(&[PlannedPose {
+                    key,
+                    rotation: [0.0; 3],
+                    arm_angle: 0.0,
+                }])
+                .unwrap();
+        }
+        if let Some(version) = version_then {
+            set_version(&path, version);
+        }
+        Store::open(&path)
+            .unwrap()
+            .record_pose(key, 1, &[sample; 3])
+            .unwrap();
+        assert_eq!(user_version(&path), written, "{name}");
+        let reader = Store::open_read_only(&path).unwrap();
+        assert_eq!(
+            reader.samples(key).unwrap().unwrap(),
+            vec![sample; 3],
+            "{name}"
+        );
+        reader.verify_samples().unwrap();
+    }
+    std::fs::copy(dir.path().join("new.sqlite"), &path).unwrap();
     let reader = Store::open_read_only(&path).unwrap();
-    assert_eq!(reader.samples(key).unwrap().unwrap(), vec![sample; 3]);
     // Sequence numbers beyond SQLite's signed integers hold nothing (they used to wrap to
     // negative numbers and return every pose).
     assert_eq!(reader.finished_since(1, usize::MAX).unwrap().len(), 1);
@@ -325,10 +348,7 @@ fn a_store_names_its_sample_format_and_one_from_a_newer_build_is_refused() {
     }
     drop(reader);
     // One from a newer build is refused by a reader and a writer alike, and left as it was.
-    rusqlite::Connection::open(&path)
-        .unwrap()
-        .pragma_update(None, "user_version", record::SAMPLE_FORMAT + 1)
-        .unwrap();
+    set_version(&path, record::SAMPLE_FORMAT + 1);
     for opened in [Store::open_read_only(&path), Store::open(&path)] {
         let message = opened
             .err()

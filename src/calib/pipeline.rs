@@ -118,7 +118,10 @@ pub fn open_store(folder: &Path) -> Result<(Store, PathBuf), CalibError> {
             path.display()
         )));
     }
-    Ok((Store::open_read_only(&path)?, path))
+    let store = Store::open_read_only(&path)?;
+    // Nothing is calibrated from a damaged store: the problem is named instead.
+    store.check_integrity()?;
+    Ok((store, path))
 }
 
 /// The configuration a store's campaign was started with.

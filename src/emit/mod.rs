@@ -53,6 +53,8 @@ pub fn export_campaign(
         });
     }
     let store = Store::open_read_only(&path)?;
+    // An export of a damaged store would drop or garble poses without a word.
+    store.check_integrity()?;
     let campaign = folder
         .file_name()
         .map(|name| name.to_string_lossy().into_owned())

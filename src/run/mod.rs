@@ -181,6 +181,8 @@ pub fn open_campaign(
     let store_path = folder.join(STORE_FILE);
     if opening == Opening::Resume {
         check_resumable(&store_path)?;
+        // A damaged store is not resumed into: its recordings could not all be trusted.
+        Store::open_read_only(&store_path)?.check_integrity()?;
     }
     crate::files::create_dir_all(folder).map_err(|source| RunError::Folder {
         path: folder.to_owned(),

@@ -42,6 +42,21 @@ pub enum StoreError {
     },
     #[error("store {path} is not a selfcal campaign store ({reason})")]
     NotACampaign { path: String, reason: String },
+    #[error(
+        "store {path} is damaged: {}; nothing was read from it. Restore it from a backup, or resume into a new campaign",
+        problems.join("; ")
+    )]
+    Damaged { path: String, problems: Vec<String> },
+    #[error(
+        "store {path}: the samples of sphere {} pose {} are damaged ({reason}); the pose must be recorded again",
+        pose.sphere + 1,
+        pose.index
+    )]
+    DamagedSamples {
+        path: String,
+        pose: PoseKey,
+        reason: String,
+    },
 }
 
 /// Identifies a pose: sphere (0-based) and its index in the sphere's sweep.
@@ -384,12 +399,16 @@ impl Store {
         connection
             .execute_batch(&format!("BEGIN IMMEDIATE;{SCHEMA}COMMIT;"))
             .map_err(sqlite)?;
-        if sample_format != record::SAMPLE_FORMAT {
-            // A new file, or one from before the format had a version (the same bytes).
-            connection
-                .pragma_update(None, "user_version", record::SAMPLE_FORMAT)
-                .map_err(sqlite)?;
-        }
+        // A store without a campaign holds no samples yet: it gets this build's format. One
+        // with a campaign keeps its own; from before the version was written, that is 1.
+        let sample_format = match (&contents, sample_format) {
+            (Contents::Campaign(_), 0) => record::UNCHECKED_FORMAT,
+            (Contents::Campaign(_), format) => format,
+            _ => record::SAMPLE_FORMAT,
+        };
+        connection
+            .pragma_update(None, "user_version", sample_format)
+            .map_err(sqlite)?;
         // A store written before the pose log existed: its finished poses get numbers in
         // sphere and pose order (the order they were recorded in is not known).
         connection
@@ -401,7 +420,7 @@ impl Store {
         Ok(Self {
             connection,
             path: name,
-            sample_format: record::SAMPLE_FORMAT,
+            sample_format,
             pending: Vec::new(),
         })
     }
@@ -455,7 +474,7 @@ impl Store {
     }
 
     fn encode(&self, samples: &[Sample]) -> Result<Vec<u8>, StoreError> {
-        record::encode(samples).map_err(|source| StoreError::Encoding {
+        record::encode(self.sample_format, samples).map_err(|source| StoreError::Encoding {
             path: self.path.clone(),
             source,
         })
@@ -998,7 +1017,94 @@ impl Store {
             )
             .optional()
             .map_err(|e| self.sqlite(e))?;
-        blob.map(|b| self.decode(&b)).transpose()
+        blob.map(|b| {
+            record::decode(self.sample_format, &b).map_err(|e| StoreError::DamagedSamples {
+                path: self.path.clone(),
+                pose: key,
+                reason: e.to_string(),
+            })
+        })
+        .transpose()
+    }
+
+    /// Checks the whole store before a job reads it: SQLite's own check of the file, every
+    /// finished pose in the pose log, every recorded pose with its samples, and every
+    /// samples blob against its checksum and count. The first problems found are the error.
+    pub fn check_integrity(&self) -> Result<(), StoreError> {
+        const SHOWN: usize = 5;
+        let damaged = |problems: Vec<String>| StoreError::Damaged {
+            path: self.path.clone(),
+            problems,
+        };
+        let lines = |sql: &str| -> Result<Vec<String>, StoreError> {
+            let mut query = self.connection.prepare(sql).map_err(|e| self.sqlite(e))?;
+            let rows = query
+                .query_map(params![PoseStatus::Recorded, PoseStatus::Skipped], |row| {
+                    row.get::<_, String>(0)
+                })
+                .map_err(|e| self.sqlite(e))?
+                .take(SHOWN)
+                .collect::<Result<Vec<_>, _>>()
+                .map_err(|e| self.sqlite(e))?;
+            Ok(rows)
+        };
+        let mut query = self
+            .connection
+            .prepare("PRAGMA quick_check")
+            .map_err(|e| damaged(vec![e.to_string()]))?;
+        let report: Vec<String> = query
+            .query_map([], |row| row.get::<_, String>(0))
+            .and_then(|rows| rows.take(SHOWN).collect())
+            .map_err(|e| damaged(vec![e.to_string()]))?;
+        drop(query);
+        if report != ["ok"] {
+            return Err(damaged(report));
+        }
+        let unlogged = lines(
+            "SELECT 'sphere ' || (p.sphere + 1) || ' pose ' || p.pose_index || ' is finished but not in the pose log'
+             FROM poses p WHERE p.status IN (?1, ?2)
+               AND NOT EXISTS (SELECT 1 FROM pose_log l WHERE l.sphere = p.sphere AND l.pose_index = p.pose_index)",
+        )?;
+        let unsampled = lines(
+            "SELECT 'sphere ' || (p.sphere + 1) || ' pose ' || p.pose_index || ' is recorded but has no samples'
+             FROM poses p WHERE p.status = ?1 AND ?2 = ?2
+               AND NOT EXISTS (SELECT 1 FROM samples s WHERE s.sphere = p.sphere AND s.pose_index = p.pose_index)",
+        )?;
+        let problems: Vec<String> = unlogged.into_iter().chain(unsampled).take(SHOWN).collect();
+        if !problems.is_empty() {
+            return Err(damaged(problems));
+        }
+        self.verify_samples()
+    }
+
+    /// Checks every samples blob against its checksum (or, in a format without one, decodes
+    /// it) and its stored count, without keeping the samples.
+    pub fn verify_samples(&self) -> Result<(), StoreError> {
+        let mut query = self
+            .connection
+            .prepare(
+                "SELECT sphere, pose_index, count, data FROM samples ORDER BY sphere, pose_index",
+            )
+            .map_err(|e| self.sqlite(e))?;
+        let mut rows = query.query([]).map_err(|e| self.sqlite(e))?;
+        while let Some(row) = rows.next().map_err(|e| self.sqlite(e))? {
+            let read = |row: &rusqlite::Row<'_>| -> rusqlite::Result<(i64, i64, i64, Vec<u8>)> {
+                Ok((row.get(0)?, row.get(1)?, row.get(2)?, row.get(3)?))
+            };
+            let (sphere, index, count, blob) = read(row).map_err(|e| self.sqlite(e))?;
+            let pose = PoseKey {
+                sphere: sphere.max(0) as usize,
+                index: index.max(0) as usize,
+            };
+            record::verify(self.sample_format, &blob, count.max(0) as usize).map_err(|e| {
+                StoreError::DamagedSamples {
+                    path: self.path.clone(),
+                    pose,
+                    reason: e.to_string(),
+                }
+            })?;
+        }
+        Ok(())
     }
 
     /// The streams (`contact`, `settle`) of a sphere, in order.

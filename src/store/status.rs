@@ -181,9 +181,18 @@ mod tests {
         let words: Vec<_> = CampaignStatus::ALL.iter().map(|s| s.as_str()).collect();
         assert_eq!(words, ["running", "complete", "aborted"]);
         let words: Vec<_> = EventKind::ALL.iter().map(|s| s.as_str()).collect();
+        // `link` and `resume` were added later; the others are as the first stores hold them.
         assert_eq!(
             words,
-            ["motion", "trigger", "fault", "abort", "service-stop"]
+            [
+                "motion",
+                "trigger",
+                "fault",
+                "abort",
+                "link",
+                "resume",
+                "service-stop"
+            ]
         );
     }
 
