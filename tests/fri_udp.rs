@@ -184,7 +184,7 @@ fn a_200_ms_silence_makes_the_robot_hold_and_the_campaign_recover() {
     let dir = tempfile::tempdir().unwrap();
     let silence_at = 12.0;
     let faults = Faults {
-        silence: Some((silence_at, 0.2)),
+        silences: vec![(silence_at, 0.2)],
         seed: 3,
         ..Faults::default()
     };
@@ -216,6 +216,72 @@ fn a_200_ms_silence_makes_the_robot_hold_and_the_campaign_recover() {
         detected.0 <= silence_at + 0.2 + 0.1,
         "detected {:.3} s after the silence began",
         detected.0 - silence_at
+    );
+}
+
+#[test]
+#[ignore = "a real-time campaign of about a minute; run by hand"]
+fn a_link_cut_twice_for_seconds_through_a_recovery_costs_no_coupling_attempt() {
+    let _guard = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    let dir = tempfile::tempdir().unwrap();
+    // One retry only: each coupling attempt the link took would bring a sphere nearer to
+    // being skipped, two of them past it.
+    let text =
+        Config::paper_default()
+            .unwrap()
+            .text
+            .replacen("max_retries = 3", "max_retries = 1", 1);
+    let path = dir.path().join("cell.toml");
+    std::fs::write(&path, text).unwrap();
+    // The first cut ends the robot side's session during sphere 1's coupling; the second
+    // falls into the recovery and re-coupling that follow it (measured: the settle, then the
+    // contact cut off). Counted as attempts, the two would skip the sphere.
+    let faults = Faults {
+        silences: vec![(12.0, 3.0), (17.0, 3.0)],
+        seed: 4,
+        ..Faults::default()
+    };
+    let options = DryRunOptions {
+        config: Config::load(&path).unwrap(),
+        poses_per_sphere: Some(1),
+        realtime: false,
+        seed: Some(SEED),
+        scenario: None,
+        folder: dir.path().join("campaign"),
+        opening: selfcal::run::Opening::New,
+        robot: over_udp(Some(faults)),
+    };
+    let report = dry_run::run(&options, &mut Quiet, Arc::new(AtomicBool::new(false)))
+        .unwrap_or_else(|e| panic!("{e}"));
+    let link = report.link.as_ref().unwrap();
+    println!(
+        "two cuts: {:?}; proxy {:?}; client {:?}; robot side {}",
+        report.summary, link.proxy, link.client, link.robot_side
+    );
+    let store = Store::open_read_only(&report.store_path).unwrap();
+    let links = store.timed_events(EventKind::Link).unwrap();
+    println!("link events: {links:?}");
+    println!(
+        "faults: {:?}",
+        store.timed_events(EventKind::Fault).unwrap()
+    );
+    assert!(
+        robot_counter(&report, "dropouts") >= 2,
+        "both cuts ended the session"
+    );
+    assert!(
+        report.summary.skipped_spheres.is_empty(),
+        "{:?}",
+        report.summary
+    );
+    recordings(&report);
+    assert!(
+        links
+            .iter()
+            .filter(|(_, detail)| detail.starts_with("lost"))
+            .count()
+            >= 2,
+        "{links:?}"
     );
 }
 
@@ -353,7 +419,7 @@ fn a_silence_ends_the_session_and_commanding_is_earned_back() {
     let home = Config::paper_default().unwrap().process.home_joints;
     // The silence 3 s in: time for a slow host to reach commanding first.
     let faults = Faults {
-        silence: Some((3.0, 0.2)),
+        silences: vec![(3.0, 0.2)],
         seed: 6,
         ..Faults::default()
     };

@@ -27,8 +27,8 @@ pub struct Faults {
     /// Probability that a datagram is delayed, and by how long [ms].
     pub delay: f64,
     pub delay_ms: f64,
-    /// Everything is dropped from `start_s` (after the relay starts) for `duration_s`.
-    pub silence: Option<(f64, f64)>,
+    /// Everything is dropped in each `(start_s, duration_s)` window (from the relay's start).
+    pub silences: Vec<(f64, f64)>,
     /// Every this many datagrams to the client, a copy also goes to it from another address
     /// (a stranger on the network), which the client must drop.
     pub foreign_every: Option<u64>,
@@ -137,8 +137,9 @@ fn relay(
         };
         let now = started.elapsed().as_secs_f64();
         if faults
-            .silence
-            .is_some_and(|(start, duration)| now >= start && now < start + duration)
+            .silences
+            .iter()
+            .any(|&(start, duration)| now >= start && now < start + duration)
         {
             stats.silenced += 1;
             continue;
