@@ -271,8 +271,8 @@ enum ConfigCommand {
 enum ModelCommand {
     /// Forward kinematics: the TCP pose and arm angle of a joint vector.
     Fk {
-        /// Joint angles q1..q7 in degrees, comma separated.
-        #[arg(long, value_delimiter = ',', allow_negative_numbers = true)]
+        /// Joint angles q1..q7 in degrees, comma separated (spaces allowed when quoted).
+        #[arg(long, required = true, value_delimiter = ',', allow_hyphen_values = true, value_parser = number)]
         joints_deg: Vec<f64>,
         /// Configuration file (default: the built-in paper cell).
         #[arg(long)]
@@ -281,7 +281,7 @@ enum ModelCommand {
     /// Inverse kinematics: every solution for a TCP pose at an arm angle.
     Ik {
         /// TCP pose in the world frame: x, y, z [mm], roll, pitch, yaw [deg], comma separated.
-        #[arg(long, value_delimiter = ',', allow_negative_numbers = true)]
+        #[arg(long, required = true, value_delimiter = ',', allow_hyphen_values = true, value_parser = number)]
         tcp: Vec<f64>,
         /// Arm angle [deg].
         #[arg(long, default_value_t = 0.0, allow_negative_numbers = true)]
@@ -289,6 +289,13 @@ enum ModelCommand {
         #[arg(long)]
         config: Option<PathBuf>,
     },
+}
+
+/// A number of a comma-separated list, spaces around it allowed (`"10, -20"`).
+fn number(text: &str) -> Result<f64, String> {
+    text.trim()
+        .parse()
+        .map_err(|_| format!("`{}` is not a number", text.trim()))
 }
 
 fn main() -> ExitCode {
@@ -975,7 +982,10 @@ fn identify(
             report.candidates,
             result.initial_condition,
             result.condition,
-            result.redundant_names().join(", ")
+            match result.redundant_names() {
+                names if names.is_empty() => "none".to_owned(),
+                names => names.join(", "),
+            }
         )?;
     }
     let per_sphere = report.per_sphere;

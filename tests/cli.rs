@@ -269,3 +269,25 @@ fn everything_a_campaign_writes_is_its_owners_alone_whatever_the_umask() {
     }
     assert!(checked >= 8, "{checked} files checked");
 }
+
+#[test]
+fn joint_lists_take_a_leading_minus_and_spaces_and_are_required() {
+    let plain = selfcal(&["model", "fk", "--joints-deg", "-10,30,0,-60,0,45,0"]);
+    assert!(
+        plain.status.success(),
+        "{}",
+        String::from_utf8_lossy(&plain.stderr)
+    );
+    let spaced = selfcal(&["model", "fk", "--joints-deg", "-10, 30, 0, -60, 0, 45, 0"]);
+    assert_eq!(spaced.stdout, plain.stdout);
+    let missing = selfcal(&["model", "fk"]);
+    let stderr = String::from_utf8_lossy(&missing.stderr);
+    assert!(!missing.status.success());
+    assert!(
+        stderr.contains("required") && stderr.contains("--joints-deg"),
+        "{stderr}"
+    );
+    let bad = selfcal(&["model", "fk", "--joints-deg", "1,2,x,4,5,6,7"]);
+    let stderr = String::from_utf8_lossy(&bad.stderr);
+    assert!(stderr.contains("`x` is not a number"), "{stderr}");
+}

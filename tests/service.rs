@@ -453,6 +453,23 @@ fn a_public_address_needs_a_token_and_calls_without_it_are_unauthenticated() {
     let stdout = String::from_utf8_lossy(&output.stdout);
     assert!(output.status.success(), "{stdout}");
     assert!(stdout.contains("state:          idle"), "{stdout}");
+    // `host:port` as a user types it, without the scheme.
+    let output = Command::new(env!("CARGO_BIN_EXE_selfcal"))
+        .args([
+            "ctl",
+            "--address",
+            address.trim_start_matches("http://"),
+            "--token-file",
+        ])
+        .arg(dir.path().join("token"))
+        .arg("status")
+        .output()
+        .unwrap();
+    assert!(
+        output.status.success(),
+        "{}",
+        String::from_utf8_lossy(&output.stderr)
+    );
 
     // SIGHUP: a new token takes effect; the old one is refused from then on.
     write_token(&dir.path().join("token"), "the-next-token\n");

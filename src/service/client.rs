@@ -82,7 +82,13 @@ pub async fn connect(address: &str, token: BearerToken) -> Result<Client, Client
         address: address.to_owned(),
         message,
     };
-    let endpoint = Channel::from_shared(address.to_owned()).map_err(|e| failed(e.to_string()))?;
+    // `host:port` is what a user types; the channel wants a URI.
+    let uri = if address.contains("://") {
+        address.to_owned()
+    } else {
+        format!("http://{address}")
+    };
+    let endpoint = Channel::from_shared(uri).map_err(|e| failed(e.to_string()))?;
     let channel = endpoint
         .connect()
         .await
