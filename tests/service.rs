@@ -481,6 +481,9 @@ fn a_public_address_needs_a_token_and_calls_without_it_are_unauthenticated() {
     let stderr = String::from_utf8_lossy(&output.stderr);
     assert!(!output.status.success());
     assert!(stderr.contains("not this daemon's"), "{stderr}");
+    // Said once, with the code's protocol name.
+    assert_eq!(stderr.matches("not this daemon's").count(), 1, "{stderr}");
+    assert!(stderr.contains("(UNAUTHENTICATED)"), "{stderr}");
     // A reload that would change the tool is refused whole.
     let changed =
         std::fs::read_to_string(&config)

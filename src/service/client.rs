@@ -14,12 +14,44 @@ use super::proto::{
     StartCampaignRequest, Status, StreamPosesRequest,
 };
 
+impl From<tonic::Status> for ClientError {
+    fn from(status: tonic::Status) -> Self {
+        Self::Call(status)
+    }
+}
+
+/// A gRPC status code by its name in the protocol (`NOT_FOUND`), as grpcurl and the docs
+/// write it.
+fn code_name(code: tonic::Code) -> &'static str {
+    use tonic::Code;
+    match code {
+        Code::Ok => "OK",
+        Code::Cancelled => "CANCELLED",
+        Code::Unknown => "UNKNOWN",
+        Code::InvalidArgument => "INVALID_ARGUMENT",
+        Code::DeadlineExceeded => "DEADLINE_EXCEEDED",
+        Code::NotFound => "NOT_FOUND",
+        Code::AlreadyExists => "ALREADY_EXISTS",
+        Code::PermissionDenied => "PERMISSION_DENIED",
+        Code::ResourceExhausted => "RESOURCE_EXHAUSTED",
+        Code::FailedPrecondition => "FAILED_PRECONDITION",
+        Code::Aborted => "ABORTED",
+        Code::OutOfRange => "OUT_OF_RANGE",
+        Code::Unimplemented => "UNIMPLEMENTED",
+        Code::Internal => "INTERNAL",
+        Code::Unavailable => "UNAVAILABLE",
+        Code::DataLoss => "DATA_LOSS",
+        Code::Unauthenticated => "UNAUTHENTICATED",
+    }
+}
+
 #[derive(Debug, thiserror::Error)]
 pub enum ClientError {
     #[error("cannot reach the daemon at {address}: {message}; is `selfcal run` running there?")]
     Connect { address: String, message: String },
-    #[error("the daemon refused: {}: {}", .0.code(), .0.message())]
-    Call(#[from] tonic::Status),
+    /// Not a `source`: the status's own text would repeat the message after it.
+    #[error("the daemon refused ({}): {}", code_name(.0.code()), .0.message())]
+    Call(tonic::Status),
     #[error("cannot read the token file {path}: {reason}")]
     Token { path: String, reason: String },
     #[error("cannot start the client: {0}")]
