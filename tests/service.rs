@@ -510,10 +510,26 @@ fn a_public_address_needs_a_token_and_calls_without_it_are_unauthenticated() {
         assert!(watch.message().await.unwrap().is_some());
         (client, watch)
     });
+    // And `ctl watch`, which ends cleanly when the daemon it watches stops.
+    let ctl_watch = Command::new(env!("CARGO_BIN_EXE_selfcal"))
+        .args(["ctl", "--address", &address, "--token-file"])
+        .arg(dir.path().join("token"))
+        .arg("watch")
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    std::thread::sleep(Duration::from_millis(500));
     daemon.signal(libc::SIGTERM);
     let (status, took) = daemon.wait(Duration::from_secs(20));
     assert!(status.success(), "{status:?}");
     assert!(took < Duration::from_secs(10), "{took:?}");
+    let watched = ctl_watch.wait_with_output().unwrap();
+    assert!(
+        watched.status.success(),
+        "ctl watch: {}",
+        String::from_utf8_lossy(&watched.stderr)
+    );
     runtime.block_on(async {
         // The watch saw the stop, then ended.
         let mut states = Vec::new();

@@ -52,6 +52,10 @@ pub enum ClientError {
     /// Not a `source`: the status's own text would repeat the message after it.
     #[error("the daemon refused ({}): {}", code_name(.0.code()), .0.message())]
     Call(tonic::Status),
+    #[error(
+        "the connection to the daemon was lost ({0}): it was killed, or the network failed; its last status is above"
+    )]
+    Lost(String),
     #[error("cannot read the token file {path}: {reason}")]
     Token { path: String, reason: String },
     #[error("cannot start the client: {0}")]
@@ -199,9 +203,19 @@ pub fn run(
             }
             CtlCommand::Watch => {
                 let mut stream = client.watch_status(GetStatusRequest {}).await?.into_inner();
-                while let Some(status) = stream.message().await? {
-                    writeln!(out, "{}", status_line(&status)).map_err(output)?;
-                    out.flush().map_err(output)?;
+                let mut stopping = false;
+                loop {
+                    match stream.message().await {
+                        Ok(Some(status)) => {
+                            stopping = status.state == DaemonState::Stopping as i32;
+                            writeln!(out, "{}", status_line(&status)).map_err(output)?;
+                            out.flush().map_err(output)?;
+                        }
+                        Ok(None) => break,
+                        // A daemon that said it was stopping closes the watch as it exits.
+                        Err(_) if stopping => break,
+                        Err(status) => return Err(ClientError::Lost(status.message().to_owned())),
+                    }
                 }
             }
             CtlCommand::Poses {
