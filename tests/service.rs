@@ -738,6 +738,16 @@ fn over_the_udp_link_the_daemon_rides_out_a_robot_side_that_goes_away_and_comes_
         tokio::time::sleep(Duration::from_millis(300)).await;
         let later = get_status(&mut client).await;
         assert!(later.heartbeat > status.heartbeat, "the loop cycles on");
+        // No campaign starts on a robot that is not there.
+        let refused = client
+            .start_campaign(StartCampaignRequest::default())
+            .await
+            .unwrap_err();
+        assert_eq!(refused.code(), tonic::Code::Unavailable, "{refused}");
+        assert!(
+            refused.message().contains("robot link is lost"),
+            "{refused}"
+        );
         // A new robot side (counting from 1 again) is commanded again, long before its counter
         // passes its predecessor's.
         let successor = sim_robot(robot, daemon_port);

@@ -133,6 +133,17 @@ impl Cell for Api {
                 request.poses_per_sphere
             )));
         }
+        // A campaign cannot start on a robot that is not there: it would fail its first motion.
+        if self.shared.loop_stalled.load(Ordering::Relaxed) {
+            return Err(RpcStatus::unavailable(
+                "the control loop has stalled (a hung robot driver): restart the daemon",
+            ));
+        }
+        if self.shared.telemetry.link_lost() {
+            return Err(RpcStatus::unavailable(
+                "the robot link is lost: no state has arrived for longer than the loop tolerates; start once the robot is back",
+            ));
+        }
         self.shared
             .claim()
             .map_err(|e| RpcStatus::failed_precondition(e.to_string()))?;

@@ -188,6 +188,13 @@ pub fn run(
                     .into_inner();
                 let verb = if reply.resumed { "resumed" } else { "started" };
                 writeln!(out, "campaign {} {verb}", reply.campaign).map_err(output)?;
+                if reply.resumed && let Some(asked) = poses_per_sphere {
+                    writeln!(
+                        out,
+                        "note: a resumed campaign keeps its own sweep; --poses-per-sphere {asked} applies to a new one (ctl start --new)"
+                    )
+                    .map_err(output)?;
+                }
             }
             CtlCommand::Abort => {
                 let reply = client
