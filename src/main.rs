@@ -625,6 +625,9 @@ fn dry_run(out: &mut impl Write, args: DryRunArgs) -> Result<ExitCode> {
             },
         },
     };
+    if !args.no_calibrate && args.resume.is_none() {
+        options.check_calibratable()?;
+    }
     let abort = selfcal::run::stop_on_signals()?;
     let bar = indicatif::ProgressBar::new(3 * options.planned_per_sphere() as u64);
     bar.set_style(

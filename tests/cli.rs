@@ -188,6 +188,10 @@ fn out_of_range_command_line_values_are_refused_before_anything_runs() {
             "626 poses per sphere: the sweep has 625",
         ),
         (
+            vec!["dry-run", "--poses-per-sphere", "4", "--out", out],
+            "4 poses per sphere cannot be calibrated: the fit needs at least 5",
+        ),
+        (
             vec!["model", "fk", "--joints-deg=nan,0,0,0,0,0,0"],
             "joint 1 is NaN",
         ),

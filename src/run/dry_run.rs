@@ -114,6 +114,31 @@ pub fn campaign_folder(
     })
 }
 
+/// The fewest poses a sphere a dry-run calibrates: with 3 or 4 of the paper's cell's grid the
+/// identification Jacobian is rank-deficient (rank 24 of 27 unknowns, measured), so the
+/// campaign would run to its end only to be refused.
+pub const MIN_POSES_TO_CALIBRATE: usize = 5;
+
+impl DryRunOptions {
+    /// Refuses, before the robot moves, a campaign too small for the calibration at its end.
+    pub fn check_calibratable(&self) -> Result<(), RunError> {
+        let grid = self.config.process.sweep.len();
+        if let Some(requested) = self.poses_per_sphere
+            && (requested == 0 || requested > grid)
+        {
+            return Err(RunError::PosesOutOfRange { requested, grid });
+        }
+        let requested = self.planned_per_sphere();
+        if requested < MIN_POSES_TO_CALIBRATE {
+            return Err(RunError::TooFewToCalibrate {
+                requested,
+                minimum: MIN_POSES_TO_CALIBRATE,
+            });
+        }
+        Ok(())
+    }
+}
+
 /// Configurations the simulated tracker measures, as the paper's validation (Table 4).
 pub const VALIDATION_POSES: usize = 125;
 

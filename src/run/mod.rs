@@ -76,6 +76,10 @@ pub enum RunError {
         "{requested} poses per sphere: the sweep has {grid} a sphere; ask for 1 to {grid}, or none for all of them"
     )]
     PosesOutOfRange { requested: usize, grid: usize },
+    #[error(
+        "{requested} poses per sphere cannot be calibrated: the fit needs at least {minimum} a sphere to determine its unknowns; ask for more, or run with --no-calibrate"
+    )]
+    TooFewToCalibrate { requested: usize, minimum: usize },
     #[error("cannot resume {path}: {reason}; nothing was written to it")]
     CannotResume { path: PathBuf, reason: String },
     #[error("the campaign's recordings are kept in {store}, but its calibration failed: {source}")]
