@@ -1,6 +1,8 @@
 //! Reduced campaigns against the simulator: the recordings, the trigger, the stiffness
 //! schedule, and one test per fault of the simulator's list.
 
+mod common;
+
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 
@@ -485,16 +487,9 @@ fn a_session_lost_twice_during_a_recovery_costs_no_coupling_attempt() {
     use selfcal::campaign::{Campaign, shutdown};
     use selfcal::run::{Opening, loop_settings, open_campaign, simulator_of};
     let dir = tempfile::tempdir().unwrap();
-    // One retry only: each coupling attempt the link took would bring the sphere nearer to
+    // One retry only: each coupling attempt the link took would bring a sphere nearer to
     // being skipped, two of them past it.
-    let text =
-        Config::paper_default()
-            .unwrap()
-            .text
-            .replacen("max_retries = 3", "max_retries = 1", 1);
-    let path = dir.path().join("cell.toml");
-    std::fs::write(&path, text).unwrap();
-    let config = Config::load(&path).unwrap();
+    let config = common::paper_cell_with_retries(dir.path(), 1);
     let scenario = dir.path().join("spike.toml");
     // During sphere 1's sweep, as in the force-spike test: a pose fails and is recovered.
     std::fs::write(

@@ -12,6 +12,8 @@
 //! not in the CI suite: a shared CI host that stalls a process for 50 ms fails a campaign's
 //! sphere, not the code.
 
+mod common;
+
 use std::path::Path;
 use std::sync::atomic::AtomicBool;
 use std::sync::{Arc, Mutex};
@@ -226,13 +228,7 @@ fn a_link_cut_twice_for_seconds_through_a_recovery_costs_no_coupling_attempt() {
     let dir = tempfile::tempdir().unwrap();
     // One retry only: each coupling attempt the link took would bring a sphere nearer to
     // being skipped, two of them past it.
-    let text =
-        Config::paper_default()
-            .unwrap()
-            .text
-            .replacen("max_retries = 3", "max_retries = 1", 1);
-    let path = dir.path().join("cell.toml");
-    std::fs::write(&path, text).unwrap();
+    let config = common::paper_cell_with_retries(dir.path(), 1);
     // The first cut ends the robot side's session during sphere 1's coupling; the second
     // falls into the recovery and re-coupling that follow it (measured: the settle, then the
     // contact cut off). Counted as attempts, the two would skip the sphere.
@@ -242,7 +238,7 @@ fn a_link_cut_twice_for_seconds_through_a_recovery_costs_no_coupling_attempt() {
         ..Faults::default()
     };
     let options = DryRunOptions {
-        config: Config::load(&path).unwrap(),
+        config,
         poses_per_sphere: Some(1),
         realtime: false,
         seed: Some(SEED),

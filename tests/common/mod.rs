@@ -57,3 +57,16 @@ pub fn ideal_cell_with(keys: &str) -> String {
     }
     toml::to_string(&cell).unwrap()
 }
+
+/// The paper's cell allowing `retries` retries of a pose or a coupling, written into `dir` and
+/// loaded: the link tests set it to 1, so that an attempt the link took would show.
+#[allow(dead_code)]
+pub fn paper_cell_with_retries(dir: &std::path::Path, retries: u32) -> selfcal::config::Config {
+    let text = selfcal::config::Config::paper_default()
+        .unwrap()
+        .text
+        .replacen("max_retries = 3", &format!("max_retries = {retries}"), 1);
+    let path = dir.join("cell.toml");
+    std::fs::write(&path, text).unwrap();
+    selfcal::config::Config::load(&path).unwrap()
+}
