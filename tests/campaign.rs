@@ -563,3 +563,96 @@ fn a_session_lost_twice_during_a_recovery_costs_no_coupling_attempt() {
         "sphere 1 completed: {sphere_1:?}"
     );
 }
+
+/// The simulated robot behind a session that flaps from `after_s` on: up for `up_s`, down
+/// for `down_s`, again and again, so that every coupled step longer than `up_s` is cut off.
+struct FlappingSession {
+    robot: selfcal::sim::backend::SimBackend,
+    after_s: f64,
+    up_s: f64,
+    down_s: f64,
+    time: f64,
+}
+
+impl FlappingSession {
+    fn down(&self) -> bool {
+        self.time > self.after_s
+            && (self.time - self.after_s) % (self.up_s + self.down_s) >= self.up_s
+    }
+}
+
+impl selfcal::hal::Backend for FlappingSession {
+    fn receive(
+        &mut self,
+        deadline: std::time::Duration,
+    ) -> Result<selfcal::hal::RobotState, selfcal::hal::BackendError> {
+        let mut state = self.robot.receive(deadline)?;
+        self.time = state.time;
+        if self.down() {
+            state.session = selfcal::hal::SessionState::CommandingWait;
+        }
+        Ok(state)
+    }
+
+    fn send(&mut self, command: &selfcal::hal::Command) -> Result<(), selfcal::hal::BackendError> {
+        if self.down() {
+            return self.robot.send(&selfcal::hal::Command::default());
+        }
+        self.robot.send(command)
+    }
+
+    fn period(&self) -> f64 {
+        self.robot.period()
+    }
+}
+
+#[test]
+fn a_link_that_keeps_failing_stops_the_campaign_resumable_instead_of_going_round() {
+    use selfcal::campaign::{Campaign, CampaignError, shutdown};
+    use selfcal::run::{Opening, loop_settings, open_campaign, simulator_of};
+    let dir = tempfile::tempdir().unwrap();
+    let config = Config::paper_default().unwrap();
+    let mut opened = open_campaign(
+        &dir.path().join("campaign"),
+        &config,
+        Opening::New,
+        Some(6),
+        Some(3),
+        None,
+    )
+    .unwrap();
+    let simulator = simulator_of(&config, opened.scenario.clone(), opened.seed).unwrap();
+    // From sphere 1's sweep on: 0.3 s up, 0.05 s down; no coupled step gets through.
+    let robot = FlappingSession {
+        robot: selfcal::run::backend::sim_backend(simulator, false, 1.0),
+        after_s: 13.0,
+        up_s: 0.3,
+        down_s: 0.05,
+        time: 0.0,
+    };
+    let mut control = selfcal::control::spawn(robot, loop_settings(&config, true)).unwrap();
+    let outcome = Campaign::new(
+        opened.plan,
+        &mut control,
+        &mut opened.store,
+        &mut Quiet,
+        Arc::new(AtomicBool::new(false)),
+    )
+    .run();
+    shutdown(control).unwrap();
+    match outcome {
+        Err(CampaignError::LinkDown(why)) => {
+            assert!(why.contains("cut off"), "{why}");
+        }
+        other => panic!("expected the campaign to stop on the link: {other:?}"),
+    }
+    // Nothing was spent: no sphere skipped, no pose skipped for the link.
+    let store = Store::open(&opened.store_path).unwrap();
+    let skipped: Vec<_> = store
+        .poses()
+        .unwrap()
+        .into_iter()
+        .filter(|p| p.status == PoseStatus::Skipped)
+        .collect();
+    assert!(skipped.is_empty(), "{skipped:?}");
+}

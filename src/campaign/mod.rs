@@ -292,6 +292,8 @@ pub struct Campaign<'a, B: Backend> {
     last_state: RobotState,
     /// The last motion event written, so that a run of identical waiting holds is one event.
     last_motion_detail: String,
+    /// Coupled steps the link has cut off since a pose was last recorded.
+    link_cuts: u32,
     /// The loop's heartbeat as last seen while waiting for it, and when it last moved.
     heartbeat_seen: std::cell::Cell<(u64, std::time::Instant)>,
 }
@@ -400,6 +402,7 @@ impl<'a, B: Backend> Campaign<'a, B> {
             at: SweepPoint::COUPLED,
             last_state: RobotState::default(),
             last_motion_detail: String::new(),
+            link_cuts: 0,
             heartbeat_seen: std::cell::Cell::new((u64::MAX, std::time::Instant::now())),
         }
     }
@@ -518,7 +521,7 @@ impl<'a, B: Backend> Campaign<'a, B> {
                     },
                     _ => State::Retreat { sphere },
                 },
-                Contacted::Failed(outcome) => self.coupling_failed(sphere, outcome),
+                Contacted::Failed(outcome) => self.coupling_failed(sphere, outcome)?,
             },
             State::Settle { sphere } => match self.settle(sphere)? {
                 Ok(()) => {
@@ -528,7 +531,7 @@ impl<'a, B: Backend> Campaign<'a, B> {
                         None => State::Release { sphere },
                     }
                 }
-                Err(outcome) => self.coupling_failed(sphere, outcome),
+                Err(outcome) => self.coupling_failed(sphere, outcome)?,
             },
             State::Move { sphere, pose } => match self.move_to(sphere, pose)? {
                 Ok(()) => State::Record { sphere, pose },
@@ -596,13 +599,14 @@ impl<'a, B: Backend> Campaign<'a, B> {
 
     /// After a fault that may have left the coupling seated: recover and couple again, or
     /// leave the sphere when out of attempts.
-    fn coupling_failed(&mut self, sphere: usize, outcome: Outcome) -> State {
+    fn coupling_failed(&mut self, sphere: usize, outcome: Outcome) -> Result<State, CampaignError> {
         if link_lost(outcome) {
             // The recovery waits for the link first; the attempt was not the coupling's.
-            return State::Recover { sphere };
+            self.count_link_cut()?;
+            return Ok(State::Recover { sphere });
         }
         let attempts = self.count_contact_failure(sphere);
-        if attempts > self.settings.process.max_retries {
+        Ok(if attempts > self.settings.process.max_retries {
             State::SkipSphere {
                 sphere,
                 leave: Leave::Decouple,
@@ -610,7 +614,21 @@ impl<'a, B: Backend> Campaign<'a, B> {
             }
         } else {
             State::Recover { sphere }
+        })
+    }
+
+    /// Counts a coupled step the link cut off since the last one that got through: a link that
+    /// comes back only to fail again, step after step, stops the campaign (resumable) rather
+    /// than keep it going round for ever.
+    fn count_link_cut(&mut self) -> Result<(), CampaignError> {
+        self.link_cuts += 1;
+        if self.link_cuts > LINK_RETRIES {
+            return Err(CampaignError::LinkDown(format!(
+                "{} steps in a row were cut off by it",
+                self.link_cuts
+            )));
         }
+        Ok(())
     }
 
     /// Poses of `sphere` not finished yet (recorded or skipped).
@@ -889,6 +907,7 @@ impl<'a, B: Backend> Campaign<'a, B> {
         };
         let attempts = self.pose_attempts.get(&key).copied().unwrap_or(0) + 1;
         self.store.record_pose(key, attempts, &self.samples)?;
+        self.link_cuts = 0;
         self.finished.insert(key);
         self.progress.pose_finished(key, true);
         Ok(Ok(()))
@@ -909,7 +928,7 @@ impl<'a, B: Backend> Campaign<'a, B> {
         self.fault(Some(sphere), Some(key), &what, outcome)?;
         if link_lost(outcome) {
             // Tried again after the recovery, which waits for the link: not an attempt.
-            return Ok(());
+            return self.count_link_cut();
         }
         let attempts = self.pose_attempts.entry(key).or_insert(0);
         *attempts += 1;
