@@ -36,8 +36,8 @@ use nalgebra::{Rotation3, Translation3, Vector3};
 
 use crate::config::{Config, ProcessConfig};
 use crate::control::{
-    CartesianMove, ControlHandle, Decouple, Event, Hold, JointMove, Motion, MotionKind,
-    MotionLimits, Outcome, Request, Sample, UntilForce,
+    CartesianMove, ControlHandle, Decouple, Event, Hold, JointMove, LOOP_STALL, Motion, MotionKind,
+    MotionLimits, Outcome, Request, Sample, StallWatch, UntilForce,
 };
 use crate::hal::{Backend, Impedance, RobotState, SafetyState, SessionState};
 use crate::model::{ArmConfig, JointVector, Pose, RobotModel};
@@ -91,8 +91,6 @@ const LINK_WAIT: Duration = Duration::from_secs(30);
 /// Times one motion is tried again after the link returned before the campaign stops: a link
 /// that keeps failing that often is no link to calibrate over.
 const LINK_RETRIES: u32 = 20;
-/// Wall time without a cycle of the control loop after which it counts as hung.
-const LOOP_STALL: Duration = Duration::from_secs(3);
 /// Wall time the loop's thread is given to stop after a shutdown request.
 const SHUTDOWN_WAIT: Duration = Duration::from_secs(5);
 /// Hold attempts after which that wait gives up when no states arrive to clock it.
@@ -294,8 +292,8 @@ pub struct Campaign<'a, B: Backend> {
     last_motion_detail: String,
     /// Coupled steps the link has cut off since a pose was last recorded.
     link_cuts: u32,
-    /// The loop's heartbeat as last seen while waiting for it, and when it last moved.
-    heartbeat_seen: std::cell::Cell<(u64, std::time::Instant)>,
+    /// The loop's heartbeat, watched while waiting for it.
+    stall_watch: std::cell::Cell<StallWatch>,
 }
 
 fn impedance(translational: Vector3<f64>, process: &ProcessConfig) -> Impedance {
@@ -403,7 +401,7 @@ impl<'a, B: Backend> Campaign<'a, B> {
             last_state: RobotState::default(),
             last_motion_detail: String::new(),
             link_cuts: 0,
-            heartbeat_seen: std::cell::Cell::new((u64::MAX, std::time::Instant::now())),
+            stall_watch: std::cell::Cell::new(StallWatch::default()),
         }
     }
 
@@ -1259,15 +1257,11 @@ impl<'a, B: Backend> Campaign<'a, B> {
                 "the control thread has exited".into(),
             ));
         }
-        // The loop cycles every period even while the robot is silent (each receive ends at
-        // its deadline), and while it waits for us: a heartbeat that stands still is a loop
-        // stuck inside its backend (a hung driver), which no request can reach.
-        let heartbeat = self.control.telemetry.heartbeat();
-        let (seen, since) = self.heartbeat_seen.get();
-        if heartbeat != seen {
-            self.heartbeat_seen
-                .set((heartbeat, std::time::Instant::now()));
-        } else if since.elapsed() > LOOP_STALL {
+        // A loop stuck inside its backend (a hung driver) is reached by no request.
+        let mut watch = self.stall_watch.get();
+        let stalled = watch.stalled(&self.control.telemetry);
+        self.stall_watch.set(watch);
+        if stalled {
             return Err(CampaignError::ControlLost(format!(
                 "the control loop has not cycled for {} s: the robot driver hangs (restart the robot link, then resume)",
                 LOOP_STALL.as_secs()

@@ -153,6 +153,44 @@ pub struct Telemetry {
     link_lost: AtomicBool,
 }
 
+/// Wall time without a cycle after which a loop counts as hung: it cycles every period even
+/// while the robot is silent (each receive ends at its deadline) and while it waits for the
+/// supervisor, so only a loop stuck inside its backend (a hung driver) stops its heartbeat.
+pub const LOOP_STALL: Duration = Duration::from_secs(3);
+
+/// Watches a loop's heartbeat from another thread: [`StallWatch::stalled`] once it has stood
+/// still for [`LOOP_STALL`].
+#[derive(Clone, Copy, Debug)]
+pub struct StallWatch {
+    seen: u64,
+    since: Instant,
+}
+
+impl Default for StallWatch {
+    fn default() -> Self {
+        Self {
+            seen: u64::MAX,
+            since: Instant::now(),
+        }
+    }
+}
+
+impl StallWatch {
+    /// Whether `telemetry`'s heartbeat has not moved for [`LOOP_STALL`] since it was last seen
+    /// moving by this watch.
+    pub fn stalled(&mut self, telemetry: &Telemetry) -> bool {
+        let heartbeat = telemetry.heartbeat();
+        if heartbeat != self.seen {
+            *self = Self {
+                seen: heartbeat,
+                since: Instant::now(),
+            };
+            return false;
+        }
+        self.since.elapsed() > LOOP_STALL
+    }
+}
+
 impl Telemetry {
     pub fn heartbeat(&self) -> u64 {
         self.heartbeat.load(Ordering::Relaxed)

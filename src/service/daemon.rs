@@ -10,7 +10,7 @@ use std::path::Path;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::mpsc::{Receiver, RecvTimeoutError};
 use std::sync::{Arc, Mutex, RwLock};
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 use tokio::sync::watch;
 
@@ -22,7 +22,7 @@ use super::shared::{
 use super::{notify, realtime};
 use crate::campaign::{self, Campaign, CampaignError, Progress};
 use crate::config::{Autostart, Config};
-use crate::control::{self, ControlHandle};
+use crate::control::{self, ControlHandle, LOOP_STALL, StallWatch};
 use crate::run::{
     AnyBackend, OpenCampaign, Opening, backend_from_config, loop_settings, open_campaign,
 };
@@ -107,7 +107,7 @@ fn serve(
                 config,
                 control,
                 shared: supervisor_shared,
-                heartbeat_seen: (u64::MAX, Instant::now()),
+                stall_watch: StallWatch::default(),
             };
             supervisor.run(start_requests, autostart);
             let campaign = supervisor.shared.status.borrow().campaign.clone();
@@ -191,13 +191,9 @@ struct Supervisor {
     config: Config,
     control: ControlHandle<AnyBackend>,
     shared: Arc<Shared>,
-    /// The loop's heartbeat as last seen between campaigns, and when it last moved.
-    heartbeat_seen: (u64, Instant),
+    /// The loop's heartbeat, watched between campaigns: the status says when it stalls.
+    stall_watch: StallWatch,
 }
-
-/// Wall time without a cycle of the control loop after which the status says it has stalled
-/// (the loop cycles every period, the robot silent or not: only a hung driver stops it).
-const LOOP_STALL: Duration = Duration::from_secs(3);
 
 impl Supervisor {
     fn run(&mut self, requests: Receiver<StartRequest>, autostart: Autostart) {
@@ -228,13 +224,10 @@ impl Supervisor {
     /// loop is gone.
     fn drain_events(&mut self) -> Result<(), CampaignError> {
         while self.control.events.pop().is_ok() {}
-        let heartbeat = self.control.telemetry.heartbeat();
-        if heartbeat != self.heartbeat_seen.0 {
-            self.heartbeat_seen = (heartbeat, Instant::now());
+        let stalled = self.stall_watch.stalled(&self.control.telemetry);
+        if !stalled {
             self.shared.loop_stalled.store(false, Ordering::Relaxed);
-        } else if self.heartbeat_seen.1.elapsed() > LOOP_STALL
-            && !self.shared.loop_stalled.swap(true, Ordering::Relaxed)
-        {
+        } else if !self.shared.loop_stalled.swap(true, Ordering::Relaxed) {
             self.report_error(&format!(
                 "the control loop has not cycled for {} s: the robot driver hangs (restart the daemon)",
                 LOOP_STALL.as_secs()
