@@ -122,12 +122,7 @@ pub const MIN_POSES_TO_CALIBRATE: usize = 5;
 impl DryRunOptions {
     /// Refuses, before the robot moves, a campaign too small for the calibration at its end.
     pub fn check_calibratable(&self) -> Result<(), RunError> {
-        let grid = self.config.process.sweep.len();
-        if let Some(requested) = self.poses_per_sphere
-            && (requested == 0 || requested > grid)
-        {
-            return Err(RunError::PosesOutOfRange { requested, grid });
-        }
+        super::check_poses_per_sphere(self.poses_per_sphere, &self.config)?;
         let requested = self.planned_per_sphere();
         if requested < MIN_POSES_TO_CALIBRATE {
             return Err(RunError::TooFewToCalibrate {

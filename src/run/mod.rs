@@ -149,6 +149,17 @@ pub enum Opening {
     Resume,
 }
 
+/// Checks a reduced sweep's size against `config`'s grid: 1 to all of it (`None`: all).
+pub fn check_poses_per_sphere(requested: Option<usize>, config: &Config) -> Result<(), RunError> {
+    let grid = config.process.sweep.len();
+    match requested {
+        Some(requested) if requested == 0 || requested > grid => {
+            Err(RunError::PosesOutOfRange { requested, grid })
+        }
+        _ => Ok(()),
+    }
+}
+
 /// Checks that `store_path` holds a campaign to go on with, reading it only.
 fn check_resumable(store_path: &Path) -> Result<(), RunError> {
     let reason = match Store::inspect(store_path)? {
@@ -176,12 +187,7 @@ pub fn open_campaign(
     seed: Option<u64>,
     scenario: Option<&Path>,
 ) -> Result<OpenCampaign, RunError> {
-    let grid = config.process.sweep.len();
-    if let Some(requested) = poses_per_sphere
-        && (requested == 0 || requested > grid)
-    {
-        return Err(RunError::PosesOutOfRange { requested, grid });
-    }
+    check_poses_per_sphere(poses_per_sphere, config)?;
     let store_path = folder.join(STORE_FILE);
     if opening == Opening::Resume {
         check_resumable(&store_path)?;
