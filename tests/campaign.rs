@@ -433,45 +433,35 @@ fn an_abort_request_decouples_and_goes_home() {
     assert!(report.summary.recorded >= 17);
 }
 
-/// The simulated robot behind a controller that leaves its commanding session for
-/// `drop_s` of robot time, twice in the recovery after the first fault: when the recovery's
-/// decouple is commanded, and when, after that drop, its move to the approach posture is.
-/// While out of the session the robot reports so and holds, whatever it is sent.
-struct SessionDrops {
+/// When the robot's controller is out of its commanding session, asked at every cycle with
+/// the robot's time and, when one is sent, the command.
+trait Outages: Send + 'static {
+    fn down(&mut self, time: f64, command: Option<&selfcal::hal::Command>) -> bool;
+}
+
+/// The simulated robot behind a controller with `outages`: while out of its session it
+/// reports so and holds, whatever it is sent.
+struct OutOfSession<O> {
     robot: selfcal::sim::backend::SimBackend,
-    after_s: f64,
-    drop_s: f64,
-    until: Option<f64>,
-    drops: u32,
+    outages: O,
     time: f64,
 }
 
-impl selfcal::hal::Backend for SessionDrops {
+impl<O: Outages> selfcal::hal::Backend for OutOfSession<O> {
     fn receive(
         &mut self,
         deadline: std::time::Duration,
     ) -> Result<selfcal::hal::RobotState, selfcal::hal::BackendError> {
         let mut state = self.robot.receive(deadline)?;
         self.time = state.time;
-        if self.until.is_some_and(|until| state.time < until) {
+        if self.outages.down(state.time, None) {
             state.session = selfcal::hal::SessionState::CommandingWait;
         }
         Ok(state)
     }
 
     fn send(&mut self, command: &selfcal::hal::Command) -> Result<(), selfcal::hal::BackendError> {
-        use selfcal::hal::CommandMode;
-        let dropped = self.until.is_some_and(|until| self.time < until);
-        if !dropped && self.time > self.after_s {
-            let decouple = command.mode == CommandMode::CartesianImpedance
-                && command.impedance.translational.x == 2000.0;
-            let posture = command.mode == CommandMode::JointPosition;
-            if (self.drops == 0 && decouple) || (self.drops == 1 && posture) {
-                self.drops += 1;
-                self.until = Some(self.time + self.drop_s);
-            }
-        }
-        if self.until.is_some_and(|until| self.time < until) {
+        if self.outages.down(self.time, Some(command)) {
             return self.robot.send(&selfcal::hal::Command::default());
         }
         self.robot.send(command)
@@ -482,10 +472,80 @@ impl selfcal::hal::Backend for SessionDrops {
     }
 }
 
-#[test]
-fn a_session_lost_twice_during_a_recovery_costs_no_coupling_attempt() {
+/// A 6-pose campaign (seed 3) of `config`'s cell in `scenario` behind `outages`, on the
+/// virtual clock: its result, the outages as they ended, and its store's path.
+fn campaign_with_outages<O: Outages>(
+    dir: &std::path::Path,
+    config: &Config,
+    scenario: Option<&std::path::Path>,
+    outages: O,
+) -> (
+    Result<selfcal::campaign::Summary, selfcal::campaign::CampaignError>,
+    O,
+    std::path::PathBuf,
+) {
     use selfcal::campaign::{Campaign, shutdown};
     use selfcal::run::{Opening, loop_settings, open_campaign, simulator_of};
+    let mut opened = open_campaign(
+        &dir.join("campaign"),
+        config,
+        Opening::New,
+        Some(6),
+        Some(3),
+        scenario,
+    )
+    .unwrap();
+    let simulator = simulator_of(config, opened.scenario.clone(), opened.seed).unwrap();
+    let robot = OutOfSession {
+        robot: selfcal::run::backend::sim_backend(simulator, false, 1.0),
+        outages,
+        time: 0.0,
+    };
+    let mut control = selfcal::control::spawn(robot, loop_settings(config, true)).unwrap();
+    let outcome = Campaign::new(
+        opened.plan,
+        &mut control,
+        &mut opened.store,
+        &mut Quiet,
+        Arc::new(AtomicBool::new(false)),
+    )
+    .run();
+    let (robot, _) = shutdown(control).unwrap();
+    (outcome, robot.outages, opened.store_path)
+}
+
+/// Out of the session for `drop_s` of robot time, twice in the recovery after the first fault
+/// (after `after_s`): when the recovery's decouple is commanded, and when, after that drop,
+/// its move to the approach posture is.
+struct DropsInTheRecovery {
+    after_s: f64,
+    drop_s: f64,
+    until: Option<f64>,
+    drops: u32,
+}
+
+impl Outages for DropsInTheRecovery {
+    fn down(&mut self, time: f64, command: Option<&selfcal::hal::Command>) -> bool {
+        use selfcal::hal::CommandMode;
+        let dropped = self.until.is_some_and(|until| time < until);
+        if let Some(command) = command
+            && !dropped
+            && time > self.after_s
+        {
+            let decouple = command.mode == CommandMode::CartesianImpedance
+                && command.impedance.translational.x == 2000.0;
+            let posture = command.mode == CommandMode::JointPosition;
+            if (self.drops == 0 && decouple) || (self.drops == 1 && posture) {
+                self.drops += 1;
+                self.until = Some(time + self.drop_s);
+            }
+        }
+        self.until.is_some_and(|until| time < until)
+    }
+}
+
+#[test]
+fn a_session_lost_twice_during_a_recovery_costs_no_coupling_attempt() {
     let dir = tempfile::tempdir().unwrap();
     // One retry only: each coupling attempt the link took would bring a sphere nearer to
     // being skipped, two of them past it.
@@ -497,39 +557,18 @@ fn a_session_lost_twice_during_a_recovery_costs_no_coupling_attempt() {
         "[[fault]]\nkind = \"force_spike\"\nat_s = 13.0\nforce_n = [0.0, 0.0, 80.0]\nduration_ms = 100.0\n",
     )
     .unwrap();
-    let folder = dir.path().join("campaign");
-    let mut opened = open_campaign(
-        &folder,
-        &config,
-        Opening::New,
-        Some(6),
-        Some(3),
-        Some(&scenario),
-    )
-    .unwrap();
-    let simulator = simulator_of(&config, opened.scenario.clone(), opened.seed).unwrap();
-    let robot = SessionDrops {
-        robot: selfcal::run::backend::sim_backend(simulator, false, 1.0),
+    let drops = DropsInTheRecovery {
         after_s: 13.0,
         drop_s: 2.5,
         until: None,
         drops: 0,
-        time: 0.0,
     };
-    let mut control = selfcal::control::spawn(robot, loop_settings(&config, true)).unwrap();
-    let summary = Campaign::new(
-        opened.plan,
-        &mut control,
-        &mut opened.store,
-        &mut Quiet,
-        Arc::new(AtomicBool::new(false)),
-    )
-    .run()
-    .unwrap_or_else(|e| panic!("{e}"));
-    let (robot, _) = shutdown(control).unwrap();
-    assert_eq!(robot.drops, 2, "both drops happened");
+    let (outcome, drops, store_path) =
+        campaign_with_outages(dir.path(), &config, Some(&scenario), drops);
+    let summary = outcome.unwrap_or_else(|e| panic!("{e}"));
+    assert_eq!(drops.drops, 2, "both drops happened");
     assert!(summary.skipped_spheres.is_empty(), "{summary:?}");
-    let store = Store::open(&opened.store_path).unwrap();
+    let store = Store::open(&store_path).unwrap();
     let links = store.events(EventKind::Link).unwrap();
     assert_eq!(links.len(), 4, "each drop waited for and logged: {links:?}");
     assert!(
@@ -564,82 +603,32 @@ fn a_session_lost_twice_during_a_recovery_costs_no_coupling_attempt() {
     );
 }
 
-/// The simulated robot behind a session that flaps from `after_s` on: up for `up_s`, down
-/// for `down_s`, again and again, so that every coupled step longer than `up_s` is cut off.
-struct FlappingSession {
-    robot: selfcal::sim::backend::SimBackend,
+/// A session that flaps from `after_s` on: up for `up_s`, down for `down_s`, again and
+/// again, so that every coupled step longer than `up_s` is cut off.
+struct Flapping {
     after_s: f64,
     up_s: f64,
     down_s: f64,
-    time: f64,
 }
 
-impl FlappingSession {
-    fn down(&self) -> bool {
-        self.time > self.after_s
-            && (self.time - self.after_s) % (self.up_s + self.down_s) >= self.up_s
-    }
-}
-
-impl selfcal::hal::Backend for FlappingSession {
-    fn receive(
-        &mut self,
-        deadline: std::time::Duration,
-    ) -> Result<selfcal::hal::RobotState, selfcal::hal::BackendError> {
-        let mut state = self.robot.receive(deadline)?;
-        self.time = state.time;
-        if self.down() {
-            state.session = selfcal::hal::SessionState::CommandingWait;
-        }
-        Ok(state)
-    }
-
-    fn send(&mut self, command: &selfcal::hal::Command) -> Result<(), selfcal::hal::BackendError> {
-        if self.down() {
-            return self.robot.send(&selfcal::hal::Command::default());
-        }
-        self.robot.send(command)
-    }
-
-    fn period(&self) -> f64 {
-        self.robot.period()
+impl Outages for Flapping {
+    fn down(&mut self, time: f64, _command: Option<&selfcal::hal::Command>) -> bool {
+        time > self.after_s && (time - self.after_s) % (self.up_s + self.down_s) >= self.up_s
     }
 }
 
 #[test]
 fn a_link_that_keeps_failing_stops_the_campaign_resumable_instead_of_going_round() {
-    use selfcal::campaign::{Campaign, CampaignError, shutdown};
-    use selfcal::run::{Opening, loop_settings, open_campaign, simulator_of};
+    use selfcal::campaign::CampaignError;
     let dir = tempfile::tempdir().unwrap();
     let config = Config::paper_default().unwrap();
-    let mut opened = open_campaign(
-        &dir.path().join("campaign"),
-        &config,
-        Opening::New,
-        Some(6),
-        Some(3),
-        None,
-    )
-    .unwrap();
-    let simulator = simulator_of(&config, opened.scenario.clone(), opened.seed).unwrap();
     // From sphere 1's sweep on: 0.3 s up, 0.05 s down; no coupled step gets through.
-    let robot = FlappingSession {
-        robot: selfcal::run::backend::sim_backend(simulator, false, 1.0),
+    let flapping = Flapping {
         after_s: 13.0,
         up_s: 0.3,
         down_s: 0.05,
-        time: 0.0,
     };
-    let mut control = selfcal::control::spawn(robot, loop_settings(&config, true)).unwrap();
-    let outcome = Campaign::new(
-        opened.plan,
-        &mut control,
-        &mut opened.store,
-        &mut Quiet,
-        Arc::new(AtomicBool::new(false)),
-    )
-    .run();
-    shutdown(control).unwrap();
+    let (outcome, _, store_path) = campaign_with_outages(dir.path(), &config, None, flapping);
     match outcome {
         Err(CampaignError::LinkDown(why)) => {
             assert!(why.contains("cut off"), "{why}");
@@ -647,7 +636,7 @@ fn a_link_that_keeps_failing_stops_the_campaign_resumable_instead_of_going_round
         other => panic!("expected the campaign to stop on the link: {other:?}"),
     }
     // Nothing was spent: no sphere skipped, no pose skipped for the link.
-    let store = Store::open(&opened.store_path).unwrap();
+    let store = Store::open(&store_path).unwrap();
     let skipped: Vec<_> = store
         .poses()
         .unwrap()
