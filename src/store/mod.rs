@@ -1036,18 +1036,17 @@ impl Store {
             path: self.path.clone(),
             problems,
         };
-        let lines = |sql: &str| -> Result<Vec<String>, StoreError> {
-            let mut query = self.connection.prepare(sql).map_err(|e| self.sqlite(e))?;
-            let rows = query
-                .query_map(params![PoseStatus::Recorded, PoseStatus::Skipped], |row| {
-                    row.get::<_, String>(0)
-                })
-                .map_err(|e| self.sqlite(e))?
-                .take(SHOWN)
-                .collect::<Result<Vec<_>, _>>()
-                .map_err(|e| self.sqlite(e))?;
-            Ok(rows)
-        };
+        let lines =
+            |sql: &str, values: &[&dyn rusqlite::ToSql]| -> Result<Vec<String>, StoreError> {
+                let mut query = self.connection.prepare(sql).map_err(|e| self.sqlite(e))?;
+                let rows = query
+                    .query_map(values, |row| row.get::<_, String>(0))
+                    .map_err(|e| self.sqlite(e))?
+                    .take(SHOWN)
+                    .collect::<Result<Vec<_>, _>>()
+                    .map_err(|e| self.sqlite(e))?;
+                Ok(rows)
+            };
         let mut query = self
             .connection
             .prepare("PRAGMA quick_check")
@@ -1064,11 +1063,13 @@ impl Store {
             "SELECT 'sphere ' || (p.sphere + 1) || ' pose ' || p.pose_index || ' is finished but not in the pose log'
              FROM poses p WHERE p.status IN (?1, ?2)
                AND NOT EXISTS (SELECT 1 FROM pose_log l WHERE l.sphere = p.sphere AND l.pose_index = p.pose_index)",
+            params![PoseStatus::Recorded, PoseStatus::Skipped],
         )?;
         let unsampled = lines(
             "SELECT 'sphere ' || (p.sphere + 1) || ' pose ' || p.pose_index || ' is recorded but has no samples'
-             FROM poses p WHERE p.status = ?1 AND ?2 = ?2
+             FROM poses p WHERE p.status = ?1
                AND NOT EXISTS (SELECT 1 FROM samples s WHERE s.sphere = p.sphere AND s.pose_index = p.pose_index)",
+            params![PoseStatus::Recorded],
         )?;
         let problems: Vec<String> = unlogged.into_iter().chain(unsampled).take(SHOWN).collect();
         if !problems.is_empty() {
