@@ -385,14 +385,19 @@ fn write_token(path: &Path, token: &str) {
 fn a_public_address_needs_a_token_and_calls_without_it_are_unauthenticated() {
     let dir = tempfile::tempdir().unwrap();
     // No token: refused before anything starts.
+    // `selfcal run` on `config` must refuse to start: its stderr.
+    let refused = |config: &Path| {
+        let output = Command::new(env!("CARGO_BIN_EXE_selfcal"))
+            .args(["run", "--config"])
+            .arg(config)
+            .output()
+            .unwrap();
+        let stderr = String::from_utf8_lossy(&output.stderr).into_owned();
+        assert!(!output.status.success(), "{stderr}");
+        stderr
+    };
     let config = cell_config(dir.path(), "listen = \"0.0.0.0:0\"", "");
-    let output = Command::new(env!("CARGO_BIN_EXE_selfcal"))
-        .args(["run", "--config"])
-        .arg(&config)
-        .output()
-        .unwrap();
-    let stderr = String::from_utf8_lossy(&output.stderr);
-    assert!(!output.status.success(), "{stderr}");
+    let stderr = refused(&config);
     assert!(stderr.contains("service.listen"), "{stderr}");
     assert!(stderr.contains("token_file"), "{stderr}");
 
@@ -404,13 +409,7 @@ fn a_public_address_needs_a_token_and_calls_without_it_are_unauthenticated() {
         "listen = \"0.0.0.0:0\"\ntoken_file = \"token\"",
         "",
     );
-    let output = Command::new(env!("CARGO_BIN_EXE_selfcal"))
-        .args(["run", "--config"])
-        .arg(&config)
-        .output()
-        .unwrap();
-    let stderr = String::from_utf8_lossy(&output.stderr);
-    assert!(!output.status.success(), "{stderr}");
+    let stderr = refused(&config);
     assert!(
         stderr.contains("mode 0644") && stderr.contains("chmod 600"),
         "{stderr}"
