@@ -11,6 +11,7 @@ pub mod cpu;
 pub mod emit;
 pub mod files;
 pub mod hal;
+pub mod logging;
 pub mod model;
 pub mod planner;
 pub mod run;

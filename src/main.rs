@@ -20,6 +20,31 @@ use selfcal::model::{ArmConfig, JOINTS, JointVector, Pose, Sign};
 struct Cli {
     #[command(subcommand)]
     command: Command,
+    /// What to log, as `RUST_LOG` takes it (`warn`, `selfcal=debug,info`); wins over
+    /// `RUST_LOG` [default: selfcal=info,warn].
+    #[arg(long, global = true, value_name = "FILTER")]
+    log: Option<String>,
+    /// How log lines are written to stderr: `journal` prefixes each with its syslog priority
+    /// (`<4>` a warning) for systemd's journal; `auto` picks it when stderr is the journal.
+    #[arg(long, global = true, value_enum, default_value_t = LogFormatArg::Auto)]
+    log_format: LogFormatArg,
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+enum LogFormatArg {
+    Auto,
+    Text,
+    Journal,
+}
+
+impl From<LogFormatArg> for selfcal::logging::LogFormat {
+    fn from(format: LogFormatArg) -> Self {
+        match format {
+            LogFormatArg::Auto => Self::Auto,
+            LogFormatArg::Text => Self::Text,
+            LogFormatArg::Journal => Self::Journal,
+        }
+    }
 }
 
 #[derive(Subcommand)]
@@ -309,13 +334,24 @@ fn main() -> ExitCode {
         return ExitCode::FAILURE;
     }
     let cli = Cli::parse();
+    if let Err(error) = selfcal::logging::init(cli.log.as_deref(), cli.log_format.into()) {
+        eprintln!("error: --log / RUST_LOG: {error}");
+        return ExitCode::FAILURE;
+    }
+    let daemon = matches!(cli.command, Command::Run { .. });
     let mut out = std::io::stdout().lock();
     match run(&mut out, cli.command) {
         Ok(code) => code,
         // A reader that closed the pipe (`selfcal ... | head`) has what it wanted.
         Err(error) if is_broken_pipe(&error) => ExitCode::SUCCESS,
         Err(error) => {
-            eprintln!("error: {error:#}");
+            // The daemon's last word goes to its log (the journal under systemd); a command's
+            // to its user.
+            if daemon {
+                tracing::error!("{error:#}");
+            } else {
+                eprintln!("error: {error:#}");
+            }
             ExitCode::FAILURE
         }
     }

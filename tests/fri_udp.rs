@@ -172,6 +172,109 @@ fn one_percent_loss_each_way_with_duplicates_reordering_corruption_and_strangers
     lossy_campaign(0.01);
 }
 
+/// The resident set of this process [kB], from /proc (Linux).
+fn resident_kb() -> Option<u64> {
+    let status = std::fs::read_to_string("/proc/self/status").ok()?;
+    let line = status.lines().find(|l| l.starts_with("VmRSS:"))?;
+    line.split_whitespace().nth(1)?.parse().ok()
+}
+
+/// Campaigns back to back for `SELFCAL_SOAK_SECONDS` (default an hour; `SELFCAL_SOAK_EXE`: the
+/// `selfcal` binary to run as the robot side), each through the
+/// proxy at 1% loss each way: every one must complete, and the resident set of the process
+/// running the control loops, the campaigns, the stores and the proxy must stay flat once
+/// warm (the first three campaigns are warm-up: allocator pools, SQLite's page cache).
+/// A failed campaign is counted and reported, not a panic, so one stall of the host does
+/// not end the hour; any failure fails the test at its end.
+#[test]
+#[ignore = "a real-time soak of an hour; run by hand"]
+fn soak_an_hour_of_campaigns_at_one_percent_loss_with_flat_memory() {
+    let _guard = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    let seconds: f64 = std::env::var("SELFCAL_SOAK_SECONDS")
+        .ok()
+        .and_then(|s| s.parse().ok())
+        .unwrap_or(3600.0);
+    // A copy of the binary may be named, so the hour does not pick up a rebuild.
+    let executable: std::path::PathBuf = std::env::var_os("SELFCAL_SOAK_EXE")
+        .map_or_else(|| env!("CARGO_BIN_EXE_selfcal").into(), Into::into);
+    let started = std::time::Instant::now();
+    let mut resident = Vec::new();
+    let mut failures = Vec::new();
+    let mut campaigns = 0u64;
+    while started.elapsed().as_secs_f64() < seconds {
+        campaigns += 1;
+        let dir = tempfile::tempdir().unwrap();
+        let faults = Faults {
+            loss: 0.01,
+            duplicate: 0.01,
+            reorder: 0.01,
+            corrupt: 0.005,
+            delay: 0.01,
+            delay_ms: 3.0,
+            foreign_every: Some(500),
+            seed: campaigns,
+            ..Faults::default()
+        };
+        let options = DryRunOptions {
+            config: Config::paper_default().unwrap(),
+            poses_per_sphere: Some(1),
+            realtime: false,
+            seed: Some(SEED + campaigns),
+            scenario: None,
+            folder: dir.path().join("campaign"),
+            opening: selfcal::run::Opening::New,
+            robot: RobotSide::Udp {
+                executable: executable.clone(),
+                relay: Some(faults),
+            },
+        };
+        match dry_run::run(&options, &mut Quiet, Arc::new(AtomicBool::new(false))) {
+            Ok(report) => {
+                let s = &report.summary;
+                if s.recorded != s.planned || s.aborted || !s.skipped_spheres.is_empty() {
+                    failures.push(format!("campaign {campaigns}: {s:?}"));
+                }
+                let proxy = report.link.as_ref().and_then(|l| l.proxy);
+                println!(
+                    "campaign {campaigns} at {:.0} s: {}/{} recorded, {} faults, {} recoveries, \
+                     {:.1} s wall; proxy dropped {}; rss {} kB",
+                    started.elapsed().as_secs_f64(),
+                    s.recorded,
+                    s.planned,
+                    s.faults,
+                    s.recoveries,
+                    report.wall_time_s,
+                    proxy.map_or(0, |p| p.dropped),
+                    resident_kb().unwrap_or(0)
+                );
+            }
+            Err(error) => failures.push(format!("campaign {campaigns}: {error}")),
+        }
+        if let Some(kb) = resident_kb() {
+            resident.push(kb);
+        }
+    }
+    let warm = &resident[resident.len().min(3)..];
+    let (low, high) = warm
+        .iter()
+        .fold((u64::MAX, 0), |(lo, hi), &kb| (lo.min(kb), hi.max(kb)));
+    println!(
+        "soak: {campaigns} campaigns in {:.0} s, {} failed; rss after warm-up {low}..{high} kB \
+         (first {:?}, last {:?})",
+        started.elapsed().as_secs_f64(),
+        failures.len(),
+        resident.first(),
+        resident.last()
+    );
+    assert!(failures.is_empty(), "{failures:#?}");
+    // Flat: the warm range within 4 MB (a leak of one pose's samples per campaign, about
+    // 100 kB, would pass 4 MB after 40 campaigns).
+    assert!(
+        warm.is_empty() || high - low < 4096,
+        "rss grew from {low} to {high} kB"
+    );
+}
+
 #[test]
 #[ignore = "a real-time campaign of about a minute; run by hand"]
 fn five_percent_loss_each_way_with_duplicates_reordering_corruption_and_strangers() {

@@ -48,15 +48,24 @@ fn cell_config(dir: &Path, service: &str, sim_extra: &str) -> PathBuf {
 struct Daemon {
     child: Child,
     address: String,
-    lines: mpsc::Receiver<String>,
+    /// Each stderr line with when it arrived.
+    lines: mpsc::Receiver<(Instant, String)>,
+    /// Lines that came before the API's (a warning may), then when the API's came.
+    early: std::cell::RefCell<Vec<(Instant, String)>>,
+    api_up: Instant,
 }
 
 impl Daemon {
     fn start(config: &Path, env: &[(&str, &str)]) -> Self {
+        Self::start_with(config, env, &[])
+    }
+
+    fn start_with(config: &Path, env: &[(&str, &str)], args: &[&str]) -> Self {
         let mut command = Command::new(env!("CARGO_BIN_EXE_selfcal"));
         command
             .args(["run", "--config"])
             .arg(config)
+            .args(args)
             .stdout(Stdio::null())
             .stderr(Stdio::piped());
         for (key, value) in env {
@@ -68,24 +77,28 @@ impl Daemon {
         std::thread::spawn(move || {
             for line in BufReader::new(stderr).lines().map_while(Result::ok) {
                 eprintln!("  daemon: {line}");
-                if sender.send(line).is_err() {
+                if sender.send((Instant::now(), line)).is_err() {
                     return;
                 }
             }
         });
         let deadline = Instant::now() + Duration::from_secs(30);
-        let address = loop {
-            let line = lines
+        let mut early = Vec::new();
+        let (address, api_up) = loop {
+            let (at, line) = lines
                 .recv_timeout(deadline.saturating_duration_since(Instant::now()))
                 .expect("the daemon announces its API within 30 s");
-            if let Some(address) = line.strip_prefix("selfcal: API listening on ") {
-                break format!("http://{address}");
+            if let Some((_, address)) = line.split_once("API listening on ") {
+                break (format!("http://{address}"), at);
             }
+            early.push((at, line));
         };
         Self {
             child,
             address,
             lines,
+            early: std::cell::RefCell::new(early),
+            api_up,
         }
     }
 
@@ -111,14 +124,25 @@ impl Daemon {
 
     /// Waits for a stderr line containing `text`.
     fn expect_line(&self, text: &str, within: Duration) -> String {
+        self.expect_timed_line(text, within).1
+    }
+
+    /// The first stderr line containing `text` not yet looked at (those before the API's
+    /// first), and when it arrived; waits at most `within`.
+    fn expect_timed_line(&self, text: &str, within: Duration) -> (Instant, String) {
+        let mut early = self.early.borrow_mut();
+        if let Some(found) = early.iter().position(|(_, line)| line.contains(text)) {
+            return early.remove(found);
+        }
+        early.clear();
         let deadline = Instant::now() + within;
         loop {
-            let line = self
+            let (at, line) = self
                 .lines
                 .recv_timeout(deadline.saturating_duration_since(Instant::now()))
                 .unwrap_or_else(|_| panic!("no line with {text:?} within {within:?}"));
             if line.contains(text) {
-                return line;
+                return (at, line);
             }
         }
     }
@@ -272,8 +296,15 @@ fn a_campaign_over_grpc_streams_every_pose_once_through_a_reconnect_a_stop_and_a
     let mut daemon = Daemon::start(&config, &[]);
     runtime.block_on(async {
         let mut client = connect(&daemon.address, None).await;
+        // Restarted, the daemon shows the last campaign as its store left it.
         let status = get_status(&mut client).await;
         assert_eq!(status.campaign, campaign);
+        assert_eq!(status.planned, 18, "{status:?}");
+        assert_eq!(
+            u64::from(status.recorded + status.skipped),
+            next_sequence(&received) - 1
+        );
+        assert_eq!(status.outcome, "aborted", "{status:?}");
         let resumed = client
             .start_campaign(StartCampaignRequest {
                 new_campaign: false,
@@ -287,6 +318,11 @@ fn a_campaign_over_grpc_streams_every_pose_once_through_a_reconnect_a_stop_and_a
         let next = next_sequence(&received);
         let mut stream = poses_from(&mut client, &campaign, next, false).await;
         received.extend(read_poses(&mut stream, Some(2)).await);
+        // Progress: the run's robot time, and an estimate of what is left.
+        let status = get_status(&mut client).await;
+        assert!(status.campaign_robot_time > 0.0, "{status:?}");
+        assert!(status.remaining_robot_time > 0.0, "{status:?}");
+        assert!(status.remaining_wall_time > 0.0, "{status:?}");
         let abort = client
             .abort_campaign(AbortCampaignRequest {})
             .await
@@ -703,11 +739,10 @@ async fn session_becomes(client: &mut Client, wanted: &str, within: Duration) ->
     }
 }
 
-#[test]
-fn over_the_udp_link_the_daemon_rides_out_a_robot_side_that_goes_away_and_comes_back() {
-    let dir = tempfile::tempdir().unwrap();
-    let (robot, daemon_port) = (free_udp_port(), free_udp_port());
-    let text = std::fs::read_to_string(cell_config(dir.path(), "", ""))
+/// The cell with the FRI-style UDP backend: the robot side at `robot`, the daemon at
+/// `daemon_port`, both on loopback.
+fn udp_cell_config(dir: &Path, robot: u16, daemon_port: u16) -> PathBuf {
+    let text = std::fs::read_to_string(cell_config(dir, "", ""))
         .unwrap()
         .replacen("kind = \"sim\"", "kind = \"fri-udp\"", 1)
         .replacen(
@@ -720,8 +755,130 @@ fn over_the_udp_link_the_daemon_rides_out_a_robot_side_that_goes_away_and_comes_
             &format!("local_address = \"127.0.0.1:{daemon_port}\""),
             1,
         );
-    let config = dir.path().join("cell.toml");
+    let config = dir.join("cell.toml");
     std::fs::write(&config, text).unwrap();
+    config
+}
+
+async fn channel(address: &str) -> tonic::transport::Channel {
+    tonic::transport::Channel::from_shared(address.to_owned())
+        .unwrap()
+        .connect()
+        .await
+        .unwrap()
+}
+
+/// The standard health protocol's answer for `service`, asked with tonic-health's own client.
+async fn health_of(address: &str, service: &str) -> tonic_health::ServingStatus {
+    use tonic_health::pb::HealthCheckRequest;
+    use tonic_health::pb::health_client::HealthClient;
+    let mut health = HealthClient::new(channel(address).await);
+    let reply = health
+        .check(HealthCheckRequest {
+            service: service.to_owned(),
+        })
+        .await
+        .unwrap()
+        .into_inner();
+    match reply.status() {
+        tonic_health::pb::health_check_response::ServingStatus::Serving => {
+            tonic_health::ServingStatus::Serving
+        }
+        _ => tonic_health::ServingStatus::NotServing,
+    }
+}
+
+#[test]
+fn with_no_robot_the_journal_gets_a_warning_within_a_second_and_health_says_not_serving() {
+    let dir = tempfile::tempdir().unwrap();
+    // Nothing listens at the robot's address.
+    let (robot, daemon_port) = (free_udp_port(), free_udp_port());
+    let config = udp_cell_config(dir.path(), robot, daemon_port);
+    let mut daemon = Daemon::start_with(&config, &[], &["--log-format", "journal"]);
+    let (at, line) = daemon.expect_timed_line("robot link lost", Duration::from_secs(1));
+    let after_api = at.saturating_duration_since(daemon.api_up);
+    println!("{after_api:?} after the API was up: {line}");
+    assert!(after_api < Duration::from_secs(1));
+    assert!(line.starts_with("<4>"), "a warning, priority 4: {line}");
+    runtime().block_on(async {
+        // The health service follows the loop within its period (100 ms).
+        tokio::time::sleep(Duration::from_millis(300)).await;
+        for service in ["", "selfcal.v1.Cell"] {
+            assert_eq!(
+                health_of(&daemon.address, service).await,
+                tonic_health::ServingStatus::NotServing,
+                "{service:?}"
+            );
+        }
+    });
+    daemon.signal(libc::SIGTERM);
+    let (status, _) = daemon.wait(Duration::from_secs(20));
+    assert!(status.success(), "{status:?}");
+}
+
+#[test]
+fn reflection_lists_the_services_and_describes_the_cell_api() {
+    use tonic_reflection::pb::v1::ServerReflectionRequest;
+    use tonic_reflection::pb::v1::server_reflection_client::ServerReflectionClient;
+    use tonic_reflection::pb::v1::server_reflection_request::MessageRequest;
+    use tonic_reflection::pb::v1::server_reflection_response::MessageResponse;
+    let dir = tempfile::tempdir().unwrap();
+    let mut daemon = Daemon::start(&cell_config(dir.path(), "", ""), &[]);
+    runtime().block_on(async {
+        assert_eq!(
+            health_of(&daemon.address, "selfcal.v1.Cell").await,
+            tonic_health::ServingStatus::Serving
+        );
+        let mut reflection = ServerReflectionClient::new(channel(&daemon.address).await);
+        let ask = |request| ServerReflectionRequest {
+            host: String::new(),
+            message_request: Some(request),
+        };
+        let requests = vec![
+            ask(MessageRequest::ListServices(String::new())),
+            ask(MessageRequest::FileContainingSymbol(
+                "selfcal.v1.Cell".into(),
+            )),
+        ];
+        let mut replies = reflection
+            .server_reflection_info(tokio_stream::iter(requests))
+            .await
+            .unwrap()
+            .into_inner();
+        let listed = replies.message().await.unwrap().unwrap().message_response;
+        let Some(MessageResponse::ListServicesResponse(list)) = listed else {
+            panic!("{listed:?}")
+        };
+        let names: Vec<_> = list.service.iter().map(|s| s.name.as_str()).collect();
+        for wanted in ["selfcal.v1.Cell", "grpc.health.v1.Health"] {
+            assert!(names.contains(&wanted), "{names:?}");
+        }
+        let file = replies.message().await.unwrap().unwrap().message_response;
+        let Some(MessageResponse::FileDescriptorResponse(file)) = file else {
+            panic!("{file:?}")
+        };
+        // The encoded FileDescriptorProto of selfcal.proto, methods named in it.
+        let bytes = file.file_descriptor_proto.concat();
+        let text = String::from_utf8_lossy(&bytes);
+        for method in [
+            "StartCampaign",
+            "StreamPoses",
+            "WatchStatus",
+            "GetCalibration",
+        ] {
+            assert!(text.contains(method), "{method} not described");
+        }
+    });
+    daemon.signal(libc::SIGTERM);
+    let (status, _) = daemon.wait(Duration::from_secs(20));
+    assert!(status.success(), "{status:?}");
+}
+
+#[test]
+fn over_the_udp_link_the_daemon_rides_out_a_robot_side_that_goes_away_and_comes_back() {
+    let dir = tempfile::tempdir().unwrap();
+    let (robot, daemon_port) = (free_udp_port(), free_udp_port());
+    let config = udp_cell_config(dir.path(), robot, daemon_port);
     let robot_side = sim_robot(robot, daemon_port);
     let mut daemon = Daemon::start(&config, &[]);
     let successor = runtime().block_on(async {
@@ -730,9 +887,20 @@ fn over_the_udp_link_the_daemon_rides_out_a_robot_side_that_goes_away_and_comes_
         // A session long enough that its successor's message counter stays below it for
         // longer than the reconnect below may take.
         tokio::time::sleep(Duration::from_secs(5)).await;
-        // The robot side goes away: the loop runs on, the status says so.
+        assert_eq!(
+            health_of(&daemon.address, "").await,
+            tonic_health::ServingStatus::Serving
+        );
+        // The robot side goes away: the loop runs on, the status, the log and the health
+        // service say so.
         drop(robot_side);
         session_becomes(&mut client, "lost", Duration::from_secs(5)).await;
+        daemon.expect_line("robot link lost", Duration::from_secs(1));
+        tokio::time::sleep(Duration::from_millis(300)).await;
+        assert_eq!(
+            health_of(&daemon.address, "").await,
+            tonic_health::ServingStatus::NotServing
+        );
         let status = get_status(&mut client).await;
         tokio::time::sleep(Duration::from_millis(300)).await;
         let later = get_status(&mut client).await;
@@ -751,6 +919,7 @@ fn over_the_udp_link_the_daemon_rides_out_a_robot_side_that_goes_away_and_comes_
         // passes its predecessor's.
         let successor = sim_robot(robot, daemon_port);
         session_becomes(&mut client, "commanding", Duration::from_secs(4)).await;
+        daemon.expect_line("robot link back", Duration::from_secs(1));
         successor
     });
     daemon.signal(libc::SIGTERM);

@@ -38,6 +38,27 @@ pub struct LinkStats {
     pub new_sessions: u64,
 }
 
+impl std::fmt::Display for LinkStats {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(
+            f,
+            "{} states accepted, {} superseded, {} stale, {} from strangers, {} corrupt, \
+             {} malformed, {} receive timeouts; {} commands sent, {} refused by the OS; \
+             {} new sessions",
+            self.accepted,
+            self.superseded,
+            self.stale,
+            self.foreign,
+            self.corrupt,
+            self.malformed,
+            self.timeouts,
+            self.sent,
+            self.send_errors,
+            self.new_sessions
+        )
+    }
+}
+
 /// Receives in a row with nothing new (100 ms at 1 kHz with the loop's 2-period deadline)
 /// after which the next state is accepted whatever its sequence number: a robot side that
 /// restarted counts from 1 again, and "newer than the last accepted" would otherwise refuse

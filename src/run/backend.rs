@@ -108,7 +108,7 @@ impl AnyBackend {
                     sphere + 1
                 ),
             },
-            Self::FriUdp(backend) => format!("link at the end: {:?}", backend.stats()),
+            Self::FriUdp(backend) => format!("link at the end: {}", backend.stats()),
         }
     }
 }

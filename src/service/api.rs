@@ -56,16 +56,79 @@ pub(crate) async fn serve(
             source,
         })?;
     let local = listener.local_addr().unwrap_or(listen);
-    eprintln!("selfcal: API listening on {local}");
+    tracing::info!("API listening on {local}");
     notify::ready(&format!("idle; API on {local}"));
+    let (health, health_service) = tonic_health::server::health_reporter();
+    // The first answer is set before the server accepts a call.
+    let serving = is_serving(&shared);
+    set_health(&health, serving).await;
+    tokio::spawn(report_health(health, Arc::clone(&shared), serving));
+    let reflection = || {
+        tonic_reflection::server::Builder::configure()
+            .register_encoded_file_descriptor_set(super::proto::FILE_DESCRIPTOR_SET)
+            .register_encoded_file_descriptor_set(tonic_health::pb::FILE_DESCRIPTOR_SET)
+    };
+    let reflection_v1 = reflection()
+        .build_v1()
+        .map_err(|e| ServiceError::Api(format!("the reflection service: {e}")))?;
+    let reflection_v1alpha = reflection()
+        .build_v1alpha()
+        .map_err(|e| ServiceError::Api(format!("the reflection service: {e}")))?;
     let auth = Arc::clone(&shared);
     let service =
         CellServer::with_interceptor(Api { shared }, move |request| authenticate(&auth, request));
+    // Health and reflection answer without the token: a probe or `grpcurl` needs none, and
+    // they tell no more than the published .proto and whether the robot link is up.
     tonic::transport::Server::builder()
+        .add_service(health_service)
+        .add_service(reflection_v1)
+        .add_service(reflection_v1alpha)
         .add_service(service)
         .serve_with_incoming_shutdown(TcpListenerStream::new(listener), shutdown)
         .await
         .map_err(|e| ServiceError::Api(e.to_string()))
+}
+
+/// How often the health service's status follows the loop.
+const HEALTH_PERIOD: Duration = Duration::from_millis(100);
+
+/// `grpc.health.v1`: SERVING while the control loop cycles and the robot link is up, for the
+/// whole server ("") and for `selfcal.v1.Cell`; NOT_SERVING while the link is lost or the loop
+/// stalled (a campaign could not start), and once the daemon is stopping.
+fn is_serving(shared: &Shared) -> bool {
+    !shared.telemetry.link_lost()
+        && !shared.loop_stalled.load(Ordering::Relaxed)
+        && !shared.stopping.load(Ordering::Relaxed)
+}
+
+async fn set_health(reporter: &tonic_health::server::HealthReporter, serving: bool) {
+    use tonic::server::NamedService;
+    use tonic_health::ServingStatus;
+    let status = if serving {
+        ServingStatus::Serving
+    } else {
+        ServingStatus::NotServing
+    };
+    reporter.set_service_status("", status).await;
+    reporter
+        .set_service_status(<CellServer<Api> as NamedService>::NAME, status)
+        .await;
+}
+
+/// Keeps the health service on [`is_serving`], looking every [`HEALTH_PERIOD`].
+async fn report_health(
+    reporter: tonic_health::server::HealthReporter,
+    shared: Arc<Shared>,
+    mut serving: bool,
+) {
+    loop {
+        tokio::time::sleep(HEALTH_PERIOD).await;
+        let now = is_serving(&shared);
+        if now != serving {
+            set_health(&reporter, now).await;
+            serving = now;
+        }
+    }
 }
 
 /// Every call carries `authorization: Bearer <token>` when the daemon has a token.

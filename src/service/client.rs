@@ -211,12 +211,18 @@ pub fn run(
             CtlCommand::Watch => {
                 let mut stream = client.watch_status(GetStatusRequest {}).await?.into_inner();
                 let mut stopping = false;
+                let mut last = String::new();
                 loop {
                     match stream.message().await {
                         Ok(Some(status)) => {
                             stopping = status.state == DaemonState::Stopping as i32;
-                            writeln!(out, "{}", status_line(&status)).map_err(output)?;
-                            out.flush().map_err(output)?;
+                            let line = status_line(&status);
+                            if line != last {
+                                let now = crate::text::utc_timestamp(std::time::SystemTime::now());
+                                writeln!(out, "{now} {line}").map_err(output)?;
+                                out.flush().map_err(output)?;
+                                last = line;
+                            }
                         }
                         Ok(None) => break,
                         // A daemon that said it was stopping closes the watch as it exits.
@@ -266,6 +272,16 @@ fn state_name(state: i32) -> &'static str {
     }
 }
 
+/// A duration as a person reads it: `45 s`, `12 min 5 s`, `2 h 3 min`.
+fn duration_words(seconds: f64) -> String {
+    let seconds = seconds.max(0.0).round() as u64;
+    match seconds {
+        0..60 => format!("{seconds} s"),
+        60..3600 => format!("{} min {} s", seconds / 60, seconds % 60),
+        _ => format!("{} h {} min", seconds / 3600, seconds / 60 % 60),
+    }
+}
+
 fn write_status(out: &mut dyn Write, status: &Status) -> std::io::Result<()> {
     let or_none = |s: &str| {
         if s.is_empty() {
@@ -282,7 +298,25 @@ fn write_status(out: &mut dyn Write, status: &Status) -> std::io::Result<()> {
         status.recorded, status.skipped, status.planned, status.last_sequence
     )?;
     if status.sphere > 0 {
-        writeln!(out, "sphere:         {}", status.sphere)?;
+        writeln!(out, "sphere:         {} of 3", status.sphere)?;
+    }
+    if status.campaign_robot_time > 0.0 || status.remaining_robot_time > 0.0 {
+        writeln!(
+            out,
+            "robot time:     {} so far, about {} left",
+            duration_words(status.campaign_robot_time),
+            duration_words(status.remaining_robot_time)
+        )?;
+    }
+    if status.remaining_wall_time > 0.0 {
+        let end = std::time::SystemTime::now()
+            + std::time::Duration::from_secs_f64(status.remaining_wall_time.min(1e9));
+        writeln!(
+            out,
+            "ETA:            {} (about {} from now)",
+            crate::text::utc_timestamp(end),
+            duration_words(status.remaining_wall_time)
+        )?;
     }
     writeln!(out, "outcome:        {}", or_none(&status.outcome))?;
     writeln!(
@@ -291,6 +325,7 @@ fn write_status(out: &mut dyn Write, status: &Status) -> std::io::Result<()> {
         if status.calibrated { "yes" } else { "no" }
     )?;
     writeln!(out, "robot session:  {}", or_none(&status.session))?;
+    writeln!(out, "robot clock:    {:.3} s", status.robot_time)?;
     writeln!(out, "control cycles: {}", status.heartbeat)?;
     if !status.last_error.is_empty() {
         writeln!(out, "last error:     {}", status.last_error)?;
@@ -298,9 +333,11 @@ fn write_status(out: &mut dyn Write, status: &Status) -> std::io::Result<()> {
     Ok(())
 }
 
+/// One line of `ctl watch`: what changes when something happens (not the cycle counter or
+/// the clock, which change every message).
 fn status_line(status: &Status) -> String {
     let mut line = format!(
-        "{} campaign={} recorded={} skipped={} planned={} sphere={} sequence={} cycles={}",
+        "{} campaign={} recorded={} skipped={} planned={} sphere={} sequence={} session={}",
         state_name(status.state),
         status.campaign,
         status.recorded,
@@ -308,8 +345,11 @@ fn status_line(status: &Status) -> String {
         status.planned,
         status.sphere,
         status.last_sequence,
-        status.heartbeat
+        status.session
     );
+    if !status.outcome.is_empty() {
+        line.push_str(&format!(" outcome={}", status.outcome));
+    }
     if !status.last_error.is_empty() {
         line.push_str(&format!(" error={:?}", status.last_error));
     }
@@ -349,4 +389,44 @@ pub fn pose_json(pose: &PoseRecord) -> serde_json::Value {
         fields.insert("samples".into(), samples.into());
     }
     value
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn durations_read_as_a_person_says_them() {
+        assert_eq!(duration_words(0.4), "0 s");
+        assert_eq!(duration_words(59.4), "59 s");
+        assert_eq!(duration_words(305.0), "5 min 5 s");
+        assert_eq!(duration_words(4141.0), "1 h 9 min");
+        assert_eq!(duration_words(-3.0), "0 s");
+    }
+
+    #[test]
+    fn a_watch_line_does_not_change_with_the_cycle_counter_or_the_clock() {
+        let status = Status {
+            state: DaemonState::Running as i32,
+            campaign: "campaign-000001".into(),
+            planned: 81,
+            recorded: 3,
+            heartbeat: 1000,
+            robot_time: 1.0,
+            session: "commanding".into(),
+            ..Status::default()
+        };
+        let later = Status {
+            heartbeat: 2000,
+            robot_time: 2.0,
+            external_force: 3.0,
+            ..status.clone()
+        };
+        assert_eq!(status_line(&status), status_line(&later));
+        let next_pose = Status {
+            recorded: 4,
+            ..status.clone()
+        };
+        assert_ne!(status_line(&status), status_line(&next_pose));
+    }
 }

@@ -31,6 +31,8 @@ use crate::store::{CampaignStatus, Contents, EventKind, PoseKey, PoseStatus, STO
 /// The status's outcome of a campaign that ended in an error (the others are the store's
 /// [`CampaignStatus`] words).
 const OUTCOME_FAILED: &str = "failed";
+/// ... and of one a restarted daemon finds still running in its store.
+const OUTCOME_INTERRUPTED: &str = "interrupted";
 
 /// Longest the API may take to close its connections at the end.
 const API_DRAIN: Duration = Duration::from_secs(5);
@@ -45,7 +47,7 @@ pub fn run(config_path: &Path) -> Result<(), ServiceError> {
     if config.service.realtime.lock_memory
         && let Err(warning) = realtime::lock_memory()
     {
-        eprintln!("selfcal: warning: {warning}");
+        tracing::warn!("{warning}");
     }
     let backend = backend_from_config(&config).map_err(|e| ServiceError::Backend(e.to_string()))?;
     serve(config_path, config, token, backend)
@@ -58,17 +60,14 @@ fn serve(
     backend: AnyBackend,
 ) -> Result<(), ServiceError> {
     let settings = loop_settings(&config, false);
+    let max_lost_cycles = settings.max_lost_cycles;
     let control = control::spawn(backend, settings).map_err(ServiceError::Thread)?;
     for warning in realtime::make_realtime(&control.thread, &config.service.realtime) {
-        eprintln!("selfcal: warning: {warning}");
+        tracing::warn!("{warning}");
     }
     let (starts, start_requests) = std::sync::mpsc::channel();
     let shared = Arc::new(Shared {
-        status: watch::Sender::new(Status {
-            state: DaemonState::Idle as i32,
-            campaign: latest_campaign(&config.store.path).unwrap_or_default(),
-            ..Status::default()
-        }),
+        status: watch::Sender::new(last_campaign_status(&config.store.path)),
         telemetry: Arc::clone(&control.telemetry),
         abort: Arc::new(AtomicBool::new(false)),
         busy: AtomicBool::new(false),
@@ -95,6 +94,8 @@ fn serve(
     )
     .map_err(ServiceError::Thread)?;
     let watchdog = notify::start_watchdog(Arc::clone(&shared.telemetry), Arc::clone(&done))
+        .map_err(ServiceError::Thread)?;
+    let monitor = start_monitor(Arc::clone(&shared), Arc::clone(&done), max_lost_cycles)
         .map_err(ServiceError::Thread)?;
 
     let listen = config.service.listen;
@@ -157,8 +158,8 @@ fn serve(
         .block_on(async { tokio::time::timeout(API_DRAIN, served).await })
         .is_err()
     {
-        eprintln!(
-            "selfcal: the API did not close within {} s; closing its connections",
+        tracing::warn!(
+            "the API did not close within {} s; closing its connections",
             API_DRAIN.as_secs()
         );
     }
@@ -167,6 +168,7 @@ fn serve(
     if let Some(watchdog) = watchdog {
         let _ = watchdog.join();
     }
+    let _ = monitor.join();
     let (backend, stats, campaign, root) = outcome??;
     let robot_time = shared.telemetry.robot_time();
     let detail = format!(
@@ -175,7 +177,7 @@ fn serve(
         stats.cycles,
         stats.lost_cycles
     );
-    eprintln!("selfcal: stopped: {detail}");
+    tracing::info!("stopped: {detail}");
     if !campaign.is_empty() {
         let path = root.join(&campaign).join(STORE_FILE);
         if let Ok(mut store) = Store::open(&path) {
@@ -315,9 +317,10 @@ impl Supervisor {
                 return;
             }
         };
-        eprintln!(
-            "selfcal: campaign {name} {}",
-            if resumed { "resumed" } else { "started" }
+        tracing::info!(
+            "campaign {name} {}: {} poses planned",
+            if resumed { "resumed" } else { "started" },
+            opened.plan.len()
         );
         self.announce(&name, &folder, &opened);
         if let Some(reply) = request.reply {
@@ -332,19 +335,7 @@ impl Supervisor {
     /// Puts the opened campaign in the status (before StartCampaign answers, so a stream asked
     /// for right after finds it).
     fn announce(&self, name: &str, folder: &Path, opened: &OpenCampaign) {
-        let counts = opened.store.poses().map(|poses| {
-            let recorded = poses
-                .iter()
-                .filter(|p| p.status == PoseStatus::Recorded)
-                .count();
-            let skipped = poses
-                .iter()
-                .filter(|p| p.status == PoseStatus::Skipped)
-                .count();
-            (recorded as u32, skipped as u32)
-        });
-        let last_sequence = opened.store.last_sequence().unwrap_or(0);
-        let (recorded, skipped) = counts.unwrap_or((0, 0));
+        let counts = PoseCounts::of(&opened.store);
         let state = if self.shared.abort.load(Ordering::SeqCst) {
             DaemonState::Aborting
         } else {
@@ -354,9 +345,12 @@ impl Supervisor {
         self.shared.status.send_modify(|s| {
             s.campaign = name.to_owned();
             s.planned = opened.plan.len() as u32;
-            s.recorded = recorded;
-            s.skipped = skipped;
-            s.last_sequence = last_sequence;
+            s.recorded = counts.recorded;
+            s.skipped = counts.skipped;
+            s.last_sequence = counts.last_sequence;
+            s.campaign_robot_time = 0.0;
+            s.remaining_robot_time = 0.0;
+            s.remaining_wall_time = 0.0;
             s.outcome.clear();
             s.last_error.clear();
             s.calibrated = folder.join(crate::calib::pipeline::MODEL_FILE).is_file();
@@ -403,10 +397,8 @@ impl Supervisor {
         if self.drain_events().is_err() {
             return;
         }
-        notify::status(&format!("running campaign {name}"));
-        let mut progress = StatusProgress {
-            shared: &self.shared,
-        };
+        let _campaign_span = tracing::info_span!("campaign", name).entered();
+        let mut progress = StatusProgress::new(&self.shared);
         let result = Campaign::new(
             plan,
             &mut self.control,
@@ -418,18 +410,20 @@ impl Supervisor {
         let _ = store.flush();
         match result {
             Ok(summary) if summary.aborted => {
-                eprintln!(
-                    "selfcal: campaign {name} aborted: {} recorded, {} skipped; the rest resumes on the next start",
-                    summary.recorded, summary.skipped
+                tracing::warn!(
+                    "campaign {name} aborted: {} recorded, {} skipped; the rest resumes on the next start",
+                    summary.recorded,
+                    summary.skipped
                 );
                 self.shared
                     .status
                     .send_modify(|s| s.outcome = CampaignStatus::Aborted.to_string());
             }
             Ok(summary) => {
-                eprintln!(
-                    "selfcal: campaign {name} complete: {} recorded, {} skipped",
-                    summary.recorded, summary.skipped
+                tracing::info!(
+                    "campaign {name} complete: {} recorded, {} skipped",
+                    summary.recorded,
+                    summary.skipped
                 );
                 self.shared
                     .status
@@ -445,12 +439,16 @@ impl Supervisor {
                     .send_modify(|s| s.outcome = OUTCOME_FAILED.to_owned());
             }
         }
-        notify::status("idle");
+        self.shared.status.send_modify(|s| {
+            s.campaign_robot_time = 0.0;
+            s.remaining_robot_time = 0.0;
+            s.remaining_wall_time = 0.0;
+        });
     }
 
-    /// To the journal and into the status's last error.
+    /// To the log as an error and into the status's last error.
     fn report_error(&self, message: &str) {
-        eprintln!("selfcal: {message}");
+        tracing::error!("{message}");
         self.shared
             .status
             .send_modify(|s| s.last_error = message.to_owned());
@@ -468,8 +466,8 @@ impl Supervisor {
         );
         match fitted {
             Ok(calibration) => {
-                eprintln!(
-                    "selfcal: campaign {name} calibrated: {}",
+                tracing::info!(
+                    "campaign {name} calibrated: {}",
                     calibration.model_path.display()
                 );
                 self.shared.status.send_modify(|s| s.calibrated = true);
@@ -481,19 +479,71 @@ impl Supervisor {
     }
 }
 
-/// The campaign's progress, into the status every API watcher sees.
+/// Robot time per pose before a run has measured its own: the full campaign's, 4141 s for
+/// 1858 poses on the real cell at speed 1 (docs/PERFORMANCE.md).
+const ROBOT_SECONDS_PER_POSE_ESTIMATE: f64 = 2.23;
+
+/// Poses of a run after which its own pace replaces the estimate (the first includes the
+/// approach to the first sphere).
+const POSES_BEFORE_OWN_PACE: u32 = 3;
+
+/// The campaign's progress, into the status every API watcher sees, and into the log.
 struct StatusProgress<'a> {
     shared: &'a Shared,
+    /// Robot time and wall clock when this run started, and the poses it has finished.
+    started_robot_time: f64,
+    started_wall: std::time::Instant,
+    finished: u32,
+    sphere_span: Option<tracing::span::EnteredSpan>,
+}
+
+impl<'a> StatusProgress<'a> {
+    fn new(shared: &'a Shared) -> Self {
+        let progress = Self {
+            shared,
+            started_robot_time: shared.telemetry.robot_time(),
+            started_wall: std::time::Instant::now(),
+            finished: 0,
+            sphere_span: None,
+        };
+        progress.update_estimates();
+        progress
+    }
+
+    fn update_estimates(&self) {
+        let robot_time = self.shared.telemetry.robot_time() - self.started_robot_time;
+        let wall_time = self.started_wall.elapsed().as_secs_f64();
+        let (finished, own_pace) = (self.finished, self.finished >= POSES_BEFORE_OWN_PACE);
+        self.shared.status.send_modify(|s| {
+            let left = s.planned.saturating_sub(s.recorded + s.skipped);
+            let per_pose = if own_pace {
+                robot_time / f64::from(finished)
+            } else {
+                ROBOT_SECONDS_PER_POSE_ESTIMATE
+            };
+            s.campaign_robot_time = robot_time.max(0.0);
+            s.remaining_robot_time = per_pose * f64::from(left);
+            s.remaining_wall_time = if finished > 0 {
+                wall_time / f64::from(finished) * f64::from(left)
+            } else {
+                0.0
+            };
+        });
+    }
 }
 
 impl Progress for StatusProgress<'_> {
-    fn sphere_started(&mut self, sphere: usize, _poses: usize) {
+    fn sphere_started(&mut self, sphere: usize, poses: usize) {
+        self.sphere_span = None;
+        self.sphere_span = Some(tracing::info_span!("sphere", number = sphere + 1).entered());
+        tracing::info!("{poses} poses to go on sphere {}", sphere + 1);
         self.shared
             .status
             .send_modify(|s| s.sphere = sphere as u32 + 1);
     }
 
-    fn pose_finished(&mut self, _key: PoseKey, recorded: bool) {
+    fn pose_finished(&mut self, key: PoseKey, recorded: bool) {
+        self.finished += 1;
         self.shared.status.send_modify(|s| {
             if recorded {
                 s.recorded += 1;
@@ -502,11 +552,144 @@ impl Progress for StatusProgress<'_> {
             }
             s.last_sequence += 1;
         });
+        if !recorded {
+            tracing::warn!(
+                "pose {} of sphere {} skipped",
+                key.index + 1,
+                key.sphere + 1
+            );
+        } else {
+            tracing::debug!(
+                "pose {} of sphere {} recorded",
+                key.index + 1,
+                key.sphere + 1
+            );
+        }
+        self.update_estimates();
     }
 
     fn fault(&mut self, what: &str) {
+        tracing::warn!("fault: {what}");
         self.shared
             .status
             .send_modify(|s| s.last_error = what.to_owned());
     }
+}
+
+/// What a campaign's store holds, for the status.
+#[derive(Clone, Copy, Debug, Default)]
+struct PoseCounts {
+    planned: u32,
+    recorded: u32,
+    skipped: u32,
+    last_sequence: u64,
+}
+
+impl PoseCounts {
+    fn of(store: &Store) -> Self {
+        let poses = store.poses().unwrap_or_default();
+        let count = |status| poses.iter().filter(|p| p.status == status).count() as u32;
+        Self {
+            planned: poses.len() as u32,
+            recorded: count(PoseStatus::Recorded),
+            skipped: count(PoseStatus::Skipped),
+            last_sequence: store.last_sequence().unwrap_or(0),
+        }
+    }
+}
+
+/// The status at start: the last campaign as its store left it, so a restarted daemon shows
+/// what it holds, not "0 of 0".
+fn last_campaign_status(root: &Path) -> Status {
+    let mut status = Status {
+        state: DaemonState::Idle as i32,
+        ..Status::default()
+    };
+    let Some(name) = latest_campaign(root) else {
+        return status;
+    };
+    let folder = root.join(&name);
+    if let Ok(store) = Store::open_read_only(&folder.join(STORE_FILE)) {
+        let counts = PoseCounts::of(&store);
+        status.planned = counts.planned;
+        status.recorded = counts.recorded;
+        status.skipped = counts.skipped;
+        status.last_sequence = counts.last_sequence;
+        status.outcome = match store.campaign_status() {
+            Ok(Some(CampaignStatus::Running)) => OUTCOME_INTERRUPTED.to_owned(),
+            Ok(Some(done)) => done.to_string(),
+            _ => String::new(),
+        };
+        status.calibrated = folder.join(crate::calib::pipeline::MODEL_FILE).is_file();
+    }
+    status.campaign = name;
+    status
+}
+
+/// How often the monitor looks at the link and the progress.
+const MONITOR_PERIOD: Duration = Duration::from_millis(100);
+
+/// Logs the robot link's changes (within a monitor period of the loop noticing), and keeps
+/// systemd's STATUS= line on the campaign's progress; ends when `done` is set.
+fn start_monitor(
+    shared: Arc<Shared>,
+    done: Arc<AtomicBool>,
+    max_lost_cycles: u32,
+) -> std::io::Result<std::thread::JoinHandle<()>> {
+    std::thread::Builder::new()
+        .name("selfcal-monitor".into())
+        .spawn(move || {
+            let mut was_lost = false;
+            let mut last_line = String::new();
+            while !done.load(Ordering::Relaxed) {
+                let lost = shared.telemetry.link_lost();
+                if lost && !was_lost {
+                    tracing::warn!(
+                        "robot link lost: no robot state for more than {max_lost_cycles} cycles; \
+                         a campaign waits for it and a start is refused until it is back \
+                         (is the robot side running and its address the configured one?)"
+                    );
+                } else if !lost && was_lost {
+                    tracing::info!(
+                        "robot link back: {}",
+                        super::shared::session_name(shared.telemetry.session())
+                    );
+                }
+                was_lost = lost;
+                let line = status_line(&shared.status.borrow(), lost);
+                if line != last_line {
+                    notify::status(&line);
+                    last_line = line;
+                }
+                std::thread::sleep(MONITOR_PERIOD);
+            }
+        })
+}
+
+/// systemd's one-line status: the state, the campaign's progress and what is wrong.
+fn status_line(status: &Status, link_lost: bool) -> String {
+    let state = DaemonState::try_from(status.state).unwrap_or(DaemonState::Idle);
+    let mut line = match state {
+        DaemonState::Running | DaemonState::Aborting => format!(
+            "{} campaign {}: sphere {} of 3, {} of {} poses recorded, {} skipped, about {:.0} min of robot time left",
+            if state == DaemonState::Running {
+                "running"
+            } else {
+                "aborting"
+            },
+            status.campaign,
+            status.sphere,
+            status.recorded,
+            status.planned,
+            status.skipped,
+            status.remaining_robot_time / 60.0
+        ),
+        DaemonState::Calibrating => format!("calibrating campaign {}", status.campaign),
+        DaemonState::Stopping => "stopping safely".to_owned(),
+        _ => "idle".to_owned(),
+    };
+    if link_lost {
+        line.push_str("; robot link lost");
+    }
+    line
 }

@@ -18,6 +18,10 @@ mod signals;
 #[allow(clippy::all, missing_docs)]
 pub mod proto {
     tonic::include_proto!("selfcal.v1");
+
+    /// The encoded descriptors of `proto/selfcal.proto`, for the reflection service.
+    pub const FILE_DESCRIPTOR_SET: &[u8] =
+        tonic::include_file_descriptor_set!("selfcal_descriptor");
 }
 
 pub use daemon::run;

@@ -76,8 +76,8 @@ pub fn start_watchdog(
                     let _ = sd_notify::notify(&[NotifyState::Watchdog]);
                     warned = false;
                 } else if !warned {
-                    eprintln!(
-                        "selfcal: the control loop has not cycled for {} ms: watchdog pings stopped",
+                    tracing::error!(
+                        "the control loop has not cycled for {} ms: watchdog pings stopped",
                         period.as_millis()
                     );
                     warned = true;

@@ -42,19 +42,17 @@ pub(crate) fn start(
             for signal in signals.forever() {
                 if signal == SIGHUP {
                     match reload(&config_path, &shared) {
-                        Ok(message) => eprintln!("selfcal: SIGHUP: {message}"),
-                        Err(refused) => {
-                            eprintln!("selfcal: SIGHUP: nothing reloaded: {refused}")
-                        }
+                        Ok(message) => tracing::info!("SIGHUP: {message}"),
+                        Err(refused) => tracing::warn!("SIGHUP: nothing reloaded: {refused}"),
                     }
                     continue;
                 }
                 stops += 1;
                 if stops > 1 {
-                    eprintln!("selfcal: second stop signal: exiting now");
+                    tracing::warn!("second stop signal: exiting now");
                     std::process::exit(128 + signal);
                 }
-                eprintln!("selfcal: stop signal: stopping safely (send it again to exit at once)");
+                tracing::info!("stop signal: stopping safely (send it again to exit at once)");
                 shared.stopping.store(true, Ordering::SeqCst);
                 shared.abort.store(true, Ordering::SeqCst);
                 shared
@@ -70,8 +68,8 @@ pub(crate) fn start(
                     .spawn(move || {
                         std::thread::sleep(timeout);
                         if !done.load(Ordering::Relaxed) {
-                            eprintln!(
-                                "selfcal: the safe stop took longer than {} s: exiting",
+                            tracing::error!(
+                                "the safe stop took longer than {} s: exiting",
                                 timeout.as_secs_f64()
                             );
                             std::process::exit(1);

@@ -504,7 +504,7 @@ impl Store {
         spheres: &[[f64; 3]; 3],
     ) -> Result<(), StoreError> {
         let err = wrap(&self.path);
-        let created = format!("{:?}", std::time::SystemTime::now());
+        let created = crate::text::utc_timestamp(std::time::SystemTime::now());
         let tx = self
             .connection
             .transaction_with_behavior(rusqlite::TransactionBehavior::Immediate)
