@@ -1,17 +1,21 @@
-//! Compiles the cell's gRPC API (`proto/selfcal.proto`) with protox, a protobuf compiler written
-//! in Rust, so a machine needs no system `protoc`; and keeps its encoded descriptors for the
-//! daemon's reflection service (`selfcal_descriptor.bin` in OUT_DIR).
+//! Compiles the cell's gRPC API (`proto/selfcal.proto`) and the MCAP export's messages
+//! (`proto/export.proto`) with protox, a protobuf compiler written in Rust, so a machine needs
+//! no system `protoc`; and keeps their encoded descriptors in OUT_DIR: the API's for the
+//! daemon's reflection service, the export's as the schema every MCAP file carries.
 
 use prost::Message;
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
     println!("cargo:rerun-if-changed=proto");
-    let descriptors = protox::compile(["selfcal.proto"], ["proto"])?;
     let out = std::path::PathBuf::from(std::env::var("OUT_DIR")?);
-    std::fs::write(
-        out.join("selfcal_descriptor.bin"),
-        descriptors.encode_to_vec(),
-    )?;
-    tonic_prost_build::configure().compile_fds(descriptors)?;
+    let api = protox::compile(["selfcal.proto"], ["proto"])?;
+    std::fs::write(out.join("selfcal_descriptor.bin"), api.encode_to_vec())?;
+    tonic_prost_build::configure().compile_fds(api)?;
+    let export = protox::compile(["export.proto"], ["proto"])?;
+    std::fs::write(out.join("export_descriptor.bin"), export.encode_to_vec())?;
+    tonic_prost_build::configure()
+        .build_client(false)
+        .build_server(false)
+        .compile_fds(export)?;
     Ok(())
 }

@@ -107,7 +107,9 @@ enum Command {
 enum ExportFormat {
     /// poses.csv (one row per finished pose) and samples.csv (one row per raw sample).
     Csv,
-    /// One MCAP file: joint states, torques, wrench and pose events as JSON with JSON schemas.
+    /// One MCAP file: every sample and every finished pose as protobuf messages whose schema
+    /// the file carries (Foxglove opens it as it is), zstd-compressed, with the campaign's
+    /// metadata.
     Mcap,
 }
 
@@ -406,7 +408,17 @@ fn export(out: &mut impl Write, args: ExportArgs) -> Result<ExitCode> {
         ExportFormat::Csv => Format::Csv,
         ExportFormat::Mcap => Format::Mcap,
     };
-    let (campaign, report) = selfcal::emit::export_campaign(&args.store, format, args.out)?;
+    let bar = indicatif::ProgressBar::new(0);
+    bar.set_style(
+        indicatif::ProgressStyle::with_template(
+            "{bar:40} {pos}/{len} poses | {elapsed} | ETA {eta}",
+        )
+        .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
+    );
+    let mut progress = ExportBar(bar);
+    let exported = selfcal::emit::export_campaign(&args.store, format, args.out, &mut progress);
+    progress.0.finish_and_clear();
+    let (campaign, report) = exported?;
     writeln!(
         out,
         "exported {} poses and {} samples of campaign {campaign}:",
@@ -416,6 +428,16 @@ fn export(out: &mut impl Write, args: ExportArgs) -> Result<ExitCode> {
         writeln!(out, "  {}", file.display())?;
     }
     Ok(ExitCode::SUCCESS)
+}
+
+/// The export's progress on stderr (indicatif draws nothing when stderr is not a terminal).
+struct ExportBar(indicatif::ProgressBar);
+
+impl selfcal::emit::ExportProgress for ExportBar {
+    fn poses(&mut self, done: u64, total: u64) {
+        self.0.set_length(total);
+        self.0.set_position(done);
+    }
 }
 
 fn ctl(out: &mut impl Write, args: CtlArgs) -> Result<ExitCode> {

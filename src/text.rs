@@ -59,6 +59,51 @@ pub fn utc_timestamp(time: std::time::SystemTime) -> String {
     )
 }
 
+/// The instant a [`utc_timestamp`] names (`2026-12-18T02:30:05Z`), or one written as Rust's
+/// `SystemTime { tv_sec: 1798166405, tv_nsec: 0 }` (the store's form before ISO 8601); `None`
+/// for anything else.
+pub fn parse_utc_timestamp(text: &str) -> Option<std::time::SystemTime> {
+    use std::time::{Duration, UNIX_EPOCH};
+    let text = text.trim();
+    if let Some(rest) = text.strip_prefix("SystemTime { tv_sec: ") {
+        let (seconds, rest) = rest.split_once(", tv_nsec: ")?;
+        let nanos = rest.strip_suffix(" }")?;
+        let nanos: u32 = nanos.parse().ok().filter(|n| *n < 1_000_000_000)?;
+        return Some(UNIX_EPOCH + Duration::new(seconds.parse().ok()?, nanos));
+    }
+    let (date, time) = text.strip_suffix('Z')?.split_once('T')?;
+    let mut date = date.splitn(3, '-').map(|p| p.parse::<u64>().ok());
+    let (year, month, day) = (date.next()??, date.next()??, date.next()??);
+    let mut time = time.splitn(3, ':').map(|p| p.parse::<u64>().ok());
+    let (hour, minute, second) = (time.next()??, time.next()??, time.next()??);
+    let valid = year >= 1970
+        && (1..=12).contains(&month)
+        && (1..=31).contains(&day)
+        && hour < 24
+        && minute < 60
+        && second < 60;
+    if !valid {
+        return None;
+    }
+    let days = days_from_civil(year, month, day);
+    // A day past its month's end (31 April) comes back as another date: not a date.
+    if civil_from_days(days) != (year, month, day) {
+        return None;
+    }
+    Some(UNIX_EPOCH + Duration::from_secs(days * 86_400 + hour * 3600 + minute * 60 + second))
+}
+
+/// Days from 1970-01-01 to a date on or after it: [`civil_from_days`] undone.
+fn days_from_civil(year: u64, month: u64, day: u64) -> u64 {
+    let year = if month <= 2 { year - 1 } else { year };
+    let era = year / 400;
+    let year_of_era = year % 400;
+    let month_from_march = (month + 9) % 12;
+    let day_of_year = (153 * month_from_march + 2) / 5 + day - 1;
+    let day_of_era = year_of_era * 365 + year_of_era / 4 - year_of_era / 100 + day_of_year;
+    era * 146_097 + day_of_era - 719_468
+}
+
 /// The proleptic Gregorian date of a day count since 1970-01-01: eras of 400 years (146,097
 /// days), each year counted from 1 March so the leap day is the year's last.
 fn civil_from_days(days: u64) -> (u64, u64, u64) {
@@ -96,6 +141,30 @@ mod tests {
     }
 
     #[test]
+    fn timestamps_read_back_and_bad_ones_are_refused() {
+        use std::time::{Duration, UNIX_EPOCH};
+        for seconds in [0, 951_782_400, 1_798_166_405, 4_107_542_399, 86_399] {
+            let time = UNIX_EPOCH + Duration::from_secs(seconds);
+            assert_eq!(parse_utc_timestamp(&utc_timestamp(time)), Some(time));
+        }
+        assert_eq!(
+            parse_utc_timestamp("SystemTime { tv_sec: 1798166405, tv_nsec: 250000000 }"),
+            Some(UNIX_EPOCH + Duration::new(1_798_166_405, 250_000_000))
+        );
+        for bad in [
+            "",
+            "2026-04-31T00:00:00Z",
+            "2026-13-01T00:00:00Z",
+            "2026-12-18T24:00:00Z",
+            "2026-12-18T02:30:05",
+            "1969-12-31T23:59:59Z",
+            "SystemTime { tv_sec: x, tv_nsec: 0 }",
+        ] {
+            assert_eq!(parse_utc_timestamp(bad), None, "{bad}");
+        }
+    }
+
+    #[test]
     fn every_day_of_four_centuries_follows_the_last() {
         let mut previous = civil_from_days(0);
         assert_eq!(previous, (1970, 1, 1));
@@ -127,6 +196,7 @@ mod tests {
                 31,
             ];
             assert!(day >= 1 && day <= length[month as usize - 1]);
+            assert_eq!(days_from_civil(year, month, day), days);
             previous = (year, month, day);
         }
     }

@@ -1,5 +1,6 @@
 //! `selfcal export`: CSV and MCAP, read back by independent readers (the csv crate's reader,
-//! the mcap crate's reader) and compared with the store pose for pose.
+//! the mcap crate's reader, the Python mcap package's) and compared with the store pose for
+//! pose.
 
 use std::collections::HashMap;
 use std::path::Path;
@@ -7,9 +8,10 @@ use std::process::Command;
 use std::sync::Arc;
 use std::sync::atomic::AtomicBool;
 
+use prost::Message;
 use selfcal::campaign::Quiet;
 use selfcal::config::Config;
-use selfcal::emit::{POSE_COLUMNS, SAMPLE_COLUMNS, TOPICS};
+use selfcal::emit::{METADATA_NAME, POSE_COLUMNS, SAMPLE_COLUMNS, TOPICS, messages};
 use selfcal::run::dry_run::{self, DryRunOptions};
 use selfcal::store::{FinishedPose, PoseStatus, Store};
 
@@ -162,58 +164,137 @@ fn csv_and_mcap_exports_match_the_store_pose_for_pose() {
         .values()
         .map(|c| c.topic.as_str())
         .collect();
-    for topic in TOPICS {
+    for (topic, _) in TOPICS {
         assert!(topics.contains(&topic), "{topic} in {topics:?}");
     }
-    let mut by_topic: HashMap<String, Vec<serde_json::Value>> = HashMap::new();
+    // The metadata record: the campaign, its start and its configuration.
+    let metadata = summary
+        .metadata_indexes
+        .iter()
+        .map(|index| mcap::read::metadata(&bytes, index).unwrap())
+        .find(|m| m.name == METADATA_NAME)
+        .expect("a selfcal metadata record");
+    let created = metadata.metadata["created"].clone();
+    let start = selfcal::text::parse_utc_timestamp(&created)
+        .unwrap()
+        .duration_since(std::time::UNIX_EPOCH)
+        .unwrap()
+        .as_nanos() as u64;
+    assert!(metadata.metadata["config"].contains("[process]"));
+    assert_eq!(metadata.metadata["seed"], "5");
+    assert_eq!(metadata.metadata["poses_per_sphere"], "4");
+    let mut samples_out = Vec::new();
+    let mut events = Vec::new();
     for message in mcap::MessageStream::new(&bytes).unwrap() {
         let message = message.unwrap();
-        assert_eq!(message.channel.message_encoding, "json");
+        assert_eq!(message.channel.message_encoding, "protobuf");
         let schema = message
             .channel
             .schema
             .as_ref()
             .expect("every channel has a schema");
-        assert_eq!(schema.encoding, "jsonschema");
-        let value: serde_json::Value = serde_json::from_slice(&message.data).unwrap();
-        if message.channel.topic == "/joint_states" {
-            let time = value["time"].as_f64().unwrap();
-            assert_eq!(message.log_time, (time * 1e9).round() as u64);
+        assert_eq!(schema.encoding, "protobuf");
+        match message.channel.topic.as_str() {
+            "/samples" => {
+                assert_eq!(schema.name, "selfcal.export.v1.Sample");
+                let sample = messages::Sample::decode(&message.data[..]).unwrap();
+                // The wall clock: the campaign's start plus the robot clock.
+                let robot_ns = (sample.robot_time * 1e9).round() as u64;
+                assert_eq!(message.log_time, start + robot_ns);
+                samples_out.push(sample);
+            }
+            "/pose_events" => {
+                events.push(messages::PoseEvent::decode(&message.data[..]).unwrap());
+            }
+            other => panic!("unexpected topic {other}"),
         }
-        by_topic
-            .entry(message.channel.topic.clone())
-            .or_default()
-            .push(value);
     }
-    for topic in ["/joint_states", "/torques", "/wrench"] {
-        assert_eq!(by_topic[topic].len(), total_samples, "{topic}");
-    }
-    let events = &by_topic["/pose_events"];
+    assert_eq!(samples_out.len(), total_samples);
     assert_eq!(events.len(), finished.len());
     for (event, pose) in events.iter().zip(&finished) {
         let key = pose.row.planned.key;
-        assert_eq!(event["sequence"].as_u64().unwrap(), pose.sequence);
-        assert_eq!(event["sphere"].as_u64().unwrap() as usize, key.sphere + 1);
-        assert_eq!(event["pose_index"].as_u64().unwrap() as usize, key.index);
-        assert_eq!(event["status"], pose.row.status.as_str());
-        if let Some(summary) = &pose.summary {
-            let mean: Vec<f64> = serde_json::from_value(event["mean_q"].clone()).unwrap();
-            assert_eq!(mean, summary.mean_joints);
+        assert_eq!(event.sequence, pose.sequence);
+        assert_eq!(event.sphere as usize, key.sphere + 1);
+        assert_eq!(event.pose_index as usize, key.index);
+        assert_eq!(event.status, pose.row.status.as_str());
+        assert_eq!(event.target_rotation, pose.row.planned.rotation);
+        match &pose.summary {
+            Some(summary) => {
+                assert_eq!(event.mean_q, summary.mean_joints);
+                assert_eq!(event.std_q, summary.std_joints);
+            }
+            None => assert!(event.mean_q.is_empty() && !event.reason.is_empty()),
         }
     }
-    // The joint states, pose by pose, in the store's order.
-    let mut states = by_topic["/joint_states"].iter();
+    // Every sample, pose by pose, in the store's order: the joints exact, the torques and the
+    // wrench to f32.
+    let mut out = samples_out.iter();
+    let close = |a: &[f32], b: &[f64]| {
+        a.len() == b.len()
+            && a.iter()
+                .zip(b)
+                .all(|(x, y)| (f64::from(*x) - y).abs() <= 1e-6 * y.abs().max(1e-3))
+    };
     for pose in finished.iter().filter(|p| p.summary.is_some()) {
         for sample in &samples[&pose.row.planned.key] {
-            let state = states.next().unwrap();
-            assert_eq!(
-                state["pose_index"].as_u64().unwrap() as usize,
-                pose.row.planned.key.index
-            );
-            let q: Vec<f64> = serde_json::from_value(state["q"].clone()).unwrap();
-            assert_eq!(q, sample.joints);
+            let written = out.next().unwrap();
+            assert_eq!(written.pose_index as usize, pose.row.planned.key.index);
+            assert_eq!(written.robot_time, sample.time);
+            assert_eq!(written.q, sample.joints);
+            assert!(close(&written.tau, &sample.torque));
+            assert!(close(&written.tau_ext, &sample.external_torque));
+            assert!(close(&written.force, &sample.force));
+            assert!(close(&written.moment, &sample.moment));
         }
     }
+    python_reads(&mcap_path, total_samples, finished.len());
+}
+
+/// The export read by a reader that shares no code with selfcal: the `mcap` Python package
+/// with its protobuf decoder, from the schemas in the file (`scripts/read_mcap.py`). Without
+/// the package (`python3 -m pip install -r scripts/requirements.txt`) this says so and passes,
+/// unless `SELFCAL_REQUIRE_PYTHON_MCAP` is set, as CI sets it after installing the package
+/// (`SELFCAL_PYTHON` names an interpreter other than `python3`).
+fn python_reads(path: &Path, samples: usize, poses: usize) {
+    let required = std::env::var_os("SELFCAL_REQUIRE_PYTHON_MCAP").is_some();
+    let python = std::env::var("SELFCAL_PYTHON").unwrap_or_else(|_| "python3".into());
+    let available = Command::new(&python)
+        .args(["-c", "import mcap, mcap_protobuf"])
+        .status()
+        .is_ok_and(|s| s.success());
+    if !available {
+        assert!(
+            !required,
+            "SELFCAL_REQUIRE_PYTHON_MCAP is set and python3 cannot import mcap, mcap_protobuf"
+        );
+        println!("the Python mcap reader is not installed: not checked by it");
+        return;
+    }
+    let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("scripts/read_mcap.py");
+    let output = Command::new(&python)
+        .arg(script)
+        .arg(path)
+        .arg("--all")
+        .output()
+        .unwrap();
+    assert!(
+        output.status.success(),
+        "{}",
+        String::from_utf8_lossy(&output.stderr)
+    );
+    let report: serde_json::Value = serde_json::from_slice(&output.stdout).unwrap();
+    assert_eq!(report["decoded"]["/samples"], samples as u64, "{report}");
+    assert_eq!(report["decoded"]["/pose_events"], poses as u64, "{report}");
+    assert_eq!(
+        report["first"]["/samples"]["q"].as_array().unwrap().len(),
+        7
+    );
+    assert!(
+        report["metadata_keys"]["selfcal"]
+            .as_array()
+            .unwrap()
+            .contains(&"config".into())
+    );
 }
 
 #[test]

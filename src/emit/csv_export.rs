@@ -4,7 +4,7 @@
 
 use std::path::Path;
 
-use super::{EmitError, ExportReport, for_each_finished};
+use super::{EmitError, ExportProgress, ExportReport, for_each_finished};
 use crate::store::Store;
 
 /// The columns of `poses.csv`, in order.
@@ -74,7 +74,12 @@ pub const SAMPLE_COLUMNS: &[&str] = &[
 
 /// Writes `poses.csv` and `samples.csv` of `store` into `folder` (created).
 /// Unrecorded poses have empty statistics cells; `reason` is empty unless the pose was skipped.
-pub fn write_csv(store: &Store, campaign: &str, folder: &Path) -> Result<ExportReport, EmitError> {
+pub fn write_csv(
+    store: &Store,
+    campaign: &str,
+    folder: &Path,
+    progress: &mut dyn ExportProgress,
+) -> Result<ExportReport, EmitError> {
     crate::files::create_dir_all(folder).map_err(|source| EmitError::Write {
         path: folder.to_owned(),
         source,
@@ -109,7 +114,7 @@ pub fn write_csv(store: &Store, campaign: &str, folder: &Path) -> Result<ExportR
         ..ExportReport::default()
     };
     let mut record: Vec<String> = Vec::with_capacity(SAMPLE_COLUMNS.len());
-    for_each_finished(store, |pose| {
+    for_each_finished(store, progress, |pose| {
         let key = pose.row.planned.key;
         let head = [
             campaign.to_owned(),

@@ -13,7 +13,7 @@ use std::path::{Path, PathBuf};
 use crate::store::{FinishedPose, STORE_FILE, Store, StoreError};
 
 pub use csv_export::{POSE_COLUMNS, SAMPLE_COLUMNS, write_csv};
-pub use mcap_export::{TOPICS, write_mcap};
+pub use mcap_export::{METADATA_NAME, TOPICS, messages, write_mcap};
 
 #[derive(Debug, thiserror::Error)]
 pub enum EmitError {
@@ -45,6 +45,7 @@ pub fn export_campaign(
     folder: &Path,
     format: ExportFormat,
     out: Option<PathBuf>,
+    progress: &mut dyn ExportProgress,
 ) -> Result<(String, ExportReport), EmitError> {
     let path = folder.join(STORE_FILE);
     if !path.is_file() {
@@ -62,11 +63,11 @@ pub fn export_campaign(
     let report = match format {
         ExportFormat::Csv => {
             let target = out.unwrap_or_else(|| folder.join("export-csv"));
-            write_csv(&store, &campaign, &target)?
+            write_csv(&store, &campaign, &target, progress)?
         }
         ExportFormat::Mcap => {
             let target = out.unwrap_or_else(|| folder.join("campaign.mcap"));
-            write_mcap(&store, &campaign, &target)?
+            write_mcap(&store, &campaign, &target, progress)?
         }
     };
     Ok((campaign, report))
@@ -83,12 +84,25 @@ pub struct ExportReport {
 /// Poses read from the store per query: bounded memory whatever the campaign's size.
 const BATCH: usize = 256;
 
-/// Calls `each` for every finished pose of the store, in sequence order.
+/// Where an export says how far it is (the command line's progress bar).
+pub trait ExportProgress {
+    /// `done` of the campaign's `total` finished poses written.
+    fn poses(&mut self, _done: u64, _total: u64) {}
+}
+
+/// An export that reports nothing.
+impl ExportProgress for () {}
+
+/// Calls `each` for every finished pose of the store, in sequence order, and tells `progress`
+/// after each batch.
 fn for_each_finished(
     store: &Store,
+    progress: &mut dyn ExportProgress,
     mut each: impl FnMut(&FinishedPose) -> Result<(), EmitError>,
 ) -> Result<(), EmitError> {
+    let total = store.last_sequence()?;
     let mut from = 1;
+    progress.poses(0, total);
     loop {
         let batch = store.finished_since(from, BATCH)?;
         let Some(last) = batch.last() else {
@@ -97,6 +111,7 @@ fn for_each_finished(
         from = last.sequence + 1;
         for pose in &batch {
             each(pose)?;
+            progress.poses(pose.sequence, total);
         }
     }
 }

@@ -567,6 +567,18 @@ impl Store {
             .map_err(|e| self.sqlite(e))
     }
 
+    /// When the campaign was started (UTC, ISO 8601; stores before 2026-12-18 hold Rust's
+    /// `SystemTime { tv_sec: .., tv_nsec: .. }` text: [`crate::text::parse_utc_timestamp`]
+    /// reads both).
+    pub fn campaign_created(&self) -> Result<Option<String>, StoreError> {
+        self.connection
+            .query_row("SELECT created FROM campaign WHERE id = 1", [], |row| {
+                row.get(0)
+            })
+            .optional()
+            .map_err(|e| self.sqlite(e))
+    }
+
     /// The configuration text the campaign was started with.
     pub fn campaign_config(&self) -> Result<Option<String>, StoreError> {
         self.connection
