@@ -500,6 +500,37 @@ fn config_check(out: &mut impl Write, file: &Path) -> Result<ExitCode> {
         3 * config.process.sweep.len()
     )?;
     writeln!(out, "#   store: {}", config.store.path.display())?;
+    if let selfcal::config::BackendConfig::Sim(sim) = &config.backend {
+        writeln!(
+            out,
+            "#   backend.sim.realtime = {} is the dry-run's: `selfcal run` always runs the simulator in real time, at {}x the robot's pace (backend.sim.speed)",
+            sim.realtime, sim.speed
+        )?;
+    }
+    let service = &config.service;
+    let or_none = |value: Option<String>| value.unwrap_or_else(|| "none".to_owned());
+    writeln!(
+        out,
+        "#   [service], defaults filled in: listen = \"{}\", token_file = {}, autostart = {:?}, poses_per_sphere = {}, calibrate = {}, stop_timeout_s = {} s",
+        service.listen,
+        or_none(
+            service
+                .token_file
+                .as_ref()
+                .map(|p| format!("\"{}\"", p.display()))
+        ),
+        format!("{:?}", service.autostart).to_lowercase(),
+        or_none(service.poses_per_sphere.map(|n| n.to_string())).replace("none", "all"),
+        service.calibrate,
+        service.stop_timeout_s
+    )?;
+    writeln!(
+        out,
+        "#   [service.realtime], defaults filled in: priority = {}, lock_memory = {}, cpu = {}",
+        service.realtime.priority,
+        service.realtime.lock_memory,
+        or_none(service.realtime.cpu.map(|c| c.to_string()))
+    )?;
     Ok(ExitCode::SUCCESS)
 }
 

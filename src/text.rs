@@ -43,6 +43,18 @@ pub fn bounded_message(message: &str) -> String {
     }
 }
 
+/// Two numbers printed with the fewest decimals (1 to 6) that tell them apart, so a message
+/// never says "170.0 beyond its 170.0" of values that differ.
+pub fn distinct(a: f64, b: f64) -> (String, String) {
+    for decimals in 1..6 {
+        let (x, y) = (format!("{a:.decimals$}"), format!("{b:.decimals$}"));
+        if x != y {
+            return (x, y);
+        }
+    }
+    (format!("{a:.6}"), format!("{b:.6}"))
+}
+
 /// `time` in UTC as ISO 8601 to the second (`2026-12-18T02:30:05Z`), for status lines and
 /// records; a time before 1970 prints as 1970.
 pub fn utc_timestamp(time: std::time::SystemTime) -> String {
@@ -127,6 +139,17 @@ fn civil_from_days(days: u64) -> (u64, u64, u64) {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn numbers_that_differ_print_differently() {
+        assert_eq!(distinct(172.5, 170.0), ("172.5".into(), "170.0".into()));
+        assert_eq!(distinct(170.04, 170.0), ("170.04".into(), "170.00".into()));
+        assert_eq!(
+            distinct(-170.0001, -170.0),
+            ("-170.0001".into(), "-170.0000".into())
+        );
+        assert_eq!(distinct(5.0, 5.0), ("5.000000".into(), "5.000000".into()));
+    }
 
     #[test]
     fn utc_timestamps_of_known_instants() {

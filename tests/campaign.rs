@@ -239,7 +239,7 @@ fn fault_coupling_slip_is_detected_and_the_pose_resumed_once() {
     );
     let faults = store.events(EventKind::Fault).unwrap();
     assert!(
-        faults.iter().any(|f| f.contains("TravelLimit")),
+        faults.iter().any(|f| f.contains("travel limit")),
         "the slip shows as the TCP leaving the centre: {faults:?}"
     );
     // Two seatings on sphere 1: the first and the re-coupling.
@@ -278,7 +278,7 @@ fn fault_force_spike_ends_the_motion_and_is_recovered() {
     let store = Store::open(&report.store_path).unwrap();
     let faults = store.events(EventKind::Fault).unwrap();
     assert!(
-        faults.iter().any(|f| f.contains("ForceLimit")),
+        faults.iter().any(|f| f.contains("force limit")),
         "{faults:?}"
     );
     let recorded = check_recordings(&report);
@@ -326,7 +326,7 @@ fn fault_protective_stop_is_waited_out_and_recovered() {
     let store = Store::open(&report.store_path).unwrap();
     let faults = store.events(EventKind::Fault).unwrap();
     assert!(
-        faults.iter().any(|f| f.contains("ProtectiveStop")),
+        faults.iter().any(|f| f.contains("protective stop")),
         "{faults:?}"
     );
     let recorded = check_recordings(&report);
@@ -577,7 +577,7 @@ fn a_session_lost_twice_during_a_recovery_costs_no_coupling_attempt() {
     );
     let faults = store.events(EventKind::Fault).unwrap();
     assert!(
-        faults.iter().any(|f| f.contains("ForceLimit")),
+        faults.iter().any(|f| f.contains("force limit")),
         "the recovery came from the spike: {faults:?}"
     );
     // Each wait holds thousands of times; the log has one event for each run of holds.

@@ -22,6 +22,30 @@ fn config_check_accepts_the_default_and_prints_the_effective_configuration() {
     assert!(stdout.contains("is valid"));
     assert!(stdout.contains("contact_force_trigger_n = 7.5"));
     assert!(stdout.contains("poses per sphere: 625 (1875 in all)"));
+    // What the file leaves to defaults, and what `run` does whatever the file says.
+    assert!(
+        stdout.contains("[service], defaults filled in: listen = \"127.0.0.1:50051\""),
+        "{stdout}"
+    );
+    assert!(stdout.contains("[service.realtime], defaults filled in: priority = 80"));
+    assert!(stdout.contains("`selfcal run` always runs the simulator in real time"));
+}
+
+#[test]
+fn a_bad_log_filter_is_refused_and_a_good_one_is_taken() {
+    let output = selfcal(&["--log", "selfcal=loud", "config", "default"]);
+    let stderr = String::from_utf8_lossy(&output.stderr);
+    assert!(!output.status.success());
+    assert!(stderr.contains("is not a log filter"), "{stderr}");
+    let output = selfcal(&[
+        "config",
+        "default",
+        "--log",
+        "debug",
+        "--log-format",
+        "journal",
+    ]);
+    assert!(output.status.success());
 }
 
 #[test]
@@ -54,6 +78,7 @@ fn run_and_export_refuse_what_is_not_there() {
     let stderr = String::from_utf8_lossy(&output.stderr);
     assert!(!output.status.success(), "{stderr}");
     assert!(stderr.contains("no-such-cell.toml"), "{stderr}");
+    assert_eq!(stderr.matches("No such file").count(), 1, "{stderr}");
     let folder = tempfile::tempdir().unwrap();
     let output = selfcal(&[
         "export",

@@ -99,8 +99,84 @@ fn unknown_key() {
         &text,
         "approach_hieght_mm = 41.0",
         "process.approach_hieght_mm",
-        "unknown field `approach_hieght_mm`",
+        "unknown key `approach_hieght_mm`: did you mean `approach_height_mm`?",
     );
+}
+
+#[test]
+fn a_key_far_from_every_expected_one_lists_them() {
+    let (result, path, text, _dir) = load_with(
+        "approach_height_mm = 40.0",
+        "approach_height_mm = 40.0
+wobble = 1",
+    );
+    check(
+        result,
+        &path,
+        &text,
+        "wobble = 1",
+        "process.wobble",
+        "unknown key `wobble`: expected one of `home_joints_deg`, `approach_height_mm`",
+    );
+}
+
+#[test]
+fn a_misspelt_value_gets_a_suggestion() {
+    let (result, path, text, _dir) = load_with("kind = \"sim\"", "kind = \"simm\"");
+    check(
+        result,
+        &path,
+        &text,
+        "\"simm\"",
+        "backend.kind",
+        "unknown value `simm`: did you mean `sim`?",
+    );
+}
+
+#[test]
+fn a_missing_section_is_named() {
+    let start = DEFAULT_CONFIG_TOML.find("[tool]").unwrap();
+    let end = DEFAULT_CONFIG_TOML.find("[cell]").unwrap();
+    let from = &DEFAULT_CONFIG_TOML[start..end];
+    let (result, _path, _text, _dir) = load_with(from, "");
+    let error = result.unwrap_err();
+    let printed = error.to_string();
+    assert!(printed.contains("`[tool]` is missing"), "{printed}");
+    assert!(!printed.contains("(top level)"), "{printed}");
+}
+
+#[test]
+fn implausible_magnitudes_are_refused_with_the_range() {
+    for (from, to, key, says) in [
+        (
+            "contact_velocity_mm_s = 25.0",
+            "contact_velocity_mm_s = 0.025",
+            "process.contact_velocity_mm_s",
+            "0.025 mm/s is not plausible: expected 0.5 to 250 mm/s",
+        ),
+        (
+            "sphere_diameter_mm = 50.8",
+            "sphere_diameter_mm = 2.0",
+            "cell.sphere_diameter_mm",
+            "2 mm is not plausible: expected 5 to 200 mm",
+        ),
+        (
+            "contact_force_trigger_n = 7.5",
+            "contact_force_trigger_n = 0.01",
+            "process.contact_force_trigger_n",
+            "not plausible",
+        ),
+        (
+            "record_hold_s = 1.0",
+            "record_hold_s = 0.001",
+            "process.record_hold_s",
+            "not plausible",
+        ),
+    ] {
+        let (result, path, text, _dir) = load_with(from, to);
+        let value = to.split(" = ").nth(1).unwrap();
+        check(result, &path, &text, value, key, says);
+    }
 }
 
 #[test]
@@ -112,7 +188,7 @@ fn unknown_table() {
         &text,
         "stroe",
         "stroe",
-        "unknown field `stroe`",
+        "unknown key `stroe`: did you mean `store`?",
     );
 }
 
@@ -154,7 +230,7 @@ fn missing_key() {
         &text,
         "[process]",
         "process",
-        "missing field `record_hold_s`",
+        "`process.record_hold_s` is missing",
     );
 }
 
@@ -183,7 +259,7 @@ fn out_of_range_hold_time() {
         &text,
         "0.0\nrecord_rate_hz",
         "process.record_hold_s",
-        "out of range: expected a time above 0",
+        "0 s is not plausible: expected 0.01 to 600 s",
     );
 }
 
@@ -254,7 +330,7 @@ fn unknown_backend() {
         &text,
         "\"ethercat\"",
         "backend.kind",
-        "unknown variant `ethercat`",
+        "unknown value `ethercat`: expected one of `sim`, `fri-udp`",
     );
 }
 
@@ -308,6 +384,9 @@ fn missing_configuration_file() {
         printed.contains(&path.display().to_string()) && printed.contains("No such file"),
         "{printed}"
     );
+    // Printed as a chain (anyhow's `{:#}`), the OS error is said once.
+    let chained = format!("{:#}", anyhow::Error::from(error));
+    assert_eq!(chained.matches("No such file").count(), 1, "{chained}");
 }
 
 #[test]
@@ -349,7 +428,7 @@ fn calibrated_model_errors_name_the_model_file() {
         &bad,
         "tool_translaton_mm",
         "tool_translaton_mm",
-        "unknown field",
+        "did you mean `tool_translation_mm`?",
     );
     drop(text);
 }
@@ -363,6 +442,9 @@ fn invalid_toml_syntax() {
     };
     assert_eq!(file, &path);
     assert_eq!(*line, position_of(&text, "seed = = 1").0, "{error}");
+    // A syntax error belongs to no key: the position and what is wrong, nothing else.
+    let printed = error.to_string();
+    assert!(!printed.contains("key `"), "{printed}");
 }
 
 #[test]
@@ -419,7 +501,7 @@ fn out_of_range_service_settings() {
         &text,
         "\"sometimes\"",
         "service.autostart",
-        "unknown variant",
+        "unknown value `sometimes`: expected one of `never`, `resume`, `always`",
     );
 }
 

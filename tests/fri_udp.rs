@@ -313,7 +313,7 @@ fn a_200_ms_silence_makes_the_robot_hold_and_the_campaign_recover() {
         .iter()
         .find(|(t, detail)| {
             *t >= silence_at - 0.5
-                && (detail.contains("CommunicationLost") || detail.contains("SessionLost"))
+                && (detail.contains("robot link was lost") || detail.contains("commanding session"))
         })
         .unwrap_or_else(|| panic!("no link fault after the silence: {faults:?}"));
     println!("detected at robot time {:.3} s: {}", detected.0, detected.1);

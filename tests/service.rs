@@ -652,6 +652,68 @@ fn a_stalled_control_loop_stops_the_watchdog_pings() {
 }
 
 #[test]
+fn a_sighup_is_announced_as_a_reload_and_the_status_line_follows_the_campaign() {
+    let dir = tempfile::tempdir().unwrap();
+    let config = cell_config(dir.path(), "", "");
+    let socket_path = dir.path().join("notify.sock");
+    let socket = UnixDatagram::bind(&socket_path).unwrap();
+    socket
+        .set_read_timeout(Some(Duration::from_millis(100)))
+        .unwrap();
+    let mut daemon = Daemon::start(&config, &[("NOTIFY_SOCKET", socket_path.to_str().unwrap())]);
+    let mut messages = Vec::new();
+    let receive_for = |seconds: f64, messages: &mut Vec<String>| {
+        let mut buffer = [0u8; 4096];
+        let until = Instant::now() + Duration::from_secs_f64(seconds);
+        while Instant::now() < until {
+            if let Ok(n) = socket.recv(&mut buffer) {
+                messages.push(String::from_utf8_lossy(&buffer[..n]).into_owned());
+            }
+        }
+    };
+    receive_for(0.5, &mut messages);
+    assert!(
+        messages.iter().any(|m| m.contains("READY=1")),
+        "{messages:?}"
+    );
+    messages.clear();
+    daemon.signal(libc::SIGHUP);
+    daemon.expect_line("SIGHUP", Duration::from_secs(5));
+    receive_for(0.5, &mut messages);
+    let reloading = messages
+        .iter()
+        .position(|m| m.contains("RELOADING=1") && m.contains("MONOTONIC_USEC="))
+        .unwrap_or_else(|| panic!("no RELOADING=1: {messages:?}"));
+    assert!(
+        messages[reloading..].iter().any(|m| m.contains("READY=1")),
+        "READY=1 after the reload: {messages:?}"
+    );
+    // A campaign: STATUS= says how far it is.
+    runtime().block_on(async {
+        let mut client = connect(&daemon.address, None).await;
+        client
+            .start_campaign(StartCampaignRequest {
+                new_campaign: true,
+                poses_per_sphere: 2,
+            })
+            .await
+            .unwrap();
+    });
+    messages.clear();
+    receive_for(3.0, &mut messages);
+    assert!(
+        messages.iter().any(
+            |m| m.contains("STATUS=running campaign campaign-000001: sphere")
+                && m.contains("poses recorded")
+        ),
+        "{messages:?}"
+    );
+    daemon.signal(libc::SIGTERM);
+    let (status, _) = daemon.wait(Duration::from_secs_f64(STOP_BOUND_S + 5.0));
+    assert!(status.success(), "{status:?}");
+}
+
+#[test]
 fn the_unit_file_is_a_notify_service_with_a_watchdog_real_time_limits_and_hardening() {
     let unit = std::fs::read_to_string(concat!(
         env!("CARGO_MANIFEST_DIR"),

@@ -608,7 +608,7 @@ impl<'a, B: Backend> Campaign<'a, B> {
             State::SkipSphere {
                 sphere,
                 leave: Leave::Decouple,
-                reason: format!("coupling failed {attempts} times, last: {outcome:?}"),
+                reason: format!("coupling failed {attempts} times, last: {outcome}"),
             }
         } else {
             State::Recover { sphere }
@@ -694,8 +694,8 @@ impl<'a, B: Backend> Campaign<'a, B> {
     ) -> Result<(), CampaignError> {
         self.summary.faults += 1;
         let detail = match sphere {
-            Some(sphere) => format!("sphere {}: {what}: {outcome:?}", sphere + 1),
-            None => format!("{what}: {outcome:?}"),
+            Some(sphere) => format!("sphere {}: {what}: {outcome}", sphere + 1),
+            None => format!("{what}: {outcome}"),
         };
         self.store
             .event(self.last_state.time, EventKind::Fault, pose, &detail)?;
@@ -932,7 +932,7 @@ impl<'a, B: Backend> Campaign<'a, B> {
         *attempts += 1;
         let attempts = *attempts;
         if attempts > self.settings.process.max_retries {
-            let reason = format!("{what} failed {attempts} times, last: {outcome:?}");
+            let reason = format!("{what} failed {attempts} times, last: {outcome}");
             self.store.skip_pose(key, attempts, &reason)?;
             self.finished.insert(key);
             self.progress.pose_finished(key, false);
@@ -1116,13 +1116,13 @@ impl<'a, B: Backend> Campaign<'a, B> {
             }
             if !waited {
                 waited = true;
-                let detail = format!("lost ({:?}): waiting for it", result.outcome);
+                let detail = format!("lost ({}): waiting for it", result.outcome);
                 self.store
                     .event(self.last_state.time, EventKind::Link, None, &detail)?;
             }
             if began.elapsed() > LINK_WAIT {
                 return Err(CampaignError::LinkDown(format!(
-                    "{:?} for {} s",
+                    "{} for {} s",
                     result.outcome,
                     LINK_WAIT.as_secs()
                 )));

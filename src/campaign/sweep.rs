@@ -152,13 +152,16 @@ pub fn unreachable_reason(
             joint,
             value,
             limit,
-        }) => Err(format!(
-            "joint {joint} would be at {:.1} deg, beyond its {:.1} deg limit",
-            value.to_degrees(),
-            limit.to_degrees()
-        )),
+        }) => Err(beyond_limit(joint, value, limit)),
         Err(other) => Err(other.to_string()),
     }
+}
+
+/// Why a pose is skipped for a joint past its limit [rad in, degrees out], with as many
+/// decimals as it takes to show the two differ.
+fn beyond_limit(joint: usize, value: f64, limit: f64) -> String {
+    let (value, limit) = crate::text::distinct(value.to_degrees(), limit.to_degrees());
+    format!("joint {joint} would be at {value} deg, beyond its {limit} deg limit")
 }
 
 /// The approach orientation for a sphere at `centre`: the cup's axis tilted from straight down
@@ -378,6 +381,20 @@ mod tests {
             rotation_z: five.clone(),
             arm_angle: five,
         }
+    }
+
+    #[test]
+    fn a_joint_just_past_its_limit_is_not_said_to_be_at_it() {
+        let reason = beyond_limit(5, 170.0001_f64.to_radians(), 170.0_f64.to_radians());
+        assert_eq!(
+            reason,
+            "joint 5 would be at 170.0001 deg, beyond its 170.0000 deg limit"
+        );
+        let reason = beyond_limit(5, 172.5_f64.to_radians(), 170.0_f64.to_radians());
+        assert!(
+            reason.contains("172.5 deg, beyond its 170.0 deg"),
+            "{reason}"
+        );
     }
 
     #[test]

@@ -28,12 +28,15 @@ pub const DEFAULT_CONFIG_NAME: &str = "config/default.toml (built in)";
 /// What is wrong with a configuration, and where.
 #[derive(Debug, thiserror::Error)]
 pub enum ConfigError {
-    #[error("{}: cannot read the file: {source}", path.display())]
+    // The OS error is part of the message, not a `source`: a chain printed whole (`{:#}`)
+    // would say it twice.
+    #[error("{}: cannot read the file: {error}", path.display())]
     Read {
         path: PathBuf,
-        source: std::io::Error,
+        error: std::io::Error,
     },
-    #[error("{}:{line}:{column}: key `{key}`: {message}", file.display())]
+    /// `key` is empty for an error of the file's syntax, which belongs to no key.
+    #[error("{}:{line}:{column}: {}{message}", file.display(), key_prefix(key))]
     Invalid {
         file: PathBuf,
         line: usize,
@@ -41,6 +44,14 @@ pub enum ConfigError {
         key: String,
         message: String,
     },
+}
+
+fn key_prefix(key: &str) -> String {
+    if key.is_empty() {
+        String::new()
+    } else {
+        format!("key `{key}`: ")
+    }
 }
 
 /// A resolved, validated configuration.
@@ -328,9 +339,9 @@ const MIN_SPHERE_TRIANGLE_SINE: f64 = 0.05;
 impl Config {
     /// Reads, parses and validates the file at `path`.
     pub fn load(path: &Path) -> Result<Self, ConfigError> {
-        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Read {
+        let text = std::fs::read_to_string(path).map_err(|error| ConfigError::Read {
             path: path.to_owned(),
-            source,
+            error,
         })?;
         let base_dir = path.parent().map(Path::to_owned).unwrap_or_default();
         Self::parse(&text, path, &base_dir)
@@ -538,9 +549,9 @@ fn load_calibrated(
 impl CalibratedModel {
     /// Loads a calibrated model file (as `selfcal calibrate` writes it).
     pub fn load(file: &Path) -> Result<Self, ConfigError> {
-        let text = std::fs::read_to_string(file).map_err(|source| ConfigError::Read {
+        let text = std::fs::read_to_string(file).map_err(|error| ConfigError::Read {
             path: file.to_owned(),
-            source,
+            error,
         })?;
         Self::parse(file, &text)
     }
@@ -586,12 +597,12 @@ impl CalibratedModel {
 
 fn resolve_cell(raw: &RawConfig, source: &Source) -> Result<CellConfig, ConfigError> {
     let cell = &raw.cell;
-    let diameter = source.in_range(
+    // A precision sphere a magnetic cup can seat on: a 2 mm ball or a 1 m one is a typo.
+    let diameter = source.plausible(
         &cell.sphere_diameter_mm,
         "cell.sphere_diameter_mm",
-        0.0,
-        200.0,
-        "a diameter above 0 and at most 200 mm",
+        (5.0, 200.0),
+        "mm",
     )?;
     let key = "cell.sphere_centres_mm";
     let centres_raw = cell.sphere_centres_mm.get_ref();
@@ -694,11 +705,12 @@ fn resolve_process(
         "a stiffness above 0 and at most 5000 N/m",
     )?;
     let (r_lo, r_hi) = ROTATIONAL_STIFFNESS_RANGE;
-    let trigger = positive(
+    // Below 0.5 N the trigger fires on the force sensor's noise.
+    let trigger = source.plausible(
         &p.contact_force_trigger_n,
-        "contact_force_trigger_n",
-        100.0,
-        "a force above 0 and at most 100 N",
+        "process.contact_force_trigger_n",
+        (0.5, 100.0),
+        "N",
     )?;
     let force_limit = positive(
         &p.force_limit_n,
@@ -751,11 +763,12 @@ fn resolve_process(
             "a height above 0 and at most 500 mm",
         )?,
         contact_stiffness: Vector3::from(contact_stiffness),
-        contact_velocity_mm_s: positive(
+        // Below 0.5 mm/s a contact move of the approach height takes minutes.
+        contact_velocity_mm_s: source.plausible(
             &p.contact_velocity_mm_s,
-            "contact_velocity_mm_s",
-            250.0,
-            "a velocity above 0 and at most 250 mm/s",
+            "process.contact_velocity_mm_s",
+            (0.5, 250.0),
+            "mm/s",
         )?,
         contact_force_trigger_n: trigger,
         contact_travel_limit_mm: positive(
@@ -773,11 +786,12 @@ fn resolve_process(
         )?,
         move_stiffness: stiffness(&p.move_stiffness_n_per_m, "move_stiffness_n_per_m")?,
         record_stiffness: stiffness(&p.record_stiffness_n_per_m, "record_stiffness_n_per_m")?,
-        record_hold_s: positive(
+        // At least 10 samples at 1 kHz for a mean and a deviation.
+        record_hold_s: source.plausible(
             &p.record_hold_s,
-            "record_hold_s",
-            600.0,
-            "a time above 0 and at most 600 s",
+            "process.record_hold_s",
+            (0.01, 600.0),
+            "s",
         )?,
         record_rate_hz: record_rate,
         rotational_stiffness: source.in_range(
@@ -788,11 +802,11 @@ fn resolve_process(
             "a stiffness above 0 and at most 300 Nm/rad",
         )?,
         damping_ratio,
-        free_velocity_mm_s: positive(
+        free_velocity_mm_s: source.plausible(
             &p.free_velocity_mm_s,
-            "free_velocity_mm_s",
-            1000.0,
-            "a velocity above 0 and at most 1000 mm/s",
+            "process.free_velocity_mm_s",
+            (1.0, 1000.0),
+            "mm/s",
         )?,
         sweep_angular_velocity: positive(
             &p.sweep_angular_velocity_deg_s,
@@ -1234,17 +1248,34 @@ impl<'a> Source<'a> {
             file: self.name.clone(),
             line,
             column,
-            key: if key.is_empty() {
-                "(top level)".to_owned()
-            } else {
-                key.to_owned()
-            },
-            message: crate::text::bounded_message(&message.into()),
+            key: key.to_owned(),
+            message: crate::text::bounded_message(&suggest(key, &message.into())),
         }
     }
 
     fn invalid<T>(&self, value: &Spanned<T>, key: &str, message: impl Into<String>) -> ConfigError {
         self.invalid_at(value.span(), key, message)
+    }
+
+    /// `lo <= value <= hi`, the range of values a real cell uses: outside it is a typo or a
+    /// unit mistake (0.025 for 25 mm/s), refused with the range.
+    fn plausible(
+        &self,
+        value: &Spanned<f64>,
+        key: &str,
+        (lo, hi): (f64, f64),
+        unit: &str,
+    ) -> Result<f64, ConfigError> {
+        let x = *value.get_ref();
+        if (lo..=hi).contains(&x) {
+            Ok(x)
+        } else {
+            Err(self.invalid(
+                value,
+                key,
+                format!("{x} {unit} is not plausible: expected {lo} to {hi} {unit}"),
+            ))
+        }
     }
 
     /// `lo < value <= hi`.
@@ -1360,6 +1391,60 @@ impl<'a> Source<'a> {
 }
 
 /// 1-based line and column (in characters) of byte `offset`.
+/// serde's "unknown field `x`, expected one of `a`, `b`, ..." (or "unknown variant"), with the
+/// nearest expected name as a suggestion and the list only when none is near; other messages
+/// as they are. A missing section or key ("missing field `x`" in the table at `key`) is named
+/// in full.
+fn suggest(key: &str, message: &str) -> String {
+    if let Some(rest) = message.strip_prefix("missing field `")
+        && let Some((field, _)) = rest.split_once('`')
+    {
+        let full = if key.is_empty() {
+            format!("[{field}]")
+        } else {
+            format!("{key}.{field}")
+        };
+        return format!(
+            "`{full}` is missing (`selfcal config default` prints every section and key)"
+        );
+    }
+    let (kind, rest) = match (
+        message.strip_prefix("unknown field `"),
+        message.strip_prefix("unknown variant `"),
+    ) {
+        (Some(rest), _) => ("key", rest),
+        (_, Some(rest)) => ("value", rest),
+        _ => return message.to_owned(),
+    };
+    let Some((given, rest)) = rest.split_once('`') else {
+        return message.to_owned();
+    };
+    let expected: Vec<&str> = rest
+        .split('`')
+        .skip(1)
+        .step_by(2)
+        .filter(|name| !name.is_empty())
+        .collect();
+    let nearest = expected
+        .iter()
+        .map(|name| (strsim::damerau_levenshtein(given, name), *name))
+        .min();
+    match nearest {
+        Some((distance, name)) if distance <= (given.len() / 3).max(2) => {
+            format!("unknown {kind} `{given}`: did you mean `{name}`?")
+        }
+        _ if expected.is_empty() => format!("unknown {kind} `{given}`: none is expected here"),
+        _ => format!(
+            "unknown {kind} `{given}`: expected one of {}",
+            expected
+                .iter()
+                .map(|n| format!("`{n}`"))
+                .collect::<Vec<_>>()
+                .join(", ")
+        ),
+    }
+}
+
 fn line_column(text: &str, offset: usize) -> (usize, usize) {
     let offset = offset.min(text.len());
     let before = text.get(..offset).unwrap_or(text);

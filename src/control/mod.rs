@@ -58,6 +58,25 @@ pub enum Outcome {
     Stopped,
 }
 
+/// In words, for the store's events and skip reasons, the log and the API.
+impl std::fmt::Display for Outcome {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(match self {
+            Self::Done => "done",
+            Self::Triggered => "the trigger force was felt",
+            Self::ForceLimit => "the force limit was exceeded",
+            Self::TimeLimit => "the motion's time limit ran out",
+            Self::TravelLimit => "the travel limit was passed",
+            Self::NotReached => "the commanded pose was not reached",
+            Self::ProtectiveStop => "the robot made a protective stop",
+            Self::CommunicationLost => "the robot link was lost (too many cycles missed)",
+            Self::SessionLost => "the robot left its commanding session",
+            Self::PlanFailed => "the motion could not be planned",
+            Self::Stopped => "stopped on request",
+        })
+    }
+}
+
 /// A request from the supervisor.
 // Inline, not boxed: the queue between the threads is preallocated and the loop never frees.
 #[allow(clippy::large_enum_variant)]

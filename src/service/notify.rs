@@ -22,6 +22,21 @@ pub fn stopping(status: &str) {
     let _ = sd_notify::notify(&[NotifyState::Stopping, NotifyState::Status(status)]);
 }
 
+/// A reload begins (SIGHUP): RELOADING=1 with the monotonic time systemd's `notify-reload`
+/// wants; [`reloaded`] ends it.
+pub fn reloading() {
+    let mut states = vec![NotifyState::Reloading];
+    if let Ok(now) = NotifyState::monotonic_usec_now() {
+        states.push(now);
+    }
+    let _ = sd_notify::notify(&states);
+}
+
+/// The reload is over, whether it took or was refused: the daemon is ready as before.
+pub fn reloaded(status: &str) {
+    let _ = sd_notify::notify(&[NotifyState::Ready, NotifyState::Status(status)]);
+}
+
 pub fn status(status: &str) {
     let _ = sd_notify::notify(&[NotifyState::Status(status)]);
 }

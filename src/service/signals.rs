@@ -41,9 +41,16 @@ pub(crate) fn start(
             let mut stops = 0;
             for signal in signals.forever() {
                 if signal == SIGHUP {
+                    notify::reloading();
                     match reload(&config_path, &shared) {
-                        Ok(message) => tracing::info!("SIGHUP: {message}"),
-                        Err(refused) => tracing::warn!("SIGHUP: nothing reloaded: {refused}"),
+                        Ok(message) => {
+                            tracing::info!("SIGHUP: {message}");
+                            notify::reloaded("reloaded");
+                        }
+                        Err(refused) => {
+                            tracing::warn!("SIGHUP: nothing reloaded: {refused}");
+                            notify::reloaded("reload refused: the running settings stay");
+                        }
                     }
                     continue;
                 }
