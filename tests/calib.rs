@@ -424,6 +424,21 @@ fn a_reduced_campaign_calibrates_from_the_command_line() {
     );
     assert!(stdout.contains("d7 "), "{stdout}");
     assert!(stdout.contains("held out"), "{stdout}");
+    // Every number with its unit, every stop in words (no Rust debug text).
+    assert!(stdout.contains("parameter              value  unit     std dev"));
+    assert!(
+        stdout.contains(" rad ") && stdout.contains(" mm "),
+        "{stdout}"
+    );
+    for debug in [
+        "Converged {",
+        "ftol:",
+        "Some(",
+        "NotReached",
+        "LostPatience",
+    ] {
+        assert!(!stdout.contains(debug), "{debug} in {stdout}");
+    }
     let model = folder.join(pipeline::MODEL_FILE);
     assert!(model.is_file());
     // One model file per solver, and the cell's is the first's (Levenberg-Marquardt's).
@@ -464,5 +479,12 @@ fn a_reduced_campaign_calibrates_from_the_command_line() {
     }
     let stdout = selfcal_ok(&["identify".as_ref(), "--store".as_ref(), folder.as_os_str()]);
     assert!(stdout.contains("redundant: d6, a6, theta7"), "{stdout}");
+    // With the configured tool nothing is redundant: said, not left empty.
+    assert!(
+        stdout.contains("the configured tool: rank 24 of 24"),
+        "{stdout}"
+    );
+    assert!(stdout.contains("redundant: none"), "{stdout}");
+    assert!(!stdout.contains("redundant: \n"), "{stdout}");
     assert!(stdout.contains("observability indices: O1"), "{stdout}");
 }

@@ -694,10 +694,21 @@ fn a_sighup_is_announced_as_a_reload_and_the_status_line_follows_the_campaign() 
         client
             .start_campaign(StartCampaignRequest {
                 new_campaign: true,
-                poses_per_sphere: 2,
+                poses_per_sphere: 5,
             })
             .await
             .unwrap();
+        // Fewer than a calibration needs, or more than the sweep has: refused as such.
+        for asked in [1, 100_000] {
+            let refused = client
+                .start_campaign(StartCampaignRequest {
+                    new_campaign: true,
+                    poses_per_sphere: asked,
+                })
+                .await
+                .unwrap_err();
+            assert_eq!(refused.code(), tonic::Code::InvalidArgument, "{refused}");
+        }
     });
     messages.clear();
     receive_for(3.0, &mut messages);

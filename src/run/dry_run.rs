@@ -114,20 +114,15 @@ pub fn campaign_folder(
     })
 }
 
-/// The fewest poses a sphere a dry-run calibrates: with 3 or 4 of the paper's cell's grid the
-/// identification Jacobian is rank-deficient (rank 24 of 27 unknowns, measured), so the
-/// campaign would run to its end only to be refused.
-pub const MIN_POSES_TO_CALIBRATE: usize = 5;
-
 impl DryRunOptions {
     /// Refuses, before the robot moves, a campaign too small for the calibration at its end.
     pub fn check_calibratable(&self) -> Result<(), RunError> {
         super::check_poses_per_sphere(self.poses_per_sphere, &self.config)?;
         let requested = self.planned_per_sphere();
-        if requested < MIN_POSES_TO_CALIBRATE {
+        if requested < super::MIN_POSES_TO_CALIBRATE {
             return Err(RunError::TooFewToCalibrate {
                 requested,
-                minimum: MIN_POSES_TO_CALIBRATE,
+                minimum: super::MIN_POSES_TO_CALIBRATE,
             });
         }
         Ok(())

@@ -149,6 +149,11 @@ pub enum Opening {
     Resume,
 }
 
+/// The fewest poses a sphere a campaign that is to be calibrated may have: with 3 or 4 of the
+/// paper's cell's grid the identification Jacobian is rank-deficient (rank 24 of 27 unknowns,
+/// measured), so the campaign would run to its end only to be refused.
+pub const MIN_POSES_TO_CALIBRATE: usize = 5;
+
 /// Checks a reduced sweep's size against `config`'s grid: 1 to all of it (`None`: all).
 pub fn check_poses_per_sphere(requested: Option<usize>, config: &Config) -> Result<(), RunError> {
     let grid = config.process.sweep.len();

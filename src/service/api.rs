@@ -189,11 +189,19 @@ impl Cell for Api {
         request: Request<StartCampaignRequest>,
     ) -> Result<Response<StartCampaignReply>, RpcStatus> {
         let request = request.into_inner();
-        let grid = self.shared.running_config().process.sweep.len();
-        if request.poses_per_sphere as usize > grid {
+        let config = self.shared.running_config();
+        let grid = config.process.sweep.len();
+        let asked = request.poses_per_sphere as usize;
+        if asked > grid {
             return Err(RpcStatus::invalid_argument(format!(
-                "poses_per_sphere {} is more than the sweep's {grid} poses a sphere (0: all of them)",
-                request.poses_per_sphere
+                "poses_per_sphere {asked} is more than the sweep's {grid} poses a sphere (0: all of them)"
+            )));
+        }
+        let minimum = crate::run::MIN_POSES_TO_CALIBRATE;
+        if config.service.calibrate && asked > 0 && asked < minimum {
+            return Err(RpcStatus::invalid_argument(format!(
+                "poses_per_sphere {asked} cannot be calibrated: the fit needs at least {minimum} a sphere; \
+                 ask for more, or set service.calibrate = false to record only"
             )));
         }
         // A campaign cannot start on a robot that is not there: it would fail its first motion.

@@ -112,19 +112,33 @@ pub type Client = CellClient<InterceptedService<Channel, BearerToken>>;
 /// Largest message the client takes (a pose with 10 s of samples is about 3 MB).
 pub const MAX_MESSAGE_BYTES: usize = 256 << 20;
 
-/// Connects to the daemon at `address` (`http://host:port`).
+/// `host:port` is what a user types; the channel wants a URI.
+fn endpoint_uri(address: &str) -> String {
+    if address.contains("://") {
+        address.to_owned()
+    } else {
+        format!("http://{address}")
+    }
+}
+
+/// What `ctl start --poses-per-sphere N` says when the daemon resumed instead: the resumed
+/// campaign keeps its own sweep.
+fn resume_note(resumed: bool, asked: Option<u32>) -> Option<String> {
+    asked.filter(|_| resumed).map(|asked| {
+        format!(
+            "note: a resumed campaign keeps its own sweep; --poses-per-sphere {asked} applies to a new one (ctl start --new)"
+        )
+    })
+}
+
+/// Connects to the daemon at `address` (`http://host:port`, or `host:port`).
 pub async fn connect(address: &str, token: BearerToken) -> Result<Client, ClientError> {
     let failed = |message: String| ClientError::Connect {
         address: address.to_owned(),
         message,
     };
-    // `host:port` is what a user types; the channel wants a URI.
-    let uri = if address.contains("://") {
-        address.to_owned()
-    } else {
-        format!("http://{address}")
-    };
-    let endpoint = Channel::from_shared(uri).map_err(|e| failed(e.to_string()))?;
+    let endpoint =
+        Channel::from_shared(endpoint_uri(address)).map_err(|e| failed(e.to_string()))?;
     let channel = endpoint
         .connect()
         .await
@@ -188,12 +202,8 @@ pub fn run(
                     .into_inner();
                 let verb = if reply.resumed { "resumed" } else { "started" };
                 writeln!(out, "campaign {} {verb}", reply.campaign).map_err(output)?;
-                if reply.resumed && let Some(asked) = poses_per_sphere {
-                    writeln!(
-                        out,
-                        "note: a resumed campaign keeps its own sweep; --poses-per-sphere {asked} applies to a new one (ctl start --new)"
-                    )
-                    .map_err(output)?;
+                if let Some(note) = resume_note(reply.resumed, poses_per_sphere) {
+                    writeln!(out, "{note}").map_err(output)?;
                 }
             }
             CtlCommand::Abort => {
@@ -394,6 +404,24 @@ pub fn pose_json(pose: &PoseRecord) -> serde_json::Value {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn an_address_without_a_scheme_is_taken_as_http() {
+        assert_eq!(endpoint_uri("127.0.0.1:50051"), "http://127.0.0.1:50051");
+        assert_eq!(endpoint_uri("http://cell:50051"), "http://cell:50051");
+        assert_eq!(endpoint_uri("https://cell:443"), "https://cell:443");
+    }
+
+    #[test]
+    fn a_resume_says_the_asked_sweep_applies_to_a_new_campaign_only() {
+        assert!(
+            resume_note(true, Some(5))
+                .unwrap()
+                .contains("--poses-per-sphere 5 applies to a new one")
+        );
+        assert_eq!(resume_note(false, Some(5)), None);
+        assert_eq!(resume_note(true, None), None);
+    }
 
     #[test]
     fn durations_read_as_a_person_says_them() {
