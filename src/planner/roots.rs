@@ -359,6 +359,12 @@ fn bracketed_of<const N: usize>(
     };
     let mut x = secant(low, value_low, high, value_high);
     let mut fell_back = false;
+    // The bracket's width when it last halved, and the steps since: Newton's steps from the
+    // flat end of a wide bracket can leap to the far end and back, each accepted, while the
+    // bracket barely shrinks (a root at 0.25 in [0, 300], found at 3e-5 after the budget ran
+    // out). Two steps without a halving, and the next is a bisection.
+    let mut halved_at = (high - low).abs();
+    let mut steps_since_halved = 0;
     for _ in 0..100 {
         let (value, slope) = value_and_slope(&c, x);
         if value == 0.0 {
@@ -369,13 +375,24 @@ fn bracketed_of<const N: usize>(
         } else {
             (high, value_high) = (x, value);
         }
+        let width = (high - low).abs();
+        if width <= 0.5 * halved_at {
+            (halved_at, steps_since_halved) = (width, 0);
+        } else {
+            steps_since_halved += 1;
+        }
         let newton = x - value / slope;
         // Newton's steps shrink quadratically: one at the resolution is the last (and may
         // round onto the end of the bracket that `x` has just become).
         if (newton - x).abs() <= resolution.max(2.0 * f64::EPSILON * x.abs()) {
             return if inside(newton, low, high) { newton } else { x };
         }
-        if inside(newton, low, high) {
+        if steps_since_halved >= 2 {
+            if width <= resolution.max(2.0 * f64::EPSILON * x.abs()) {
+                return x;
+            }
+            (x, fell_back) = (0.5 * (low + high), false);
+        } else if inside(newton, low, high) {
             (x, fell_back) = (newton, false);
         } else {
             if (high - low).abs() <= resolution.max(2.0 * f64::EPSILON * x.abs()) {
@@ -395,6 +412,31 @@ fn bracketed_of<const N: usize>(
 
 #[cfg(test)]
 mod tests {
+    #[test]
+    fn a_root_near_the_flat_end_of_a_wide_bracket_is_found() {
+        // From a position problem whose limits lie far beyond its motion: Newton's steps from
+        // near 0 leapt to the far end and back until the budget ran out.
+        let c = [
+            9.734399984188447e-4,
+            -3.3695999999999995e-6,
+            2.4024999999999992e-8,
+            -0.0624,
+            1.55e-4,
+        ];
+        for hi in [1e3, 1e6, 1e9, 1e12] {
+            let roots = roots_in(&c, 0.0, hi);
+            assert_eq!(roots.len(), 2, "{hi:e}: {roots:?}");
+            assert!(
+                (roots[0] - 0.249_846_366_941_87).abs() < 1e-12,
+                "{hi:e}: {roots:?}"
+            );
+            assert!(
+                (roots[1] / 402.580_644_814_15 - 1.0).abs() < 1e-12,
+                "{hi:e}: {roots:?}"
+            );
+        }
+    }
+
     use super::*;
     use proptest::prelude::*;
 

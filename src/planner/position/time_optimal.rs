@@ -147,7 +147,7 @@ pub(super) fn through_peak_roots(
     scratch: &mut Profile,
     keep: &mut Keep,
 ) -> ControlFlow<()> {
-    let tolerance = root_tolerance(start, target);
+    let tolerance = root_tolerance(start, target, limits);
     let mut kept: arrayvec::ArrayVec<f64, MAX_CANDIDATES> = arrayvec::ArrayVec::new();
     peak::peak_profiles(start, target, limits, duration, tolerance, &mut |found| {
         build(found, start, scratch);
@@ -177,8 +177,24 @@ pub(super) fn build(found: &peak::PeakProfile, start: &DofState, profile: &mut P
 }
 
 /// How near the target's position a root of a closed form, polished on its family, must end:
-/// within the rounding (one that cannot get there is a near miss, a dip of the error that
-/// stops short of zero).
-pub(super) fn root_tolerance(start: &DofState, target: &DofState) -> f64 {
-    1e-12 * (1.0 + target.position.abs() + start.position.abs())
+/// within the rounding of the positions the profile passes through (one that cannot get there
+/// is a near miss, a dip of the error that stops short of zero). Those are the start's and
+/// the target's, the displacement, and the excursions the velocities and accelerations need
+/// to change: a profile from 92 to -321 m/s at 1.8 m/s^2 swings 29 km out and back, and ends
+/// to 1e-12 of that, not of its 3 mm displacement. Relative throughout, so the same motion in
+/// metres or in micrometres is solved alike (no absolute floor).
+pub(super) fn root_tolerance(start: &DofState, target: &DofState, limits: &PositionLimits) -> f64 {
+    let acceleration = limits.acceleration.max.max(-limits.acceleration.min);
+    let jerk = limits.acceleration.jerk;
+    let speeds = start.velocity.abs() + target.velocity.abs();
+    let excursion = (start.velocity * start.velocity + target.velocity * target.velocity)
+        / (2.0 * acceleration)
+        + speeds * acceleration / jerk
+        + (start.acceleration.abs().powi(3) + target.acceleration.abs().powi(3)) / (jerk * jerk);
+    let scale = target.position.abs()
+        + start.position.abs()
+        + (target.position - start.position).abs()
+        + excursion;
+    // A motion from rest to rest at the same place has nothing to scale by.
+    (1e-12 * scale).max(f64::MIN_POSITIVE)
 }

@@ -1,0 +1,293 @@
+//! Problems an independent comparison against Ruckig 0.19.4 found ours unsolved or longer on
+//! (issue 25), each as `p0 v0 a0 pf vf af vMax vMin aMax aMin jMax` per DoF, against Ruckig
+//! on the same problem.
+//!
+//! One fails today and is `#[ignore]`d until the planner has the family it needs
+//! (`cargo test --release --test planner_regressions -- --ignored`): what it lacks is in its
+//! comment and the issue's notes.
+
+mod common;
+
+use selfcal::planner::position::PositionLimits;
+use selfcal::planner::{
+    AccelerationLimits, DofState, PositionInput, Synchronization, plan_position,
+};
+
+fn dof(row: [f64; 11]) -> (DofState, DofState, PositionLimits) {
+    let [p0, v0, a0, pf, vf, af, v_max, v_min, a_max, a_min, jerk] = row;
+    (
+        DofState::new(p0, v0, a0),
+        DofState::new(pf, vf, af),
+        PositionLimits {
+            max_velocity: v_max,
+            min_velocity: v_min,
+            acceleration: AccelerationLimits {
+                max: a_max,
+                min: a_min,
+                jerk,
+            },
+        },
+    )
+}
+
+fn input<const N: usize>(rows: [[f64; 11]; N]) -> PositionInput<N> {
+    let dofs = rows.map(dof);
+    PositionInput {
+        current: dofs.map(|d| d.0),
+        target: dofs.map(|d| d.1),
+        limits: dofs.map(|d| d.2),
+        synchronization: Synchronization::Time,
+    }
+}
+
+/// Ours solves it, reaches the target, and lasts as long as Ruckig's (1e-9 relative).
+fn as_ruckig<const N: usize>(rows: [[f64; 11]; N]) {
+    let problem = input(rows);
+    let theirs = common::ruckig_position_duration(&problem, ruckig::Synchronization::Time)
+        .expect("Ruckig solves it");
+    let ours = plan_position(&problem).unwrap_or_else(|e| panic!("{e} (Ruckig: {theirs} s)"));
+    let duration = ours.duration;
+    let relative = (duration - theirs).abs() / theirs;
+    assert!(relative < 1e-9, "ours {duration} s, Ruckig {theirs} s");
+    for (i, target) in problem.target.iter().enumerate() {
+        let end = ours.at(duration)[i].0;
+        let scale = target.position.abs().max(1.0);
+        assert!(
+            (end.position - target.position).abs() < 1e-8 * scale,
+            "{i}: {end:?}"
+        );
+        assert!((end.velocity - target.velocity).abs() < 1e-8 * target.velocity.abs().max(1.0));
+    }
+}
+
+/// Ours 1.1773 s, Ruckig 1.0123 s. The second DoF (a brake, then to -vMax) is feasible at
+/// 1.0123 s through a profile none of our prescribed-duration families has: jerk -J to the
+/// minimum acceleration, a plateau there, +J to -10.56, a hold at that (non-zero, non-limit)
+/// acceleration, +J to zero at -vMax (Ruckig's 7-phase shape with a constant-acceleration
+/// middle phase). Without it, its candidates 0.94028 s and 1.1773 s read as a blocked interval.
+#[test]
+#[ignore = "issue 25: fails today"]
+fn a_brake_towards_a_target_at_the_velocity_limit_is_time_optimal() {
+    as_ruckig([
+        [
+            0.8206229487386176,
+            1.3918565443665334,
+            -4.277917092551991,
+            -0.4484322175876474,
+            -0.8156623896214557,
+            5.408914215634285,
+            2.3491185295210477,
+            -2.3491185295210477,
+            7.418225002079446,
+            -7.418225002079446,
+            412.6885171578624,
+        ],
+        [
+            -1.8436276379195593,
+            3.702458283436465,
+            9.226272586877663,
+            -1.1527179236630898,
+            -3.911323916399679,
+            0.0,
+            3.911323916399679,
+            -3.911323916399679,
+            16.72507086803376,
+            -16.72507086803376,
+            62.297746514061295,
+        ],
+    ]);
+}
+
+/// No candidate: the closed form's root ended 2e-11 from the target, where the tolerance was
+/// 1e-12 of the start's and target's positions (3 mm) while the profile swings 29 km out and
+/// back (`time_optimal::root_tolerance` scales with the excursions now).
+#[test]
+fn a_long_motion_at_small_limits_is_solved() {
+    as_ruckig([[
+        0.00039773013655742943,
+        92.32266914193917,
+        1.3100598056601667,
+        -0.0025194289366471346,
+        -321.34078468408654,
+        1.2978373591310761,
+        646.2174081479728,
+        -646.2174081479728,
+        1.755719059977061,
+        -1.755719059977061,
+        5.99290532173124,
+    ]]);
+}
+
+/// No candidate: the limits lie far beyond the motion, so the peak's polynomial was searched
+/// over [0, 1e9] for a root at 0.25, and the root finder's Newton steps leapt between the
+/// bracket's ends until its budget ran out (`roots::bracketed_of` bisects now when two steps
+/// do not halve the bracket).
+#[test]
+fn a_tiny_displacement_at_a_tiny_jerk_is_solved() {
+    as_ruckig([[
+        -510.48691282133063,
+        -8.973474654009843e-10,
+        -3.418168426025929e-8,
+        -510.48691292093287,
+        4.256588126531449e-9,
+        4.108790640678591e-8,
+        1.271059505817711,
+        -1.271059505817711,
+        0.759728734685957,
+        -0.759728734685957,
+        0.003589113611907436,
+    ]]);
+}
+
+/// 1-DoF problems at every scale Ruckig accepts: limits log-uniform over 1e-3..1e3 (each on
+/// its own), displacements over 1e-9..1e6, start and target velocities and accelerations up
+/// to the limits (a brake first where the start needs one), targets within them. Returns the
+/// problems Ruckig solves, those ours leaves unsolved, and those ours plans longer or shorter
+/// than Ruckig's by more than 1e-9 relative (each printed).
+fn at_every_scale(cases: u32, seed: u64) -> (u32, u32, u32) {
+    use proptest::prelude::*;
+    let log = |lo: f64, hi: f64| (lo.log10()..hi.log10()).prop_map(|e: f64| 10f64.powf(e));
+    let tally = std::cell::Cell::new((0u32, 0u32, 0u32));
+    let strategy = (
+        (log(1e-3, 1e3), log(1e-3, 1e3), log(1e-3, 1e3)),
+        (log(1e-9, 1e6), prop::bool::ANY, -1e3..1e3f64),
+        (-1.0..1.0f64, -1.0..1.0f64, -0.9..0.9f64, -0.9..0.9f64),
+    );
+    common::runner(cases, seed)
+        .run(
+            &strategy,
+            |((v_max, a_max, jerk), (distance, backwards, p0), (v0, a0, vf, af))| {
+                let limits = PositionLimits::symmetric(v_max, a_max, jerk);
+                let start = DofState::new(p0, v0 * v_max, a0 * a_max);
+                let pf = p0 + if backwards { -distance } else { distance };
+                let target = DofState::new(pf, vf * v_max, af * a_max);
+                // A target the velocity must leave its limits to reach is no problem at all.
+                let arrive = target.velocity
+                    - target.acceleration * target.acceleration.abs() / (2.0 * jerk);
+                if arrive.abs() > v_max {
+                    return Ok(());
+                }
+                let problem = PositionInput {
+                    current: [start],
+                    target: [target],
+                    limits: [limits],
+                    synchronization: Synchronization::Time,
+                };
+                let Some(theirs) =
+                    common::ruckig_position_duration(&problem, ruckig::Synchronization::Time)
+                else {
+                    return Ok(());
+                };
+                let (mut solved, mut unsolved, mut different) = tally.get();
+                solved += 1;
+                match plan_position(&problem) {
+                    Err(e) => {
+                        unsolved += 1;
+                        println!(
+                            "unsolved ({e}): {start:?} -> {target:?}, {limits:?}; Ruckig {theirs} s"
+                        );
+                    }
+                    Ok(ours) if (ours.duration - theirs).abs() > 1e-9 * theirs => {
+                        different += 1;
+                        println!(
+                            "ours {} s, Ruckig {theirs} s: {start:?} -> {target:?}, {limits:?}",
+                            ours.duration
+                        );
+                    }
+                    Ok(_) => {}
+                }
+                tally.set((solved, unsolved, different));
+                Ok(())
+            },
+        )
+        .unwrap();
+    tally.get()
+}
+
+#[test]
+fn one_dof_problems_at_every_scale_are_solved_as_ruckig_solves_them() {
+    let (solved, unsolved, different) = at_every_scale(3_000, 25);
+    println!(
+        "{solved} solved by Ruckig: {unsolved} unsolved by ours, {different} of another duration"
+    );
+    assert_eq!((unsolved, different), (0, 0));
+}
+
+/// `N`-DoF time-synchronised problems over many scales (each DoF drawn as in
+/// [`at_every_scale`], its limits over 0.1..100 and its displacement up to 100, mixed across
+/// the DoFs): those Ruckig solves, those ours leaves unsolved, and those of another duration.
+fn synchronised_at_every_scale<const N: usize>(cases: u32, seed: u64) -> (u32, u32, u32) {
+    use proptest::prelude::*;
+    let log = |lo: f64, hi: f64| (lo.log10()..hi.log10()).prop_map(|e: f64| 10f64.powf(e));
+    let tally = std::cell::Cell::new((0u32, 0u32, 0u32));
+    let one = (
+        (log(1e-1, 1e2), log(1e-1, 1e2), log(1e-1, 1e3)),
+        (log(1e-9, 1e2), prop::bool::ANY, -1e3..1e3f64),
+        (-1.0..1.0f64, -1.0..1.0f64, -0.9..0.9f64, -0.9..0.9f64),
+    );
+    let strategy = proptest::collection::vec(one, N);
+    // Ruckig refuses plans longer than its numerical limits; the slowest DoF of several at
+    // every scale would almost always be one.
+    common::runner(cases, seed)
+        .run(&strategy, |dofs| {
+            let mut rows = [[0.0; 11]; N];
+            for (row, ((v_max, a_max, jerk), (distance, backwards, p0), (v0, a0, vf, af))) in
+                rows.iter_mut().zip(dofs)
+            {
+                let pf = p0 + if backwards { -distance } else { distance };
+                let (vf, af) = (vf * v_max, af * a_max);
+                if (vf - af * af.abs() / (2.0 * jerk)).abs() > v_max {
+                    return Ok(());
+                }
+                *row = [
+                    p0,
+                    v0 * v_max,
+                    a0 * a_max,
+                    pf,
+                    vf,
+                    af,
+                    v_max,
+                    -v_max,
+                    a_max,
+                    -a_max,
+                    jerk,
+                ];
+            }
+            let problem = input(rows);
+            let Some(theirs) =
+                common::ruckig_position_duration(&problem, ruckig::Synchronization::Time)
+            else {
+                return Ok(());
+            };
+            let (mut solved, mut unsolved, mut different) = tally.get();
+            solved += 1;
+            match plan_position(&problem) {
+                Err(e) => {
+                    unsolved += 1;
+                    println!("unsolved ({e}): {rows:?}; Ruckig {theirs} s");
+                }
+                Ok(ours) if (ours.duration - theirs).abs() > 1e-9 * theirs => {
+                    different += 1;
+                    println!("ours {} s, Ruckig {theirs} s: {rows:?}", ours.duration);
+                }
+                Ok(_) => {}
+            }
+            tally.set((solved, unsolved, different));
+            Ok(())
+        })
+        .unwrap();
+    tally.get()
+}
+
+#[test]
+fn synchronised_problems_at_every_scale() {
+    let (solved, unsolved, different) = synchronised_at_every_scale::<3>(2_000, 26);
+    println!(
+        "3 DoFs: {solved} solved by Ruckig: {unsolved} unsolved by ours, {different} of another duration"
+    );
+    let (solved7, unsolved7, different7) = synchronised_at_every_scale::<7>(500, 27);
+    println!(
+        "7 DoFs: {solved7} solved by Ruckig: {unsolved7} unsolved by ours, {different7} of another duration"
+    );
+    assert_eq!((unsolved, different, unsolved7, different7), (0, 0, 0, 0));
+}
