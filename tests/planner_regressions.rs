@@ -1,10 +1,6 @@
 //! Problems an independent comparison against Ruckig 0.19.4 found ours unsolved or longer on
 //! (issue 25), each as `p0 v0 a0 pf vf af vMax vMin aMax aMin jMax` per DoF, against Ruckig
 //! on the same problem.
-//!
-//! One fails today and is `#[ignore]`d until the planner has the family it needs
-//! (`cargo test --release --test planner_regressions -- --ignored`): what it lacks is in its
-//! comment and the issue's notes.
 
 mod common;
 
@@ -60,13 +56,13 @@ fn as_ruckig<const N: usize>(rows: [[f64; 11]; N]) {
     }
 }
 
-/// Ours 1.1773 s, Ruckig 1.0123 s. The second DoF (a brake, then to -vMax) is feasible at
-/// 1.0123 s through a profile none of our prescribed-duration families has: jerk -J to the
+/// Was 1.1773 s, Ruckig 1.0123 s. The second DoF (a brake, then to -vMax) is feasible at
+/// 1.0123 s through a profile none of the prescribed-duration families had: jerk -J to the
 /// minimum acceleration, a plateau there, +J to -10.56, a hold at that (non-zero, non-limit)
 /// acceleration, +J to zero at -vMax (Ruckig's 7-phase shape with a constant-acceleration
-/// middle phase). Without it, its candidates 0.94028 s and 1.1773 s read as a blocked interval.
+/// middle phase; `search::LastHeld` now). Without it, its candidates 0.94028 s and 1.1773 s
+/// read as a blocked interval.
 #[test]
-#[ignore = "issue 25: fails today"]
 fn a_brake_towards_a_target_at_the_velocity_limit_is_time_optimal() {
     as_ruckig([
         [
@@ -290,4 +286,73 @@ fn synchronised_problems_at_every_scale() {
         "7 DoFs: {solved7} solved by Ruckig: {unsolved7} unsolved by ours, {different7} of another duration"
     );
     assert_eq!((unsolved, different, unsolved7, different7), (0, 0, 0, 0));
+}
+
+/// Brakes towards targets at the velocity limits, the class of the first example: each DoF
+/// with iiwa-like limits, a start outside them (velocity up to 1.2 times its limit,
+/// acceleration up to 1.5 times) and a target velocity at -vMax, +vMax or inside, zero
+/// target acceleration where at a limit; 2 and 3 DoFs, time-synchronised, against Ruckig.
+#[test]
+fn brakes_towards_targets_at_the_velocity_limits_are_as_fast_as_ruckigs() {
+    fn tally<const N: usize>(cases: u32, seed: u64) -> (u32, u32, u32) {
+        let count = std::cell::Cell::new((0u32, 0u32, 0u32));
+        let one = (
+            (1.0..4.0f64, 5.0..20.0f64, 50.0..500.0f64),
+            (-2.0..2.0f64, -1.2..1.2f64, -1.5..1.5f64),
+            (-2.0..2.0f64, 0usize..3, -0.9..0.9f64),
+        );
+        common::runner(cases, seed)
+            .run(&proptest::collection::vec(one, N), |dofs| {
+                let mut rows = [[0.0; 11]; N];
+                for (row, ((v_max, a_max, jerk), (p0, v0, a0), (pf, kind, inside))) in
+                    rows.iter_mut().zip(dofs)
+                {
+                    let (vf, af) = match kind {
+                        0 => (-v_max, 0.0),
+                        1 => (v_max, 0.0),
+                        _ => (inside * v_max, 0.0),
+                    };
+                    *row = [
+                        p0,
+                        v0 * v_max,
+                        a0 * a_max,
+                        pf,
+                        vf,
+                        af,
+                        v_max,
+                        -v_max,
+                        a_max,
+                        -a_max,
+                        jerk,
+                    ];
+                }
+                let problem = input(rows);
+                let Some(theirs) =
+                    common::ruckig_position_duration(&problem, ruckig::Synchronization::Time)
+                else {
+                    return Ok(());
+                };
+                let (mut solved, mut unsolved, mut longer) = count.get();
+                solved += 1;
+                match plan_position(&problem) {
+                    Err(e) => {
+                        unsolved += 1;
+                        println!("unsolved ({e}): {rows:?}; Ruckig {theirs} s");
+                    }
+                    Ok(ours) if ours.duration > theirs * (1.0 + 1e-9) => {
+                        longer += 1;
+                        println!("ours {} s, Ruckig {theirs} s: {rows:?}", ours.duration);
+                    }
+                    Ok(_) => {}
+                }
+                count.set((solved, unsolved, longer));
+                Ok(())
+            })
+            .unwrap();
+        count.get()
+    }
+    let two = tally::<2>(3_000, 28);
+    let three = tally::<3>(2_000, 29);
+    println!("2 DoFs {two:?}, 3 DoFs {three:?} (solved by Ruckig, unsolved by ours, longer)");
+    assert_eq!((two.1, two.2, three.1, three.2), (0, 0, 0, 0));
 }

@@ -7,7 +7,7 @@
 
 use std::ops::ControlFlow;
 
-use super::search::{Arc, First, Last, ThroughPeak, peak_kinks, solve_family};
+use super::search::{Arc, First, FirstHeld, Last, LastHeld, ThroughPeak, peak_kinks, solve_family};
 use super::time_optimal::through_peak_roots;
 use super::{Cruise, Keep, PositionLimits, after_brake, brake};
 use crate::planner::profile::{DofState, Profile};
@@ -88,6 +88,14 @@ pub fn step_with_duration_of(
     if found.borrow().is_none() {
         let _ = arc_families(start, target, limits, remaining, &mut keep);
     }
+    // An arc, a hold at a constant acceleration, and a motion (or the mirror image): where
+    // the target's velocity (or the start's, or its coast velocity) lies at a velocity limit,
+    // no profile may pass it, and spare time can only be spent approaching it at a constant
+    // acceleration. Elsewhere a cruise at a peak takes it up; the held families are costly
+    // (a search within a search) and are not tried.
+    if found.borrow().is_none() && at_a_velocity_limit(start, target, limits) {
+        let _ = held_families(start, target, limits, remaining, &mut keep);
+    }
     for fraction in [0.5, 0.25, 0.75, 0.1, 0.9, 0.02, 0.98] {
         if found.borrow().is_some() {
             break;
@@ -154,6 +162,64 @@ pub(super) fn arc_families(
                 target,
                 limits,
                 &Last(arc),
+                keep,
+            )?;
+        }
+    }
+    ControlFlow::Continue(())
+}
+
+/// Whether the start's velocity, its coast velocity (the acceleration jerked to zero), or the
+/// target's velocity lies at a velocity limit (to 1e-9 of it).
+fn at_a_velocity_limit(start: &DofState, target: &DofState, limits: &PositionLimits) -> bool {
+    let jerk = limits.acceleration.jerk;
+    let near = |v: f64| {
+        let margin = 1e-9 * limits.max_velocity.max(-limits.min_velocity);
+        (v - limits.max_velocity).abs() <= margin || (v - limits.min_velocity).abs() <= margin
+    };
+    near(target.velocity) || near(start.velocity) || near(start.coast_velocity(jerk))
+}
+
+/// The profiles of a prescribed `duration` with a hold at a constant acceleration between a
+/// jerk arc and a time-optimal velocity-interface motion ([`FirstHeld`], [`LastHeld`]), the
+/// arc's length searched.
+pub(super) fn held_families(
+    start: &DofState,
+    target: &DofState,
+    limits: &PositionLimits,
+    duration: f64,
+    keep: &mut Keep,
+) -> ControlFlow<()> {
+    let acceleration = &limits.acceleration;
+    let longest = |room: f64| (room / acceleration.jerk).min(duration);
+    for jerk in [acceleration.jerk, -acceleration.jerk] {
+        let arc = Arc {
+            start,
+            target,
+            limits,
+            jerk,
+            duration: Some(duration),
+        };
+        let (room, last_room) = arc_rooms(start, target, acceleration, jerk);
+        if room > 0.0 {
+            solve_family(
+                0.0,
+                longest(room),
+                &[],
+                target,
+                limits,
+                &FirstHeld(arc),
+                keep,
+            )?;
+        }
+        if last_room > 0.0 {
+            solve_family(
+                0.0,
+                longest(last_room),
+                &[],
+                target,
+                limits,
+                &LastHeld(arc),
                 keep,
             )?;
         }

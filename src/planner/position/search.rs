@@ -127,6 +127,121 @@ impl Family for Last<'_> {
     }
 }
 
+/// A jerk arc, a hold at the acceleration the arc ends (or begins) at, and a time-optimal
+/// velocity-interface motion, lasting `duration` together: the hold's length is what makes
+/// them last it, the arc's length the unknown. [`FirstHeld`]: the arc, the hold, the motion to
+/// the target; [`LastHeld`]: the motion from the start, the hold, the arc into the target.
+/// The velocity is monotonic over the hold, at an acceleration that is neither zero nor a
+/// limit: Ruckig's seven-phase profile whose middle phase keeps a constant acceleration
+/// between two ramps of the same jerk, which no arc-and-motion or peak family has.
+pub(super) struct FirstHeld<'a>(pub(super) Arc<'a>);
+
+pub(super) struct LastHeld<'a>(pub(super) Arc<'a>);
+
+/// How many points of a hold's range are tried for the sign change of its duration equation.
+const HOLD_GRID: usize = 16;
+
+/// The hold `h` in `[0, total]` at which `duration(h) + h = total` (`duration(h)`: the
+/// time-optimal motion's that the hold leaves): the first sign change on a grid from zero,
+/// bisected to the float resolution. The equation need not be monotonic (a short motion's
+/// duration changes faster than the hold), so the grid, not one bracket.
+fn hold_filling(total: f64, duration: impl Fn(f64) -> Option<f64>) -> Option<f64> {
+    // A NaN duration is none, as a non-positive one.
+    if total.is_nan() || total <= 0.0 {
+        return None;
+    }
+    let error = |h: f64| duration(h).map(|d| d + h - total);
+    let mut previous: Option<(f64, f64)> = None;
+    for k in 0..=HOLD_GRID {
+        let h = total * k as f64 / HOLD_GRID as f64;
+        let Some(value) = error(h) else {
+            previous = None;
+            continue;
+        };
+        if value == 0.0 {
+            return Some(h);
+        }
+        if let Some((mut lo, value_lo)) = previous
+            && (value_lo < 0.0) != (value < 0.0)
+        {
+            let mut hi = h;
+            let below = value_lo < 0.0;
+            while hi - lo > 2.0 * f64::EPSILON * hi {
+                let middle = 0.5 * (lo + hi);
+                match error(middle) {
+                    Some(at) if (at < 0.0) == below => lo = middle,
+                    Some(_) => hi = middle,
+                    None => return None,
+                }
+            }
+            return Some(0.5 * (lo + hi));
+        }
+        previous = Some((h, value));
+    }
+    None
+}
+
+impl Family for FirstHeld<'_> {
+    fn build<S: PhaseSink>(&self, t: f64, sink: &mut S) -> bool {
+        let arc = &self.0;
+        let Some(duration) = arc.duration else {
+            return false;
+        };
+        let middle = arc.start.after(arc.jerk, t);
+        let held = middle.acceleration;
+        let rest = |h: f64| {
+            let from = DofState::new(0.0, middle.velocity + held * h, held);
+            velocity::time_optimal_phases(
+                &from,
+                arc.target.velocity,
+                arc.target.acceleration,
+                &arc.limits.acceleration,
+            )
+        };
+        let Some(hold) = hold_filling(duration - t, |h| rest(h).map(|p| p.duration())) else {
+            return false;
+        };
+        let Some(rest) = rest(hold) else {
+            return false;
+        };
+        sink.reset(*arc.start);
+        sink.push(arc.jerk, t);
+        sink.push(0.0, hold);
+        velocity::push_all(sink, &rest);
+        true
+    }
+}
+
+impl Family for LastHeld<'_> {
+    fn build<S: PhaseSink>(&self, t: f64, sink: &mut S) -> bool {
+        let arc = &self.0;
+        let Some(duration) = arc.duration else {
+            return false;
+        };
+        let arc_start = arc.target.after(arc.jerk, -t);
+        let held = arc_start.acceleration;
+        let first = |h: f64| {
+            velocity::time_optimal_phases(
+                arc.start,
+                arc_start.velocity - held * h,
+                held,
+                &arc.limits.acceleration,
+            )
+        };
+        let Some(hold) = hold_filling(duration - t, |h| first(h).map(|p| p.duration())) else {
+            return false;
+        };
+        let Some(first) = first(hold) else {
+            return false;
+        };
+        sink.reset(*arc.start);
+        velocity::push_all(sink, &first);
+        sink.push(0.0, hold);
+        sink.push(arc.jerk, t);
+        true
+    }
+}
+
 /// The peak velocities at which the shape of a profile through a peak changes: where the first
 /// part turns from rising to falling (the start's coast velocity, its acceleration jerked to
 /// zero), where the last part does (the velocity the target's acceleration arrives from), and
