@@ -135,6 +135,35 @@ fn a_tiny_displacement_at_a_tiny_jerk_is_solved() {
     ]]);
 }
 
+/// Whether a 1-DoF plan ends at the target (to 1e-8 of the positions and speeds involved) and
+/// keeps its velocity and acceleration limits (to 1e-9 of them) after its brake, at 10,000
+/// points and every phase boundary.
+fn valid(
+    plan: &selfcal::planner::Trajectory<1>,
+    (start, target, limits): &(DofState, DofState, PositionLimits),
+) -> bool {
+    let end = plan.at(plan.duration)[0].0;
+    let scale = start.position.abs() + target.position.abs() + limits.max_velocity * plan.duration;
+    let reached = (end.position - target.position).abs() <= 1e-8 * scale
+        && (end.velocity - target.velocity).abs() <= 1e-8 * limits.max_velocity
+        && (end.acceleration - target.acceleration).abs() <= 1e-8 * limits.acceleration.max;
+    let braking = selfcal::planner::position::brake(start, limits);
+    let brake_end: f64 = braking.iter().map(|phase| phase.1).sum();
+    let within = |t: f64| {
+        let state = plan.at(t)[0].0;
+        // Until the brake ends the start may be outside its limits.
+        t <= brake_end
+            || (state.velocity.abs() <= limits.max_velocity * (1.0 + 1e-9)
+                && state.acceleration.abs() <= limits.acceleration.max * (1.0 + 1e-9))
+    };
+    let mut boundary = 0.0;
+    let boundaries = plan.profiles[0].phases().iter().all(|phase| {
+        boundary += phase.duration;
+        within(boundary)
+    });
+    reached && boundaries && (0..=10_000).all(|k| within(plan.duration * f64::from(k) / 1e4))
+}
+
 /// 1-DoF problems at every scale Ruckig accepts: limits log-uniform over 1e-3..1e3 (each on
 /// its own), displacements over 1e-9..1e6, start and target velocities and accelerations up
 /// to the limits (a brake first where the start needs one), targets within them. Returns the
@@ -184,10 +213,16 @@ fn at_every_scale(cases: u32, seed: u64) -> (u32, u32, u32) {
                         );
                     }
                     Ok(ours) if (ours.duration - theirs).abs() > 1e-9 * theirs => {
-                        different += 1;
+                        // Shorter and valid is Ruckig's miss, not ours.
+                        let problem = (start, target, limits);
+                        let shorter_and_valid = ours.duration < theirs && valid(&ours, &problem);
+                        if !shorter_and_valid {
+                            different += 1;
+                        }
                         println!(
-                            "ours {} s, Ruckig {theirs} s: {start:?} -> {target:?}, {limits:?}",
-                            ours.duration
+                            "ours {} s ({}), Ruckig {theirs} s: {start:?} -> {target:?}, {limits:?}",
+                            ours.duration,
+                            if shorter_and_valid { "shorter, valid" } else { "counted" }
                         );
                     }
                     Ok(_) => {}
@@ -355,4 +390,14 @@ fn brakes_towards_targets_at_the_velocity_limits_are_as_fast_as_ruckigs() {
     let three = tally::<3>(2_000, 29);
     println!("2 DoFs {two:?}, 3 DoFs {three:?} (solved by Ruckig, unsolved by ours, longer)");
     assert_eq!((two.1, two.2, three.1, three.2), (0, 0, 0, 0));
+}
+
+#[test]
+#[ignore = "a million problems: run by hand, figures in docs/PERFORMANCE.md"]
+fn a_million_one_dof_problems_at_every_scale() {
+    let (solved, unsolved, different) = at_every_scale(1_000_000, 30);
+    println!(
+        "{solved} solved by Ruckig: {unsolved} unsolved by ours, {different} of another duration"
+    );
+    assert_eq!((unsolved, different), (0, 0));
 }
