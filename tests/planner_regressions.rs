@@ -401,3 +401,24 @@ fn a_million_one_dof_problems_at_every_scale() {
     );
     assert_eq!((unsolved, different), (0, 0));
 }
+
+/// No candidate: the start's coast velocity lies 4,000 times past the velocity limit, so its
+/// brake passes -1,057 m/s on the way to a limit of 0.264, and the rounding of those left the
+/// brake's end a hair past the limit, where no profile keeps it (`brake::braked_state` takes
+/// such rounding off now). Ruckig: 52,179 s.
+#[test]
+fn a_brake_from_far_past_the_limits_is_solved() {
+    as_ruckig([[
+        -322.8086879513433,
+        0.11816860715913845,
+        -393.19777175419233,
+        5623.135802105283,
+        -0.13851772722675498,
+        -5.9081616935269645,
+        0.264039883052547,
+        -0.264039883052547,
+        516.3546230242512,
+        -516.3546230242512,
+        73.0273158423746,
+    ]]);
+}

@@ -120,3 +120,52 @@ pub fn brake(
     }
     phases
 }
+
+/// The state at the end of `braking` from `start`, as the brake means it: integrated, then
+/// within the limits. A brake from far outside them passes velocities thousands of times the
+/// limit (a coast velocity of -1057 for a limit of 0.264), and the integration's rounding of
+/// those can leave its end a hair beyond the limit it ends at, or with a coast velocity a hair
+/// past the opposite one, where no profile keeps the limits. Only such rounding is taken off:
+/// a deviation beyond it is left for the profile's own checks to refuse.
+pub fn braked_state(start: &DofState, braking: &[(f64, f64)], limits: &PositionLimits) -> DofState {
+    let mut state = start.after_all(braking);
+    if braking.is_empty() {
+        return state;
+    }
+    let acceleration = &limits.acceleration;
+    let jerk = acceleration.jerk;
+    // The size of the velocities the brake passed, for its rounding.
+    let scale = start.velocity.abs()
+        + start.acceleration * start.acceleration / jerk
+        + limits.max_velocity.max(-limits.min_velocity);
+    let rounding = 1e-9 * scale;
+    let snapped = |value: f64, low: f64, high: f64, rounding: f64| {
+        if value > high && value - high <= rounding {
+            high
+        } else if value < low && low - value <= rounding {
+            low
+        } else {
+            value
+        }
+    };
+    state.velocity = snapped(
+        state.velocity,
+        limits.min_velocity,
+        limits.max_velocity,
+        rounding,
+    );
+    state.acceleration = snapped(
+        state.acceleration,
+        acceleration.min,
+        acceleration.max,
+        1e-9 * (start.acceleration.abs() + acceleration.max.max(-acceleration.min)),
+    );
+    let coast = state.coast_velocity(jerk);
+    let bound = snapped(coast, limits.min_velocity, limits.max_velocity, rounding);
+    if bound != coast {
+        // The acceleration whose coast velocity is the limit: a |a| / 2J = bound - v.
+        let room = bound - state.velocity;
+        state.acceleration = room.signum() * (2.0 * jerk * room.abs()).sqrt();
+    }
+    state
+}

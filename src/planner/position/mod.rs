@@ -47,7 +47,7 @@ use std::ops::ControlFlow;
 pub use super::limits::PositionLimits;
 use super::profile::{DofState, PhaseSink, Profile};
 use super::velocity;
-pub use brake::{MAX_BRAKE_PHASES, brake};
+pub use brake::{MAX_BRAKE_PHASES, brake, braked_state};
 pub use prescribed::{Families, step_with_duration, step_with_duration_of};
 pub use time_optimal::{
     MAX_CANDIDATES, candidates, candidates_into, duration_bound, step_time_optimal,

@@ -49,7 +49,7 @@ pub fn step_with_duration_of(
     families: Families,
 ) -> Option<Profile> {
     let braking = brake(original_start, limits);
-    let braked = original_start.after_all(&braking);
+    let braked = super::braked_state(original_start, &braking, limits);
     let brake_duration: f64 = braking.iter().map(|phase| phase.1).sum();
     let remaining = duration - brake_duration;
     if remaining < -1e-12 {

@@ -22,7 +22,7 @@ pub fn duration_bound(
     limits: &PositionLimits,
 ) -> f64 {
     let braking = brake(original_start, limits);
-    let start = &original_start.after_all(&braking);
+    let start = &super::braked_state(original_start, &braking, limits);
     let brake_duration: f64 = braking.iter().map(|phase| phase.1).sum();
     let acceleration = limits.acceleration.max.max(-limits.acceleration.min);
     let velocity = limits.max_velocity.max(-limits.min_velocity);
@@ -88,7 +88,7 @@ pub fn candidates_into(
 ) {
     found.clear();
     let braking = brake(start, limits);
-    let braked = start.after_all(&braking);
+    let braked = super::braked_state(start, &braking, limits);
     candidates_from_inside(&braked, target, limits, &mut |candidate: &Profile| {
         if found.is_full() {
             return ControlFlow::Continue(());
