@@ -129,9 +129,10 @@ fn a_campaign_over_udp_records_what_the_in_process_one_does() {
     );
 }
 
-fn lossy_campaign(loss: f64) -> DryRunReport {
-    let dir = tempfile::tempdir().unwrap();
-    let faults = Faults {
+/// `loss` each way, 1% duplicates, 1% reorderings, 0.5% corrupted and 1% delayed (3 ms)
+/// datagrams, and a stranger's every 500.
+fn chaos(loss: f64, seed: u64) -> Faults {
+    Faults {
         loss,
         duplicate: 0.01,
         reorder: 0.01,
@@ -139,10 +140,14 @@ fn lossy_campaign(loss: f64) -> DryRunReport {
         delay: 0.01,
         delay_ms: 3.0,
         foreign_every: Some(500),
-        seed: 9,
+        seed,
         ..Faults::default()
-    };
-    let report = campaign(dir.path(), 1, over_udp(Some(faults)));
+    }
+}
+
+fn lossy_campaign(loss: f64) -> DryRunReport {
+    let dir = tempfile::tempdir().unwrap();
+    let report = campaign(dir.path(), 1, over_udp(Some(chaos(loss, 9))));
     recordings(&report);
     let link = report.link.as_ref().unwrap();
     let proxy = link.proxy.expect("the proxy ran");
@@ -204,17 +209,7 @@ fn soak_an_hour_of_campaigns_at_one_percent_loss_with_flat_memory() {
     while started.elapsed().as_secs_f64() < seconds {
         campaigns += 1;
         let dir = tempfile::tempdir().unwrap();
-        let faults = Faults {
-            loss: 0.01,
-            duplicate: 0.01,
-            reorder: 0.01,
-            corrupt: 0.005,
-            delay: 0.01,
-            delay_ms: 3.0,
-            foreign_every: Some(500),
-            seed: campaigns,
-            ..Faults::default()
-        };
+        let faults = chaos(0.01, campaigns);
         let options = DryRunOptions {
             config: Config::paper_default().unwrap(),
             poses_per_sphere: Some(1),

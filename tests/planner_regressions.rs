@@ -244,23 +244,78 @@ fn one_dof_problems_at_every_scale_are_solved_as_ruckig_solves_them() {
     assert_eq!((unsolved, different), (0, 0));
 }
 
+/// Problems Ruckig solves, those ours leaves unsolved, and those ours plans longer than
+/// Ruckig's (or, for [`Compare::AnyDifference`], of another duration), by more than 1e-9.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+struct Tally {
+    solved: u32,
+    unsolved: u32,
+    worse: u32,
+}
+
+#[derive(Clone, Copy, PartialEq)]
+enum Compare {
+    Longer,
+    AnyDifference,
+}
+
+/// A DoF's row with symmetric limits.
+fn symmetric_row(
+    (p0, v0, a0): (f64, f64, f64),
+    (pf, vf, af): (f64, f64, f64),
+    (v_max, a_max, jerk): (f64, f64, f64),
+) -> [f64; 11] {
+    [p0, v0, a0, pf, vf, af, v_max, -v_max, a_max, -a_max, jerk]
+}
+
+/// Plans `rows` time-synchronised, ours and Ruckig's, into `tally` (each failure printed).
+fn compare_with_ruckig<const N: usize>(
+    rows: [[f64; 11]; N],
+    compare: Compare,
+    tally: &std::cell::Cell<Tally>,
+) {
+    let problem = input(rows);
+    let Some(theirs) = common::ruckig_position_duration(&problem, ruckig::Synchronization::Time)
+    else {
+        return;
+    };
+    let mut count = tally.get();
+    count.solved += 1;
+    match plan_position(&problem) {
+        Err(e) => {
+            count.unsolved += 1;
+            println!("unsolved ({e}): {rows:?}; Ruckig {theirs} s");
+        }
+        Ok(ours) => {
+            let excess = (ours.duration - theirs) / theirs;
+            let worse = match compare {
+                Compare::Longer => excess > 1e-9,
+                Compare::AnyDifference => excess.abs() > 1e-9,
+            };
+            if worse {
+                count.worse += 1;
+                println!("ours {} s, Ruckig {theirs} s: {rows:?}", ours.duration);
+            }
+        }
+    }
+    tally.set(count);
+}
+
 /// `N`-DoF time-synchronised problems over many scales (each DoF drawn as in
 /// [`at_every_scale`], its limits over 0.1..100 and its displacement up to 100, mixed across
-/// the DoFs): those Ruckig solves, those ours leaves unsolved, and those of another duration.
-fn synchronised_at_every_scale<const N: usize>(cases: u32, seed: u64) -> (u32, u32, u32) {
+/// the DoFs; Ruckig refuses plans longer than its numerical limits, and the slowest DoF of
+/// several at every scale would almost always be one), against Ruckig.
+fn synchronised_at_every_scale<const N: usize>(cases: u32, seed: u64) -> Tally {
     use proptest::prelude::*;
     let log = |lo: f64, hi: f64| (lo.log10()..hi.log10()).prop_map(|e: f64| 10f64.powf(e));
-    let tally = std::cell::Cell::new((0u32, 0u32, 0u32));
+    let tally = std::cell::Cell::new(Tally::default());
     let one = (
         (log(1e-1, 1e2), log(1e-1, 1e2), log(1e-1, 1e3)),
         (log(1e-9, 1e2), prop::bool::ANY, -1e3..1e3f64),
         (-1.0..1.0f64, -1.0..1.0f64, -0.9..0.9f64, -0.9..0.9f64),
     );
-    let strategy = proptest::collection::vec(one, N);
-    // Ruckig refuses plans longer than its numerical limits; the slowest DoF of several at
-    // every scale would almost always be one.
     common::runner(cases, seed)
-        .run(&strategy, |dofs| {
+        .run(&proptest::collection::vec(one, N), |dofs| {
             let mut rows = [[0.0; 11]; N];
             for (row, ((v_max, a_max, jerk), (distance, backwards, p0), (v0, a0, vf, af))) in
                 rows.iter_mut().zip(dofs)
@@ -270,40 +325,13 @@ fn synchronised_at_every_scale<const N: usize>(cases: u32, seed: u64) -> (u32, u
                 if (vf - af * af.abs() / (2.0 * jerk)).abs() > v_max {
                     return Ok(());
                 }
-                *row = [
-                    p0,
-                    v0 * v_max,
-                    a0 * a_max,
-                    pf,
-                    vf,
-                    af,
-                    v_max,
-                    -v_max,
-                    a_max,
-                    -a_max,
-                    jerk,
-                ];
+                *row = symmetric_row(
+                    (p0, v0 * v_max, a0 * a_max),
+                    (pf, vf, af),
+                    (v_max, a_max, jerk),
+                );
             }
-            let problem = input(rows);
-            let Some(theirs) =
-                common::ruckig_position_duration(&problem, ruckig::Synchronization::Time)
-            else {
-                return Ok(());
-            };
-            let (mut solved, mut unsolved, mut different) = tally.get();
-            solved += 1;
-            match plan_position(&problem) {
-                Err(e) => {
-                    unsolved += 1;
-                    println!("unsolved ({e}): {rows:?}; Ruckig {theirs} s");
-                }
-                Ok(ours) if (ours.duration - theirs).abs() > 1e-9 * theirs => {
-                    different += 1;
-                    println!("ours {} s, Ruckig {theirs} s: {rows:?}", ours.duration);
-                }
-                Ok(_) => {}
-            }
-            tally.set((solved, unsolved, different));
+            compare_with_ruckig(rows, Compare::AnyDifference, &tally);
             Ok(())
         })
         .unwrap();
@@ -312,15 +340,12 @@ fn synchronised_at_every_scale<const N: usize>(cases: u32, seed: u64) -> (u32, u
 
 #[test]
 fn synchronised_problems_at_every_scale() {
-    let (solved, unsolved, different) = synchronised_at_every_scale::<3>(2_000, 26);
-    println!(
-        "3 DoFs: {solved} solved by Ruckig: {unsolved} unsolved by ours, {different} of another duration"
-    );
-    let (solved7, unsolved7, different7) = synchronised_at_every_scale::<7>(500, 27);
-    println!(
-        "7 DoFs: {solved7} solved by Ruckig: {unsolved7} unsolved by ours, {different7} of another duration"
-    );
-    assert_eq!((unsolved, different, unsolved7, different7), (0, 0, 0, 0));
+    let three = synchronised_at_every_scale::<3>(2_000, 26);
+    let seven = synchronised_at_every_scale::<7>(500, 27);
+    println!("3 DoFs {three:?}, 7 DoFs {seven:?}");
+    for tally in [three, seven] {
+        assert_eq!((tally.unsolved, tally.worse), (0, 0));
+    }
 }
 
 /// Brakes towards targets at the velocity limits, the class of the first example: each DoF
@@ -329,8 +354,8 @@ fn synchronised_problems_at_every_scale() {
 /// target acceleration where at a limit; 2 and 3 DoFs, time-synchronised, against Ruckig.
 #[test]
 fn brakes_towards_targets_at_the_velocity_limits_are_as_fast_as_ruckigs() {
-    fn tally<const N: usize>(cases: u32, seed: u64) -> (u32, u32, u32) {
-        let count = std::cell::Cell::new((0u32, 0u32, 0u32));
+    fn tally<const N: usize>(cases: u32, seed: u64) -> Tally {
+        let tally = std::cell::Cell::new(Tally::default());
         let one = (
             (1.0..4.0f64, 5.0..20.0f64, 50.0..500.0f64),
             (-2.0..2.0f64, -1.2..1.2f64, -1.5..1.5f64),
@@ -342,54 +367,29 @@ fn brakes_towards_targets_at_the_velocity_limits_are_as_fast_as_ruckigs() {
                 for (row, ((v_max, a_max, jerk), (p0, v0, a0), (pf, kind, inside))) in
                     rows.iter_mut().zip(dofs)
                 {
-                    let (vf, af) = match kind {
-                        0 => (-v_max, 0.0),
-                        1 => (v_max, 0.0),
-                        _ => (inside * v_max, 0.0),
+                    let vf = match kind {
+                        0 => -v_max,
+                        1 => v_max,
+                        _ => inside * v_max,
                     };
-                    *row = [
-                        p0,
-                        v0 * v_max,
-                        a0 * a_max,
-                        pf,
-                        vf,
-                        af,
-                        v_max,
-                        -v_max,
-                        a_max,
-                        -a_max,
-                        jerk,
-                    ];
+                    *row = symmetric_row(
+                        (p0, v0 * v_max, a0 * a_max),
+                        (pf, vf, 0.0),
+                        (v_max, a_max, jerk),
+                    );
                 }
-                let problem = input(rows);
-                let Some(theirs) =
-                    common::ruckig_position_duration(&problem, ruckig::Synchronization::Time)
-                else {
-                    return Ok(());
-                };
-                let (mut solved, mut unsolved, mut longer) = count.get();
-                solved += 1;
-                match plan_position(&problem) {
-                    Err(e) => {
-                        unsolved += 1;
-                        println!("unsolved ({e}): {rows:?}; Ruckig {theirs} s");
-                    }
-                    Ok(ours) if ours.duration > theirs * (1.0 + 1e-9) => {
-                        longer += 1;
-                        println!("ours {} s, Ruckig {theirs} s: {rows:?}", ours.duration);
-                    }
-                    Ok(_) => {}
-                }
-                count.set((solved, unsolved, longer));
+                compare_with_ruckig(rows, Compare::Longer, &tally);
                 Ok(())
             })
             .unwrap();
-        count.get()
+        tally.get()
     }
     let two = tally::<2>(3_000, 28);
     let three = tally::<3>(2_000, 29);
-    println!("2 DoFs {two:?}, 3 DoFs {three:?} (solved by Ruckig, unsolved by ours, longer)");
-    assert_eq!((two.1, two.2, three.1, three.2), (0, 0, 0, 0));
+    println!("2 DoFs {two:?}, 3 DoFs {three:?}");
+    for tally in [two, three] {
+        assert_eq!((tally.unsolved, tally.worse), (0, 0));
+    }
 }
 
 #[test]

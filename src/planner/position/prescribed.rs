@@ -86,7 +86,7 @@ pub fn step_with_duration_of(
     let kinks = peak_kinks(start, target, limits);
     // A first (or last) jerk arc and a velocity-interface motion of the remaining duration.
     if found.borrow().is_none() {
-        let _ = arc_families(start, target, limits, remaining, &mut keep);
+        let _ = arc_families(start, target, limits, remaining, ArcKind::Plain, &mut keep);
     }
     // An arc, a hold at a constant acceleration, and a motion (or the mirror image): where
     // the target's velocity (or the start's, or its coast velocity) lies at a velocity limit,
@@ -94,7 +94,7 @@ pub fn step_with_duration_of(
     // acceleration. Elsewhere a cruise at a peak takes it up; the held families are costly
     // (a search within a search) and are not tried.
     if found.borrow().is_none() && at_a_velocity_limit(start, target, limits) {
-        let _ = held_families(start, target, limits, remaining, &mut keep);
+        let _ = arc_families(start, target, limits, remaining, ArcKind::Held, &mut keep);
     }
     for fraction in [0.5, 0.25, 0.75, 0.1, 0.9, 0.02, 0.98] {
         if found.borrow().is_some() {
@@ -127,17 +127,28 @@ pub fn step_with_duration_of(
     })
 }
 
+/// Which arc families [`arc_families`] searches.
+#[derive(Clone, Copy, PartialEq, Eq)]
+pub(super) enum ArcKind {
+    /// The arc right before or after the velocity-interface motion ([`First`], [`Last`]).
+    Plain,
+    /// A hold at a constant acceleration between them ([`FirstHeld`], [`LastHeld`]).
+    Held,
+}
+
 /// The profiles of a prescribed `duration` whose velocity is monotonic while the acceleration
 /// dips or peaks without reaching zero: a first jerk arc, then a velocity-interface motion of
 /// whatever the arc leaves of the duration, and its mirror image in time, a velocity-interface
-/// motion, then a last jerk arc into the target (integrated backwards from it). The arc's
-/// length is the unknown, searched. (Without a duration, `peak`'s shapes with merged middle
-/// ramps have them in closed form.)
+/// motion, then a last jerk arc into the target (integrated backwards from it); with
+/// [`ArcKind::Held`], a hold at a constant acceleration between the arc and a time-optimal
+/// motion. The arc's length is the unknown, searched. (Without a duration, `peak`'s shapes
+/// with merged middle ramps have the plain ones in closed form.)
 pub(super) fn arc_families(
     start: &DofState,
     target: &DofState,
     limits: &PositionLimits,
     duration: f64,
+    kind: ArcKind,
     keep: &mut Keep,
 ) -> ControlFlow<()> {
     let acceleration = &limits.acceleration;
@@ -151,19 +162,21 @@ pub(super) fn arc_families(
             duration: Some(duration),
         };
         let (room, last_room) = arc_rooms(start, target, acceleration, jerk);
+        let search = |hi: f64, first: bool, keep: &mut Keep| match (kind, first) {
+            (ArcKind::Plain, true) => solve_family(0.0, hi, &[], target, limits, &First(arc), keep),
+            (ArcKind::Plain, false) => solve_family(0.0, hi, &[], target, limits, &Last(arc), keep),
+            (ArcKind::Held, true) => {
+                solve_family(0.0, hi, &[], target, limits, &FirstHeld(arc), keep)
+            }
+            (ArcKind::Held, false) => {
+                solve_family(0.0, hi, &[], target, limits, &LastHeld(arc), keep)
+            }
+        };
         if room > 0.0 {
-            solve_family(0.0, longest(room), &[], target, limits, &First(arc), keep)?;
+            search(longest(room), true, keep)?;
         }
         if last_room > 0.0 {
-            solve_family(
-                0.0,
-                longest(last_room),
-                &[],
-                target,
-                limits,
-                &Last(arc),
-                keep,
-            )?;
+            search(longest(last_room), false, keep)?;
         }
     }
     ControlFlow::Continue(())
@@ -178,53 +191,6 @@ fn at_a_velocity_limit(start: &DofState, target: &DofState, limits: &PositionLim
         (v - limits.max_velocity).abs() <= margin || (v - limits.min_velocity).abs() <= margin
     };
     near(target.velocity) || near(start.velocity) || near(start.coast_velocity(jerk))
-}
-
-/// The profiles of a prescribed `duration` with a hold at a constant acceleration between a
-/// jerk arc and a time-optimal velocity-interface motion ([`FirstHeld`], [`LastHeld`]), the
-/// arc's length searched.
-pub(super) fn held_families(
-    start: &DofState,
-    target: &DofState,
-    limits: &PositionLimits,
-    duration: f64,
-    keep: &mut Keep,
-) -> ControlFlow<()> {
-    let acceleration = &limits.acceleration;
-    let longest = |room: f64| (room / acceleration.jerk).min(duration);
-    for jerk in [acceleration.jerk, -acceleration.jerk] {
-        let arc = Arc {
-            start,
-            target,
-            limits,
-            jerk,
-            duration: Some(duration),
-        };
-        let (room, last_room) = arc_rooms(start, target, acceleration, jerk);
-        if room > 0.0 {
-            solve_family(
-                0.0,
-                longest(room),
-                &[],
-                target,
-                limits,
-                &FirstHeld(arc),
-                keep,
-            )?;
-        }
-        if last_room > 0.0 {
-            solve_family(
-                0.0,
-                longest(last_room),
-                &[],
-                target,
-                limits,
-                &LastHeld(arc),
-                keep,
-            )?;
-        }
-    }
-    ControlFlow::Continue(())
 }
 
 /// How much acceleration an arc at `jerk` has before it reaches a limit: a first arc from the
