@@ -232,111 +232,148 @@ pub fn calibrate_store(
     method: &MethodSpec,
     file_name: Option<&str>,
 ) -> Result<StoreCalibration, CalibError> {
-    let (store, store_path) = open_store(folder)?;
-    let folder = store_path.parent().map(Path::to_owned).unwrap_or_default();
-    let config = match config {
-        Some(config) => config,
-        None => stored_config(&store, &folder)?,
-    };
-    let method = method.resolve(&config);
-    let mut set = PoseSet::from_store(&store, config.cell.sphere_centres)?;
-    if let Some(n) = method.sample_per_sphere {
-        set = set.sample(n);
+    Recordings::open(folder, config)?.calibrate(method, file_name)
+}
+
+/// A campaign's recordings, opened, checked and read once for any number of fits (the store's
+/// integrity check and the poses' summaries take a second or two on a full campaign).
+pub struct Recordings {
+    store: Store,
+    folder: PathBuf,
+    config: Config,
+    set: PoseSet,
+}
+
+impl Recordings {
+    /// The campaign in `folder` (or the store file itself) and the configuration in effect:
+    /// `config`, or the one stored with the campaign.
+    pub fn open(folder: &Path, config: Option<Config>) -> Result<Self, CalibError> {
+        let (store, store_path) = open_store(folder)?;
+        let folder = store_path.parent().map(Path::to_owned).unwrap_or_default();
+        let config = match config {
+            Some(config) => config,
+            None => stored_config(&store, &folder)?,
+        };
+        let set = PoseSet::from_store(&store, config.cell.sphere_centres)?;
+        Ok(Self {
+            store,
+            folder,
+            config,
+            set,
+        })
     }
-    let unknowns = method.unknowns(&config, &set)?;
-    let options = method.fit_options(&unknowns);
-    let nominal = config.nominal_model();
-    let fit = fit(&nominal, &set, &options)?;
-    let mut warnings = Vec::new();
-    if !fit.converged {
-        warnings.push(format!(
+
+    pub fn config(&self) -> &Config {
+        &self.config
+    }
+
+    /// Fits `method` to the recordings, as [`calibrate_store`] does.
+    pub fn calibrate(
+        &self,
+        method: &MethodSpec,
+        file_name: Option<&str>,
+    ) -> Result<StoreCalibration, CalibError> {
+        let (store, folder, config) = (&self.store, &self.folder, self.config.clone());
+        let method = method.resolve(&config);
+        let mut set = self.set.clone();
+        if let Some(n) = method.sample_per_sphere {
+            set = set.sample(n);
+        }
+        let unknowns = method.unknowns(&config, &set)?;
+        let options = method.fit_options(&unknowns);
+        let nominal = config.nominal_model();
+        let fit = fit(&nominal, &set, &options)?;
+        let mut warnings = Vec::new();
+        if !fit.converged {
+            warnings.push(format!(
             "{} did not converge ({}): its parameters are where it stopped, and it reports no standard deviations",
             fit.solver.name(),
             fit.termination
         ));
-    }
-    if let Some(warning) = conditioning_warning(&config, &fit, &options) {
-        warnings.push(warning);
-    }
-    let holdout = if method.holdout_folds >= 2 {
-        Some(cross_validate(
-            &nominal,
-            &set,
-            &options,
-            method.holdout_folds,
-        )?)
-    } else {
-        None
-    };
-    let registration =
-        register(&fit.centres_base, &config.cell.sphere_centres).map_err(CalibError::Degenerate)?;
-    let mut problems = fit.implausibilities(&nominal);
-    if let Some(h) = &holdout
-        && h.calibrated_rms_mm >= h.nominal_rms_mm
-    {
-        problems.push(format!(
+        }
+        if let Some(warning) = conditioning_warning(&config, &fit, &options) {
+            warnings.push(warning);
+        }
+        let holdout = if method.holdout_folds >= 2 {
+            Some(cross_validate(
+                &nominal,
+                &set,
+                &options,
+                method.holdout_folds,
+            )?)
+        } else {
+            None
+        };
+        let registration = register(&fit.centres_base, &config.cell.sphere_centres)
+            .map_err(CalibError::Degenerate)?;
+        let mut problems = fit.implausibilities(&nominal);
+        if let Some(h) = &holdout
+            && h.calibrated_rms_mm >= h.nominal_rms_mm
+        {
+            problems.push(format!(
             "on poses it did not see, the calibrated model is {:.1} um (RMS) from their spheres, the nominal model {:.1} um: it is no better than no calibration",
             h.calibrated_rms_mm * 1e3,
             h.nominal_rms_mm * 1e3
         ));
-    }
-    if !problems.is_empty() {
-        let rejected = folder.join(REJECTED_MODEL_FILE);
-        model_file::write(&rejected, &fit, Some(&registration.base_pose))?;
-        return Err(CalibError::Implausible {
-            problems,
-            rejected: rejected.display().to_string(),
-        });
-    }
-    let model_path = folder.join(file_name.unwrap_or(MODEL_FILE));
-    model_file::write(&model_path, &fit, Some(&registration.base_pose))?;
+        }
+        if !problems.is_empty() {
+            let rejected = folder.join(REJECTED_MODEL_FILE);
+            model_file::write(&rejected, &fit, Some(&registration.base_pose))?;
+            return Err(CalibError::Implausible {
+                problems,
+                rejected: rejected.display().to_string(),
+            });
+        }
+        let model_path = folder.join(file_name.unwrap_or(MODEL_FILE));
+        model_file::write(&model_path, &fit, Some(&registration.base_pose))?;
 
-    let plots_folder = folder.join(PLOTS_FOLDER);
-    crate::files::create_dir_all(&plots_folder).map_err(|source| CalibError::Io {
-        path: plots_folder.display().to_string(),
-        source,
-    })?;
-    let mut plots = Vec::new();
-    // Each fit its own residuals figure: calibrated.toml's is residuals.svg, the others'
-    // carry their model file's name (calibrated.paper.nelder-mead.toml: residuals.paper...).
-    let model_name = file_name.unwrap_or(MODEL_FILE);
-    let residuals = plots_folder.join(
-        model_name
-            .strip_prefix("calibrated")
-            .and_then(|rest| rest.strip_suffix(".toml"))
-            .map_or_else(
-                || "residuals.svg".to_owned(),
-                |tag| format!("residuals{tag}.svg"),
-            ),
-    );
-    plot::residuals(&residuals, &fit.deviations)?;
-    plots.push(residuals);
-    if let Some(contact) = (0..3)
-        .filter_map(|s| {
-            store
-                .streams(s, crate::store::StreamKind::Contact)
-                .ok()?
-                .into_iter()
-                .next()
+        let plots_folder = folder.join(PLOTS_FOLDER);
+        crate::files::create_dir_all(&plots_folder).map_err(|source| CalibError::Io {
+            path: plots_folder.display().to_string(),
+            source,
+        })?;
+        let mut plots = Vec::new();
+        // Each fit its own residuals figure: calibrated.toml's is residuals.svg, the others'
+        // carry their model file's name (calibrated.paper.nelder-mead.toml: residuals.paper...).
+        let model_name = file_name.unwrap_or(MODEL_FILE);
+        let residuals = plots_folder.join(
+            model_name
+                .strip_prefix("calibrated")
+                .and_then(|rest| rest.strip_suffix(".toml"))
+                .map_or_else(
+                    || "residuals.svg".to_owned(),
+                    |tag| format!("residuals{tag}.svg"),
+                ),
+        );
+        plot::residuals(&residuals, &fit.deviations)?;
+        plots.push(residuals);
+        if let Some(contact) = (0..3)
+            .filter_map(|s| {
+                store
+                    .streams(s, crate::store::StreamKind::Contact)
+                    .ok()?
+                    .into_iter()
+                    .next()
+            })
+            .find(|stream| !stream.is_empty())
+        {
+            let path = plots_folder.join("contact-force.svg");
+            plot::contact_force(&path, &contact)?;
+            plots.push(path);
+        }
+        Ok(StoreCalibration {
+            config,
+            method,
+            unknowns,
+            set,
+            fit,
+            registration,
+            holdout,
+            warnings,
+            model_path,
+            plots,
         })
-        .find(|stream| !stream.is_empty())
-    {
-        let path = plots_folder.join("contact-force.svg");
-        plot::contact_force(&path, &contact)?;
-        plots.push(path);
     }
-    Ok(StoreCalibration {
-        config,
-        method,
-        unknowns,
-        set,
-        fit,
-        registration,
-        holdout,
-        warnings,
-        model_path,
-        plots,
-    })
 }
 
 /// What `selfcal calibrate` did: each fit, and the validation when there were measurements.
@@ -370,13 +407,9 @@ pub fn calibrate_folder(
     methods: impl FnOnce(&Config) -> Vec<Method>,
     measurements: Option<&Path>,
 ) -> Result<CalibrationJob, CalibError> {
-    let (opened, store_path) = open_store(store)?;
-    let folder = store_path.parent().map(Path::to_owned).unwrap_or_default();
-    let config = match config {
-        Some(config) => config,
-        None => stored_config(&opened, &folder)?,
-    };
-    drop(opened);
+    let recordings = Recordings::open(store, config)?;
+    let folder = recordings.folder.clone();
+    let config = recordings.config.clone();
     let methods = methods(&config);
     if methods.is_empty() {
         return Err(CalibError::Data("no calibration method asked for".into()));
@@ -392,9 +425,7 @@ pub fn calibrate_folder(
     let mut calibrations = Vec::new();
     for (k, method) in methods.iter().enumerate() {
         // Each fit leaves its own file; the first is the cell's model too.
-        let calibration = calibrate_store(
-            &folder,
-            Some(config.clone()),
+        let calibration = recordings.calibrate(
             &MethodSpec::Given(method.clone()),
             Some(&model_file_name(method, false)),
         )?;

@@ -154,16 +154,16 @@ pub fn calibrate_and_validate(report: &DryRunReport) -> Result<DryRunCalibration
         .parent()
         .map(Path::to_owned)
         .unwrap_or_default();
-    let ours =
-        pipeline::calibrate_store(&folder, None, &MethodSpec::Ours, None).map_err(|source| {
-            RunError::Calibration {
-                store: report.store_path.clone(),
-                source: Box::new(source),
-            }
-        })?;
-    let paper = pipeline::calibrate_store(
-        &folder,
-        None,
+    let failed = |source| RunError::Calibration {
+        store: report.store_path.clone(),
+        source: Box::new(source),
+    };
+    // Opened and checked once for both fits.
+    let recordings = pipeline::Recordings::open(&folder, None).map_err(failed)?;
+    let ours = recordings
+        .calibrate(&MethodSpec::Ours, None)
+        .map_err(failed)?;
+    let paper = recordings.calibrate(
         &MethodSpec::Paper,
         Some(&pipeline::model_file_name(&Method::paper(), false)),
     );
