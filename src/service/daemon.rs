@@ -79,6 +79,7 @@ fn serve(
         closing: watch::Sender::new(false),
         pose_streams: std::sync::atomic::AtomicUsize::new(0),
         loop_stalled: AtomicBool::new(false),
+        run_started: std::sync::atomic::AtomicU64::new(f64::NAN.to_bits()),
     });
     crate::files::create_dir_all(&config.store.path).map_err(|e| {
         ServiceError::Backend(format!(
@@ -439,6 +440,9 @@ impl Supervisor {
                     .send_modify(|s| s.outcome = OUTCOME_FAILED.to_owned());
             }
         }
+        self.shared
+            .run_started
+            .store(f64::NAN.to_bits(), Ordering::Relaxed);
         self.shared.status.send_modify(|s| {
             s.campaign_robot_time = 0.0;
             s.remaining_robot_time = 0.0;
@@ -487,6 +491,11 @@ const ROBOT_SECONDS_PER_POSE_ESTIMATE: f64 = 2.23;
 /// approach to the first sphere).
 const POSES_BEFORE_OWN_PACE: u32 = 3;
 
+/// Robot time a sphere takes besides its poses (home, approach, contact, settle, pull-off):
+/// the 27-pose-a-sphere campaign's 333 s less its 81 poses at the full campaign's pace, over
+/// its 3 spheres (docs/CALIBRATION.md).
+const SPHERE_OVERHEAD_ESTIMATE_S: f64 = 50.0;
+
 /// The campaign's progress, into the status every API watcher sees, and into the log.
 struct StatusProgress<'a> {
     shared: &'a Shared,
@@ -499,9 +508,13 @@ struct StatusProgress<'a> {
 
 impl<'a> StatusProgress<'a> {
     fn new(shared: &'a Shared) -> Self {
+        let started_robot_time = shared.telemetry.robot_time();
+        shared
+            .run_started
+            .store(started_robot_time.to_bits(), Ordering::Relaxed);
         let progress = Self {
             shared,
-            started_robot_time: shared.telemetry.robot_time(),
+            started_robot_time,
             started_wall: std::time::Instant::now(),
             finished: 0,
             sphere_span: None,
@@ -521,8 +534,11 @@ impl<'a> StatusProgress<'a> {
             } else {
                 ROBOT_SECONDS_PER_POSE_ESTIMATE
             };
+            // The spheres not begun yet still have their approaches and contacts ahead.
+            let spheres_ahead = 3u32.saturating_sub(s.sphere.max(1)) + u32::from(s.sphere == 0);
             s.campaign_robot_time = robot_time.max(0.0);
-            s.remaining_robot_time = per_pose * f64::from(left);
+            s.remaining_robot_time = per_pose * f64::from(left)
+                + SPHERE_OVERHEAD_ESTIMATE_S * f64::from(if left > 0 { spheres_ahead } else { 0 });
             s.remaining_wall_time = if finished > 0 {
                 wall_time / f64::from(finished) * f64::from(left)
             } else {
@@ -540,6 +556,7 @@ impl Progress for StatusProgress<'_> {
         self.shared
             .status
             .send_modify(|s| s.sphere = sphere as u32 + 1);
+        self.update_estimates();
     }
 
     fn pose_finished(&mut self, key: PoseKey, recorded: bool) {

@@ -115,6 +115,9 @@ pub(crate) struct Shared {
     pub pose_streams: std::sync::atomic::AtomicUsize,
     /// The supervisor saw the loop's heartbeat stand still (a hung robot driver).
     pub loop_stalled: AtomicBool,
+    /// The robot clock when the running campaign's run began (f64 bits; NaN when none runs),
+    /// so a status tells its robot time so far at any moment, not only at the last pose.
+    pub run_started: std::sync::atomic::AtomicU64,
 }
 
 impl Shared {
@@ -178,6 +181,10 @@ impl Shared {
         status.heartbeat = self.telemetry.heartbeat();
         status.robot_time = self.telemetry.robot_time();
         status.external_force = self.telemetry.external_force();
+        let started = f64::from_bits(self.run_started.load(Ordering::Relaxed));
+        if started.is_finite() {
+            status.campaign_robot_time = (status.robot_time - started).max(0.0);
+        }
         status.session = if self.loop_stalled.load(Ordering::Relaxed) {
             "stalled".to_owned()
         } else if self.telemetry.link_lost() {
