@@ -51,14 +51,27 @@ pub fn filter_directives(flag: Option<&str>, environment: Option<&str>) -> Strin
         .to_owned()
 }
 
-/// Installs the process's logger; once per process.
+/// Installs the process's logger; once per process. A bad `--log` is an error; a bad
+/// `RUST_LOG`, set for some other program perhaps, is said once and the default used.
 pub fn init(flag: Option<&str>, format: LogFormat) -> Result<(), LogError> {
     let environment = std::env::var("RUST_LOG").ok();
     let directives = filter_directives(flag, environment.as_deref());
-    let filter = EnvFilter::try_new(&directives).map_err(|e| LogError::Filter {
-        directives: directives.clone(),
-        reason: e.to_string(),
-    })?;
+    let filter = match EnvFilter::try_new(&directives) {
+        Ok(filter) => filter,
+        Err(e) if flag.is_none() => {
+            eprintln!(
+                "warning: RUST_LOG `{}` is not a log filter ({e}); logging {DEFAULT_FILTER}",
+                crate::text::excerpt(&directives)
+            );
+            EnvFilter::new(DEFAULT_FILTER)
+        }
+        Err(e) => {
+            return Err(LogError::Filter {
+                directives: crate::text::excerpt(&directives),
+                reason: e.to_string(),
+            });
+        }
+    };
     let format = match format {
         LogFormat::Auto if stderr_is_journal() => LogFormat::Journal,
         LogFormat::Auto => LogFormat::Text,

@@ -46,6 +46,18 @@ fn a_bad_log_filter_is_refused_and_a_good_one_is_taken() {
         "journal",
     ]);
     assert!(output.status.success());
+    // A RUST_LOG meant for another program does not stop a command: said, and the default used.
+    let output = Command::new(env!("CARGO_BIN_EXE_selfcal"))
+        .args(["config", "default"])
+        .env("RUST_LOG", "selfcal=loud")
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&output.stderr);
+    assert!(output.status.success(), "{stderr}");
+    assert!(
+        stderr.contains("RUST_LOG `selfcal=loud` is not a log filter"),
+        "{stderr}"
+    );
 }
 
 #[test]
