@@ -135,44 +135,47 @@ fn a_tiny_displacement_at_a_tiny_jerk_is_solved() {
     ]]);
 }
 
-/// Whether a 1-DoF plan ends at the target (to 1e-8 of the positions and speeds involved) and
-/// keeps its velocity and acceleration limits (to 1e-9 of them) after its brake, at 10,000
-/// points and every phase boundary.
-fn valid(
-    plan: &selfcal::planner::Trajectory<1>,
-    (start, target, limits): &(DofState, DofState, PositionLimits),
+/// Whether every DoF of a plan ends at its target (to 1e-8 of the positions and speeds
+/// involved) and keeps its velocity and acceleration limits (to 1e-9 of them) after its
+/// brake, at 10,000 points and every phase boundary.
+fn valid<const N: usize>(
+    plan: &selfcal::planner::Trajectory<N>,
+    problem: &PositionInput<N>,
 ) -> bool {
-    let end = plan.at(plan.duration)[0].0;
-    let scale = start.position.abs() + target.position.abs() + limits.max_velocity * plan.duration;
-    let reached = (end.position - target.position).abs() <= 1e-8 * scale
-        && (end.velocity - target.velocity).abs() <= 1e-8 * limits.max_velocity
-        && (end.acceleration - target.acceleration).abs() <= 1e-8 * limits.acceleration.max;
-    let braking = selfcal::planner::position::brake(start, limits);
-    let brake_end: f64 = braking.iter().map(|phase| phase.1).sum();
-    let within = |t: f64| {
-        let state = plan.at(t)[0].0;
-        // Until the brake ends the start may be outside its limits.
-        t <= brake_end
-            || (state.velocity.abs() <= limits.max_velocity * (1.0 + 1e-9)
-                && state.acceleration.abs() <= limits.acceleration.max * (1.0 + 1e-9))
-    };
-    let mut boundary = 0.0;
-    let boundaries = plan.profiles[0].phases().iter().all(|phase| {
-        boundary += phase.duration;
-        within(boundary)
-    });
-    reached && boundaries && (0..=10_000).all(|k| within(plan.duration * f64::from(k) / 1e4))
+    (0..N).all(|i| {
+        let (start, target, limits) = (&problem.current[i], &problem.target[i], &problem.limits[i]);
+        let end = plan.at(plan.duration)[i].0;
+        let scale =
+            start.position.abs() + target.position.abs() + limits.max_velocity * plan.duration;
+        let reached = (end.position - target.position).abs() <= 1e-8 * scale
+            && (end.velocity - target.velocity).abs() <= 1e-8 * limits.max_velocity
+            && (end.acceleration - target.acceleration).abs() <= 1e-8 * limits.acceleration.max;
+        let braking = selfcal::planner::position::brake(start, limits);
+        let brake_end: f64 = braking.iter().map(|phase| phase.1).sum();
+        let within = |t: f64| {
+            let state = plan.at(t)[i].0;
+            // Until the brake ends the start may be outside its limits.
+            t <= brake_end
+                || (state.velocity.abs() <= limits.max_velocity * (1.0 + 1e-9)
+                    && state.acceleration.abs() <= limits.acceleration.max * (1.0 + 1e-9))
+        };
+        let mut boundary = 0.0;
+        let boundaries = plan.profiles[i].phases().iter().all(|phase| {
+            boundary += phase.duration;
+            within(boundary)
+        });
+        reached && boundaries && (0..=10_000).all(|k| within(plan.duration * f64::from(k) / 1e4))
+    })
 }
 
 /// 1-DoF problems at every scale Ruckig accepts: limits log-uniform over 1e-3..1e3 (each on
 /// its own), displacements over 1e-9..1e6, start and target velocities and accelerations up
-/// to the limits (a brake first where the start needs one), targets within them. Returns the
-/// problems Ruckig solves, those ours leaves unsolved, and those ours plans longer or shorter
-/// than Ruckig's by more than 1e-9 relative (each printed).
-fn at_every_scale(cases: u32, seed: u64) -> (u32, u32, u32) {
+/// to the limits (a brake first where the start needs one), targets within them, against
+/// Ruckig: a plan of another duration counts unless it is shorter and valid (Ruckig's miss).
+fn at_every_scale(cases: u32, seed: u64) -> Tally {
     use proptest::prelude::*;
     let log = |lo: f64, hi: f64| (lo.log10()..hi.log10()).prop_map(|e: f64| 10f64.powf(e));
-    let tally = std::cell::Cell::new((0u32, 0u32, 0u32));
+    let tally = std::cell::Cell::new(Tally::default());
     let strategy = (
         (log(1e-3, 1e3), log(1e-3, 1e3), log(1e-3, 1e3)),
         (log(1e-9, 1e6), prop::bool::ANY, -1e3..1e3f64),
@@ -182,52 +185,18 @@ fn at_every_scale(cases: u32, seed: u64) -> (u32, u32, u32) {
         .run(
             &strategy,
             |((v_max, a_max, jerk), (distance, backwards, p0), (v0, a0, vf, af))| {
-                let limits = PositionLimits::symmetric(v_max, a_max, jerk);
-                let start = DofState::new(p0, v0 * v_max, a0 * a_max);
                 let pf = p0 + if backwards { -distance } else { distance };
-                let target = DofState::new(pf, vf * v_max, af * a_max);
+                let (vf, af) = (vf * v_max, af * a_max);
                 // A target the velocity must leave its limits to reach is no problem at all.
-                let arrive = target.velocity
-                    - target.acceleration * target.acceleration.abs() / (2.0 * jerk);
-                if arrive.abs() > v_max {
+                if (vf - af * af.abs() / (2.0 * jerk)).abs() > v_max {
                     return Ok(());
                 }
-                let problem = PositionInput {
-                    current: [start],
-                    target: [target],
-                    limits: [limits],
-                    synchronization: Synchronization::Time,
-                };
-                let Some(theirs) =
-                    common::ruckig_position_duration(&problem, ruckig::Synchronization::Time)
-                else {
-                    return Ok(());
-                };
-                let (mut solved, mut unsolved, mut different) = tally.get();
-                solved += 1;
-                match plan_position(&problem) {
-                    Err(e) => {
-                        unsolved += 1;
-                        println!(
-                            "unsolved ({e}): {start:?} -> {target:?}, {limits:?}; Ruckig {theirs} s"
-                        );
-                    }
-                    Ok(ours) if (ours.duration - theirs).abs() > 1e-9 * theirs => {
-                        // Shorter and valid is Ruckig's miss, not ours.
-                        let problem = (start, target, limits);
-                        let shorter_and_valid = ours.duration < theirs && valid(&ours, &problem);
-                        if !shorter_and_valid {
-                            different += 1;
-                        }
-                        println!(
-                            "ours {} s ({}), Ruckig {theirs} s: {start:?} -> {target:?}, {limits:?}",
-                            ours.duration,
-                            if shorter_and_valid { "shorter, valid" } else { "counted" }
-                        );
-                    }
-                    Ok(_) => {}
-                }
-                tally.set((solved, unsolved, different));
+                let row = symmetric_row(
+                    (p0, v0 * v_max, a0 * a_max),
+                    (pf, vf, af),
+                    (v_max, a_max, jerk),
+                );
+                compare_with_ruckig([row], Compare::AnyDifferenceButValidShorter, &tally);
                 Ok(())
             },
         )
@@ -237,11 +206,9 @@ fn at_every_scale(cases: u32, seed: u64) -> (u32, u32, u32) {
 
 #[test]
 fn one_dof_problems_at_every_scale_are_solved_as_ruckig_solves_them() {
-    let (solved, unsolved, different) = at_every_scale(3_000, 25);
-    println!(
-        "{solved} solved by Ruckig: {unsolved} unsolved by ours, {different} of another duration"
-    );
-    assert_eq!((unsolved, different), (0, 0));
+    let tally = at_every_scale(3_000, 25);
+    println!("{tally:?}");
+    assert_eq!((tally.unsolved, tally.worse), (0, 0));
 }
 
 /// Problems Ruckig solves, those ours leaves unsolved, and those ours plans longer than
@@ -257,6 +224,9 @@ struct Tally {
 enum Compare {
     Longer,
     AnyDifference,
+    /// Another duration, unless ours is shorter and [`valid`]: then Ruckig's plan is the
+    /// longer one, and counted for no one.
+    AnyDifferenceButValidShorter,
 }
 
 /// A DoF's row with symmetric limits.
@@ -291,10 +261,18 @@ fn compare_with_ruckig<const N: usize>(
             let worse = match compare {
                 Compare::Longer => excess > 1e-9,
                 Compare::AnyDifference => excess.abs() > 1e-9,
+                Compare::AnyDifferenceButValidShorter => {
+                    excess > 1e-9 || (excess < -1e-9 && !valid(&ours, &problem))
+                }
             };
             if worse {
                 count.worse += 1;
                 println!("ours {} s, Ruckig {theirs} s: {rows:?}", ours.duration);
+            } else if excess.abs() > 1e-9 {
+                println!(
+                    "ours {} s, shorter and valid; Ruckig {theirs} s: {rows:?}",
+                    ours.duration
+                );
             }
         }
     }
@@ -395,11 +373,9 @@ fn brakes_towards_targets_at_the_velocity_limits_are_as_fast_as_ruckigs() {
 #[test]
 #[ignore = "a million problems: run by hand, figures in docs/PERFORMANCE.md"]
 fn a_million_one_dof_problems_at_every_scale() {
-    let (solved, unsolved, different) = at_every_scale(1_000_000, 30);
-    println!(
-        "{solved} solved by Ruckig: {unsolved} unsolved by ours, {different} of another duration"
-    );
-    assert_eq!((unsolved, different), (0, 0));
+    let tally = at_every_scale(1_000_000, 30);
+    println!("{tally:?}");
+    assert_eq!((tally.unsolved, tally.worse), (0, 0));
 }
 
 /// No candidate: the start's coast velocity lies 4,000 times past the velocity limit, so its

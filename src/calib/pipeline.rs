@@ -174,14 +174,8 @@ pub fn identify(
     };
     let (config, set) = match store {
         Some(folder) => {
-            let (opened, path) = open_store(folder)?;
-            let folder = path.parent().map(Path::to_owned).unwrap_or_default();
-            let config = match config {
-                Some(config) => config,
-                None => stored_config(&opened, &folder)?,
-            };
-            let set = PoseSet::from_store(&opened, config.cell.sphere_centres)?;
-            (config, set)
+            let recordings = Recordings::open(folder, config)?;
+            (recordings.config, recordings.set)
         }
         None => {
             let config = match config {

@@ -87,11 +87,8 @@ const BATCH: usize = 256;
 /// Where an export says how far it is (the command line's progress bar).
 pub trait ExportProgress {
     /// `done` of the campaign's `total` finished poses written.
-    fn poses(&mut self, _done: u64, _total: u64) {}
+    fn poses(&mut self, done: u64, total: u64);
 }
-
-/// An export that reports nothing.
-impl ExportProgress for () {}
 
 /// Calls `each` for every finished pose of the store, in sequence order, and tells `progress`
 /// after each batch.

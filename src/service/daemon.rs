@@ -349,7 +349,6 @@ impl Supervisor {
             s.recorded = counts.recorded;
             s.skipped = counts.skipped;
             s.last_sequence = counts.last_sequence;
-            s.campaign_robot_time = 0.0;
             s.remaining_robot_time = 0.0;
             s.remaining_wall_time = 0.0;
             s.outcome.clear();
@@ -444,7 +443,6 @@ impl Supervisor {
             .run_started
             .store(f64::NAN.to_bits(), Ordering::Relaxed);
         self.shared.status.send_modify(|s| {
-            s.campaign_robot_time = 0.0;
             s.remaining_robot_time = 0.0;
             s.remaining_wall_time = 0.0;
         });
@@ -499,8 +497,8 @@ const SPHERE_OVERHEAD_ESTIMATE_S: f64 = 50.0;
 /// The campaign's progress, into the status every API watcher sees, and into the log.
 struct StatusProgress<'a> {
     shared: &'a Shared,
-    /// Robot time and wall clock when this run started, and the poses it has finished.
-    started_robot_time: f64,
+    /// The wall clock when this run started (its robot clock is `Shared::run_started`, from
+    /// which a status derives the run's robot time), and the poses it has finished.
     started_wall: std::time::Instant,
     finished: u32,
     sphere_span: Option<tracing::span::EnteredSpan>,
@@ -508,13 +506,11 @@ struct StatusProgress<'a> {
 
 impl<'a> StatusProgress<'a> {
     fn new(shared: &'a Shared) -> Self {
-        let started_robot_time = shared.telemetry.robot_time();
         shared
             .run_started
-            .store(started_robot_time.to_bits(), Ordering::Relaxed);
+            .store(shared.telemetry.robot_time().to_bits(), Ordering::Relaxed);
         let progress = Self {
             shared,
-            started_robot_time,
             started_wall: std::time::Instant::now(),
             finished: 0,
             sphere_span: None,
@@ -524,7 +520,8 @@ impl<'a> StatusProgress<'a> {
     }
 
     fn update_estimates(&self) {
-        let robot_time = self.shared.telemetry.robot_time() - self.started_robot_time;
+        let started = f64::from_bits(self.shared.run_started.load(Ordering::Relaxed));
+        let robot_time = self.shared.telemetry.robot_time() - started;
         let wall_time = self.started_wall.elapsed().as_secs_f64();
         let (finished, own_pace) = (self.finished, self.finished >= POSES_BEFORE_OWN_PACE);
         self.shared.status.send_modify(|s| {
@@ -536,7 +533,6 @@ impl<'a> StatusProgress<'a> {
             };
             // The spheres not begun yet still have their approaches and contacts ahead.
             let spheres_ahead = 3u32.saturating_sub(s.sphere.max(1)) + u32::from(s.sphere == 0);
-            s.campaign_robot_time = robot_time.max(0.0);
             s.remaining_robot_time = per_pose * f64::from(left)
                 + SPHERE_OVERHEAD_ESTIMATE_S * f64::from(if left > 0 { spheres_ahead } else { 0 });
             s.remaining_wall_time = if finished > 0 {

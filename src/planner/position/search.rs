@@ -141,16 +141,21 @@ pub(super) struct LastHeld<'a>(pub(super) Arc<'a>);
 /// How many points of a hold's range are tried for the sign change of its duration equation.
 const HOLD_GRID: usize = 16;
 
-/// The hold `h` in `[0, total]` at which `duration(h) + h = total` (`duration(h)`: the
-/// time-optimal motion's that the hold leaves): the first sign change on a grid from zero,
-/// bisected to the float resolution. The equation need not be monotonic (a short motion's
-/// duration changes faster than the hold), so the grid, not one bracket.
-fn hold_filling(total: f64, duration: impl Fn(f64) -> Option<f64>) -> Option<f64> {
+/// The hold `h` in `[0, total]` at which the time-optimal `motion(h)` (the motion the hold
+/// leaves) and the hold last `total` together, and that motion: the first sign change of
+/// `duration(h) + h - total` on a grid from zero, bisected to the float resolution. The
+/// equation need not be monotonic (a short motion's duration changes faster than the hold),
+/// so the grid, not one bracket.
+fn held_motion(
+    total: f64,
+    motion: impl Fn(f64) -> Option<velocity::VelocityPhases>,
+) -> Option<(f64, velocity::VelocityPhases)> {
     // A NaN duration is none, as a non-positive one.
     if total.is_nan() || total <= 0.0 {
         return None;
     }
-    let error = |h: f64| duration(h).map(|d| d + h - total);
+    let error = |h: f64| motion(h).map(|m| m.duration() + h - total);
+    let solved = |h: f64| motion(h).map(|m| (h, m));
     let mut previous: Option<(f64, f64)> = None;
     for k in 0..=HOLD_GRID {
         let h = total * k as f64 / HOLD_GRID as f64;
@@ -159,7 +164,7 @@ fn hold_filling(total: f64, duration: impl Fn(f64) -> Option<f64>) -> Option<f64
             continue;
         };
         if value == 0.0 {
-            return Some(h);
+            return solved(h);
         }
         if let Some((mut lo, value_lo)) = previous
             && (value_lo < 0.0) != (value < 0.0)
@@ -174,7 +179,7 @@ fn hold_filling(total: f64, duration: impl Fn(f64) -> Option<f64>) -> Option<f64
                     None => return None,
                 }
             }
-            return Some(0.5 * (lo + hi));
+            return solved(0.5 * (lo + hi));
         }
         previous = Some((h, value));
     }
@@ -198,10 +203,7 @@ impl Family for FirstHeld<'_> {
                 &arc.limits.acceleration,
             )
         };
-        let Some(hold) = hold_filling(duration - t, |h| rest(h).map(|p| p.duration())) else {
-            return false;
-        };
-        let Some(rest) = rest(hold) else {
+        let Some((hold, rest)) = held_motion(duration - t, rest) else {
             return false;
         };
         sink.reset(*arc.start);
@@ -228,10 +230,7 @@ impl Family for LastHeld<'_> {
                 &arc.limits.acceleration,
             )
         };
-        let Some(hold) = hold_filling(duration - t, |h| first(h).map(|p| p.duration())) else {
-            return false;
-        };
-        let Some(first) = first(hold) else {
+        let Some((hold, first)) = held_motion(duration - t, first) else {
             return false;
         };
         sink.reset(*arc.start);
