@@ -1,5 +1,5 @@
-//! Compiles the cell's gRPC API (`proto/selfcal.proto`) and the MCAP export's messages
-//! (`proto/export.proto`) with protox, a protobuf compiler written in Rust, so a machine needs
+//! Compiles the cell's gRPC API (`proto/selfcal.proto`), the MCAP export's messages
+//! (`proto/export.proto`) and KUKA's FRI messages (`proto/kuka_fri.proto`) with protox, a protobuf compiler written in Rust, so a machine needs
 //! no system `protoc`; and keeps their encoded descriptors in OUT_DIR: the API's for the
 //! daemon's reflection service, the export's as the schema every MCAP file carries.
 
@@ -17,5 +17,12 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         .build_client(false)
         .build_server(false)
         .compile_fds(export)?;
+    // KUKA's FRI messages: prost's code is the simulated robot side's encoder and decoder,
+    // and the independent check of the client's own (src/hal/kuka_fri/messages.rs).
+    let fri = protox::compile(["kuka_fri.proto"], ["proto"])?;
+    tonic_prost_build::configure()
+        .build_client(false)
+        .build_server(false)
+        .compile_fds(fri)?;
     Ok(())
 }

@@ -10,6 +10,7 @@ use nalgebra::{Rotation3, Translation3};
 use selfcal::calib::pipeline;
 use selfcal::config::{Config, DEFAULT_CONFIG_NAME, DEFAULT_CONFIG_TOML};
 use selfcal::model::{ArmConfig, JOINTS, JointVector, Pose, Sign};
+use selfcal::sim::fri_server::Protocol;
 
 #[derive(Parser)]
 #[command(
@@ -201,15 +202,28 @@ struct DryRunArgs {
     #[arg(long)]
     no_calibrate: bool,
     /// Where the simulated robot runs: in this process, or as `selfcal sim-robot` in its own
-    /// process over the FRI-style UDP protocol (real time, loopback).
+    /// process over UDP on loopback in real time, speaking selfcal's FRI-style protocol
+    /// (fri-udp) or KUKA's FRI itself with the Cartesian impedance on this side (kuka-fri).
     #[arg(long, value_enum, default_value_t = BackendArg::Sim)]
     backend: BackendArg,
+    /// The FRI version `--backend kuka-fri` speaks: 1.15 (1.14 to 1.16), 2.5 or 2.7.
+    #[arg(long, default_value = "1.15")]
+    fri_version: selfcal::hal::kuka_fri::FriVersion,
 }
 
 #[derive(Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
 enum BackendArg {
     Sim,
     FriUdp,
+    KukaFri,
+}
+
+#[derive(Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+enum ProtocolArg {
+    /// selfcal's FRI-style protocol (docs/PROTOCOL.md).
+    Selfcal,
+    /// KUKA's Fast Robot Interface, as a Sunrise controller speaks it.
+    KukaFri,
 }
 
 #[derive(clap::Args)]
@@ -235,6 +249,12 @@ struct SimRobotArgs {
     /// Also stop when standard input closes (for a parent process that owns this one).
     #[arg(long)]
     stop_on_stdin_close: bool,
+    /// The protocol to serve.
+    #[arg(long, value_enum, default_value_t = ProtocolArg::Selfcal)]
+    protocol: ProtocolArg,
+    /// The FRI version `--protocol kuka-fri` speaks: 1.15 (1.14 to 1.16), 2.5 or 2.7.
+    #[arg(long, default_value = "1.15")]
+    fri_version: selfcal::hal::kuka_fri::FriVersion,
 }
 
 #[derive(clap::Args)]
@@ -707,10 +727,15 @@ fn dry_run(out: &mut impl Write, args: DryRunArgs) -> Result<ExitCode> {
         },
         robot: match args.backend {
             BackendArg::Sim => dry_run::RobotSide::InProcess,
-            BackendArg::FriUdp => dry_run::RobotSide::Udp {
+            BackendArg::FriUdp | BackendArg::KukaFri => dry_run::RobotSide::Udp {
                 executable: std::env::current_exe()
                     .context("cannot find this executable to start sim-robot")?,
                 relay: None,
+                protocol: if args.backend == BackendArg::KukaFri {
+                    Protocol::KukaFri(args.fri_version)
+                } else {
+                    Protocol::Selfcal
+                },
             },
         },
     };
@@ -862,6 +887,10 @@ fn sim_robot(out: &mut impl Write, args: SimRobotArgs) -> Result<ExitCode> {
         listen: args.listen,
         peer: args.peer,
         max_missed: args.max_missed,
+        protocol: match args.protocol {
+            ProtocolArg::Selfcal => Protocol::Selfcal,
+            ProtocolArg::KukaFri => Protocol::KukaFri(args.fri_version),
+        },
     };
     let mut server = sim_robot::bind(&options)?;
     let stop = selfcal::run::stop_on_signals()?;

@@ -5,17 +5,17 @@ use std::path::{Path, PathBuf};
 
 use selfcal::config::{BackendConfig, Config, ConfigError, DEFAULT_CONFIG_TOML};
 
-/// Writes the default configuration with `from` replaced by `to` (which must occur) into a fresh
-/// folder, and loads it.
-fn load_with(
-    from: &str,
-    to: &str,
-) -> (
+/// A configuration loaded from a file: the result, the file, its text, and the folder that holds it.
+type Loaded = (
     Result<Config, ConfigError>,
     PathBuf,
     String,
     tempfile::TempDir,
-) {
+);
+
+/// Writes the default configuration with `from` replaced by `to` (which must occur) into a fresh
+/// folder, and loads it.
+fn load_with(from: &str, to: &str) -> Loaded {
     assert!(
         DEFAULT_CONFIG_TOML.contains(from),
         "the default config has no {from:?}"
@@ -602,5 +602,70 @@ fn a_huge_value_is_quoted_in_an_error_only_as_an_excerpt() {
         "{} bytes: {}",
         printed.len(),
         &printed[..300]
+    );
+}
+
+/// [`load_with`], the backend switched to kuka-fri (whose table is validated only then).
+fn load_kuka_fri_with(from: &str, to: &str) -> Loaded {
+    let (_, path, text, dir) = load_with(from, to);
+    let text = text.replacen("kind = \"sim\"", "kind = \"kuka-fri\"", 1);
+    std::fs::write(&path, &text).unwrap();
+    (Config::load(&path), path, text, dir)
+}
+
+#[test]
+fn a_kuka_fri_backend_names_its_version_and_a_bad_one_is_refused() {
+    let (result, path, text, _dir) = load_with("kind = \"sim\"", "kind = \"kuka-fri\"");
+    let BackendConfig::KukaFri(fri) = result.unwrap().backend else {
+        panic!("not the kuka-fri backend");
+    };
+    assert_eq!(fri.version, selfcal::hal::kuka_fri::FriVersion::V1_15);
+    assert_eq!(fri.send_period_ms, 1);
+    drop((path, text));
+    let (result, path, text, _dir) = load_kuka_fri_with("version = \"1.15\"", "version = \"3.0\"");
+    check(
+        result,
+        &path,
+        &text,
+        "\"3.0\"",
+        "backend.kuka_fri.version",
+        "not one selfcal speaks: 1.14, 1.15, 1.16, 2.5 or 2.7",
+    );
+    let (result, path, text, _dir) = load_kuka_fri_with(
+        "send_period_ms = 1\n# The controller's",
+        "send_period_ms = 7\n# The controller's",
+    );
+    check(
+        result,
+        &path,
+        &text,
+        "7\n# The controller's",
+        "backend.kuka_fri.send_period_ms",
+        "outside the FRI send periods",
+    );
+}
+
+#[test]
+fn a_kuka_fri_backend_without_its_table_is_refused() {
+    let start = DEFAULT_CONFIG_TOML
+        .find("# Optional unless kind = \"kuka-fri\"")
+        .unwrap();
+    let end = DEFAULT_CONFIG_TOML[start..].find("[store]").unwrap() + start;
+    let text = format!(
+        "{}{}",
+        &DEFAULT_CONFIG_TOML[..start],
+        &DEFAULT_CONFIG_TOML[end..]
+    )
+    .replacen("kind = \"sim\"", "kind = \"kuka-fri\"", 1);
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("cell.toml");
+    std::fs::write(&path, &text).unwrap();
+    check(
+        Config::load(&path),
+        &path,
+        &text,
+        "\"kuka-fri\"\n",
+        "backend.kind",
+        "no [backend.kuka_fri] table",
     );
 }

@@ -21,7 +21,9 @@ use std::sync::{Arc, Mutex};
 use selfcal::campaign::Quiet;
 use selfcal::config::Config;
 use selfcal::hal::fault_proxy::Faults;
+use selfcal::hal::kuka_fri::FriVersion;
 use selfcal::run::dry_run::{self, DryRunOptions, DryRunReport, RobotSide};
+use selfcal::sim::fri_server::Protocol;
 use selfcal::store::{EventKind, PoseKey, PoseStatus, Store};
 
 static ONE_AT_A_TIME: Mutex<()> = Mutex::new(());
@@ -43,9 +45,14 @@ fn campaign(folder: &Path, poses: usize, robot: RobotSide) -> DryRunReport {
 }
 
 fn over_udp(faults: Option<Faults>) -> RobotSide {
+    over(Protocol::Selfcal, faults)
+}
+
+fn over(protocol: Protocol, faults: Option<Faults>) -> RobotSide {
     RobotSide::Udp {
         executable: env!("CARGO_BIN_EXE_selfcal").into(),
         relay: faults,
+        protocol,
     }
 }
 
@@ -146,8 +153,12 @@ fn chaos(loss: f64, seed: u64) -> Faults {
 }
 
 fn lossy_campaign(loss: f64) -> DryRunReport {
+    lossy_campaign_over(Protocol::Selfcal, loss)
+}
+
+fn lossy_campaign_over(protocol: Protocol, loss: f64) -> DryRunReport {
     let dir = tempfile::tempdir().unwrap();
-    let report = campaign(dir.path(), 1, over_udp(Some(chaos(loss, 9))));
+    let report = campaign(dir.path(), 1, over(protocol, Some(chaos(loss, 9))));
     recordings(&report);
     let link = report.link.as_ref().unwrap();
     let proxy = link.proxy.expect("the proxy ran");
@@ -175,6 +186,72 @@ fn lossy_campaign(loss: f64) -> DryRunReport {
 fn one_percent_loss_each_way_with_duplicates_reordering_corruption_and_strangers() {
     let _guard = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
     lossy_campaign(0.01);
+}
+
+#[test]
+#[ignore = "a real-time campaign of about a minute; run by hand"]
+fn over_kuka_fri_2_7_one_percent_loss_each_way_with_duplicates_reordering_corruption_and_strangers()
+{
+    let _guard = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    lossy_campaign_over(Protocol::KukaFri(FriVersion::V2_7), 0.01);
+}
+
+#[test]
+#[ignore = "a real-time campaign of about five minutes; run by hand"]
+fn a_kuka_fri_campaign_of_3_by_27_poses_records_what_the_in_process_one_does() {
+    let _guard = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    let dir = tempfile::tempdir().unwrap();
+    let local = campaign(&dir.path().join("local"), 27, RobotSide::InProcess);
+    let remote = campaign(
+        &dir.path().join("fri"),
+        27,
+        over(Protocol::KukaFri(FriVersion::V1_15), None),
+    );
+    let (local_poses, remote_poses) = (recordings(&local), recordings(&remote));
+    assert_eq!(local_poses.len(), 81);
+    assert_eq!(
+        local_poses.iter().map(|(k, _)| *k).collect::<Vec<_>>(),
+        remote_poses.iter().map(|(k, _)| *k).collect::<Vec<_>>()
+    );
+    let mut differences: Vec<f64> = local_poses
+        .iter()
+        .zip(&remote_poses)
+        .map(|((_, a), (_, b))| (0..7).map(|j| (a[j] - b[j]).abs()).fold(0.0, f64::max))
+        .collect();
+    differences.sort_by(f64::total_cmp);
+    let median = differences[differences.len() / 2];
+    let worst = differences[differences.len() - 1];
+    // Each contact ended at the configured force.
+    let config = Config::paper_default().unwrap();
+    assert_eq!(config.process.contact_force_trigger_n, 7.5);
+    let triggers = |report: &DryRunReport| {
+        let store = Store::open_read_only(&report.store_path).unwrap();
+        store.events(EventKind::Trigger).unwrap().len()
+    };
+    let link = remote.link.as_ref().unwrap();
+    println!(
+        "in-process vs KUKA FRI 1.15: {} poses, mean joints differ by median {median:.2e} rad, \
+         worst {worst:.2e} rad; contacts {} / {}; client {:?}; robot side {}",
+        local_poses.len(),
+        triggers(&local),
+        triggers(&remote),
+        link.client,
+        link.robot_side
+    );
+    // A contact for each coupling: the same ones unless the link dropped (the host did not
+    // schedule a side in time) and a sphere was coupled again.
+    assert!(triggers(&remote) >= triggers(&local) && triggers(&local) >= 3);
+    if robot_counter(&remote, "dropouts") == 0 {
+        assert_eq!(triggers(&local), triggers(&remote));
+    }
+    // Most poses agree to the encoders' noise; the wrist's rotation about the cup's axis,
+    // nearly free at the recording's 5 N/m, settles where its transient left it.
+    assert!(median < 1e-5, "{median}");
+    assert!(worst < 5e-4, "{worst}");
+    assert_eq!(
+        link.client.foreign + link.client.corrupt + link.client.malformed,
+        0
+    );
 }
 
 /// The resident set of this process [kB], from /proc (Linux).
@@ -221,6 +298,7 @@ fn soak_an_hour_of_campaigns_at_one_percent_loss_with_flat_memory() {
             robot: RobotSide::Udp {
                 executable: executable.clone(),
                 relay: Some(faults),
+                protocol: Protocol::Selfcal,
             },
         };
         match dry_run::run(&options, &mut Quiet, Arc::new(AtomicBool::new(false))) {
@@ -280,6 +358,16 @@ fn five_percent_loss_each_way_with_duplicates_reordering_corruption_and_stranger
 #[test]
 #[ignore = "a real-time campaign of about a minute; run by hand"]
 fn a_200_ms_silence_makes_the_robot_hold_and_the_campaign_recover() {
+    silence_makes_the_robot_hold_and_the_campaign_recover(Protocol::Selfcal);
+}
+
+#[test]
+#[ignore = "a real-time campaign of about a minute; run by hand"]
+fn over_kuka_fri_a_200_ms_silence_makes_the_robot_hold_and_the_campaign_recover() {
+    silence_makes_the_robot_hold_and_the_campaign_recover(Protocol::KukaFri(FriVersion::V1_15));
+}
+
+fn silence_makes_the_robot_hold_and_the_campaign_recover(protocol: Protocol) {
     let _guard = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
     let dir = tempfile::tempdir().unwrap();
     let silence_at = 12.0;
@@ -288,7 +376,7 @@ fn a_200_ms_silence_makes_the_robot_hold_and_the_campaign_recover() {
         seed: 3,
         ..Faults::default()
     };
-    let report = campaign(dir.path(), 1, over_udp(Some(faults)));
+    let report = campaign(dir.path(), 1, over(protocol, Some(faults)));
     let link = report.link.as_ref().unwrap();
     println!(
         "silence: {:?}; proxy {:?}; client {:?}; robot side {}",
@@ -385,6 +473,7 @@ fn a_link_cut_twice_for_seconds_through_a_recovery_costs_no_coupling_attempt() {
 /// forever. Returns the client's counters, the sessions it saw, the last state, and the robot
 /// side's statistics.
 fn drive_link(
+    protocol: Protocol,
     faults: Faults,
     (at_least, at_most): (f64, f64),
     target: selfcal::model::JointVector,
@@ -397,7 +486,9 @@ fn drive_link(
 ) {
     use selfcal::hal::fault_proxy::FaultProxy;
     use selfcal::hal::fri_udp::FriUdpBackend;
+    use selfcal::hal::kuka_fri::KukaFriBackend;
     use selfcal::hal::{Backend, Command, CommandMode};
+    use selfcal::run::backend::AnyBackend;
     use selfcal::sim::fri_server::{FriServer, ServerSettings};
     use selfcal::sim::{Cell, Scenario, Simulator};
     use std::net::{SocketAddr, UdpSocket};
@@ -413,8 +504,8 @@ fn drive_link(
     let client_address = client_socket.local_addr().unwrap();
     let proxy_socket = UdpSocket::bind(loopback).unwrap();
     let proxy_address = proxy_socket.local_addr().unwrap();
-    let mut server =
-        FriServer::bind(ServerSettings::new(loopback, proxy_address), simulator).unwrap();
+    let settings = ServerSettings::new(loopback, proxy_address).with_protocol(protocol);
+    let mut server = FriServer::bind(settings, simulator).unwrap();
     let robot_address = server.local_addr().unwrap();
     let proxy = FaultProxy::start(proxy_socket, client_address, robot_address, faults).unwrap();
     let stop = Arc::new(AtomicBool::new(false));
@@ -423,7 +514,21 @@ fn drive_link(
         server.serve(&flag).unwrap();
         server.stats().clone()
     });
-    let mut client = FriUdpBackend::from_socket(client_socket, proxy_address, 1e-3).unwrap();
+    let mut client = match protocol {
+        Protocol::Selfcal => AnyBackend::FriUdp(Box::new(
+            FriUdpBackend::from_socket(client_socket, proxy_address, 1e-3).unwrap(),
+        )),
+        Protocol::KukaFri(version) => AnyBackend::KukaFri(Box::new(
+            KukaFriBackend::from_socket(
+                client_socket,
+                proxy_address,
+                version,
+                1e-3,
+                config.robot_model(),
+            )
+            .unwrap(),
+        )),
+    };
     let mut sessions = Vec::new();
     let mut last = selfcal::hal::RobotState::default();
     let started = Instant::now();
@@ -449,11 +554,20 @@ fn drive_link(
     stop.store(true, Ordering::Relaxed);
     let stats = robot.join().unwrap();
     proxy.stop();
-    (client.stats(), sessions, last, stats)
+    (client.link_stats().unwrap(), sessions, last, stats)
 }
 
 #[test]
 fn the_link_commands_the_arm_and_rejects_bad_datagrams_under_loss() {
+    commands_the_arm_and_rejects_bad_datagrams_under_loss(Protocol::Selfcal);
+}
+
+#[test]
+fn kuka_fri_2_7_commands_the_arm_and_rejects_bad_datagrams_under_loss() {
+    commands_the_arm_and_rejects_bad_datagrams_under_loss(Protocol::KukaFri(FriVersion::V2_7));
+}
+
+fn commands_the_arm_and_rejects_bad_datagrams_under_loss(protocol: Protocol) {
     use selfcal::hal::SessionState;
     let _guard = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
     let home = Config::paper_default().unwrap().process.home_joints;
@@ -474,7 +588,7 @@ fn the_link_commands_the_arm_and_rejects_bad_datagrams_under_loss() {
         ..Faults::default()
     };
     let (client, sessions, last, robot) =
-        drive_link(faults, (3.0, 15.0), target, |sessions, last| {
+        drive_link(protocol, faults, (3.0, 15.0), target, |sessions, last| {
             sessions.contains(&SessionState::CommandingActive)
                 && (last.measured_joints[0] - target[0]).abs() < 1e-3
         });
@@ -508,6 +622,15 @@ fn the_link_commands_the_arm_and_rejects_bad_datagrams_under_loss() {
 
 #[test]
 fn a_silence_ends_the_session_and_commanding_is_earned_back() {
+    silence_ends_the_session_and_commanding_is_earned_back(Protocol::Selfcal);
+}
+
+#[test]
+fn over_kuka_fri_1_15_a_silence_ends_the_session_and_commanding_is_earned_back() {
+    silence_ends_the_session_and_commanding_is_earned_back(Protocol::KukaFri(FriVersion::V1_15));
+}
+
+fn silence_ends_the_session_and_commanding_is_earned_back(protocol: Protocol) {
     use selfcal::hal::SessionState;
     let _guard = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
     let home = Config::paper_default().unwrap().process.home_joints;
@@ -530,9 +653,10 @@ fn a_silence_ends_the_session_and_commanding_is_earned_back() {
             .position(|s| *s != SessionState::CommandingActive)
             .is_some_and(|left| sessions[first + left..].contains(&SessionState::CommandingActive))
     };
-    let (client, sessions, _, robot) = drive_link(faults, (1.5, 15.0), home, |sessions, _| {
-        earned_back(sessions)
-    });
+    let (client, sessions, _, robot) =
+        drive_link(protocol, faults, (1.5, 15.0), home, |sessions, _| {
+            earned_back(sessions)
+        });
     println!("client {client:?}\nsessions {sessions:?}\nrobot side {robot}");
     // 200 ms of 2 ms receives: 100 timeouts, fewer when the host oversleeps each wait.
     assert!(

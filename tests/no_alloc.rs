@@ -414,3 +414,113 @@ fn the_udp_backend_and_the_wire_allocate_nothing() {
         0
     );
 }
+
+#[test]
+fn the_kuka_fri_backend_and_its_impedance_allocate_nothing() {
+    use prost::Message as _;
+    use selfcal::hal::kuka_fri::generated as fri;
+    use selfcal::hal::kuka_fri::{FriVersion, KukaFriBackend, messages};
+    use selfcal::hal::{Backend, Command, CommandMode, Impedance};
+    use std::net::UdpSocket;
+    use std::time::Duration;
+
+    let model = RobotModel::iiwa7_nominal();
+    let q0 = JointVector::from([0.1, 0.5, -0.2, -1.2, 0.3, 0.8, 0.2]);
+    let (psi, _) = model.arm_angle(&q0).unwrap();
+    for version in FriVersion::ALL {
+        let robot = UdpSocket::bind("127.0.0.1:0").unwrap();
+        let mut client = KukaFriBackend::bind(
+            "127.0.0.1:0".parse().unwrap(),
+            robot.local_addr().unwrap(),
+            version,
+            1e-3,
+            model.clone(),
+        )
+        .unwrap();
+        let client_address = client.local_addr().unwrap();
+        let mut answer = [0u8; messages::MAX_DATAGRAM];
+        let joints = |q: &JointVector| {
+            Some(fri::JointValues {
+                value: q.as_slice().to_vec(),
+            })
+        };
+        let mut target = model.tcp(&q0);
+        target.translation.vector.x += 5.0;
+        let commands = [
+            Command {
+                mode: CommandMode::CartesianImpedance,
+                pose: target,
+                arm_angle: psi + 0.05,
+                impedance: Impedance::uniform(500.0, 150.0, 0.7),
+                ..Command::default()
+            },
+            Command {
+                mode: CommandMode::JointPosition,
+                joints: q0,
+                ..Command::default()
+            },
+            Command::default(),
+        ];
+        for sequence in 1..300u32 {
+            let q = q0 + JointVector::repeat(1e-5 * f64::from(sequence % 7));
+            // Monitoring, then commanding: every answer the client gives.
+            let session = if sequence < 50 { 2 } else { 4 };
+            let message = fri::FriMonitoringMessage {
+                header: fri::MessageHeader {
+                    message_identifier: messages::MONITORING_MESSAGE_ID,
+                    sequence_counter: sequence,
+                    reflected_sequence_counter: sequence,
+                },
+                monitor_data: Some(fri::MessageMonitorData {
+                    measured_joint_position: joints(&q),
+                    measured_torque: joints(&q),
+                    external_torque: joints(&JointVector::repeat(0.1)),
+                    timestamp: Some(fri::TimeStamp {
+                        sec: sequence / 1000,
+                        nanosec: (sequence % 1000) * 1_000_000,
+                    }),
+                    ..Default::default()
+                }),
+                connection_info: Some(fri::ConnectionInfo {
+                    session_state: session,
+                    quality: 3,
+                    send_period: Some(1),
+                    receive_multiplier: Some(1),
+                }),
+                ipo_data: (session == 4).then(|| fri::MessageIpoData {
+                    joint_position: joints(&q),
+                    client_command_mode: Some(3),
+                    ..Default::default()
+                }),
+                ..Default::default()
+            };
+            let body = message.encode_to_vec();
+            let datagram = if version.is_framed() {
+                let mut framed = (body.len() as u32).to_le_bytes().to_vec();
+                framed.extend_from_slice(&body);
+                framed.extend_from_slice(&crc32fast::hash(&body).to_le_bytes());
+                framed
+            } else {
+                body
+            };
+            robot.send_to(&datagram, client_address).unwrap();
+            // A corrupted copy too: refused without the heap.
+            let mut corrupt = datagram.clone();
+            corrupt[datagram.len() / 2] ^= 0x5a;
+            robot.send_to(&corrupt, client_address).unwrap();
+            let command = &commands[(sequence as usize / 40) % commands.len()];
+            let allocations = count_allocations(|| {
+                let state = client.receive(Duration::from_millis(50)).unwrap();
+                assert_eq!(state.sequence, u64::from(sequence));
+                client.send(command).unwrap();
+            });
+            assert_eq!(allocations, 0, "FRI {} cycle {sequence}", version.name());
+            let (length, _) = robot.recv_from(&mut answer).unwrap();
+            let unframed = messages::unframe(&answer[..length], version).unwrap();
+            let decoded = fri::FriCommandMessage::decode(unframed).unwrap();
+            assert_eq!(decoded.header.reflected_sequence_counter, sequence);
+            assert_eq!(decoded.command_data.is_some(), session == 4);
+        }
+        assert!(client.stats().sent > 290);
+    }
+}

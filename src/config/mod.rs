@@ -198,6 +198,35 @@ impl SweepGrid {
 pub enum BackendConfig {
     Sim(SimConfig),
     FriUdp(FriUdpConfig),
+    KukaFri(KukaFriConfig),
+}
+
+impl BackendConfig {
+    /// The simulator's seed: the configured one, or 1 for a configuration of a real robot
+    /// (its dry-runs and `sim-robot`).
+    pub fn simulator_seed(&self) -> u64 {
+        match self {
+            BackendConfig::Sim(sim) => sim.seed,
+            BackendConfig::FriUdp(_) | BackendConfig::KukaFri(_) => 1,
+        }
+    }
+
+    /// The robot's cycle [s]: the simulator's step or the link's send period.
+    pub fn period_s(&self) -> f64 {
+        match self {
+            BackendConfig::Sim(sim) => sim.step_s,
+            BackendConfig::FriUdp(udp) => f64::from(udp.send_period_ms) * 1e-3,
+            BackendConfig::KukaFri(fri) => f64::from(fri.send_period_ms) * 1e-3,
+        }
+    }
+
+    /// The simulated cell's scenario file (a simulator backend's only).
+    pub fn scenario(&self) -> Option<&Path> {
+        match self {
+            BackendConfig::Sim(sim) => sim.scenario.as_deref(),
+            BackendConfig::FriUdp(_) | BackendConfig::KukaFri(_) => None,
+        }
+    }
 }
 
 /// How the control loop treats the robot's silence (`[backend]`).
@@ -228,6 +257,16 @@ pub struct FriUdpConfig {
     pub local_address: SocketAddr,
     /// [ms], 1 to 5.
     pub send_period_ms: u32,
+}
+
+/// A KUKA Sunrise controller's FRI session (`[backend.kuka_fri]`).
+#[derive(Clone, Debug, PartialEq)]
+pub struct KukaFriConfig {
+    pub robot_address: SocketAddr,
+    pub local_address: SocketAddr,
+    /// [ms], 1 to 5: the FRI application's send period.
+    pub send_period_ms: u32,
+    pub version: crate::hal::kuka_fri::FriVersion,
 }
 
 #[derive(Clone, Debug, PartialEq)]
@@ -1178,33 +1217,82 @@ fn resolve_backend(
                 ));
             };
             let fri = fri.get_ref();
-            let address = |value: &Spanned<String>, key: &str| {
-                value.get_ref().parse::<SocketAddr>().map_err(|e| {
-                    source.invalid(
-                        value,
-                        key,
-                        format!(
-                            "{:?} is not an IP address and port such as \"127.0.0.1:30200\": {e}",
-                            value.get_ref()
-                        ),
-                    )
-                })
-            };
-            let period = *fri.send_period_ms.get_ref();
-            if !(1..=5).contains(&period) {
-                return Err(source.invalid(
+            Ok(BackendConfig::FriUdp(FriUdpConfig {
+                robot_address: address(
+                    source,
+                    &fri.robot_address,
+                    "backend.fri_udp.robot_address",
+                )?,
+                local_address: address(
+                    source,
+                    &fri.local_address,
+                    "backend.fri_udp.local_address",
+                )?,
+                send_period_ms: send_period(
+                    source,
                     &fri.send_period_ms,
                     "backend.fri_udp.send_period_ms",
-                    format!("{period} ms is outside the FRI send periods of 1 to 5 ms"),
+                )?,
+            }))
+        }
+        BackendKind::KukaFri => {
+            let Some(fri) = &backend.kuka_fri else {
+                return Err(source.invalid(
+                    &backend.kind,
+                    "backend.kind",
+                    "is \"kuka-fri\" but there is no [backend.kuka_fri] table",
                 ));
-            }
-            Ok(BackendConfig::FriUdp(FriUdpConfig {
-                robot_address: address(&fri.robot_address, "backend.fri_udp.robot_address")?,
-                local_address: address(&fri.local_address, "backend.fri_udp.local_address")?,
-                send_period_ms: period,
+            };
+            let fri = fri.get_ref();
+            let version =
+                fri.version.get_ref().parse().map_err(|e: String| {
+                    source.invalid(&fri.version, "backend.kuka_fri.version", e)
+                })?;
+            Ok(BackendConfig::KukaFri(KukaFriConfig {
+                robot_address: address(
+                    source,
+                    &fri.robot_address,
+                    "backend.kuka_fri.robot_address",
+                )?,
+                local_address: address(
+                    source,
+                    &fri.local_address,
+                    "backend.kuka_fri.local_address",
+                )?,
+                send_period_ms: send_period(
+                    source,
+                    &fri.send_period_ms,
+                    "backend.kuka_fri.send_period_ms",
+                )?,
+                version,
             }))
         }
     }
+}
+
+fn address(source: &Source, value: &Spanned<String>, key: &str) -> Result<SocketAddr, ConfigError> {
+    value.get_ref().parse::<SocketAddr>().map_err(|e| {
+        source.invalid(
+            value,
+            key,
+            format!(
+                "{:?} is not an IP address and port such as \"127.0.0.1:30200\": {e}",
+                value.get_ref()
+            ),
+        )
+    })
+}
+
+fn send_period(source: &Source, value: &Spanned<u32>, key: &str) -> Result<u32, ConfigError> {
+    let period = *value.get_ref();
+    if !(1..=5).contains(&period) {
+        return Err(source.invalid(
+            value,
+            key,
+            format!("{period} ms is outside the FRI send periods of 1 to 5 ms"),
+        ));
+    }
+    Ok(period)
 }
 
 /// A file being parsed: its name and text, to turn byte spans into lines and columns.

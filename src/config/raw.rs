@@ -142,6 +142,8 @@ pub enum BackendKind {
     Sim,
     #[serde(rename = "fri-udp")]
     FriUdp,
+    #[serde(rename = "kuka-fri")]
+    KukaFri,
 }
 
 #[derive(Debug, Deserialize, Serialize)]
@@ -156,6 +158,8 @@ pub struct RawBackend {
     pub sim: Option<Spanned<RawSim>>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub fri_udp: Option<Spanned<RawFriUdp>>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub kuka_fri: Option<Spanned<RawKukaFri>>,
 }
 
 #[derive(Debug, Deserialize, Serialize)]
@@ -179,6 +183,15 @@ pub struct RawFriUdp {
     pub robot_address: Spanned<String>,
     pub local_address: Spanned<String>,
     pub send_period_ms: Spanned<u32>,
+}
+
+#[derive(Debug, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct RawKukaFri {
+    pub robot_address: Spanned<String>,
+    pub local_address: Spanned<String>,
+    pub send_period_ms: Spanned<u32>,
+    pub version: Spanned<String>,
 }
 
 #[derive(Debug, Deserialize, Serialize, Clone, Copy, PartialEq, Eq)]

@@ -6,11 +6,10 @@
 //! are dropped and counted, as are corrupted, malformed, stale and duplicated ones. Nothing
 //! here allocates once the socket is open: both buffers are fixed arrays.
 
-use std::io::ErrorKind;
 use std::net::{SocketAddr, UdpSocket};
 use std::time::{Duration, Instant};
 
-use super::{Backend, BackendError, Command, RobotState};
+use super::{Backend, BackendError, Command, RobotState, socket};
 use crate::wire::{self, CommandMessage, Header, MAX_DATAGRAM, Message, Monitoring, Payload};
 
 /// What the link saw, for the operator and the tests.
@@ -83,7 +82,7 @@ pub struct FriUdpBackend {
 }
 
 /// Whether counter `a` is after `b`, across the 32-bit wrap.
-fn is_newer(a: u32, b: u32) -> bool {
+pub(super) fn is_newer(a: u32, b: u32) -> bool {
     (a.wrapping_sub(b) as i32) > 0
 }
 
@@ -122,74 +121,59 @@ impl FriUdpBackend {
     pub fn stats(&self) -> LinkStats {
         self.stats
     }
+}
 
-    /// Sorts one datagram: the monitoring message it carries when it is valid, from the robot
-    /// and newer than anything accepted or kept so far.
-    fn sort(
-        &mut self,
-        length: usize,
-        from: SocketAddr,
-        newest: Option<(u32, Monitoring)>,
-    ) -> Option<(u32, Monitoring)> {
-        if from != self.robot {
-            self.stats.foreign += 1;
-            return None;
-        }
-        let message = match wire::decode(&self.receive_buffer[..length]) {
-            Ok(message) => message,
-            Err(wire::DecodeError::Checksum) => {
-                self.stats.corrupt += 1;
-                return None;
-            }
-            Err(_) => {
-                self.stats.malformed += 1;
-                return None;
-            }
-        };
-        let Payload::Monitoring(monitoring) = message.payload else {
-            self.stats.malformed += 1;
-            return None;
-        };
-        let sequence = message.header.sequence;
-        let floor = newest.map(|(s, _)| s).or(self.last_accepted);
-        if floor.is_some_and(|floor| !is_newer(sequence, floor)) {
-            self.stats.stale += 1;
-            return None;
-        }
-        if newest.is_some() {
-            self.stats.superseded += 1;
-        }
-        Some((sequence, monitoring))
+/// Sorts one datagram from `from`: the monitoring message it carries when it is valid, from
+/// `robot` and newer than anything accepted (`last_accepted`) or kept so far (`newest`); every
+/// refusal counted in `stats`.
+fn sort(
+    stats: &mut LinkStats,
+    robot: SocketAddr,
+    last_accepted: Option<u32>,
+    bytes: &[u8],
+    from: SocketAddr,
+    newest: Option<&(u32, Monitoring)>,
+) -> Option<(u32, Monitoring)> {
+    if from != robot {
+        stats.foreign += 1;
+        return None;
     }
+    let message = match wire::decode(bytes) {
+        Ok(message) => message,
+        Err(wire::DecodeError::Checksum) => {
+            stats.corrupt += 1;
+            return None;
+        }
+        Err(_) => {
+            stats.malformed += 1;
+            return None;
+        }
+    };
+    let Payload::Monitoring(monitoring) = message.payload else {
+        stats.malformed += 1;
+        return None;
+    };
+    let sequence = message.header.sequence;
+    let floor = newest.map(|(s, _)| *s).or(last_accepted);
+    if floor.is_some_and(|floor| !is_newer(sequence, floor)) {
+        stats.stale += 1;
+        return None;
+    }
+    if newest.is_some() {
+        stats.superseded += 1;
+    }
+    Some((sequence, monitoring))
 }
 
 impl Backend for FriUdpBackend {
     fn receive(&mut self, deadline: Duration) -> Result<RobotState, BackendError> {
-        let until = Instant::now() + deadline;
-        let mut newest: Option<(u32, Monitoring)> = None;
-        loop {
-            // Everything already queued, so the newest state wins.
-            loop {
-                match self.socket.recv_from(&mut self.receive_buffer) {
-                    Ok((length, from)) => {
-                        if let Some(found) = self.sort(length, from, newest) {
-                            newest = Some(found);
-                        }
-                    }
-                    Err(e) if e.kind() == ErrorKind::WouldBlock => break,
-                    // ICMP port unreachable from an earlier send shows up here on Linux: the
-                    // robot side is not listening (yet); keep waiting until the deadline.
-                    Err(e) if e.kind() == ErrorKind::ConnectionRefused => continue,
-                    Err(e) => return Err(BackendError::Closed(e.to_string())),
-                }
-            }
-            let remaining = until.saturating_duration_since(Instant::now());
-            if newest.is_some() || remaining.is_zero() {
-                break;
-            }
-            super::socket::wait_readable(&self.socket, remaining)
-                .map_err(|e| BackendError::Closed(e.to_string()))?;
-        }
+        let (stats, robot, last_accepted) = (&mut self.stats, self.robot, self.last_accepted);
+        let newest = socket::receive_newest(
+            &self.socket,
+            &mut self.receive_buffer,
+            deadline,
+            |bytes, from, newest| sort(stats, robot, last_accepted, bytes, from, newest),
+        )?;
         let Some((sequence, monitoring)) = newest else {
             self.stats.timeouts += 1;
             self.silent_receives = self.silent_receives.saturating_add(1);
@@ -218,12 +202,12 @@ impl Backend for FriUdpBackend {
         };
         let length = wire::encode(&message, &mut self.send_buffer)
             .map_err(|e| BackendError::Closed(e.to_string()))?;
-        match self.socket.send_to(&self.send_buffer[..length], self.robot) {
-            Ok(_) => self.stats.sent += 1,
-            // A refused or dropped send costs the robot one answer, which it counts; the next
-            // cycle tries again.
-            Err(_) => self.stats.send_errors += 1,
-        }
+        socket::send_counted(
+            &self.socket,
+            &self.send_buffer[..length],
+            self.robot,
+            &mut self.stats,
+        );
         Ok(())
     }
 

@@ -7,6 +7,8 @@
 
 pub mod fault_proxy;
 pub mod fri_udp;
+pub mod impedance;
+pub mod kuka_fri;
 pub mod socket;
 
 use std::time::Duration;

@@ -6,13 +6,45 @@
 //! origin, `a_{i-1}` slides along that axis, `theta_i` rotates about joint `i`'s z axis, `d_i`
 //! slides along it. So every column is an axis or an axis crossed with a lever arm.
 
-use nalgebra::{SMatrix, Vector3};
+use nalgebra::{Cholesky, Matrix6, SMatrix, Vector3, Vector6};
 
 use super::{JOINTS, JointVector, MdhChain, Pose, RobotModel};
 
 /// Geometric Jacobian of the TCP in the world frame: rows are linear velocity [mm/rad] then
 /// angular velocity [rad/rad], columns the joints.
 pub type JointJacobian = SMatrix<f64, 6, JOINTS>;
+
+/// Regularisation of `J J^T` (linear rows in m/rad) in [`wrench_for_torque`]: far below its
+/// eigenvalues anywhere but at a singularity, where it keeps the solve finite.
+const STATICS_DAMPING: f64 = 1e-9;
+
+/// `jacobian` with its linear rows in m/rad: the units in which its transpose maps a wrench in
+/// N and Nm to joint torques in Nm, and in which `J J^T` is well scaled.
+pub fn in_metres(jacobian: &JointJacobian) -> JointJacobian {
+    let mut scaled = *jacobian;
+    scaled.fixed_rows_mut::<3>(0).scale_mut(1e-3);
+    scaled
+}
+
+/// The wrench at the TCP (the Jacobian's frame: force [N], then moment [Nm]) whose torques
+/// through `jacobian` (linear rows in mm/rad) come closest to `torque` [Nm], least squares;
+/// zero when `J J^T` cannot be factored. What a joint torque exerts at the TCP, and what an
+/// external wrench is estimated from joint torques.
+pub fn wrench_for_torque(jacobian: &JointJacobian, torque: &JointVector) -> Vector6<f64> {
+    let metres = in_metres(jacobian);
+    let mut gram = Matrix6::identity() * STATICS_DAMPING;
+    for column in metres.column_iter() {
+        gram.syger(1.0, &column, &column, 1.0);
+    }
+    Cholesky::new(gram).map_or(Vector6::zeros(), |cholesky| {
+        cholesky.solve(&(metres * torque))
+    })
+}
+
+/// `torque` less what it exerts at the TCP: the part that moves only the null space.
+pub fn null_space_part(jacobian: &JointJacobian, torque: &JointVector) -> JointVector {
+    torque - in_metres(jacobian).tr_mul(&wrench_for_torque(jacobian, torque))
+}
 
 /// Number of MDH parameters: four per joint.
 pub const MDH_PARAMETERS: usize = 4 * JOINTS;

@@ -7,8 +7,10 @@ use std::time::Duration;
 use super::RunError;
 use super::robot_process::RobotProcess;
 use crate::config::{BackendConfig, Config};
-use crate::hal::fri_udp::FriUdpBackend;
+use crate::hal::fri_udp::{FriUdpBackend, LinkStats};
+use crate::hal::kuka_fri::KukaFriBackend;
 use crate::hal::{Backend, BackendError, Command, RobotState};
+use crate::sim::fri_server::Protocol;
 use crate::sim::{Cell, CouplingState, Scenario, ScenarioError, SimBackend, Simulator};
 
 /// The scenario in `stored` (a resumed campaign's own), else in the file at `path`, else the
@@ -56,14 +58,28 @@ pub fn sim_backend(simulator: Simulator, realtime: bool, speed: f64) -> SimBacke
     SimBackend::new(simulator, realtime).with_speed(speed)
 }
 
-/// The client of a `selfcal sim-robot` child, on the socket the child was told to answer.
-pub fn child_client(robot: &mut RobotProcess) -> Result<FriUdpBackend, RunError> {
+/// The client of a `selfcal sim-robot` child, on the socket the child was told to answer,
+/// speaking the child's protocol (over KUKA's FRI, with `config`'s model for the impedance).
+pub fn child_client(robot: &mut RobotProcess, config: &Config) -> Result<AnyBackend, RunError> {
     let socket = robot
         .client_socket
         .take()
         .ok_or_else(|| RunError::Robot("the client socket is gone".into()))?;
-    FriUdpBackend::from_socket(socket, robot.robot_address, robot.period_s)
-        .map_err(RunError::Thread)
+    match robot.protocol {
+        Protocol::Selfcal => {
+            FriUdpBackend::from_socket(socket, robot.robot_address, robot.period_s)
+                .map(|backend| AnyBackend::FriUdp(Box::new(backend)))
+        }
+        Protocol::KukaFri(version) => KukaFriBackend::from_socket(
+            socket,
+            robot.robot_address,
+            version,
+            robot.period_s,
+            config.robot_model(),
+        )
+        .map(|backend| AnyBackend::KukaFri(Box::new(backend))),
+    }
+    .map_err(RunError::Thread)
 }
 
 /// Every backend the control loop drives, behind one type (each boxed: the simulator holds
@@ -71,6 +87,7 @@ pub fn child_client(robot: &mut RobotProcess) -> Result<FriUdpBackend, RunError>
 pub enum AnyBackend {
     Sim(Box<SimBackend>),
     FriUdp(Box<FriUdpBackend>),
+    KukaFri(Box<KukaFriBackend>),
 }
 
 impl Backend for AnyBackend {
@@ -78,6 +95,7 @@ impl Backend for AnyBackend {
         match self {
             Self::Sim(backend) => backend.receive(deadline),
             Self::FriUdp(backend) => backend.receive(deadline),
+            Self::KukaFri(backend) => backend.receive(deadline),
         }
     }
 
@@ -85,6 +103,7 @@ impl Backend for AnyBackend {
         match self {
             Self::Sim(backend) => backend.send(command),
             Self::FriUdp(backend) => backend.send(command),
+            Self::KukaFri(backend) => backend.send(command),
         }
     }
 
@@ -92,11 +111,21 @@ impl Backend for AnyBackend {
         match self {
             Self::Sim(backend) => backend.period(),
             Self::FriUdp(backend) => backend.period(),
+            Self::KukaFri(backend) => backend.period(),
         }
     }
 }
 
 impl AnyBackend {
+    /// The link's counters (a UDP backend's).
+    pub fn link_stats(&self) -> Option<LinkStats> {
+        match self {
+            Self::Sim(_) => None,
+            Self::FriUdp(backend) => Some(backend.stats()),
+            Self::KukaFri(backend) => Some(backend.stats()),
+        }
+    }
+
     /// One line on the robot at the end of a run: the simulated coupling's state, or the link's
     /// counters.
     pub fn last_word(&self) -> String {
@@ -109,6 +138,11 @@ impl AnyBackend {
                 ),
             },
             Self::FriUdp(backend) => format!("link at the end: {}", backend.stats()),
+            Self::KukaFri(backend) => format!(
+                "FRI {} link at the end: {}",
+                backend.version().name(),
+                backend.stats()
+            ),
         }
     }
 }
@@ -130,6 +164,15 @@ pub fn backend_from_config(config: &Config) -> Result<AnyBackend, RunError> {
             f64::from(fri.send_period_ms) * 1e-3,
         )
         .map(|backend| AnyBackend::FriUdp(Box::new(backend)))
+        .map_err(|e| RunError::Robot(format!("cannot bind {}: {e}", fri.local_address))),
+        BackendConfig::KukaFri(fri) => KukaFriBackend::bind(
+            fri.local_address,
+            fri.robot_address,
+            fri.version,
+            f64::from(fri.send_period_ms) * 1e-3,
+            config.robot_model(),
+        )
+        .map(|backend| AnyBackend::KukaFri(Box::new(backend)))
         .map_err(|e| RunError::Robot(format!("cannot bind {}: {e}", fri.local_address))),
     }
 }

@@ -29,6 +29,8 @@ pub enum RobotSide {
     Udp {
         executable: PathBuf,
         relay: Option<crate::hal::fault_proxy::Faults>,
+        /// selfcal's FRI-style protocol, or KUKA's FRI (the impedance on this side).
+        protocol: crate::sim::fri_server::Protocol,
     },
 }
 
@@ -232,7 +234,11 @@ pub fn run(
             let (backend, stats) = shut?;
             (outcome, stats, Some(backend.into_simulator()), None)
         }
-        RobotSide::Udp { executable, relay } => {
+        RobotSide::Udp {
+            executable,
+            relay,
+            protocol,
+        } => {
             let mut robot = RobotProcess::start(
                 executable,
                 config,
@@ -240,8 +246,9 @@ pub fn run(
                 seed,
                 &options.folder,
                 relay.clone(),
+                *protocol,
             )?;
-            let backend = child_client(&mut robot)?;
+            let backend = child_client(&mut robot, config)?;
             // Both ends on one shared machine: its scheduler's pauses, not the link, set how
             // many cycles may go missing (see LOOPBACK_MAX_MISSED).
             loop_settings.max_lost_cycles = loop_settings.max_lost_cycles.max(LOOPBACK_MAX_MISSED);
@@ -252,7 +259,7 @@ pub fn run(
             let outcome = outcome?;
             let (backend, stats) = shut?;
             let link = LinkReport {
-                client: backend.stats(),
+                client: backend.link_stats().unwrap_or_default(),
                 robot_side,
                 proxy,
             };

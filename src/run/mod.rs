@@ -205,10 +205,7 @@ pub fn open_campaign(
     })?;
     let mut store = Store::open(&store_path)?;
     let stored_seed = store.campaign_seed()?;
-    let configured_seed = match &config.backend {
-        crate::config::BackendConfig::Sim(sim) => sim.seed,
-        crate::config::BackendConfig::FriUdp(_) => 1,
-    };
+    let configured_seed = config.backend.simulator_seed();
     let seed = match (stored_seed, seed) {
         (Some(stored), Some(requested)) if stored != requested => {
             return Err(RunError::SeedMismatch {

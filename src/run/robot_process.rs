@@ -9,6 +9,7 @@ use std::process::{Child, ChildStdout, Command, Stdio};
 use super::RunError;
 use crate::config::{Config, DEFAULT_CONFIG_NAME};
 use crate::hal::fault_proxy::{FaultProxy, Faults, ProxyStats};
+use crate::sim::fri_server::Protocol;
 
 /// Cycles missed in a row after which either side gives the link up, in a dry-run over
 /// loopback: 50 ms, not libfranka's 20, because the robot side and the daemon share one
@@ -30,6 +31,8 @@ pub struct RobotProcess {
     /// Where the client sends: the robot side, or the proxy in front of it.
     pub robot_address: SocketAddr,
     pub period_s: f64,
+    /// What the child speaks.
+    pub protocol: Protocol,
     proxy: Option<FaultProxy>,
 }
 
@@ -38,8 +41,8 @@ fn robot_error(message: impl std::fmt::Display) -> RunError {
 }
 
 impl RobotProcess {
-    /// Starts `executable sim-robot` for `config`'s cell with `scenario_text` and `seed`; its
-    /// log goes to `folder/sim-robot.log`.
+    /// Starts `executable sim-robot` for `config`'s cell with `scenario_text` and `seed`,
+    /// speaking `protocol`; its log goes to `folder/sim-robot.log`.
     pub fn start(
         executable: &Path,
         config: &Config,
@@ -47,6 +50,7 @@ impl RobotProcess {
         seed: u64,
         folder: &Path,
         relay: Option<Faults>,
+        protocol: Protocol,
     ) -> Result<Self, RunError> {
         let loopback: SocketAddr = ([127, 0, 0, 1], 0).into();
         let client_socket = UdpSocket::bind(loopback).map_err(robot_error)?;
@@ -71,6 +75,13 @@ impl RobotProcess {
             .arg("--max-missed")
             .arg(LOOPBACK_MAX_MISSED.to_string())
             .arg("--stop-on-stdin-close");
+        if let Protocol::KukaFri(version) = protocol {
+            command
+                .arg("--protocol")
+                .arg("kuka-fri")
+                .arg("--fri-version")
+                .arg(version.name());
+        }
         if config.source != Path::new(DEFAULT_CONFIG_NAME) {
             command.arg("--config").arg(&config.source);
         }
@@ -126,6 +137,7 @@ impl RobotProcess {
             client_socket: Some(client_socket),
             robot_address,
             period_s,
+            protocol,
             proxy,
         })
     }

@@ -7,8 +7,8 @@ use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 
 use super::{RunError, scenario_of, simulator_of};
-use crate::config::{BackendConfig, Config};
-use crate::sim::fri_server::{FriServer, ServerSettings};
+use crate::config::Config;
+use crate::sim::fri_server::{FriServer, Protocol, ServerSettings};
 
 /// What to serve, and to whom.
 #[derive(Clone, Debug)]
@@ -23,17 +23,18 @@ pub struct SimRobotOptions {
     pub peer: SocketAddr,
     /// Answers missed in a row after which commanding ends.
     pub max_missed: u32,
+    pub protocol: Protocol,
 }
 
 /// The robot side, bound and ready to [`FriServer::serve`].
 pub fn bind(options: &SimRobotOptions) -> Result<FriServer, RunError> {
     let (scenario, _) = scenario_of(options.scenario.as_deref(), None)?;
-    let seed = options.seed.unwrap_or(match &options.config.backend {
-        BackendConfig::Sim(sim) => sim.seed,
-        BackendConfig::FriUdp(_) => 1,
-    });
+    let seed = options
+        .seed
+        .unwrap_or(options.config.backend.simulator_seed());
     let simulator = simulator_of(&options.config, scenario, seed)?;
-    let mut settings = ServerSettings::new(options.listen, options.peer);
+    let mut settings =
+        ServerSettings::new(options.listen, options.peer).with_protocol(options.protocol);
     settings.max_missed_in_a_row = options.max_missed;
     FriServer::bind(settings, simulator).map_err(|source| RunError::Listen {
         address: options.listen,

@@ -274,10 +274,7 @@ impl Supervisor {
         let resumed = resume.is_some();
         let name = resume.unwrap_or_else(|| next_campaign_name(&self.shared.store_root));
         let folder = self.shared.store_root.join(&name);
-        let scenario = match &self.config.backend {
-            crate::config::BackendConfig::Sim(sim) => sim.scenario.clone(),
-            crate::config::BackendConfig::FriUdp(_) => None,
-        };
+        let scenario = self.config.backend.scenario().map(Path::to_path_buf);
         let poses = if resumed {
             None
         } else {

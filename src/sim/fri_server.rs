@@ -1,4 +1,5 @@
-//! The robot side of the FRI-style UDP protocol, served by the simulator (`selfcal sim-robot`).
+//! The robot side of the FRI-style UDP protocol, or of KUKA's FRI itself, served by the
+//! simulator (`selfcal sim-robot`).
 //!
 //! On its own clock, once per send period: step the simulated arm on the command in force, send
 //! a monitoring message, and collect answers until the next period. The connection quality is
@@ -6,16 +7,61 @@
 //! docs/PROTOCOL.md), and the session moves through the FRI states: commanding starts only at
 //! GOOD or better, and too many missed answers in a row end it: the arm holds where it is
 //! until the client earns commanding back.
+//!
+//! Speaking KUKA's FRI ([`Protocol::KukaFri`]), it is a Sunrise application running a
+//! joint-impedance overlay at zero stiffness in TORQUE client command mode: it starts the
+//! overlay (COMMANDING_WAIT) once the session is ready, commands (COMMANDING_ACTIVE) after the
+//! client has answered with joint setpoints for a while, steps the arm on the client's joint
+//! torques, and, as a real controller, leaves COMMANDING_ACTIVE when the quality falls below
+//! GOOD. Its messages are prost's code of proto/kuka_fri.proto (this side may allocate: it is
+//! the simulated robot, not the daemon's cycle).
 
 use std::io::ErrorKind;
 use std::net::{SocketAddr, UdpSocket};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
+use prost::Message as _;
+
 use super::Simulator;
 use crate::control::stats::Histogram;
-use crate::hal::{Command, CommandMode, ConnectionQuality, SessionState};
+use crate::hal::kuka_fri::generated as fri;
+use crate::hal::kuka_fri::{FriVersion, messages as fri_messages};
+use crate::hal::{Command, CommandMode, ConnectionQuality, RobotState, SafetyState, SessionState};
+use crate::model::JointVector;
 use crate::wire::{self, Header, MAX_DATAGRAM, Message, Monitoring, Payload};
+
+/// The protocol the robot side speaks.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum Protocol {
+    /// selfcal's own FRI-style protocol ([`crate::wire`]).
+    #[default]
+    Selfcal,
+    /// KUKA's FRI of this version.
+    KukaFri(FriVersion),
+}
+
+/// The command in force, as the protocol carried it.
+#[derive(Clone, Copy, Debug)]
+enum Received {
+    Selfcal(Command),
+    /// An FRI command: its joint setpoint and torques, when it carried them.
+    Fri {
+        joints: Option<JointVector>,
+        torque: Option<JointVector>,
+    },
+}
+
+impl Received {
+    /// Whether the client asks to command: a selfcal command with a mode, an FRI command with
+    /// a joint setpoint.
+    fn commands(&self) -> bool {
+        match self {
+            Received::Selfcal(command) => command.mode != CommandMode::None,
+            Received::Fri { joints, .. } => joints.is_some(),
+        }
+    }
+}
 
 /// How the robot side runs.
 #[derive(Clone, Copy, Debug)]
@@ -29,6 +75,7 @@ pub struct ServerSettings {
     pub window: usize,
     /// Answers in a row, at GOOD or better, before commanding starts.
     pub answers_to_command: u32,
+    pub protocol: Protocol,
 }
 
 impl ServerSettings {
@@ -39,9 +86,25 @@ impl ServerSettings {
             max_missed_in_a_row: 20,
             window: 100,
             answers_to_command: 10,
+            protocol: Protocol::Selfcal,
         }
     }
+
+    /// Serving `protocol`. Over KUKA's FRI commanding ends whenever the quality falls below
+    /// GOOD, so the quality is rated over a second (1000 cycles at 1 kHz) rather than 100 ms: a
+    /// link that loses 1% of its datagrams each way must not be rated FAIR by a chance burst of
+    /// losses in a tenth of a second, as a real controller's would not.
+    pub fn with_protocol(mut self, protocol: Protocol) -> Self {
+        self.protocol = protocol;
+        if let Protocol::KukaFri(_) = protocol {
+            self.window = KUKA_FRI_QUALITY_WINDOW;
+        }
+        self
+    }
 }
+
+/// Cycles the quality is rated over when serving KUKA's FRI.
+pub const KUKA_FRI_QUALITY_WINDOW: usize = 1000;
 
 /// What the robot side saw.
 #[derive(Clone, Debug, Default)]
@@ -168,7 +231,7 @@ pub struct FriServer {
     quality: ConnectionQuality,
     sequence: u32,
     /// The newest command received and its counter.
-    command: Option<(u32, Command)>,
+    command: Option<(u32, Received)>,
     missed_in_a_row: u32,
     answered_in_a_row: u32,
     stats: ServerStats,
@@ -240,26 +303,53 @@ impl FriServer {
 
     /// Steps the arm on the command in force and sends its state.
     fn send_monitoring(&mut self) -> std::io::Result<Instant> {
-        let command = match (self.session, self.command) {
-            (SessionState::CommandingActive, Some((_, command))) => command,
+        let mut torque = None;
+        match (self.session, self.command) {
+            (SessionState::CommandingActive, Some((_, Received::Selfcal(command)))) => {
+                self.simulator.step(&command)
+            }
+            (
+                SessionState::CommandingActive,
+                Some((
+                    _,
+                    Received::Fri {
+                        joints: Some(joints),
+                        torque: Some(client_torque),
+                    },
+                )),
+            ) => {
+                torque = Some(client_torque);
+                self.simulator.step_torque(&joints, &client_torque)
+            }
             // Not commanding: the arm holds where it is.
-            _ => Command::default(),
-        };
-        self.simulator.step(&command);
+            _ => self.simulator.step(&Command::default()),
+        }
         let mut state = *self.simulator.state();
         state.session = self.session;
         state.quality = self.quality;
         self.sequence = self.sequence.wrapping_add(1);
-        let message = Message {
-            header: Header::new(
-                self.sequence,
-                self.command.map_or(0, |(s, _)| s),
-                self.clock.elapsed(),
-            ),
-            payload: Payload::Monitoring(Monitoring::of(&state)),
+        let reflected = self.command.map_or(0, |(s, _)| s);
+        let length = match self.settings.protocol {
+            Protocol::Selfcal => {
+                let message = Message {
+                    header: Header::new(self.sequence, reflected, self.clock.elapsed()),
+                    payload: Payload::Monitoring(Monitoring::of(&state)),
+                };
+                wire::encode(&message, &mut self.send_buffer)
+                    .map_err(|e| std::io::Error::other(e.to_string()))?
+            }
+            Protocol::KukaFri(version) => {
+                let message = fri_monitoring(
+                    &state,
+                    self.sequence,
+                    reflected,
+                    torque.unwrap_or_default(),
+                    version,
+                    self.period,
+                );
+                frame(&message.encode_to_vec(), version, &mut self.send_buffer)?
+            }
         };
-        let length = wire::encode(&message, &mut self.send_buffer)
-            .map_err(|e| std::io::Error::other(e.to_string()))?;
         let sent_at = Instant::now();
         match self
             .socket
@@ -299,22 +389,17 @@ impl FriServer {
                 self.stats.foreign += 1;
                 continue;
             }
-            let message = match wire::decode(&self.receive_buffer[..length]) {
-                Ok(message) => message,
-                Err(wire::DecodeError::Checksum) => {
+            let (sequence, reflected, command) = match self.decode(length) {
+                Ok(decoded) => decoded,
+                Err(Reject::Corrupt) => {
                     self.stats.corrupt += 1;
                     continue;
                 }
-                Err(_) => {
+                Err(Reject::Malformed) => {
                     self.stats.malformed += 1;
                     continue;
                 }
             };
-            let Payload::Command(command) = message.payload else {
-                self.stats.malformed += 1;
-                continue;
-            };
-            let sequence = message.header.sequence;
             if self
                 .command
                 .is_some_and(|(current, _)| (sequence.wrapping_sub(current) as i32) <= 0)
@@ -322,11 +407,65 @@ impl FriServer {
                 self.stats.stale += 1;
                 continue;
             }
-            self.command = Some((sequence, command.command()));
-            if message.header.reflected == self.sequence && latency.is_none() {
+            self.command = Some((sequence, command));
+            if reflected == self.sequence && latency.is_none() {
                 let elapsed = sent_at.elapsed().as_secs_f64();
                 self.stats.latency.record(elapsed);
                 latency = Some(elapsed);
+            }
+        }
+    }
+
+    /// A command datagram's counter, the counter it reflects, and its command.
+    fn decode(&self, length: usize) -> Result<(u32, u32, Received), Reject> {
+        let bytes = &self.receive_buffer[..length];
+        match self.settings.protocol {
+            Protocol::Selfcal => {
+                let message = wire::decode(bytes).map_err(|e| match e {
+                    wire::DecodeError::Checksum => Reject::Corrupt,
+                    _ => Reject::Malformed,
+                })?;
+                let Payload::Command(command) = message.payload else {
+                    return Err(Reject::Malformed);
+                };
+                Ok((
+                    message.header.sequence,
+                    message.header.reflected,
+                    Received::Selfcal(command.command()),
+                ))
+            }
+            Protocol::KukaFri(version) => {
+                let body = fri_messages::unframe(bytes, version).map_err(|e| match e {
+                    fri_messages::DecodeError::Checksum
+                    | fri_messages::DecodeError::FrameLength { .. } => Reject::Corrupt,
+                    _ => Reject::Malformed,
+                })?;
+                let message =
+                    fri::FriCommandMessage::decode(body).map_err(|_| Reject::Malformed)?;
+                if message.header.message_identifier != fri_messages::COMMAND_MESSAGE_ID {
+                    return Err(Reject::Malformed);
+                }
+                let joints_of = |values: &Option<fri::JointValues>| -> Result<_, Reject> {
+                    match values {
+                        None => Ok(None),
+                        Some(values) if values.value.len() == fri_messages::JOINTS => {
+                            Ok(Some(JointVector::from_column_slice(&values.value)))
+                        }
+                        Some(_) => Err(Reject::Malformed),
+                    }
+                };
+                let (joints, torque) = match &message.command_data {
+                    Some(data) => (
+                        joints_of(&data.joint_position)?,
+                        joints_of(&data.joint_torque)?,
+                    ),
+                    None => (None, None),
+                };
+                Ok((
+                    message.header.sequence_counter,
+                    message.header.reflected_sequence_counter,
+                    Received::Fri { joints, torque },
+                ))
             }
         }
     }
@@ -346,10 +485,12 @@ impl FriServer {
         self.quality = self.window.rate(self.period.as_secs_f64());
         self.stats.quality_cycles[self.quality as usize] += 1;
         let good = self.quality >= ConnectionQuality::Good;
-        let wants_command = latency.is_some()
-            && self
-                .command
-                .is_some_and(|(_, c)| c.mode != CommandMode::None);
+        let fri = matches!(self.settings.protocol, Protocol::KukaFri(_));
+        // A Sunrise application starts its FRI overlay as soon as the session is ready; over
+        // selfcal's protocol the client asks by commanding.
+        let wants_command =
+            latency.is_some() && (fri || self.command.is_some_and(|(_, c)| c.commands()));
+        let commands = self.command.is_some_and(|(_, c)| c.commands());
         use SessionState::*;
         let before = self.session;
         self.session = match self.session {
@@ -369,7 +510,14 @@ impl FriServer {
                 }
                 MonitoringReady
             }
-            CommandingWait if self.answered_in_a_row >= self.settings.answers_to_command => {
+            // KUKA's controller leaves commanding below GOOD.
+            CommandingActive if fri && !good => {
+                self.stats.dropouts += 1;
+                MonitoringReady
+            }
+            CommandingWait
+                if self.answered_in_a_row >= self.settings.answers_to_command && commands =>
+            {
                 CommandingActive
             }
             other => other,
@@ -378,6 +526,114 @@ impl FriServer {
             self.stats.transitions += 1;
         }
     }
+}
+
+/// Why a command datagram was dropped.
+enum Reject {
+    Corrupt,
+    Malformed,
+}
+
+/// An FRI monitoring message of `state`, as a Sunrise controller running a joint-impedance
+/// overlay in TORQUE mode fills it (every field KUKA's LBR client reads, and those of
+/// `version`).
+fn fri_monitoring(
+    state: &RobotState,
+    sequence: u32,
+    reflected: u32,
+    commanded_torque: JointVector,
+    version: FriVersion,
+    period: Duration,
+) -> fri::FriMonitoringMessage {
+    let values = |v: &JointVector| {
+        Some(fri::JointValues {
+            value: v.as_slice().to_vec(),
+        })
+    };
+    let commanding = matches!(
+        state.session,
+        SessionState::CommandingWait | SessionState::CommandingActive
+    );
+    let stamp = Duration::from_secs_f64(state.time.max(0.0));
+    let v1 = version == FriVersion::V1_15;
+    fri::FriMonitoringMessage {
+        header: fri::MessageHeader {
+            message_identifier: fri_messages::MONITORING_MESSAGE_ID,
+            sequence_counter: sequence,
+            reflected_sequence_counter: reflected,
+        },
+        robot_info: Some(fri::RobotInfo {
+            number_of_joints: Some(fri_messages::JOINTS as i32),
+            safety_state: Some(match state.safety {
+                SafetyState::Normal => fri::SafetyState::NormalOperation as i32,
+                SafetyState::ProtectiveStop => fri::SafetyState::SafetyStopLevel1 as i32,
+            }),
+            drive_state: vec![fri::DriveState::Active as i32; fri_messages::JOINTS],
+            operation_mode: Some(fri::OperationMode::AutomaticMode as i32),
+            control_mode: Some(fri::ControlMode::JointImpedanceControlmode as i32),
+        }),
+        monitor_data: Some(fri::MessageMonitorData {
+            measured_joint_position: values(&state.measured_joints),
+            measured_torque: values(&state.measured_torque),
+            commanded_joint_position: if v1 {
+                values(&state.commanded_joints)
+            } else {
+                None
+            },
+            commanded_torque: values(&commanded_torque),
+            external_torque: values(&state.external_torque),
+            external_force: (version == FriVersion::V2_7).then(|| fri::CartesianVector {
+                element: state
+                    .external_force
+                    .iter()
+                    .chain(state.external_moment.iter())
+                    .copied()
+                    .collect(),
+            }),
+            read_io_request: Vec::new(),
+            measured_cartesian_pose: None,
+            measured_redundancy_information: None,
+            timestamp: Some(fri::TimeStamp {
+                sec: stamp.as_secs() as u32,
+                nanosec: stamp.subsec_nanos(),
+            }),
+        }),
+        connection_info: Some(fri::ConnectionInfo {
+            session_state: state.session as i32,
+            quality: state.quality as i32,
+            send_period: Some(period.as_millis().max(1) as u32),
+            receive_multiplier: Some(1),
+        }),
+        ipo_data: commanding.then(|| fri::MessageIpoData {
+            joint_position: values(&state.commanded_joints),
+            cartesian_pose: None,
+            redundancy_information: None,
+            client_command_mode: Some(fri::ClientCommandMode::Torque as i32),
+            overlay_type: Some(fri::OverlayType::Joint as i32),
+            tracking_performance: Some(1.0),
+        }),
+        requested_transformations: Vec::new(),
+        end_of_message_data: None,
+    }
+}
+
+/// `message` into `into` as a datagram of `version` (2.7: framed); its length.
+fn frame(message: &[u8], version: FriVersion, into: &mut [u8]) -> std::io::Result<usize> {
+    let overhead = if version.is_framed() { 8 } else { 0 };
+    let length = message.len() + overhead;
+    if length > into.len() {
+        return Err(std::io::Error::other(format!(
+            "an FRI monitoring message of {length} bytes does not fit a datagram"
+        )));
+    }
+    if version.is_framed() {
+        into[..4].copy_from_slice(&(message.len() as u32).to_le_bytes());
+        into[4..4 + message.len()].copy_from_slice(message);
+        into[4 + message.len()..length].copy_from_slice(&crc32fast::hash(message).to_le_bytes());
+    } else {
+        into[..length].copy_from_slice(message);
+    }
+    Ok(length)
 }
 
 #[cfg(test)]

@@ -42,10 +42,10 @@ use rand::{RngExt, SeedableRng};
 use rand_distr::{Distribution, StandardNormal};
 
 use crate::config::Config;
+use crate::hal::impedance::{TcpMotion, cartesian_wrench};
 use crate::hal::{Command, CommandMode, ConnectionQuality, RobotState, SafetyState, SessionState};
 use crate::model::{
     ArmConfig, IIWA7_PAPER_TABLE6, JOINTS, JointVector, MdhChain, MdhRow, Pose, RobotModel,
-    rotation_vector,
 };
 
 pub use backend::SimBackend;
@@ -68,6 +68,10 @@ const THERMAL_UPDATE_S: f64 = 1.0;
 /// placed (the twist changes the weight's levers by micrometres: two passes are exact to
 /// rounding).
 const PLACEMENT_PASSES: usize = 3;
+/// The arm's apparent inertia in the null space of the TCP [kg m^2] under a client's joint
+/// torques (a joint-impedance overlay at zero stiffness, FRI's torque mode): what turns the
+/// torque a client leaves outside the TCP's directions into joint acceleration.
+pub const NULL_SPACE_INERTIA_KG_M2: f64 = 0.5;
 /// After a slip the magnet cannot re-seat for this long [s].
 const SLIP_RECAPTURE_DELAY_S: f64 = 0.5;
 /// A slipping coupling leaves its seat sideways at this speed [mm/s].
@@ -212,6 +216,8 @@ pub struct Simulator {
     /// Joint setpoint while no command is active (where the robot was when it lost it).
     hold_joints: JointVector,
     last_mode: CommandMode,
+    /// The last step was driven by a client's joint torques ([`Simulator::step_torque`]).
+    last_torque_drive: bool,
     last_stiffness: f64,
     holds_since_seating: u32,
     slip_at: Option<f64>,
@@ -332,10 +338,7 @@ impl Cell {
                 _ => {}
             }
         }
-        let step_s = match &config.backend {
-            crate::config::BackendConfig::Sim(sim) => sim.step_s,
-            crate::config::BackendConfig::FriUdp(udp) => f64::from(udp.send_period_ms) * 1e-3,
-        };
+        let step_s = config.backend.period_s();
         let elasticity = &scenario.elasticity;
         let gravity = GravityModel::iiwa7(
             &true_robot.chain,
@@ -480,6 +483,7 @@ impl Simulator {
             reference_config: None,
             hold_joints: start,
             last_mode: CommandMode::None,
+            last_torque_drive: false,
             last_stiffness: f64::INFINITY,
             holds_since_seating: 0,
             slip_at: None,
@@ -634,7 +638,24 @@ impl Simulator {
 
     /// Advances the cell by one step under `command` and measures the new state.
     pub fn step(&mut self, command: &Command) {
+        self.advance(Drive::Command(command));
+    }
+
+    /// Advances the cell by one step with the drives delivering `torque` on top of the
+    /// robot's gravity compensation (a joint-impedance overlay at zero stiffness: FRI's torque
+    /// mode, the Cartesian impedance computed by the client), `joints` the client's joint
+    /// setpoint (reported as commanded), and measures the new state.
+    pub fn step_torque(&mut self, joints: &JointVector, torque: &JointVector) {
+        self.advance(Drive::Torque { joints, torque });
+    }
+
+    fn advance(&mut self, drive: Drive<'_>) {
         let dt = self.cell.step_s;
+        let (mode, torque_drive) = match drive {
+            Drive::Command(command) => (command.mode, false),
+            // The TCP's dynamics are the Cartesian impedance's, driven by the client's torques.
+            Drive::Torque { .. } => (CommandMode::CartesianImpedance, true),
+        };
         let stop_now = self.protective_stop_at(self.time);
         if stop_now && !self.stopped {
             self.counters.protective_stops += 1;
@@ -653,36 +674,43 @@ impl Simulator {
             self.hold_joints = self.q;
             Vector6::zeros()
         } else {
-            if command.mode != self.last_mode {
-                if command.mode == CommandMode::None {
+            if mode != self.last_mode || torque_drive != self.last_torque_drive {
+                if mode == CommandMode::None {
                     self.hold_joints = self.q;
                 }
                 self.reference = None;
                 self.reference_config = None;
             }
-            match command.mode {
-                CommandMode::CartesianImpedance => self.impedance_step(command, dt),
-                CommandMode::JointPosition => self.joint_step(&command.joints, dt),
-                CommandMode::None => {
-                    let hold = self.hold_joints;
-                    self.joint_step(&hold, dt)
-                }
+            match drive {
+                Drive::Command(command) => match command.mode {
+                    CommandMode::CartesianImpedance => self.impedance_step(drive, dt),
+                    CommandMode::JointPosition => self.joint_step(&command.joints, dt),
+                    CommandMode::None => {
+                        let hold = self.hold_joints;
+                        self.joint_step(&hold, dt)
+                    }
+                },
+                Drive::Torque { .. } => self.impedance_step(drive, dt),
             }
         };
-        self.last_mode = command.mode;
+        self.last_mode = mode;
+        self.last_torque_drive = torque_drive;
         self.time += dt;
         self.sequence += 1;
-        self.state.commanded_joints = match command.mode {
-            CommandMode::JointPosition => command.joints,
-            CommandMode::CartesianImpedance => {
-                self.reference.map_or(self.q, |(_, _, reference)| reference)
-            }
-            CommandMode::None => self.hold_joints,
+        self.state.commanded_joints = match drive {
+            Drive::Command(command) => match command.mode {
+                CommandMode::JointPosition => command.joints,
+                CommandMode::CartesianImpedance => {
+                    self.reference.map_or(self.q, |(_, _, reference)| reference)
+                }
+                CommandMode::None => self.hold_joints,
+            },
+            Drive::Torque { joints, .. } => *joints,
         };
         self.state.mode = if self.stopped {
             CommandMode::None
         } else {
-            command.mode
+            mode
         };
         self.measure(&external_wrench);
     }
@@ -810,12 +838,17 @@ impl Simulator {
         q
     }
 
-    fn impedance_step(&mut self, command: &Command, dt: f64) -> Vector6<f64> {
+    /// The TCP as a virtual mass and inertia under the impedance's wrench (the robot's own,
+    /// from a Cartesian command, or the one a client's joint torques exert) and the
+    /// environment's, mapped to joint velocities with the null space regulated.
+    fn impedance_step(&mut self, drive: Drive<'_>, dt: f64) -> Vector6<f64> {
         let dynamics = &self.scenario.dynamics;
         let (mass, inertia) = (dynamics.mass_kg, dynamics.inertia_kg_m2);
         let null_omega = dynamics.null_space_rad_s;
-        let impedance = command.impedance;
-        self.track_holds(impedance.translational.max());
+        if let Drive::Command(command) = drive {
+            // A client's torques carry no stiffness: the scheduled slips count Cartesian holds.
+            self.track_holds(command.impedance.translational.max());
+        }
 
         // Kinematics in the base frame, turned into the world frame once: cheaper than moving
         // every link frame into the world.
@@ -839,20 +872,28 @@ impl Simulator {
         let angular_velocity = base_rotation * velocity.fixed_rows::<3>(3).into_owned();
 
         // Impedance wrench, world frame [N], [Nm]; positions in mm, stiffness in N/m.
-        let setpoint_rotation = command.pose.rotation;
-        let error = setpoint_rotation
-            .inverse_transform_vector(&(command.pose.translation.vector - tcp.coords));
-        let rate = setpoint_rotation.inverse_transform_vector(&linear_velocity);
-        let local_force = Vector3::from_fn(|i, _| {
-            let k = impedance.translational[i];
-            let d = 2.0 * impedance.damping_ratio * (k * mass).sqrt();
-            (k * error[i] - d * rate[i]) * 1e-3
-        });
-        let force = setpoint_rotation * local_force;
-        let rotation_error = rotation_vector(&(setpoint_rotation * flange.rotation.inverse()));
-        let rotational_damping =
-            2.0 * impedance.damping_ratio * (impedance.rotational * inertia).sqrt();
-        let moment = impedance.rotational * rotation_error - rotational_damping * angular_velocity;
+        let (force, moment, null_torque) = match drive {
+            Drive::Command(command) => {
+                let tcp = TcpMotion {
+                    position: tcp.coords,
+                    flange_rotation: flange.rotation,
+                    linear_velocity,
+                    angular_velocity,
+                };
+                let (force, moment) = cartesian_wrench(command, &tcp, mass, inertia);
+                (force, moment, None)
+            }
+            Drive::Torque { torque, .. } => {
+                // The wrench the torque exerts at the TCP, and the rest, which only moves the
+                // null space.
+                let wrench = crate::model::jacobian::wrench_for_torque(&jacobian, torque);
+                let null_torque =
+                    torque - crate::model::jacobian::in_metres(&jacobian).tr_mul(&wrench);
+                let force = base_rotation * wrench.fixed_rows::<3>(0).into_owned();
+                let moment = base_rotation * wrench.fixed_rows::<3>(3).into_owned();
+                (force, moment, Some(null_torque))
+            }
+        };
 
         // The environment, on the true arm: its links where the joints put them.
         let true_base = self.cell.true_robot.base;
@@ -893,7 +934,9 @@ impl Simulator {
                     self.seat_offset = Vector3::from_fn(|_, _| repeatability * normal(rng));
                     self.counters.seatings += 1;
                     self.holds_since_seating = 0;
-                    self.last_stiffness = impedance.translational.max();
+                    if let Drive::Command(command) = drive {
+                        self.last_stiffness = command.impedance.translational.max();
+                    }
                 }
             }
         }
@@ -957,11 +1000,17 @@ impl Simulator {
             let linear = self.true_base_in_nominal_base * true_jacobian.fixed_rows::<3>(0);
             jacobian.fixed_rows_mut::<3>(0).copy_from(&linear);
         }
-        // Null space: a damped spring towards the arm angle's joint vector.
-        let reference = self.null_space_reference(command);
-        let null_velocity = self.qd
-            + ((reference - self.q) * (null_omega * null_omega) - self.qd * (2.0 * null_omega))
-                * dt;
+        // Null space: the robot's damped spring towards the arm angle's joint vector, or the
+        // client's torque on the arm's null-space inertia.
+        let null_acceleration = match (drive, null_torque) {
+            (Drive::Command(command), _) => {
+                let reference = self.null_space_reference(command);
+                (reference - self.q) * (null_omega * null_omega) - self.qd * (2.0 * null_omega)
+            }
+            (Drive::Torque { .. }, Some(null_torque)) => null_torque / NULL_SPACE_INERTIA_KG_M2,
+            (Drive::Torque { .. }, None) => JointVector::zeros(),
+        };
+        let null_velocity = self.qd + null_acceleration * dt;
         let mut target_in_base = Vector6::zeros();
         target_in_base.fixed_rows_mut::<3>(0).copy_from(
             &base_rotation
@@ -990,13 +1039,17 @@ impl Simulator {
         impedance_wrench.fixed_rows_mut::<3>(0).copy_from(&force);
         impedance_wrench.fixed_rows_mut::<3>(3).copy_from(&moment);
         self.torque_jacobian = jacobian;
+        let drive_torque = match drive {
+            Drive::Command(_) => self
+                .torque_jacobian
+                .tr_mul(&wrench_in_base(&base_rotation, &impedance_wrench)),
+            Drive::Torque { torque, .. } => *torque,
+        };
         self.joint_torque = self
             .cell
             .gravity
             .torques(&self.true_frames, &self.cell.down_in_base)
-            + self
-                .torque_jacobian
-                .tr_mul(&wrench_in_base(&base_rotation, &impedance_wrench));
+            + drive_torque;
         self.link = self.cell.joints.link_angles(&self.q, &self.joint_torque);
         let mut external_wrench = Vector6::zeros();
         external_wrench
@@ -1079,6 +1132,17 @@ impl Simulator {
             state.external_moment[i] = external[3 + i] + noise.moment_nm * normal(rng);
         }
     }
+}
+
+/// What drives a step: a command the robot's own controller executes, or a client's joint
+/// torques.
+#[derive(Clone, Copy)]
+enum Drive<'a> {
+    Command(&'a Command),
+    Torque {
+        joints: &'a JointVector,
+        torque: &'a JointVector,
+    },
 }
 
 /// A world-frame wrench in the base frame whose rotation is `base_rotation`, its force times
