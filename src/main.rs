@@ -806,6 +806,12 @@ fn dry_run(out: &mut impl Write, args: DryRunArgs) -> Result<ExitCode> {
         "  cycle compute   {compute} over {} cycles",
         compute.count()
     )?;
+    let planning = &report.stats.planning;
+    writeln!(
+        out,
+        "  joint planning  {planning} over {} plans (beside the loop)",
+        planning.count()
+    )?;
     // On the virtual clock the loop never waits for the robot: there is no wake-up to time.
     if options.realtime {
         writeln!(out, "  wake jitter     {}", report.stats.jitter)?;

@@ -203,9 +203,17 @@ fn position_planning_allocates_nothing() {
 }
 
 /// Runs the control loop on this thread through every motion kind against the simulator,
-/// counting allocations inside `cycle()` only, over at least 100,000 cycles.
+/// counting allocations inside `cycle()` only, over at least 100,000 cycles; under the virtual
+/// clock (the loop waits for a joint move's plan) and in real time (it holds until the plan
+/// comes back from the worker).
 #[test]
 fn the_control_cycle_allocates_nothing_in_any_motion() {
+    for virtual_clock in [true, false] {
+        cycle_allocates_nothing_in_any_motion(virtual_clock);
+    }
+}
+
+fn cycle_allocates_nothing_in_any_motion(virtual_clock: bool) {
     use nalgebra::{Translation3, Vector3};
     use selfcal::config::Config;
     use selfcal::control::{
@@ -239,14 +247,15 @@ fn the_control_cycle_allocates_nothing_in_any_motion() {
         max_lost_cycles: 20,
         receive_timeout_periods: 2.0,
         hold_impedance: Impedance::uniform(500.0, 50.0, 0.7),
-        virtual_clock: true,
+        virtual_clock,
     };
     let mut control = ControlLoop::new(
         SimBackend::new(simulator, false),
         settings,
         request_consumer,
         event_producer,
-    );
+    )
+    .expect("the planner's thread starts");
     let limits = MotionLimits {
         force_n: 40.0,
         time_s: 60.0,
@@ -368,6 +377,8 @@ fn the_control_cycle_allocates_nothing_in_any_motion() {
         "{outcomes:?}"
     );
     assert!(control.stats().cycles >= 100_000);
+    // Both joint moves of every round were planned beside the loop.
+    assert_eq!(control.stats().planning.count(), 2 * round as u64);
 }
 
 #[test]

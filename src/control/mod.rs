@@ -4,12 +4,15 @@
 //! supervisor (lock-free) -> advance the motion -> send the command -> push the sample into the
 //! preallocated event ring if the motion records -> update the compute-time and wake-jitter
 //! histograms. Nothing in the cycle allocates, locks, logs or blocks but the backend's own
-//! receive; a motion's plan is computed once when it starts, into storage the loop owns.
+//! receive; a motion's plan is computed once when it starts, into storage the loop owns, and a
+//! joint move's (the one plan that can take long) on a worker thread beside the loop
+//! ([`planning`]), the joints held until it comes back.
 //!
 //! Every motion carries a force limit, a time limit and a travel limit, and ends with one
 //! [`Outcome`] the campaign acts on.
 
 mod motion;
+mod planning;
 pub mod stats;
 
 use std::sync::Arc;
@@ -28,6 +31,7 @@ use motion::Active;
 pub use motion::{
     CartesianMove, Decouple, Hold, JointMove, Motion, MotionKind, MotionLimits, UntilForce,
 };
+use planning::{PlanReply, PlanRequest, Planner};
 pub use stats::{Histogram, LoopStats};
 
 /// How a motion ended.
@@ -269,13 +273,14 @@ pub fn spawn<B: Backend + 'static>(
     let (event_producer, events) = rtrb::RingBuffer::new(EVENT_CAPACITY);
     let telemetry = Arc::new(Telemetry::default());
     let loop_telemetry = Arc::clone(&telemetry);
+    let mut control = ControlLoop::new(backend, settings, request_consumer, event_producer)?;
+    control.telemetry = loop_telemetry;
     let thread = std::thread::Builder::new()
         .name("selfcal-control".into())
         .spawn(move || {
-            let mut control = ControlLoop::new(backend, settings, request_consumer, event_producer);
-            control.telemetry = loop_telemetry;
             control.run();
-            (control.backend, control.stats)
+            let ControlLoop { backend, stats, .. } = control;
+            (backend, stats)
         })?;
     Ok(ControlHandle {
         requests,
@@ -304,6 +309,10 @@ pub struct ControlLoop<B: Backend> {
     last_wake: Option<Instant>,
     shutdown: bool,
     telemetry: Arc<Telemetry>,
+    planner: Planner,
+    /// This cycle's wait for a plan under the virtual clock, which is the worker's time, not
+    /// the loop's: left out of the cycle's compute (the plan's own time is `stats.planning`).
+    plan_wait: Duration,
 }
 
 impl<B: Backend> ControlLoop<B> {
@@ -312,8 +321,8 @@ impl<B: Backend> ControlLoop<B> {
         settings: LoopSettings,
         requests: rtrb::Consumer<Request>,
         events: rtrb::Producer<Event>,
-    ) -> Self {
-        Self {
+    ) -> std::io::Result<Self> {
+        Ok(Self {
             backend,
             settings,
             requests,
@@ -330,7 +339,9 @@ impl<B: Backend> ControlLoop<B> {
             last_wake: None,
             shutdown: false,
             telemetry: Arc::new(Telemetry::default()),
-        }
+            planner: Planner::spawn()?,
+            plan_wait: Duration::ZERO,
+        })
     }
 
     pub fn run(&mut self) {
@@ -393,12 +404,15 @@ impl<B: Backend> ControlLoop<B> {
         self.telemetry
             .beat(self.lost_in_a_row > self.settings.max_lost_cycles);
         self.take_request();
+        self.take_plans();
         if self.have_state {
             self.advance();
         }
         // A lost answer costs the robot a cycle; there is nothing better to do than to try.
         let _ = self.backend.send(&self.command);
-        self.stats.compute.record(wake.elapsed().as_secs_f64());
+        let compute = wake.elapsed().saturating_sub(self.plan_wait);
+        self.plan_wait = Duration::ZERO;
+        self.stats.compute.record(compute.as_secs_f64());
     }
 
     fn filter_force(&mut self) {
@@ -424,7 +438,7 @@ impl<B: Backend> ControlLoop<B> {
                         continue;
                     }
                     match Active::start(motion, &self.settings.model, &self.state, &self.command) {
-                        Ok(active) => self.active = Some(active),
+                        Ok(active) => self.begin(active),
                         Err(outcome) => self.end(motion.id, outcome),
                     }
                 }
@@ -445,6 +459,58 @@ impl<B: Backend> ControlLoop<B> {
                     self.shutdown = true;
                 }
             }
+        }
+    }
+
+    /// Makes `active` the running motion, asking the planner for its trajectory if it needs
+    /// one; under the virtual clock the plan is waited for here, so the motion starts in this
+    /// cycle as if it had been planned in it.
+    fn begin(&mut self, active: Active) {
+        let id = active.id;
+        let request = active.plan_wanted().map(|input| PlanRequest {
+            motion: id,
+            input: input.clone(),
+        });
+        self.active = Some(active);
+        let Some(request) = request else {
+            return;
+        };
+        if !self.planner.ask(request) {
+            self.active = None;
+            self.end(id, Outcome::PlanFailed);
+            return;
+        }
+        if self.settings.virtual_clock {
+            let began = Instant::now();
+            // Replies come in the order asked: earlier ones are stopped motions'.
+            while let Some(reply) = self.planner.wait() {
+                let ours = reply.motion == id;
+                self.deliver(reply);
+                if ours {
+                    self.plan_wait += began.elapsed();
+                    return;
+                }
+            }
+            self.active = None;
+            self.end(id, Outcome::PlanFailed);
+        }
+    }
+
+    /// Hands the planner's replies to the motion that asked (a stopped motion's are dropped).
+    fn take_plans(&mut self) {
+        while let Some(reply) = self.planner.answer() {
+            self.deliver(reply);
+        }
+    }
+
+    fn deliver(&mut self, reply: PlanReply) {
+        self.stats.planning.record(reply.compute_s);
+        let Some(active) = self.active.as_mut().filter(|a| a.id == reply.motion) else {
+            return;
+        };
+        if let Err(outcome) = active.deliver_plan(reply.trajectory) {
+            self.active = None;
+            self.end(reply.motion, outcome);
         }
     }
 

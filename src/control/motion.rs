@@ -1,5 +1,5 @@
 //! The motions the loop runs: one type per kind, each planned once when it starts and stepped
-//! every cycle.
+//! every cycle (a joint move's plan is computed beside the loop: [`super::planning`]).
 //!
 //! A request names its kind with its parameters ([`MotionKind`]); starting it builds the
 //! running form of that same kind ([`Running`]), which holds what the plan computed (a
@@ -170,10 +170,18 @@ fn command_cartesian(command: &mut Command, impedance: Impedance, pose: Pose, ar
     command.arm_angle = arm_angle;
 }
 
-/// A joint move with its trajectory.
+/// How long a joint move waits for its plan before it gives up [s]: the worker answers in
+/// microseconds; this long means it has stopped.
+const PLAN_WAIT_S: f64 = 0.5;
+
+/// A joint move: its problem until the planner's trajectory comes back, then the trajectory.
 struct RunningJoint {
     target: JointVector,
-    trajectory: Trajectory<JOINTS>,
+    /// Where the joints are held until the trajectory arrives (its start).
+    from: JointVector,
+    input: PositionInput<JOINTS>,
+    /// The trajectory and the motion's elapsed time when it arrived.
+    trajectory: Option<(Trajectory<JOINTS>, f64)>,
 }
 
 impl RunningJoint {
@@ -189,18 +197,23 @@ impl RunningJoint {
             limits: joint_limits(model, goal.velocity_fraction),
             synchronization: Synchronization::Time,
         };
-        let trajectory = plan_position(&input).map_err(|_| Outcome::PlanFailed)?;
         Ok(Self {
             target: goal.target,
-            trajectory,
+            from: *q,
+            input,
+            trajectory: None,
         })
     }
 
     fn step(&self, cycle: &Cycle<'_>, command: &mut Command) -> Option<Outcome> {
-        let t = cycle.elapsed;
-        let duration = self.trajectory.duration;
-        let samples = self.trajectory.at(t.min(duration));
         command.mode = CommandMode::JointPosition;
+        let Some((trajectory, arrived_at)) = &self.trajectory else {
+            command.joints = self.from;
+            return (cycle.elapsed > PLAN_WAIT_S).then_some(Outcome::PlanFailed);
+        };
+        let t = cycle.elapsed - arrived_at;
+        let duration = trajectory.duration;
+        let samples = trajectory.at(t.min(duration));
         command.joints = JointVector::from_fn(|i, _| samples[i].0.position);
         let reached = (cycle.q - self.target).amax() < REACHED_JOINTS;
         if t >= duration && reached {
@@ -490,6 +503,26 @@ impl Active {
             solved: None,
             running,
         })
+    }
+
+    /// The problem this motion waits to have planned beside the loop, if it is a joint move
+    /// whose trajectory has not come yet.
+    pub fn plan_wanted(&self) -> Option<&PositionInput<JOINTS>> {
+        match &self.running {
+            Running::Joint(joint) if joint.trajectory.is_none() => Some(&joint.input),
+            _ => None,
+        }
+    }
+
+    /// Takes the planner's trajectory; the move starts from it in the next step. `None` (no
+    /// plan exists) ends the motion.
+    pub fn deliver_plan(&mut self, trajectory: Option<Trajectory<JOINTS>>) -> Result<(), Outcome> {
+        let Running::Joint(joint) = &mut self.running else {
+            return Ok(());
+        };
+        let trajectory = trajectory.ok_or(Outcome::PlanFailed)?;
+        joint.trajectory = Some((trajectory, self.elapsed));
+        Ok(())
     }
 
     /// Advances one cycle: writes the command, returns the outcome once the motion ends.

@@ -89,6 +89,8 @@ pub struct LoopStats {
     pub compute: Histogram,
     /// Deviation of the time between two wake-ups from the period [s].
     pub jitter: Histogram,
+    /// Joint moves' planning on the worker beside the loop, each plan's own time [s].
+    pub planning: Histogram,
 }
 
 #[cfg(test)]
