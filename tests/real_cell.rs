@@ -265,6 +265,67 @@ fn coverage_of_the_reported_deviations_over_eight_seeds() {
     for (sigmas, seed, name) in worst.iter().take(10) {
         println!("  seed {seed} {name}: {sigmas:.1} sigma");
     }
+    // By parameter: which ones the deviations fail to cover, and by how much (the signed
+    // error in sigmas on each seed: a bias shows as one sign throughout).
+    let mut names: Vec<&String> = all.iter().map(|(_, (name, ..))| name).collect();
+    names.dedup();
+    names.sort();
+    names.dedup();
+    for name in names {
+        let z: Vec<String> = all
+            .iter()
+            .filter(|(_, (n, ..))| n == name)
+            .map(|(_, (_, v, t, s))| format!("{:+.1}", (v - t) / s))
+            .collect();
+        println!("  {name:>8}: {}", z.join(" "));
+    }
+}
+
+/// Coverage with one error source at a time (three seeds each): which source leaves the
+/// parameters further from the truth than their deviations say. About four minutes:
+/// `cargo test --release --test real_cell coverage_by -- --ignored --nocapture`.
+#[test]
+#[ignore]
+fn coverage_by_error_source() {
+    let root = tempfile::tempdir().unwrap();
+    let sources: [(&str, &str); 4] = [
+        ("joint elasticity", "[elasticity]\nenabled = true\n"),
+        ("transmission error", "[transmission]\nenabled = true\n"),
+        ("thermal drift", "[thermal]\nenabled = true\n"),
+        (
+            "tool and base as configured",
+            "[frames]\ntool_sigma_mm = 0.075\nbase_sigma_mm = 0.5\nbase_rotation_sigma_deg = 0.1\n",
+        ),
+    ];
+    for (k, (source, keys)) in sources.iter().enumerate() {
+        let text = ideal_with(keys);
+        let mut all = Vec::new();
+        for seed in 1..=3 {
+            let folder = root.path().join(format!("source-{k}-{seed}"));
+            std::fs::create_dir_all(&folder).unwrap();
+            let o = full_campaign(&folder, Some(&text), seed);
+            all.extend(o.ours_parameters);
+        }
+        let within = all
+            .iter()
+            .filter(|(_, v, t, s)| (v - t).abs() <= 2.0 * s)
+            .count();
+        let mut worst: Vec<_> = all
+            .iter()
+            .map(|(name, v, t, s)| ((v - t) / s, name.clone()))
+            .collect();
+        worst.sort_by(|a, b| b.0.abs().total_cmp(&a.0.abs()));
+        let worst: Vec<String> = worst
+            .iter()
+            .take(6)
+            .map(|(z, name)| format!("{name} {z:+.1}"))
+            .collect();
+        println!(
+            "{source}: {within} of {} within 2 sigma; worst {}",
+            all.len(),
+            worst.join(", ")
+        );
+    }
 }
 
 /// One error source at a time, then all: what each costs the nominal and the calibrated model
