@@ -147,6 +147,9 @@ pub struct LoopSettings {
 pub const EVENT_CAPACITY: usize = 16_384;
 /// Capacity of the request queue.
 pub const REQUEST_CAPACITY: usize = 64;
+/// How long a joint move waits for its plan before it ends with [`Outcome::PlanFailed`]
+/// (wall time: the worker answers in microseconds, this long means it has stopped).
+pub const PLAN_WAIT: Duration = Duration::from_millis(500);
 /// Samples the trigger's moving average spans.
 pub const FORCE_WINDOW: usize = 20;
 
@@ -310,9 +313,16 @@ pub struct ControlLoop<B: Backend> {
     shutdown: bool,
     telemetry: Arc<Telemetry>,
     planner: Planner,
-    /// This cycle's wait for a plan under the virtual clock, which is the worker's time, not
-    /// the loop's: left out of the cycle's compute (the plan's own time is `stats.planning`).
-    plan_wait: Duration,
+    /// This cycle's waits on other threads under the virtual clock (for a plan, for room in
+    /// the event ring): their time, not the loop's, so left out of the cycle's compute (the
+    /// plan's own time is `stats.planning`).
+    waited: Duration,
+    /// The running joint move's plan: its ticket and when it was asked for (none once it came
+    /// or when no plan is awaited).
+    plan_asked: Option<(u64, Instant)>,
+    /// The last plan ticket given: each request gets its own, so a stopped motion's late reply
+    /// can never start another motion, whatever the supervisor's motion ids.
+    plan_ticket: u64,
 }
 
 impl<B: Backend> ControlLoop<B> {
@@ -340,7 +350,9 @@ impl<B: Backend> ControlLoop<B> {
             shutdown: false,
             telemetry: Arc::new(Telemetry::default()),
             planner: Planner::spawn()?,
-            plan_wait: Duration::ZERO,
+            waited: Duration::ZERO,
+            plan_asked: None,
+            plan_ticket: 0,
         })
     }
 
@@ -410,8 +422,8 @@ impl<B: Backend> ControlLoop<B> {
         }
         // A lost answer costs the robot a cycle; there is nothing better to do than to try.
         let _ = self.backend.send(&self.command);
-        let compute = wake.elapsed().saturating_sub(self.plan_wait);
-        self.plan_wait = Duration::ZERO;
+        let compute = wake.elapsed().saturating_sub(self.waited);
+        self.waited = Duration::ZERO;
         self.stats.compute.record(compute.as_secs_f64());
     }
 
@@ -467,11 +479,14 @@ impl<B: Backend> ControlLoop<B> {
     /// cycle as if it had been planned in it.
     fn begin(&mut self, active: Active) {
         let id = active.id;
+        self.plan_ticket += 1;
+        let ticket = self.plan_ticket;
         let request = active.plan_wanted().map(|input| PlanRequest {
-            motion: id,
+            ticket,
             input: input.clone(),
         });
         self.active = Some(active);
+        self.plan_asked = None;
         let Some(request) = request else {
             return;
         };
@@ -480,14 +495,15 @@ impl<B: Backend> ControlLoop<B> {
             self.end(id, Outcome::PlanFailed);
             return;
         }
+        self.plan_asked = Some((ticket, Instant::now()));
         if self.settings.virtual_clock {
             let began = Instant::now();
             // Replies come in the order asked: earlier ones are stopped motions'.
             while let Some(reply) = self.planner.wait() {
-                let ours = reply.motion == id;
+                let ours = reply.ticket == ticket;
                 self.deliver(reply);
                 if ours {
-                    self.plan_wait += began.elapsed();
+                    self.waited += began.elapsed();
                     return;
                 }
             }
@@ -496,21 +512,43 @@ impl<B: Backend> ControlLoop<B> {
         }
     }
 
-    /// Hands the planner's replies to the motion that asked (a stopped motion's are dropped).
+    /// Hands the planner's replies to the motion that asked (a stopped motion's are dropped);
+    /// ends a joint move whose plan has not come within [`PLAN_WAIT`].
     fn take_plans(&mut self) {
         while let Some(reply) = self.planner.answer() {
             self.deliver(reply);
         }
+        if let Some((_, asked)) = self.plan_asked
+            && asked.elapsed() > PLAN_WAIT
+        {
+            self.plan_asked = None;
+            if let Some(id) = self
+                .active
+                .as_ref()
+                .filter(|a| a.plan_wanted().is_some())
+                .map(|a| a.id)
+            {
+                self.active = None;
+                self.end(id, Outcome::PlanFailed);
+            }
+        }
     }
 
+    /// A reply for the motion now running (its ticket the one asked for last) starts it; any
+    /// other is a stopped motion's, dropped.
     fn deliver(&mut self, reply: PlanReply) {
         self.stats.planning.record(reply.compute_s);
-        let Some(active) = self.active.as_mut().filter(|a| a.id == reply.motion) else {
+        if self.plan_asked.map(|(ticket, _)| ticket) != Some(reply.ticket) {
+            return;
+        }
+        self.plan_asked = None;
+        let Some(active) = self.active.as_mut() else {
             return;
         };
         if let Err(outcome) = active.deliver_plan(reply.trajectory) {
+            let id = active.id;
             self.active = None;
-            self.end(reply.motion, outcome);
+            self.end(id, outcome);
         }
     }
 
@@ -572,18 +610,23 @@ impl<B: Backend> ControlLoop<B> {
 
     fn push(&mut self, event: Event) {
         let mut event = event;
+        let mut waiting_since = None;
         loop {
             match self.events.push(event) {
-                Ok(()) => return,
+                Ok(()) => break,
                 Err(rtrb::PushError::Full(back)) => {
                     if !self.settings.virtual_clock {
                         self.stats.dropped_events += 1;
                         return;
                     }
+                    waiting_since.get_or_insert_with(Instant::now);
                     event = back;
                     std::thread::yield_now();
                 }
             }
+        }
+        if let Some(since) = waiting_since {
+            self.waited += since.elapsed();
         }
     }
 }
@@ -613,5 +656,113 @@ fn sample_of(state: &RobotState, impedance: &Impedance, filtered: &Vector3<f64>)
         moment: three(&state.external_moment),
         stiffness: three(&impedance.translational),
         filtered_force: three(filtered),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::hal::ConnectionQuality;
+
+    /// A robot that is where it was commanded to be, in session, one cycle per receive.
+    struct Follower {
+        state: RobotState,
+    }
+
+    impl Backend for Follower {
+        fn receive(&mut self, _deadline: Duration) -> Result<RobotState, BackendError> {
+            self.state.sequence += 1;
+            self.state.time += 0.001;
+            Ok(self.state)
+        }
+
+        fn send(&mut self, command: &Command) -> Result<(), BackendError> {
+            if command.mode == CommandMode::JointPosition {
+                self.state.measured_joints = command.joints;
+            }
+            Ok(())
+        }
+
+        fn period(&self) -> f64 {
+            0.001
+        }
+    }
+
+    fn joint_move(id: u32, target: JointVector) -> Request {
+        Request::Start(Motion {
+            id,
+            kind: MotionKind::Joint(JointMove {
+                target,
+                velocity_fraction: 0.5,
+            }),
+            limits: MotionLimits {
+                force_n: 100.0,
+                time_s: 30.0,
+                travel_mm: f64::INFINITY,
+                anchor: None,
+            },
+            record: false,
+        })
+    }
+
+    /// In real time: the cycle that starts a joint move only holds the joints (its plan is the
+    /// worker's), and a stopped move's plan arriving late never starts the next move, even
+    /// one the supervisor gave the same id.
+    #[test]
+    fn a_stopped_moves_late_plan_never_starts_the_next_one() {
+        let start = JointVector::from_column_slice(&[0.0, 0.5, 0.0, -1.2, 0.0, 0.8, 0.0]);
+        let first_target = JointVector::from_column_slice(&[0.6, 0.2, 0.3, -1.0, 0.2, 0.5, 0.4]);
+        let second_target =
+            JointVector::from_column_slice(&[-0.5, 0.7, -0.2, -1.5, -0.3, 1.0, -0.6]);
+        let robot = Follower {
+            state: RobotState {
+                session: SessionState::CommandingActive,
+                quality: ConnectionQuality::Excellent,
+                measured_joints: start,
+                ..RobotState::default()
+            },
+        };
+        let (mut requests, request_consumer) = rtrb::RingBuffer::new(REQUEST_CAPACITY);
+        let (event_producer, mut events) = rtrb::RingBuffer::new(EVENT_CAPACITY);
+        let settings = LoopSettings {
+            model: RobotModel::iiwa7_nominal(),
+            max_lost_cycles: 20,
+            receive_timeout_periods: 2.0,
+            hold_impedance: Impedance::uniform(500.0, 50.0, 0.7),
+            virtual_clock: false,
+        };
+        let mut control =
+            ControlLoop::new(robot, settings, request_consumer, event_producer).unwrap();
+        control.cycle();
+        requests.push(joint_move(1, first_target)).unwrap();
+        control.cycle();
+        assert_eq!(control.command.mode, CommandMode::JointPosition);
+        assert_eq!(control.command.joints, start, "held while the worker plans");
+        requests.push(Request::Stop).unwrap();
+        control.cycle();
+        // The first move's plan is in the ring by now.
+        std::thread::sleep(Duration::from_millis(100));
+        requests.push(joint_move(1, second_target)).unwrap();
+        let mut ended = Vec::new();
+        for _ in 0..20_000 {
+            control.cycle();
+            while let Ok(event) = events.pop() {
+                if let Event::Ended { outcome, state, .. } = event {
+                    ended.push((outcome, state.measured_joints));
+                }
+            }
+            if ended.len() == 2 {
+                break;
+            }
+        }
+        assert_eq!(ended.len(), 2, "{ended:?}");
+        assert_eq!(ended[0].0, Outcome::Stopped);
+        assert_eq!(ended[1].0, Outcome::Done);
+        assert!(
+            (ended[1].1 - second_target).amax() < 1e-9,
+            "the second move went to its own target: {:?}",
+            ended[1].1
+        );
+        assert_eq!(control.stats.planning.count(), 2);
     }
 }

@@ -170,10 +170,6 @@ fn command_cartesian(command: &mut Command, impedance: Impedance, pose: Pose, ar
     command.arm_angle = arm_angle;
 }
 
-/// How long a joint move waits for its plan before it gives up [s]: the worker answers in
-/// microseconds; this long means it has stopped.
-const PLAN_WAIT_S: f64 = 0.5;
-
 /// A joint move: its problem until the planner's trajectory comes back, then the trajectory.
 struct RunningJoint {
     target: JointVector,
@@ -208,8 +204,9 @@ impl RunningJoint {
     fn step(&self, cycle: &Cycle<'_>, command: &mut Command) -> Option<Outcome> {
         command.mode = CommandMode::JointPosition;
         let Some((trajectory, arrived_at)) = &self.trajectory else {
+            // The loop gives up on a plan that does not come (`control::PLAN_WAIT`).
             command.joints = self.from;
-            return (cycle.elapsed > PLAN_WAIT_S).then_some(Outcome::PlanFailed);
+            return None;
         };
         let t = cycle.elapsed - arrived_at;
         let duration = trajectory.duration;

@@ -25,17 +25,17 @@ const PLAN_CAPACITY: usize = 4;
 /// request; this only bounds a lost wake-up).
 const IDLE_WAIT: Duration = Duration::from_millis(20);
 
-/// A joint move's problem, named by its motion.
+/// A joint move's problem, named by the loop's ticket for it.
 #[derive(Clone, Debug)]
 pub struct PlanRequest {
-    pub motion: u32,
+    pub ticket: u64,
     pub input: PositionInput<JOINTS>,
 }
 
 /// The worker's answer: the trajectory (`None`: no plan exists) and the time it took.
 #[derive(Clone, Debug)]
 pub struct PlanReply {
-    pub motion: u32,
+    pub ticket: u64,
     pub trajectory: Option<Trajectory<JOINTS>>,
     pub compute_s: f64,
 }
@@ -61,7 +61,7 @@ impl Planner {
                         let began = Instant::now();
                         let trajectory = plan_position(&request.input).ok();
                         let mut reply = PlanReply {
-                            motion: request.motion,
+                            ticket: request.ticket,
                             trajectory,
                             compute_s: began.elapsed().as_secs_f64(),
                         };
@@ -139,9 +139,9 @@ mod tests {
     use crate::planner::Synchronization;
     use crate::planner::position::PositionLimits;
 
-    fn request(motion: u32, to: f64) -> PlanRequest {
+    fn request(ticket: u64, to: f64) -> PlanRequest {
         PlanRequest {
-            motion,
+            ticket,
             input: PositionInput {
                 current: [DofState::new(0.0, 0.0, 0.0); JOINTS],
                 target: [DofState::new(to, 0.0, 0.0); JOINTS],
@@ -158,7 +158,7 @@ mod tests {
         assert!(planner.ask(request(8, 1.0)));
         let first = planner.wait().unwrap();
         let second = planner.wait().unwrap();
-        assert_eq!((first.motion, second.motion), (7, 8));
+        assert_eq!((first.ticket, second.ticket), (7, 8));
         let duration = |reply: &PlanReply| reply.trajectory.as_ref().unwrap().duration;
         assert!(
             duration(&second) > duration(&first),
@@ -174,7 +174,7 @@ mod tests {
         bad.input.limits[2] = PositionLimits::symmetric(0.0, 0.0, 0.0);
         assert!(planner.ask(bad));
         let reply = planner.wait().unwrap();
-        assert_eq!(reply.motion, 3);
+        assert_eq!(reply.ticket, 3);
         assert!(reply.trajectory.is_none());
     }
 
