@@ -98,6 +98,13 @@ fn main() {
                             equal += 1;
                         } else {
                             differ += 1;
+                            if differ <= 10 {
+                                println!(
+                                    "  differ: ours {} s, Ruckig's {duration} s ({:+.3e} relative): {problem:?}",
+                                    plan.duration,
+                                    (plan.duration - duration) / duration
+                                );
+                            }
                         }
                     }
                 }
