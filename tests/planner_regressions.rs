@@ -332,42 +332,56 @@ fn synchronised_problems_at_every_scale() {
 /// target acceleration where at a limit; 2 and 3 DoFs, time-synchronised, against Ruckig.
 #[test]
 fn brakes_towards_targets_at_the_velocity_limits_are_as_fast_as_ruckigs() {
-    fn tally<const N: usize>(cases: u32, seed: u64) -> Tally {
-        let tally = std::cell::Cell::new(Tally::default());
-        let one = (
-            (1.0..4.0f64, 5.0..20.0f64, 50.0..500.0f64),
-            (-2.0..2.0f64, -1.2..1.2f64, -1.5..1.5f64),
-            (-2.0..2.0f64, 0usize..3, -0.9..0.9f64),
-        );
-        common::runner(cases, seed)
-            .run(&proptest::collection::vec(one, N), |dofs| {
-                let mut rows = [[0.0; 11]; N];
-                for (row, ((v_max, a_max, jerk), (p0, v0, a0), (pf, kind, inside))) in
-                    rows.iter_mut().zip(dofs)
-                {
-                    let vf = match kind {
-                        0 => -v_max,
-                        1 => v_max,
-                        _ => inside * v_max,
-                    };
-                    *row = symmetric_row(
-                        (p0, v0 * v_max, a0 * a_max),
-                        (pf, vf, 0.0),
-                        (v_max, a_max, jerk),
-                    );
-                }
-                compare_with_ruckig(rows, Compare::Longer, &tally);
-                Ok(())
-            })
-            .unwrap();
-        tally.get()
-    }
-    let two = tally::<2>(3_000, 28);
-    let three = tally::<3>(2_000, 29);
+    let one = (
+        (1.0..4.0f64, 5.0..20.0f64, 50.0..500.0f64),
+        (-2.0..2.0f64, -1.2..1.2f64, -1.5..1.5f64),
+        (-2.0..2.0f64, 0usize..3, -0.9..0.9f64),
+    );
+    type Drawn = ((f64, f64, f64), (f64, f64, f64), (f64, usize, f64));
+    let row = |((v_max, a_max, jerk), (p0, v0, a0), (pf, kind, inside)): Drawn| {
+        let vf = match kind {
+            0 => -v_max,
+            1 => v_max,
+            _ => inside * v_max,
+        };
+        let start = (p0, v0 * v_max, a0 * a_max);
+        Some(symmetric_row(start, (pf, vf, 0.0), (v_max, a_max, jerk)))
+    };
+    let two = none_longer_on::<2, _>(3_000, 28, one.clone(), row);
+    let three = none_longer_on::<3, _>(2_000, 29, one, row);
     println!("2 DoFs {two:?}, 3 DoFs {three:?}");
     for tally in [two, three] {
         assert_eq!((tally.unsolved, tally.worse), (0, 0));
     }
+}
+
+/// `cases` time-synchronised `N`-DoF problems against Ruckig, each DoF's row drawn from `one`
+/// by `row` (`None`: a DoF no motion can bring to its target, and the problem is skipped),
+/// tallied as [`Compare::Longer`].
+fn none_longer_on<const N: usize, S: proptest::strategy::Strategy>(
+    cases: u32,
+    seed: u64,
+    one: S,
+    row: impl Fn(S::Value) -> Option<[f64; 11]>,
+) -> Tally
+where
+    S::Value: Clone + std::fmt::Debug,
+{
+    let tally = std::cell::Cell::new(Tally::default());
+    common::runner(cases, seed)
+        .run(&proptest::collection::vec(one, N), |dofs| {
+            let mut rows = [[0.0; 11]; N];
+            for (slot, dof) in rows.iter_mut().zip(dofs) {
+                let Some(drawn) = row(dof) else {
+                    return Ok(());
+                };
+                *slot = drawn;
+            }
+            compare_with_ruckig(rows, Compare::Longer, &tally);
+            Ok(())
+        })
+        .unwrap();
+    tally.get()
 }
 
 #[test]
@@ -1083,9 +1097,8 @@ fn none_longer_than_ruckigs<const N: usize>(problems: impl IntoIterator<Item = [
     assert_eq!((tally.unsolved, tally.worse), (0, 0), "{tally:?}");
 }
 
-/// [`SEVEN_LONGER`]. Ignored: it fails until the class is solved (issue 25).
+/// [`SEVEN_LONGER`]: they were 0.17% to 18.7% longer than Ruckig's.
 #[test]
-#[ignore]
 fn seven_benchmark_problems_ours_planned_longer() {
     none_longer_than_ruckigs(SEVEN_LONGER);
 }
@@ -1094,10 +1107,11 @@ fn seven_benchmark_problems_ours_planned_longer() {
 /// (whose own minimum is Ruckig's synchronised duration, and equal in ours) and one that ours
 /// cannot plan at that duration. In every pair the second DoF starts with its acceleration
 /// beyond its limit (|a0| above aMax: an acceleration brake first) and ends moving (non-zero
-/// target velocity and acceleration): its candidates read as a blocked interval that is not
-/// one. Ignored: fails until solved (issue 25).
+/// target velocity and acceleration). From the brake's end, at the acceleration limit, the
+/// profile of the duration holds that limit for a while, then makes a motion whose plateau lies
+/// between the limits: no arc family has it (an arc has room on one side only there), so its
+/// candidates read as a blocked interval that is not one. `ArcKind::Hold` has it now.
 #[test]
-#[ignore]
 fn the_seven_reduce_to_pairs_with_a_start_beyond_the_acceleration_limit() {
     let pairs = SEVEN_LONGER
         .iter()
@@ -1108,4 +1122,86 @@ fn the_seven_reduce_to_pairs_with_a_start_beyond_the_acceleration_limit() {
         assert!(other[2].abs() > other[8], "{other:?}");
     }
     none_longer_than_ruckigs(pairs);
+}
+
+/// Starts at or beyond an acceleration limit towards moving targets, the class of
+/// [`SEVEN_LONGER`]: each DoF with iiwa-like limits, its start's acceleration beyond the limit
+/// (up to 2.5 times), at it, or inside, its velocity inside; a target with a velocity and an
+/// acceleration inside the limits; 2 and 3 DoFs, time-synchronised, against Ruckig.
+#[test]
+fn starts_at_or_beyond_the_acceleration_limit_towards_moving_targets() {
+    use proptest::prelude::*;
+    let one = (
+        (0.1..12.0f64, 0.1..12.0f64, 0.1..12.0f64),
+        (
+            -8.0..8.0f64,
+            -0.9..0.9f64,
+            0usize..3,
+            1.0..2.5f64,
+            prop::bool::ANY,
+        ),
+        (-8.0..8.0f64, -0.9..0.9f64, -0.9..0.9f64),
+    );
+    type Drawn = (
+        (f64, f64, f64),
+        (f64, f64, usize, f64, bool),
+        (f64, f64, f64),
+    );
+    let row = |((v_max, a_max, jerk), (p0, v0, kind, beyond, negative), (pf, vf, af)): Drawn| {
+        let sign = if negative { -1.0 } else { 1.0 };
+        let a0 = match kind {
+            0 => sign * beyond,
+            1 => sign,
+            _ => sign * (beyond - 1.0) / 1.5,
+        };
+        let (vf, af) = (vf * v_max, af * a_max);
+        // A target the velocity must leave its limits to reach is no problem at all.
+        if (vf - af * af.abs() / (2.0 * jerk)).abs() > v_max {
+            return None;
+        }
+        let start = (p0, v0 * v_max, a0 * a_max);
+        Some(symmetric_row(start, (pf, vf, af), (v_max, a_max, jerk)))
+    };
+    let two = none_longer_on::<2, _>(20_000, 31, one.clone(), row);
+    let three = none_longer_on::<3, _>(5_000, 32, one, row);
+    println!("2 DoFs {two:?}, 3 DoFs {three:?}");
+    for tally in [two, three] {
+        assert_eq!((tally.unsolved, tally.worse), (0, 0));
+    }
+}
+
+/// Found by the test above: was 5.4835 s, Ruckig 5.1798 s. The second DoF's candidates (1.94,
+/// 2.76 and 5.1798 s) leave the first only 5.1798 s, and the first has a profile of it whose
+/// acceleration holds at 3.37 (neither zero nor a limit) between two ramps of jerk +J, far
+/// from its velocity limits: the held families were tried only at a velocity limit then.
+#[test]
+fn a_hold_between_two_ramps_of_one_jerk_away_from_the_velocity_limits() {
+    as_ruckig([
+        [
+            6.3832099488415635,
+            -7.41794794543737,
+            -5.106541878411763,
+            -7.769685351442061,
+            8.196405803637242,
+            1.3548708774520475,
+            9.895134806888574,
+            -9.895134806888574,
+            5.672735211184289,
+            -5.672735211184289,
+            6.428890823707107,
+        ],
+        [
+            7.478277102636339,
+            -4.828743953012624,
+            -3.9440188684478854,
+            -5.871126988342825,
+            -6.9736105553782854,
+            -2.1022745881594895,
+            8.373480607358633,
+            -8.373480607358633,
+            3.9440188684478854,
+            -3.9440188684478854,
+            8.504700573057425,
+        ],
+    ]);
 }

@@ -26,7 +26,8 @@
 //! - [`prescribed`]: a profile of a prescribed duration (synchronisation): the closed form of
 //!   a cruise at the peak velocity that takes up the spare time first, then the searched
 //!   families (a first or last jerk arc and a motion of the rest; two motions split at fixed
-//!   fractions).
+//!   fractions; a hold at the start's or target's acceleration and a motion of the rest; an
+//!   arc, a hold at the arc's acceleration and a time-optimal motion).
 //! - [`search`]: the one-parameter families and the root search over them (bracketed on a
 //!   coarse grid made safe at the family's kinks, dips and domain edges, narrowed by false
 //!   position); the closed forms' tests compare against it.

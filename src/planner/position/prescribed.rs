@@ -3,7 +3,9 @@
 //! that takes up the spare time (closed form, which has the profile in almost every plan); a
 //! first or last jerk arc and a velocity-interface motion of the rest, the arc's length
 //! searched; two velocity-interface motions of prescribed durations split at fixed fractions,
-//! the peak velocity searched. A duration no family reaches lies in a blocked interval.
+//! the peak velocity searched; a hold at the start's (or target's) acceleration and a motion of
+//! the rest; an arc, a hold and a time-optimal motion (early where a velocity limit is
+//! involved, last elsewhere). A duration no family reaches lies in a blocked interval.
 
 use std::ops::ControlFlow;
 
@@ -20,7 +22,8 @@ use crate::planner::velocity::AccelerationLimits;
 /// velocity `vp` (zero acceleration), a cruise at `vp` that takes up the spare time, and one to
 /// the target, `vp` in closed form; a first or last jerk arc and a motion of the rest of the
 /// duration, the arc's length searched; two velocity-interface motions of prescribed durations
-/// split at a few fractions of the total, `vp` searched.
+/// split at a few fractions of the total, `vp` searched; a hold and a motion of the rest; an
+/// arc, a hold and a time-optimal motion ([`ArcKind`]).
 pub fn step_with_duration(
     original_start: &DofState,
     target: &DofState,
@@ -91,9 +94,10 @@ pub fn step_with_duration_of(
     // An arc, a hold at a constant acceleration, and a motion (or the mirror image): where
     // the target's velocity (or the start's, or its coast velocity) lies at a velocity limit,
     // no profile may pass it, and spare time can only be spent approaching it at a constant
-    // acceleration. Elsewhere a cruise at a peak takes it up; the held families are costly
-    // (a search within a search) and are not tried.
-    if found.borrow().is_none() && at_a_velocity_limit(start, target, limits) {
+    // acceleration, so they come early there; elsewhere a cruise at a peak takes the spare
+    // time up in almost every plan, and they come last.
+    let velocity_limited = at_a_velocity_limit(start, target, limits);
+    if found.borrow().is_none() && velocity_limited {
         let _ = arc_families(start, target, limits, remaining, ArcKind::Held, &mut keep);
     }
     for fraction in [0.5, 0.25, 0.75, 0.1, 0.9, 0.02, 0.98] {
@@ -119,6 +123,22 @@ pub fn step_with_duration_of(
             &mut keep,
         );
     }
+    // A hold at the start's acceleration, then a motion of the rest of the duration (or a
+    // motion, then a hold at the target's): where the start is at an acceleration limit (a
+    // brake's end, above all) the jerk arcs have room on one side only, and the spare time
+    // may have to be spent on the plateau it starts on, the motion's own plateau at an
+    // acceleration between the limits (Ruckig's profiles whose first jerk phase is empty).
+    if found.borrow().is_none() {
+        let _ = arc_families(start, target, limits, remaining, ArcKind::Hold, &mut keep);
+    }
+    // Away from the velocity limits the held families are the last resort: a profile whose
+    // velocity rises (or falls) all along a hold between two ramps of the same jerk, where the
+    // cruise at a peak cannot take the spare time up without leaving the velocity limits or
+    // missing the position. A duration in a blocked interval tries them all in vain; the
+    // closed-form hold keeps that to a few motions a trial point.
+    if found.borrow().is_none() && !velocity_limited {
+        let _ = arc_families(start, target, limits, remaining, ArcKind::Held, &mut keep);
+    }
     let main = found.into_inner()?;
     Some(if braking.is_empty() {
         main
@@ -134,6 +154,9 @@ pub(super) enum ArcKind {
     Plain,
     /// A hold at a constant acceleration between them ([`FirstHeld`], [`LastHeld`]).
     Held,
+    /// No arc, a hold at the start's (or the target's) acceleration instead: [`First`] and
+    /// [`Last`] at zero jerk.
+    Hold,
 }
 
 /// The profiles of a prescribed `duration` whose velocity is monotonic while the acceleration
@@ -153,7 +176,11 @@ pub(super) fn arc_families(
 ) -> ControlFlow<()> {
     let acceleration = &limits.acceleration;
     let longest = |room: f64| (room / acceleration.jerk).min(duration);
-    for jerk in [acceleration.jerk, -acceleration.jerk] {
+    let jerks: &[f64] = match kind {
+        ArcKind::Plain | ArcKind::Held => &[acceleration.jerk, -acceleration.jerk],
+        ArcKind::Hold => &[0.0],
+    };
+    for &jerk in jerks {
         let arc = Arc {
             start,
             target,
@@ -163,8 +190,12 @@ pub(super) fn arc_families(
         };
         let (room, last_room) = arc_rooms(start, target, acceleration, jerk);
         let search = |hi: f64, first: bool, keep: &mut Keep| match (kind, first) {
-            (ArcKind::Plain, true) => solve_family(0.0, hi, &[], target, limits, &First(arc), keep),
-            (ArcKind::Plain, false) => solve_family(0.0, hi, &[], target, limits, &Last(arc), keep),
+            (ArcKind::Plain | ArcKind::Hold, true) => {
+                solve_family(0.0, hi, &[], target, limits, &First(arc), keep)
+            }
+            (ArcKind::Plain | ArcKind::Hold, false) => {
+                solve_family(0.0, hi, &[], target, limits, &Last(arc), keep)
+            }
             (ArcKind::Held, true) => {
                 solve_family(0.0, hi, &[], target, limits, &FirstHeld(arc), keep)
             }
@@ -201,7 +232,10 @@ pub(super) fn arc_rooms(
     acceleration: &AccelerationLimits,
     jerk: f64,
 ) -> (f64, f64) {
-    if jerk > 0.0 {
+    if jerk == 0.0 {
+        // A hold never leaves the acceleration it starts (or ends) at.
+        (f64::INFINITY, f64::INFINITY)
+    } else if jerk > 0.0 {
         (
             acceleration.max - start.acceleration,
             target.acceleration - acceleration.min,

@@ -18,6 +18,7 @@ use std::ops::ControlFlow;
 
 use super::{Cruise, Keep, PositionLimits, through_peak, velocity_part, within_velocity_limits};
 use crate::planner::profile::{DofState, PhaseSink, Profile, Reach};
+use crate::planner::roots::roots_in;
 use crate::planner::velocity;
 
 /// Smallest width, relative to the family's domain, to which a dip is searched for a sign change.
@@ -138,52 +139,67 @@ pub(super) struct FirstHeld<'a>(pub(super) Arc<'a>);
 
 pub(super) struct LastHeld<'a>(pub(super) Arc<'a>);
 
-/// How many points of a hold's range are tried for the sign change of its duration equation.
-const HOLD_GRID: usize = 16;
-
-/// The hold `h` in `[0, total]` at which the time-optimal `motion(h)` (the motion the hold
-/// leaves) and the hold last `total` together, and that motion: the first sign change of
-/// `duration(h) + h - total` on a grid from zero, bisected to the float resolution. The
-/// equation need not be monotonic (a short motion's duration changes faster than the hold),
-/// so the grid, not one bracket.
-fn held_motion(
+/// The hold `h` in `[0, total]` at which a hold at acceleration `held` and the time-optimal
+/// velocity-interface motion it leaves last `total` together, and that motion; the smallest
+/// such `h`. The motion goes from acceleration `from` to `to` through a velocity change of
+/// `change - held * h` (the hold moves the velocity the motion starts or ends at), and
+/// `motion(h)` builds it.
+///
+/// In closed form: the motion's duration is one of the time-optimal shapes' (two ramps meeting
+/// at a peak, or at a limit with a plateau; either first jerk), so `duration(h) + h = total` is
+/// a quadratic (a peak: its square is linear in the velocity change) or linear (a plateau) in
+/// `h` for each. Every root of every shape in the range is built and the smallest whose motion
+/// really lasts what the root says is kept: squaring admits roots of the wrong sign, and a
+/// root of one shape's equation where the motion takes another shape is no root. A failing
+/// search (a duration in a blocked interval) tries the held families at every point of its
+/// grid, so the hold must cost a handful of motions, not a search of its own.
+pub(super) fn held_motion(
     total: f64,
+    held: f64,
+    (from, to, change): (f64, f64, f64),
+    limits: &velocity::AccelerationLimits,
     motion: impl Fn(f64) -> Option<velocity::VelocityPhases>,
 ) -> Option<(f64, velocity::VelocityPhases)> {
     // A NaN duration is none, as a non-positive one.
     if total.is_nan() || total <= 0.0 {
         return None;
     }
-    let error = |h: f64| motion(h).map(|m| m.duration() + h - total);
-    let solved = |h: f64| motion(h).map(|m| (h, m));
-    let mut previous: Option<(f64, f64)> = None;
-    for k in 0..=HOLD_GRID {
-        let h = total * k as f64 / HOLD_GRID as f64;
-        let Some(value) = error(h) else {
-            previous = None;
-            continue;
-        };
-        if value == 0.0 {
-            return solved(h);
+    let jerk = limits.jerk;
+    // A root a rounding outside the range is its edge.
+    let slack = 1e-12 * total.max(1.0);
+    let mut roots = arrayvec::ArrayVec::<f64, 6>::new();
+    for (first_jerk, limit) in [(jerk, limits.max), (-jerk, limits.min)] {
+        // Two ramps meeting at a peak p: p^2 = j1 dv + (from^2 + to^2) / 2 and the duration
+        // (2 p - from - to) / j1. With u = total - h and dv = change - held (total - u):
+        // (j1 u + from + to)^2 = 4 (j1 dv + (from^2 + to^2) / 2), a quadratic in u.
+        let sum = from + to;
+        let squares = 0.5 * (from * from + to * to);
+        let quadratic = jerk * jerk;
+        let linear = 2.0 * first_jerk * sum - 4.0 * first_jerk * held;
+        let constant = sum * sum - 4.0 * first_jerk * (change - held * total) - 4.0 * squares;
+        let peaks = roots_in(&[constant, linear, quadratic], -slack, total + slack);
+        for u in peaks.into_iter().take(2) {
+            let _ = roots.try_push(total - u);
         }
-        if let Some((mut lo, value_lo)) = previous
-            && (value_lo < 0.0) != (value < 0.0)
-        {
-            let mut hi = h;
-            let below = value_lo < 0.0;
-            while hi - lo > 2.0 * f64::EPSILON * hi {
-                let middle = 0.5 * (lo + hi);
-                match error(middle) {
-                    Some(at) if (at < 0.0) == below => lo = middle,
-                    Some(_) => hi = middle,
-                    None => return None,
-                }
-            }
-            return solved(0.5 * (lo + hi));
+        // A plateau at the limit: (2 L - from - to) / j1 + (dv - ramps) / L + h = total, with
+        // ramps the velocity change of the two ramps to and from L; linear in h.
+        let ramps = (2.0 * limit * limit - from * from - to * to) / (2.0 * first_jerk);
+        let ramp_time = (2.0 * limit - sum) / first_jerk;
+        let slope = 1.0 - held / limit;
+        if slope != 0.0 {
+            let _ = roots.try_push((total - ramp_time - (change - ramps) / limit) / slope);
         }
-        previous = Some((h, value));
     }
-    None
+    roots.sort_unstable_by(f64::total_cmp);
+    roots
+        .iter()
+        .filter(|&&h| h >= -slack && h <= total + slack)
+        .map(|&h| h.clamp(0.0, total))
+        .find_map(|h| {
+            let rest = motion(h)?;
+            let error = rest.duration() + h - total;
+            (error.abs() <= 1e-10 * total.max(1.0)).then_some((h, rest))
+        })
 }
 
 impl Family for FirstHeld<'_> {
@@ -203,7 +219,10 @@ impl Family for FirstHeld<'_> {
                 &arc.limits.acceleration,
             )
         };
-        let Some((hold, rest)) = held_motion(duration - t, rest) else {
+        let change = arc.target.velocity - middle.velocity;
+        let shape = (held, arc.target.acceleration, change);
+        let limits = &arc.limits.acceleration;
+        let Some((hold, rest)) = held_motion(duration - t, held, shape, limits, rest) else {
             return false;
         };
         sink.reset(*arc.start);
@@ -230,7 +249,10 @@ impl Family for LastHeld<'_> {
                 &arc.limits.acceleration,
             )
         };
-        let Some((hold, first)) = held_motion(duration - t, first) else {
+        let change = arc_start.velocity - arc.start.velocity;
+        let shape = (arc.start.acceleration, held, change);
+        let limits = &arc.limits.acceleration;
+        let Some((hold, first)) = held_motion(duration - t, held, shape, limits, first) else {
             return false;
         };
         sink.reset(*arc.start);

@@ -417,3 +417,79 @@ fn a_flat_bottom_ends_the_dip_search() {
     // 45 without the flat rule.
     assert!(evaluations <= 15, "{evaluations} evaluations");
 }
+
+/// The closed-form hold of the held families against a dense scan of its equation: wherever
+/// `duration(h) + h - total` has a root by a grid of 4,000 points (a sign change bisected to
+/// zero), the closed form has one no later (the smallest, maybe one touching zero before it),
+/// and every root it gives solves the equation. Asymmetric limits, holds at the motion's start
+/// (the first-arc family) and at its end (the last-arc family).
+#[test]
+fn the_closed_form_hold_finds_the_first_root_a_dense_scan_finds() {
+    use rand::{RngExt, SeedableRng};
+    let mut rng = rand::rngs::SmallRng::seed_from_u64(0x401d);
+    let (mut scanned, mut agreed) = (0, 0);
+    for case in 0..3_000 {
+        let limits = AccelerationLimits {
+            max: rng.random_range(0.1..10.0),
+            min: -rng.random_range(0.1..10.0),
+            jerk: rng.random_range(0.1..100.0),
+        };
+        let (other, held) = (
+            rng.random_range(limits.min..limits.max),
+            rng.random_range(limits.min..limits.max),
+        );
+        let change: f64 = rng.random_range(-10.0..10.0);
+        let total = rng.random_range(0.01..20.0);
+        let at_start = case % 2 == 0;
+        let (from, to) = if at_start {
+            (held, other)
+        } else {
+            (other, held)
+        };
+        let motion = |h: f64| {
+            let start = DofState::new(0.0, 0.0, from);
+            velocity::time_optimal_phases(&start, change - held * h, to, &limits)
+        };
+        let error = |h: f64| motion(h).map(|m| m.duration() + h - total);
+        let closed = held_motion(total, held, (from, to, change), &limits, motion);
+        if let Some((h, rest)) = closed {
+            assert!(
+                (rest.duration() + h - total).abs() <= 1e-9 * total.max(1.0),
+                "case {case}: {h}"
+            );
+        }
+        // The first sign change that is a root: the motion's duration jumps where its first
+        // jerk turns (both accelerations of one sign, a velocity change just past the direct
+        // ramp's), and a jump across zero is none.
+        let grid = 4_000;
+        let at = |k: usize| total * k as f64 / grid as f64;
+        let first_root = (1..=grid).find_map(|k| {
+            let (Some(a), Some(b)) = (error(at(k - 1)), error(at(k))) else {
+                return None;
+            };
+            if a == 0.0 {
+                return Some(at(k - 1));
+            }
+            if (a < 0.0) == (b < 0.0) {
+                return None;
+            }
+            let (mut lo, mut hi) = (at(k - 1), at(k));
+            for _ in 0..100 {
+                let middle = 0.5 * (lo + hi);
+                match error(middle) {
+                    Some(e) if (e < 0.0) == (a < 0.0) => lo = middle,
+                    _ => hi = middle,
+                }
+            }
+            error(hi).filter(|e| e.abs() < 1e-6).map(|_| hi)
+        });
+        if let Some(root) = first_root {
+            scanned += 1;
+            let (h, _) = closed.unwrap_or_else(|| panic!("case {case}: none, a root at {root}"));
+            assert!(h <= root + 1e-9 * total, "case {case}: {h} after {root}");
+            agreed += 1;
+        }
+    }
+    assert_eq!(agreed, scanned);
+    assert!(scanned > 300, "{scanned} cases with a root");
+}
