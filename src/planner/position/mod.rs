@@ -25,8 +25,8 @@
 //!   that orders the DoFs of a synchronised plan.
 //! - [`prescribed`]: a profile of a prescribed duration (synchronisation): the closed form of
 //!   a cruise at the peak velocity that takes up the spare time first, then the searched
-//!   families (a first or last jerk arc and a motion of the rest; two motions split at fixed
-//!   fractions; a hold at the start's or target's acceleration and a motion of the rest; an
+//!   families (a first or last jerk arc and a motion of the rest; two motions of half the
+//!   duration each; a hold at the start's or target's acceleration and a motion of the rest; an
 //!   arc, a hold at the arc's acceleration and a time-optimal motion).
 //! - [`search`]: the one-parameter families and the root search over them (bracketed on a
 //!   coarse grid made safe at the family's kinks, dips and domain edges, narrowed by false

@@ -2,8 +2,8 @@
 //! duration. The families are tried in turn until one has it: a cruise at the peak velocity
 //! that takes up the spare time (closed form, which has the profile in almost every plan); a
 //! first or last jerk arc and a velocity-interface motion of the rest, the arc's length
-//! searched; two velocity-interface motions of prescribed durations split at fixed fractions,
-//! the peak velocity searched; a hold at the start's (or target's) acceleration and a motion of
+//! searched; two velocity-interface motions of half the duration each, the peak velocity
+//! searched; a hold at the start's (or target's) acceleration and a motion of
 //! the rest; an arc, a hold and a time-optimal motion (early where a velocity limit is
 //! involved, last elsewhere). A duration no family reaches lies in a blocked interval.
 
@@ -22,7 +22,7 @@ use crate::planner::velocity::AccelerationLimits;
 /// velocity `vp` (zero acceleration), a cruise at `vp` that takes up the spare time, and one to
 /// the target, `vp` in closed form; a first or last jerk arc and a motion of the rest of the
 /// duration, the arc's length searched; two velocity-interface motions of prescribed durations
-/// split at a few fractions of the total, `vp` searched; a hold and a motion of the rest; an
+/// of half the total each, `vp` searched; a hold and a motion of the rest; an
 /// arc, a hold and a time-optimal motion ([`ArcKind`]).
 pub fn step_with_duration(
     original_start: &DofState,
@@ -100,17 +100,17 @@ pub fn step_with_duration_of(
     if found.borrow().is_none() && velocity_limited {
         let _ = arc_families(start, target, limits, remaining, ArcKind::Held, &mut keep);
     }
-    for fraction in [0.5, 0.25, 0.75, 0.1, 0.9, 0.02, 0.98] {
-        if found.borrow().is_some() {
-            break;
-        }
-        let first = fraction * remaining;
-        let parts = (Some(first), Some(remaining - first));
+    // Two motions of half the duration each through a peak velocity, the peak searched. The
+    // splits at 0.25, 0.75, 0.1, 0.9, 0.02 and 0.98 tried here before found no profile in
+    // 5.7 million plans that another family did not (this one found 3), and cost two thirds of
+    // every failing search, the tail of the plan times.
+    if found.borrow().is_none() {
+        let half = 0.5 * remaining;
         let split = ThroughPeak {
             start,
             target,
             limits,
-            parts,
+            parts: (Some(half), Some(remaining - half)),
             cruise: Cruise::None,
         };
         let _ = solve_family(
