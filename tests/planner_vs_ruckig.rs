@@ -420,3 +420,164 @@ fn synchronised_against_ruckig(
         .unwrap();
     longer.get()
 }
+
+/// `plans` time-synchronised 7-DoF plans of each of the planner's three seeded distributions
+/// (`examples/shared/planner_problems.rs`, the latency comparison's: targets at rest, targets
+/// with velocity, Ruckig's own benchmark inputs, brakes included), against Ruckig: every plan
+/// ours makes lasts Ruckig's duration (1e-9 relative) where Ruckig solves it, none is unsolved
+/// where Ruckig solves it, and each DoF keeps its jerk, acceleration and velocity limits (to
+/// 1e-12 relative; a braking start from its brake's end) at every phase boundary and on the
+/// 1 ms grid, and ends at its target. By hand: `cargo test --release --test planner_vs_ruckig
+/// -- --ignored --nocapture a_million` (1,000,000 plans each, about 6 minutes on 2 cores).
+#[test]
+#[ignore]
+fn a_million_plans_of_each_distribution_against_ruckig() {
+    each_distribution_against_ruckig(1_000_000);
+}
+
+/// [`a_million_plans_of_each_distribution_against_ruckig`] with `plans` per distribution, each
+/// distribution on a thread of its own (its own seed).
+fn each_distribution_against_ruckig(plans: usize) {
+    use common::planner_problems::{moderate_problem, ruckig_benchmark};
+    use rand::RngExt;
+    use selfcal::planner::PositionInput;
+    type Draw = fn(&mut rand::rngs::SmallRng) -> PositionInput<N>;
+    let distributions: [(&str, Draw); 3] = [
+        ("targets at rest", |rng| {
+            moderate_problem(&mut |lo, hi| rng.random_range(lo..hi), 0.0)
+        }),
+        ("targets with velocity", |rng| {
+            moderate_problem(&mut |lo, hi| rng.random_range(lo..hi), 1.0)
+        }),
+        ("Ruckig's benchmark inputs", ruckig_benchmark),
+    ];
+    std::thread::scope(|scope| {
+        let runs: Vec<_> = distributions
+            .into_iter()
+            .enumerate()
+            .map(|(seed, (name, draw))| {
+                scope.spawn(move || against_ruckig(name, draw, plans, 0x1e6_c4ec + seed as u64))
+            })
+            .collect();
+        for run in runs {
+            if let Err(panic) = run.join() {
+                std::panic::resume_unwind(panic);
+            }
+        }
+    });
+}
+
+/// `plans` problems drawn by `draw` from `seed`, planned by ours and Ruckig's and checked as
+/// [`a_million_plans_of_each_distribution_against_ruckig`] says.
+fn against_ruckig(
+    name: &str,
+    draw: fn(&mut rand::rngs::SmallRng) -> selfcal::planner::PositionInput<N>,
+    plans: usize,
+    seed: u64,
+) {
+    use rand::SeedableRng;
+    use selfcal::planner::plan_position_into;
+    let mut rng = rand::rngs::SmallRng::seed_from_u64(seed);
+    let mut plan = None;
+    let (mut both, mut unsolved, mut differ, mut samples) = (0u64, 0u64, 0u64, 0u64);
+    for _ in 0..plans {
+        let problem = draw(&mut rng);
+        let Some(theirs) =
+            common::ruckig_position_duration(&problem, ruckig::Synchronization::Time)
+        else {
+            continue;
+        };
+        both += 1;
+        let planned = match &mut plan {
+            Some(plan) => plan_position_into(&problem, plan).map(|()| &*plan),
+            None => selfcal::planner::plan_position(&problem).map(|p| &*plan.insert(p)),
+        };
+        let Ok(ours) = planned else {
+            unsolved += 1;
+            println!("{name}: unsolved, Ruckig {theirs} s: {problem:?}");
+            continue;
+        };
+        if (ours.duration - theirs).abs() > 1e-9 * theirs.max(1e-9) {
+            differ += 1;
+            println!(
+                "{name}: ours {} s, Ruckig {theirs} s: {problem:?}",
+                ours.duration
+            );
+        }
+        for dof in 0..N {
+            samples += keeps_its_limits(&problem, dof, &ours.profiles[dof])
+                .unwrap_or_else(|e| panic!("{name}, DoF {dof}: {e}: {problem:?}"));
+        }
+    }
+    println!(
+        "{name}: {both} of {plans} solved by Ruckig; ours unsolved {unsolved}, another duration {differ}; {samples} states checked"
+    );
+    assert_eq!((unsolved, differ), (0, 0), "{name}");
+}
+
+/// Checks DoF `dof`'s profile of `problem`: the jerk within its limit, the velocity and the
+/// acceleration within theirs at every phase boundary and every multiple of 1 ms (from the
+/// brake's end, for a start outside them), the target reached. The number of states checked.
+fn keeps_its_limits(
+    problem: &selfcal::planner::PositionInput<N>,
+    dof: usize,
+    profile: &selfcal::planner::Profile,
+) -> Result<u64, String> {
+    let (start, target, limits) = (
+        &problem.current[dof],
+        &problem.target[dof],
+        &problem.limits[dof],
+    );
+    let a = &limits.acceleration;
+    let tolerance = |limit: f64| 1e-12 * limit.abs().max(1.0);
+    let within = |s: &DofState| {
+        s.velocity <= limits.max_velocity + tolerance(limits.max_velocity)
+            && s.velocity >= limits.min_velocity - tolerance(limits.min_velocity)
+            && s.acceleration <= a.max + tolerance(a.max)
+            && s.acceleration >= a.min - tolerance(a.min)
+    };
+    let braking = selfcal::planner::position::brake(start, limits);
+    let brake_end: f64 = braking.iter().map(|phase| phase.1).sum();
+    let (mut t, mut checked) = (0.0, 0u64);
+    let mut next_sample = 0.0;
+    for phase in profile.phases() {
+        if phase.jerk.abs() > a.jerk * (1.0 + 1e-12) {
+            return Err(format!("jerk {} beyond {}", phase.jerk, a.jerk));
+        }
+        let end = t + phase.duration;
+        if t >= brake_end - 1e-12 && !within(&phase.start) {
+            return Err(format!(
+                "left the limits at the boundary {t}: {:?}",
+                phase.start
+            ));
+        }
+        checked += 1;
+        while next_sample < end {
+            if next_sample >= brake_end {
+                let state = phase.start.after(phase.jerk, next_sample - t);
+                if !within(&state) {
+                    return Err(format!("left the limits at {next_sample} s: {state:?}"));
+                }
+                checked += 1;
+            }
+            next_sample += 1e-3;
+        }
+        t = end;
+    }
+    let end = profile.end();
+    let scale = target.position.abs().max(1.0);
+    if (end.position - target.position).abs() > 1e-8 * scale
+        || (end.velocity - target.velocity).abs() > 1e-8
+        || (end.acceleration - target.acceleration).abs() > 1e-10
+        || !within(&end)
+    {
+        return Err(format!("ends at {end:?}, target {target:?}"));
+    }
+    Ok(checked + 1)
+}
+
+/// [`each_distribution_against_ruckig`] on a few thousand plans each, in CI.
+#[test]
+fn a_few_thousand_plans_of_each_distribution_against_ruckig() {
+    each_distribution_against_ruckig(3_000);
+}

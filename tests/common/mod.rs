@@ -4,7 +4,7 @@ use proptest::test_runner::{Config, RngAlgorithm, TestRng, TestRunner};
 
 #[path = "../../examples/shared/planner_problems.rs"]
 #[allow(dead_code)] // The tests take only the Ruckig input from it.
-mod planner_problems;
+pub mod planner_problems;
 
 /// A proptest runner for `cases` cases from a fixed seed (ChaCha), with no failure files:
 /// every run checks the same cases, and a failure prints its shrunk input.
