@@ -940,11 +940,12 @@ fn print_fit(out: &mut impl Write, calibration: &pipeline::StoreCalibration) -> 
     if let Some(prior) = &calibration.method.options.prior {
         writeln!(
             out,
-            "  prior           each change within its tolerance unless the poses say otherwise: lengths {} mm, axis offsets {} mm, angles {:.3} deg, compliances {:.1e} rad/Nm (one sigma)",
+            "  prior           each change within its tolerance unless the poses say otherwise: lengths {} mm, axis offsets {} mm, angles {:.3} deg, compliances {:.1e} rad/Nm, gear errors {:.1e} rad (one sigma)",
             prior.length_mm,
             prior.offset_mm,
             prior.angle_rad.to_degrees(),
-            prior.compliance_rad_per_nm
+            prior.compliance_rad_per_nm,
+            prior.gear_rad
         )?;
     }
     writeln!(

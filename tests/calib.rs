@@ -353,6 +353,30 @@ fn bad_input_gets_a_clear_error() {
         error.contains("short.toml:1:") && error.contains("mdh"),
         "{error}"
     );
+
+    // A model file's joint corrections load as written; a gear error no gear has is refused
+    // at its line.
+    let rows = "mdh = [\n  [0.0, 0.0, 0.0, 340.0],\n  [-1.5707963267948966, 0.0, 0.0, 0.0],\n  [1.5707963267948966, 0.0, 0.0, 400.0],\n  [1.5707963267948966, 0.0, 0.0, 0.0],\n  [-1.5707963267948966, 0.0, 0.0, 400.0],\n  [-1.5707963267948966, 0.0, 0.0, 0.0],\n  [1.5707963267948966, 0.0, 0.0, 126.0],\n]\n";
+    let path = dir.path().join("gears.toml");
+    std::fs::write(
+        &path,
+        format!("{rows}gear_sine_rad = [1e-5, 0.0, 0.0, 0.0, 0.0, 0.0, -2e-5]\ngear_cosine_rad = [0.0, 3e-5, 0.0, 0.0, 0.0, 0.0, 0.0]\n"),
+    )
+    .unwrap();
+    let correction = CalibratedModel::load(&path).unwrap().correction.unwrap();
+    assert_eq!(correction.gear_sine[6], -2e-5);
+    assert_eq!(correction.gear_cosine[1], 3e-5);
+    assert!(correction.compliance.iter().all(|&c| c == 0.0));
+    std::fs::write(
+        &path,
+        format!("{rows}gear_cosine_rad = [0.0, 0.5, 0.0, 0.0, 0.0, 0.0, 0.0]\n"),
+    )
+    .unwrap();
+    let error = CalibratedModel::load(&path).unwrap_err().to_string();
+    assert!(
+        error.contains("gears.toml:10:") && error.contains("no harmonic drive"),
+        "{error}"
+    );
 }
 
 #[test]

@@ -538,6 +538,7 @@ fn calibration_settings_default_and_are_checked() {
         ("holdout_folds = 1\n", "1\n", "expected 0"),
         ("prior_angle_deg = 5.0\n", "5.0", "at most 1 deg"),
         ("compliance_torque_span_nm = -1.0\n", "-1.0", "torque span"),
+        ("prior_gear_rad = 0.5\n", "0.5", "at most 0.01 rad"),
     ] {
         let (result, path, text, _dir) = load_with(section, &format!("[calibration]\n{body}"));
         let key = format!("calibration.{}", body.split(' ').next().unwrap_or_default());

@@ -31,11 +31,11 @@ use nalgebra::{DMatrix, DVector, Dyn, Matrix3, Rotation3, Vector3};
 
 use super::identify::{observability_of, paper_parameters};
 use super::{CalibError, PoseSet};
-use crate::model::JointVector;
 use crate::model::jacobian::{
-    BASE_ROTATION_COLUMN, COMPLIANCE_COLUMN, MDH_PARAMETERS, TOOL_COLUMN, UNKNOWNS, mdh_column,
-    parameter_name,
+    BASE_ROTATION_COLUMN, COMPLIANCE_COLUMN, GEAR_COSINE_COLUMN, GEAR_SINE_COLUMN, MDH_PARAMETERS,
+    TOOL_COLUMN, UNKNOWNS, mdh_column, parameter_name,
 };
+use crate::model::{JointCorrection, JointVector};
 use crate::model::{MdhChain, MdhRow, Pose, RobotModel};
 use crate::store::PoseKey;
 
@@ -104,11 +104,16 @@ pub struct Prior {
     pub angle_rad: f64,
     /// Standard deviation of a joint's compliance [rad/Nm].
     pub compliance_rad_per_nm: f64,
+    /// Standard deviation of a gear error's sine or cosine coefficient [rad].
+    pub gear_rad: f64,
 }
 
 impl Prior {
     /// The standard deviation of `column`'s change.
     pub fn sigma(&self, column: usize) -> f64 {
+        if column >= GEAR_SINE_COLUMN {
+            return self.gear_rad;
+        }
         if column >= COMPLIANCE_COLUMN {
             return self.compliance_rad_per_nm;
         }
@@ -151,6 +156,9 @@ pub const PLAUSIBLE_ANGLE_CHANGE_RAD: f64 = 0.01;
 /// Largest joint compliance a calibration may find [rad/Nm]: a joint three times softer than
 /// the softest gear an iiwa carries (a size-14 harmonic drive below its first knee, 3400 Nm/rad).
 pub const PLAUSIBLE_COMPLIANCE_RAD_PER_NM: f64 = 1e-3;
+/// Largest gear error coefficient a calibration may find [rad]: 34 arcmin, twenty times a
+/// harmonic drive's whole catalogue transmission accuracy.
+pub const PLAUSIBLE_GEAR_ERROR_RAD: f64 = 1e-2;
 /// Largest RMS deviation of the poses from their spheres' centres of a plausible fit [mm]. The
 /// coupling repeats to a micrometre, but a real arm's errors beyond its geometry (the gears'
 /// transmission errors, the elastic joints) leave 60-80 um that no kinematic model explains
@@ -179,9 +187,8 @@ pub struct Fit {
     pub chain: MdhChain,
     /// Tool translation (fitted when the columns include it, else the starting model's).
     pub tool: Vector3<f64>,
-    /// Joint compliances [rad/Nm] (fitted when the columns include them, else zero): the
-    /// corrected joint angle is the reported one plus compliance times the joint's torque.
-    pub compliance: JointVector,
+    /// Joint compliances and gear errors (fitted when the columns include them, else zero).
+    pub correction: JointCorrection,
     /// The fitted columns, their values and standard deviations (from the covariance; none
     /// when the solver did not converge: they would describe a minimum it did not reach).
     pub columns: Vec<usize>,
@@ -247,6 +254,8 @@ impl Fit {
                         "mm",
                     )
                 }
+            } else if column >= GEAR_SINE_COLUMN {
+                (0.0, PLAUSIBLE_GEAR_ERROR_RAD, "rad")
             } else if column >= COMPLIANCE_COLUMN {
                 (0.0, PLAUSIBLE_COMPLIANCE_RAD_PER_NM, "rad/Nm")
             } else {
@@ -295,19 +304,18 @@ impl Fit {
     }
 }
 
-/// The model a parameter vector stands for: chain, tool, joint compliances.
+/// The model a parameter vector stands for: chain, tool, joint corrections.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Estimate {
     pub chain: MdhChain,
     pub tool: Vector3<f64>,
-    /// [rad/Nm]
-    pub compliance: JointVector,
+    pub correction: JointCorrection,
 }
 
 impl Estimate {
     /// The TCP in the base frame at reported joints `q` carrying torques `torque`.
     pub fn tcp_in_base(&self, q: &JointVector, torque: &JointVector) -> Vector3<f64> {
-        let corrected = q + self.compliance.component_mul(torque);
+        let corrected = self.correction.corrected(q, Some(torque));
         (self.chain.flange(&corrected) * nalgebra::Point3::from(self.tool)).coords
     }
 }
@@ -386,12 +394,16 @@ impl Problem {
     pub fn estimate(&self, x: &DVector<f64>) -> Estimate {
         let mut rows = self.start.chain.rows().map(MdhRow::to_array);
         let mut tool = self.start.tool;
-        let mut compliance = JointVector::zeros();
+        let mut correction = JointCorrection::default();
         for (&column, &delta) in self.columns.iter().zip(x.iter()) {
             if column < MDH_PARAMETERS {
                 rows[column / 4][column % 4] += delta;
+            } else if column >= GEAR_COSINE_COLUMN {
+                correction.gear_cosine[column - GEAR_COSINE_COLUMN] += delta;
+            } else if column >= GEAR_SINE_COLUMN {
+                correction.gear_sine[column - GEAR_SINE_COLUMN] += delta;
             } else if column >= COMPLIANCE_COLUMN {
-                compliance[column - COMPLIANCE_COLUMN] += delta;
+                correction.compliance[column - COMPLIANCE_COLUMN] += delta;
             } else {
                 tool[column - TOOL_COLUMN] += delta;
             }
@@ -399,7 +411,7 @@ impl Problem {
         Estimate {
             chain: MdhChain::new(rows.map(MdhRow::from_array)),
             tool,
-            compliance,
+            correction,
         }
     }
 
@@ -409,18 +421,18 @@ impl Problem {
         Rotation3::new(omega) * self.rotation0
     }
 
-    /// Each pose's joints corrected by `compliance`.
-    fn corrected(&self, compliance: &JointVector) -> impl Iterator<Item = JointVector> + '_ {
-        let compliance = *compliance;
+    /// Each pose's joints corrected by `correction`.
+    fn corrected(&self, correction: &JointCorrection) -> impl Iterator<Item = JointVector> + '_ {
+        let correction = *correction;
         self.joints
             .iter()
             .zip(&self.torques)
-            .map(move |(q, t)| q + compliance.component_mul(t))
+            .map(move |(q, t)| correction.corrected(q, Some(t)))
     }
 
     /// TCP positions in the base frame.
     fn positions(&self, estimate: &Estimate) -> Vec<Vector3<f64>> {
-        self.corrected(&estimate.compliance)
+        self.corrected(&estimate.correction)
             .map(|q| (estimate.chain.flange(&q) * nalgebra::Point3::from(estimate.tool)).coords)
             .collect()
     }
@@ -548,16 +560,25 @@ impl Problem {
             DMatrix::zeros(3, k),
             DMatrix::zeros(3, k),
         ];
-        for (i, q) in self.corrected(&estimate.compliance).enumerate() {
+        for (i, q) in self.corrected(&estimate.correction).enumerate() {
             let full = model.parameter_jacobian(&q);
             let s = self.spheres_of[i];
             let w = self.weights[i] / sums[s];
+            let reported = &self.joints[i];
             for (c, &column) in self.columns.iter().enumerate() {
                 for r in 0..3 {
-                    // A compliance moves the TCP as its joint's offset does, times the torque.
-                    let entry = if column >= COMPLIANCE_COLUMN {
+                    // A compliance moves the TCP as its joint's offset does, times the torque;
+                    // a gear error's coefficient, times the sine or cosine of the reported angle.
+                    let offset = |joint: usize| full[(r, mdh_column(joint, 2))];
+                    let entry = if column >= GEAR_COSINE_COLUMN {
+                        let joint = column - GEAR_COSINE_COLUMN;
+                        offset(joint) * reported[joint].cos()
+                    } else if column >= GEAR_SINE_COLUMN {
+                        let joint = column - GEAR_SINE_COLUMN;
+                        offset(joint) * reported[joint].sin()
+                    } else if column >= COMPLIANCE_COLUMN {
                         let joint = column - COMPLIANCE_COLUMN;
-                        full[(r, mdh_column(joint, 2))] * self.torques[i][joint]
+                        offset(joint) * self.torques[i][joint]
                     } else {
                         full[(r, column)]
                     };
@@ -825,8 +846,12 @@ fn parameter_values(problem: &Problem, x: &DVector<f64>) -> Vec<f64> {
         .map(|&c| {
             if c < MDH_PARAMETERS {
                 rows[c / 4][c % 4]
+            } else if c >= GEAR_COSINE_COLUMN {
+                estimate.correction.gear_cosine[c - GEAR_COSINE_COLUMN]
+            } else if c >= GEAR_SINE_COLUMN {
+                estimate.correction.gear_sine[c - GEAR_SINE_COLUMN]
             } else if c >= COMPLIANCE_COLUMN {
-                estimate.compliance[c - COMPLIANCE_COLUMN]
+                estimate.correction.compliance[c - COMPLIANCE_COLUMN]
             } else {
                 estimate.tool[c - TOOL_COLUMN]
             }
@@ -980,7 +1005,7 @@ pub fn fit(start: &RobotModel, set: &PoseSet, options: &FitOptions) -> Result<Fi
         initial_fitness,
         chain: estimate.chain,
         tool: estimate.tool,
-        compliance: estimate.compliance,
+        correction: estimate.correction,
         columns: problem.columns.clone(),
         values,
         std_devs,
@@ -1069,6 +1094,24 @@ mod tests {
         assert!((split - pairs).abs() <= 1e-9 * pairs, "{split} vs {pairs}");
     }
 
+    /// Each column of the analytic Jacobian at `x` against central differences.
+    fn jacobian_matches_central_differences(problem: &Problem, x: &DVector<f64>) {
+        let analytic = problem.jacobian(x);
+        for c in 0..x.len() {
+            let h = 1e-6;
+            let mut plus = x.clone();
+            plus[c] += h;
+            let mut minus = x.clone();
+            minus[c] -= h;
+            let numeric = (problem.residuals(&plus) - problem.residuals(&minus)) / (2.0 * h);
+            let error = (analytic.column(c) - &numeric).norm();
+            assert!(
+                error <= 1e-5 * numeric.norm().max(1.0),
+                "column {c}: {error}"
+            );
+        }
+    }
+
     #[test]
     fn the_jacobian_matches_central_differences() {
         let truth = truth();
@@ -1083,20 +1126,7 @@ mod tests {
         for i in 0..x.len() {
             x[i] = 1e-3 * ((i as f64) * 0.7).sin();
         }
-        let analytic = problem.jacobian(&x);
-        for c in 0..x.len() {
-            let h = 1e-6;
-            let mut plus = x.clone();
-            plus[c] += h;
-            let mut minus = x.clone();
-            minus[c] -= h;
-            let numeric = (problem.residuals(&plus) - problem.residuals(&minus)) / (2.0 * h);
-            let error = (analytic.column(c) - &numeric).norm();
-            assert!(
-                error <= 1e-5 * numeric.norm().max(1.0),
-                "column {c}: {error}"
-            );
-        }
+        jacobian_matches_central_differences(&problem, &x);
     }
 
     #[test]
@@ -1170,5 +1200,74 @@ mod tests {
             );
         }
         assert!(fit.fitness < 1e-9 * fit.initial_fitness);
+    }
+
+    /// The gear-error and compliance columns' analytic derivatives, like the geometry's.
+    #[test]
+    fn the_jacobian_of_the_joint_corrections_matches_central_differences() {
+        let truth = truth();
+        let mut set = synthetic_set(&truth, 6);
+        for (k, pose) in set.poses.iter_mut().enumerate() {
+            pose.torque = JointVector::from_fn(|j, _| 20.0 * ((k + 3 * j) as f64).sin());
+        }
+        let start = truth.with_chain(MdhChain::iiwa7_nominal());
+        let mut columns = FitOptions::default().with_tool().columns;
+        columns.extend([COMPLIANCE_COLUMN + 1, COMPLIANCE_COLUMN + 3]);
+        columns.extend((0..7).flat_map(|j| [GEAR_SINE_COLUMN + j, GEAR_COSINE_COLUMN + j]));
+        let problem = Problem::new(&start, &set, &columns).unwrap();
+        let mut x = problem.start_point();
+        for i in 0..x.len() {
+            x[i] = 1e-4 * ((i as f64) * 0.7).sin();
+        }
+        jacobian_matches_central_differences(&problem, &x);
+    }
+
+    /// Joints reported through gears with an error once per output turn: the fit finds the
+    /// error's coefficients, and the chain with them.
+    #[test]
+    fn a_gear_error_once_per_output_turn_is_recovered() {
+        let truth = truth();
+        let mut set = synthetic_set(&truth, 40);
+        let mut error = JointCorrection::default();
+        for j in 1..6 {
+            error.gear_sine[j] = 8e-5 * (j as f64).cos();
+            error.gear_cosine[j] = -6e-5 * (2.0 * j as f64).sin();
+        }
+        // The reported angle r is the one whose correction is the true angle: r + e(r) = q.
+        for pose in &mut set.poses {
+            let link = pose.joints;
+            let mut reported = link;
+            for _ in 0..6 {
+                reported = link - (error.corrected(&reported, None) - reported);
+            }
+            pose.joints = reported;
+        }
+        let start = truth.with_chain(MdhChain::iiwa7_nominal());
+        let mut options = FitOptions::default();
+        options
+            .columns
+            .extend((1..6).flat_map(|j| [GEAR_SINE_COLUMN + j, GEAR_COSINE_COLUMN + j]));
+        let fitted = fit(&start, &set, &options).unwrap();
+        for j in 1..6 {
+            for (found, expected) in [
+                (fitted.correction.gear_sine[j], error.gear_sine[j]),
+                (fitted.correction.gear_cosine[j], error.gear_cosine[j]),
+            ] {
+                assert!(
+                    (found - expected).abs() < 1e-7,
+                    "joint {}: {found} vs {expected}",
+                    j + 1
+                );
+            }
+        }
+        assert!(fitted.fitness < 1e-9 * fitted.initial_fitness);
+        // Without them, the same poses leave a residual no chain explains.
+        let rigid = fit(&start, &set, &FitOptions::default()).unwrap();
+        assert!(
+            rigid.fitness > 1e3 * fitted.fitness,
+            "{} vs {}",
+            rigid.fitness,
+            fitted.fitness
+        );
     }
 }

@@ -47,7 +47,7 @@ pub fn cross_validate(
         let estimate = super::fit::Estimate {
             chain: trained.chain.clone(),
             tool: trained.tool,
-            compliance: trained.compliance,
+            correction: trained.correction,
         };
         // The nominal model's own centres of the same training poses.
         let mut nominal_centres = [Vector3::zeros(); 3];

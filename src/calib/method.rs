@@ -24,7 +24,10 @@ use super::identify::{
 };
 use crate::config::{CalibrationConfig, Config, ParameterChoice};
 use crate::model::JOINTS;
-use crate::model::jacobian::{COMPLIANCE_COLUMN, TOOL_COLUMN, mdh_column, parameter_name};
+use crate::model::jacobian::{
+    COMPLIANCE_COLUMN, GEAR_COSINE_COLUMN, GEAR_SINE_COLUMN, TOOL_COLUMN, mdh_column,
+    parameter_name,
+};
 
 /// Which method.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -65,6 +68,8 @@ pub struct Method {
     pub fit_tool: bool,
     /// See [`CalibrationConfig::compliance_torque_span_nm`].
     pub compliance_torque_span_nm: f64,
+    /// See [`CalibrationConfig::fit_gear_error`].
+    pub fit_gear_error: bool,
     /// Folds of the held-out check (0: none).
     pub holdout_folds: usize,
 }
@@ -108,6 +113,7 @@ impl Method {
             parameters: ParameterChoice::Paper,
             fit_tool: false,
             compliance_torque_span_nm: 0.0,
+            fit_gear_error: false,
             holdout_folds: 0,
         }
     }
@@ -124,6 +130,7 @@ impl Method {
                     offset_mm: p.offset_mm,
                     angle_rad: p.angle_rad,
                     compliance_rad_per_nm: p.compliance_rad_per_nm,
+                    gear_rad: p.gear_rad,
                 }),
                 ..FitOptions::default()
             },
@@ -131,6 +138,7 @@ impl Method {
             parameters: calibration.parameters.clone(),
             fit_tool: calibration.fit_tool,
             compliance_torque_span_nm: calibration.compliance_torque_span_nm,
+            fit_gear_error: calibration.fit_gear_error,
             holdout_folds: calibration.holdout_folds,
         }
     }
@@ -192,6 +200,14 @@ impl Method {
             let (fitted, notes) = compliant_joints(set, self.compliance_torque_span_nm);
             columns.extend(fitted.iter().map(|&j| COMPLIANCE_COLUMN + j));
             reasons.extend(notes);
+        }
+        if self.fit_gear_error {
+            columns
+                .extend((0..JOINTS).flat_map(|j| [GEAR_SINE_COLUMN + j, GEAR_COSINE_COLUMN + j]));
+            reasons.push(
+                "each joint's gear error once per output turn (a sine and a cosine of its angle: a harmonic drive's kinematic error at the output's own period, which neighbouring poses share)"
+                    .to_owned(),
+            );
         }
         Ok(Unknowns { columns, reasons })
     }
@@ -348,5 +364,11 @@ mod tests {
         let unknowns = ours.unknowns(&config, &set).unwrap();
         assert_eq!(unknowns.columns.len(), 23, "{:?}", unknowns.reasons);
         assert!(ours.options.prior.is_some());
+        // With the gear errors: each joint's sine and cosine too.
+        let mut geared = config.calibration.clone();
+        geared.fit_gear_error = true;
+        let unknowns = Method::ours(&geared).unknowns(&config, &set).unwrap();
+        assert_eq!(unknowns.columns.len(), 23 + 14, "{:?}", unknowns.reasons);
+        assert!(unknowns.columns.contains(&(GEAR_COSINE_COLUMN + 6)));
     }
 }

@@ -33,11 +33,18 @@ pub fn render(fit: &Fit, base: Option<&Pose>) -> String {
         "tool_translation_mm".into(),
         Value::Array(fit.tool.iter().map(|&v| Value::Float(v)).collect()),
     );
-    if fit.compliance.iter().any(|&c| c != 0.0) {
-        table.insert(
-            "compliance_rad_per_nm".into(),
-            Value::Array(fit.compliance.iter().map(|&v| Value::Float(v)).collect()),
-        );
+    let correction = &fit.correction;
+    for (key, values) in [
+        ("compliance_rad_per_nm", &correction.compliance),
+        ("gear_sine_rad", &correction.gear_sine),
+        ("gear_cosine_rad", &correction.gear_cosine),
+    ] {
+        if values.iter().any(|&c| c != 0.0) {
+            table.insert(
+                key.into(),
+                Value::Array(values.iter().map(|&v| Value::Float(v)).collect()),
+            );
+        }
     }
     if let Some(base) = base {
         let mut placement = Table::new();
@@ -90,7 +97,9 @@ pub fn render(fit: &Fit, base: Option<&Pose>) -> String {
          # mdh: one row per joint i = 1..7, [alpha_(i-1) rad, a_(i-1) mm, theta_i offset rad, d_i mm]\n\
          # (the paper's Table 6 layout). Load it with `robot.calibrated_model` in the cell config.\n\
          # compliance_rad_per_nm (when fitted): joint i's corrected angle is the reported one plus\n\
-         # compliance times its measured torque.\n\
+         # compliance times its measured torque; gear_sine_rad and gear_cosine_rad (when fitted): it\n\
+         # also gains sine sin(q) + cosine cos(q), q the reported angle (the gear's error once per\n\
+         # output turn).\n\
          # [report] is for people: the daemon ignores it. std_devs are one standard deviation\n\
          # from the fit's covariance (mm, rad or rad/Nm), written only for a converged fit.\n\n{body}"
     )

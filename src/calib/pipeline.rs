@@ -12,12 +12,12 @@ use super::holdout::{Holdout, cross_validate};
 use super::identify::observability_of;
 use super::method::{Method, MethodName, Unknowns};
 use super::validate::{
-    Measurement, PAPER_NOMINAL, PAPER_SPHERE, Table5, errors_with_compliance,
+    Measurement, PAPER_NOMINAL, PAPER_SPHERE, Table5, errors_with_correction,
     simulated_measurements,
 };
 use super::{CalibError, PoseSet, model_file, plot};
 use crate::config::{CalibratedModel, Config};
-use crate::model::JointVector;
+use crate::model::JointCorrection;
 use crate::model::RobotModel;
 use crate::model::jacobian::{BASE_ROTATION_COLUMN, parameter_name};
 use crate::sim::{Cell, Scenario};
@@ -582,11 +582,11 @@ impl Validation {
         &mut self,
         name: &str,
         model: &RobotModel,
-        compliance: Option<&JointVector>,
+        correction: Option<&JointCorrection>,
         measurements: &[Measurement],
         paper: Option<usize>,
     ) {
-        let e = errors_with_compliance(model, compliance, measurements);
+        let e = errors_with_correction(model, correction, measurements);
         self.table.push_beside(name, &e, paper);
         self.errors.push((name.to_owned(), e));
     }
@@ -638,7 +638,7 @@ pub fn validate_candidates(
         validation.push(
             candidate.name,
             &shared.with_chain(model.chain.clone()),
-            model.compliance.as_ref(),
+            model.correction.as_ref(),
             measurements,
             candidate.paper,
         );
@@ -655,7 +655,7 @@ pub fn validate_candidates(
         validation.push(
             name,
             &own,
-            candidate.model.compliance.as_ref(),
+            candidate.model.correction.as_ref(),
             measurements,
             None,
         );

@@ -21,7 +21,7 @@ use rand::rngs::SmallRng;
 use rand::{RngExt, SeedableRng};
 
 use super::CalibError;
-use crate::model::{JOINTS, JointVector, RobotModel};
+use crate::model::{JOINTS, JointCorrection, JointVector, RobotModel};
 use crate::sim::{Cell, Simulator};
 
 /// One tracker measurement.
@@ -222,22 +222,23 @@ impl ErrorStats {
 
 /// Per measurement: `|P_measured - P_TCP(q)|` for `model` [mm] (Eq. 13).
 pub fn errors(model: &RobotModel, measurements: &[Measurement]) -> Vec<f64> {
-    errors_with_compliance(model, None, measurements)
+    errors_with_correction(model, None, measurements)
 }
 
-/// [`errors`] of a model with joint compliances: each measurement's joints corrected by its
-/// torques (a measurement without torques is taken as it is).
-pub fn errors_with_compliance(
+/// [`errors`] of a model with joint corrections: each measurement's joints corrected by its
+/// gear errors and, with its torques, its compliances (a measurement without torques keeps
+/// its joints' compliances out).
+pub fn errors_with_correction(
     model: &RobotModel,
-    compliance: Option<&JointVector>,
+    correction: Option<&JointCorrection>,
     measurements: &[Measurement],
 ) -> Vec<f64> {
     measurements
         .iter()
         .map(|m| {
-            let joints = match (compliance, &m.torque) {
-                (Some(c), Some(t)) => m.joints + c.component_mul(t),
-                _ => m.joints,
+            let joints = match correction {
+                Some(c) => c.corrected(&m.joints, m.torque.as_ref()),
+                None => m.joints,
             };
             (m.position - model.tcp_position(&joints)).norm()
         })

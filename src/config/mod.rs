@@ -16,7 +16,9 @@ use std::path::{Path, PathBuf};
 use nalgebra::{Rotation3, Translation3, Vector3};
 use toml::Spanned;
 
-use crate::model::{JOINTS, JointLimits, JointVector, MdhChain, MdhRow, Pose, RobotModel, SrsArm};
+use crate::model::{
+    JOINTS, JointCorrection, JointLimits, JointVector, MdhChain, MdhRow, Pose, RobotModel, SrsArm,
+};
 pub use raw::{Autostart, BackendKind};
 use raw::{RawCalibratedModel, RawConfig, RawPlacement};
 
@@ -91,9 +93,9 @@ pub struct CalibratedModel {
     pub tool: Option<Vector3<f64>>,
     /// Identified base pose in the world frame, replacing the configured one when present.
     pub base: Option<Pose>,
-    /// Identified joint compliances [rad/Nm]: the corrected joint angle is the reported one
-    /// plus compliance times the joint's measured torque.
-    pub compliance: Option<JointVector>,
+    /// Identified corrections of the reported joint angles (compliances, gear errors), when
+    /// the file has any.
+    pub correction: Option<JointCorrection>,
 }
 
 #[derive(Clone, Debug)]
@@ -295,6 +297,10 @@ pub struct CalibrationConfig {
     /// A joint's compliance is fitted when its recorded torques change sign and span at least
     /// this much [Nm]; 0 fits none. Default 5.
     pub compliance_torque_span_nm: f64,
+    /// Fit each joint's gear error once per output turn (a sine and a cosine coefficient).
+    /// Default false: on the simulated real cell it moved the validation by less than the
+    /// seeds differ (docs/CALIBRATION.md).
+    pub fit_gear_error: bool,
     /// The prior on the parameters' changes (a maximum a posteriori fit); `None` for plain
     /// least squares. Default on, with the standard deviations below.
     pub prior: Option<PriorConfig>,
@@ -313,6 +319,10 @@ pub struct PriorConfig {
     pub angle_rad: f64,
     /// Joint compliances [rad/Nm]. Default 2e-5.
     pub compliance_rad_per_nm: f64,
+    /// The gear errors' sine and cosine coefficients [rad]. Default 2.5e-5 (the catalogue's
+    /// 1 arcmin peak to peak, half of it once per output turn, is an amplitude of 7.3e-5; the
+    /// tighter prior validated better on the simulated real cell).
+    pub gear_rad: f64,
 }
 
 impl CalibrationConfig {
@@ -322,11 +332,13 @@ impl CalibrationConfig {
             parameters: ParameterChoice::Paper,
             fit_tool: true,
             compliance_torque_span_nm: 5.0,
+            fit_gear_error: false,
             prior: Some(PriorConfig {
                 length_mm: 0.5,
                 offset_mm: 0.1,
                 angle_rad: 0.03f64.to_radians(),
                 compliance_rad_per_nm: 2e-5,
+                gear_rad: 2.5e-5,
             }),
             holdout_folds: 5,
         }
@@ -610,26 +622,38 @@ impl CalibratedModel {
             None => None,
             Some(placement) => Some(model_source.placement(placement, "base")?),
         };
-        let compliance = match &raw.compliance_rad_per_nm {
-            None => None,
-            Some(c) => {
-                let values = model_source.finite_array(c, "compliance_rad_per_nm")?;
-                if values.iter().any(|v| v.abs() > 1e-2) {
-                    return Err(model_source.invalid(
-                        c,
-                        "compliance_rad_per_nm",
-                        "a compliance above 0.01 rad/Nm is no iiwa joint",
-                    ));
+        let joints =
+            |key: &str, value: &Option<toml::Spanned<[f64; 7]>>, limit: f64, what: &str| {
+                let Some(v) = value else {
+                    return Ok(None);
+                };
+                let values = model_source.finite_array(v, key)?;
+                if values.iter().any(|x| x.abs() > limit) {
+                    return Err(model_source.invalid(v, key, what));
                 }
-                Some(JointVector::from(values))
-            }
-        };
+                Ok(Some(JointVector::from(values)))
+            };
+        let compliance = joints(
+            "compliance_rad_per_nm",
+            &raw.compliance_rad_per_nm,
+            1e-2,
+            "a compliance above 0.01 rad/Nm is no iiwa joint",
+        )?;
+        let gear_limit = "a gear error above 0.01 rad (34 arcmin) is no harmonic drive";
+        let gear_sine = joints("gear_sine_rad", &raw.gear_sine_rad, 1e-2, gear_limit)?;
+        let gear_cosine = joints("gear_cosine_rad", &raw.gear_cosine_rad, 1e-2, gear_limit)?;
+        let correction = (compliance.is_some() || gear_sine.is_some() || gear_cosine.is_some())
+            .then(|| JointCorrection {
+                compliance: compliance.unwrap_or_default(),
+                gear_sine: gear_sine.unwrap_or_default(),
+                gear_cosine: gear_cosine.unwrap_or_default(),
+            });
         Ok(CalibratedModel {
             source: file.to_owned(),
             chain,
             tool,
             base,
-            compliance,
+            correction,
         })
     }
 }
@@ -966,6 +990,7 @@ fn resolve_calibration(raw: &RawConfig, source: &Source) -> Result<CalibrationCo
         offset_mm: 0.1,
         angle_rad: 0.03f64.to_radians(),
         compliance_rad_per_nm: 2e-5,
+        gear_rad: 2.5e-5,
     });
     let sigma =
         |value: &Option<toml::Spanned<f64>>, key: &str, default: f64, hi: f64, unit: &str| {
@@ -1007,6 +1032,13 @@ fn resolve_calibration(raw: &RawConfig, source: &Source) -> Result<CalibrationCo
                 1e-3,
                 "rad/Nm",
             )?,
+            gear_rad: sigma(
+                &c.prior_gear_rad,
+                "calibration.prior_gear_rad",
+                default_prior.gear_rad,
+                1e-2,
+                "rad",
+            )?,
         })
     } else {
         None
@@ -1029,6 +1061,7 @@ fn resolve_calibration(raw: &RawConfig, source: &Source) -> Result<CalibrationCo
         parameters,
         fit_tool: c.fit_tool.unwrap_or(defaults.fit_tool),
         compliance_torque_span_nm: span,
+        fit_gear_error: c.fit_gear_error.unwrap_or(defaults.fit_gear_error),
         prior,
         holdout_folds,
     })

@@ -55,6 +55,10 @@ pub struct RawCalibration {
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub prior_compliance_rad_per_nm: Option<Spanned<f64>>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub fit_gear_error: Option<bool>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub prior_gear_rad: Option<Spanned<f64>>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
     pub holdout_folds: Option<Spanned<u32>>,
 }
 
@@ -253,6 +257,11 @@ pub struct RawCalibratedModel {
     /// Identified joint compliances [rad/Nm], joints 1..7.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub compliance_rad_per_nm: Option<Spanned<[f64; 7]>>,
+    /// Identified gear errors once per output turn, sine and cosine coefficients [rad].
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub gear_sine_rad: Option<Spanned<[f64; 7]>>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub gear_cosine_rad: Option<Spanned<[f64; 7]>>,
     /// Free-form facts about the fit (solver, residuals, standard deviations): read by people,
     /// not by the daemon.
     #[serde(default, skip_serializing_if = "Option::is_none")]

@@ -63,8 +63,13 @@ pub const BASE_ROTATION_COLUMN: usize = MDH_PARAMETERS + 6;
 /// [`ParameterJacobian`]): the joints' compliances a calibration may fit [rad/Nm], the corrected
 /// joint angle being the reported one plus compliance times the joint's measured torque.
 pub const COMPLIANCE_COLUMN: usize = PARAMETERS;
-/// Every unknown a calibration may fit: the parameters and the compliances.
-pub const UNKNOWNS: usize = PARAMETERS + JOINTS;
+/// First of seven more: the sine coefficient of each joint's gear error once per output turn
+/// [rad], the corrected joint angle being the reported one plus `s sin q + c cos q`.
+pub const GEAR_SINE_COLUMN: usize = PARAMETERS + JOINTS;
+/// First of the seven cosine coefficients (after [`GEAR_SINE_COLUMN`]) [rad].
+pub const GEAR_COSINE_COLUMN: usize = PARAMETERS + 2 * JOINTS;
+/// Every unknown a calibration may fit: the parameters, the compliances and the gear errors.
+pub const UNKNOWNS: usize = PARAMETERS + 3 * JOINTS;
 
 /// TCP position Jacobian in the kinematic parameters, in the world frame [mm per mm or rad].
 pub type ParameterJacobian = SMatrix<f64, 3, PARAMETERS>;
@@ -101,19 +106,22 @@ pub fn parameter_name(column: usize) -> String {
         }
         c if c < BASE_TRANSLATION_COLUMN => TOOL[c - TOOL_COLUMN].to_owned(),
         c if c < PARAMETERS => BASE[c - BASE_TRANSLATION_COLUMN].to_owned(),
-        c if c < UNKNOWNS => format!("compliance{}", c - COMPLIANCE_COLUMN + 1),
+        c if c < GEAR_SINE_COLUMN => format!("compliance{}", c - COMPLIANCE_COLUMN + 1),
+        c if c < GEAR_COSINE_COLUMN => format!("gear_sin{}", c - GEAR_SINE_COLUMN + 1),
+        c if c < UNKNOWNS => format!("gear_cos{}", c - GEAR_COSINE_COLUMN + 1),
         _ => format!("parameter{column}"),
     }
 }
 
 /// Unit of a parameter column's value as a fit reports it: angles in rad, lengths in mm,
-/// compliances in rad/Nm.
+/// compliances in rad/Nm, gear errors in rad.
 pub fn parameter_unit(column: usize) -> &'static str {
     match column {
         c if c < MDH_PARAMETERS && c % 2 == 0 => "rad",
         c if c < BASE_ROTATION_COLUMN => "mm",
         c if c < PARAMETERS => "rad",
-        _ => "rad/Nm",
+        c if c < GEAR_SINE_COLUMN => "rad/Nm",
+        _ => "rad",
     }
 }
 
@@ -213,13 +221,21 @@ mod tests {
         assert_eq!(parameter_name(BASE_ROTATION_COLUMN), "base_rx");
         let units: Vec<&str> = [0, 1, 2, 3, TOOL_COLUMN, BASE_TRANSLATION_COLUMN]
             .into_iter()
-            .chain([BASE_ROTATION_COLUMN + 2, COMPLIANCE_COLUMN + 6])
+            .chain([
+                BASE_ROTATION_COLUMN + 2,
+                COMPLIANCE_COLUMN + 6,
+                GEAR_COSINE_COLUMN,
+            ])
             .map(parameter_unit)
             .collect();
         assert_eq!(
             units,
-            ["rad", "mm", "rad", "mm", "mm", "mm", "rad", "rad/Nm"]
+            ["rad", "mm", "rad", "mm", "mm", "mm", "rad", "rad/Nm", "rad"]
         );
+        assert_eq!(parameter_name(COMPLIANCE_COLUMN + 6), "compliance7");
+        assert_eq!(parameter_name(GEAR_SINE_COLUMN), "gear_sin1");
+        assert_eq!(parameter_name(UNKNOWNS - 1), "gear_cos7");
+        assert_eq!(column_of_name("gear_cos7"), Some(UNKNOWNS - 1));
         assert_eq!(parameter_name(PARAMETERS - 1), "base_rz");
     }
 }

@@ -13,6 +13,7 @@
 //! - [`ik_refine`]: inverse kinematics of a non-ideal (calibrated or "true") chain.
 //! - [`limits`]: joint position, velocity and torque limits.
 
+pub mod correction;
 pub mod ik;
 pub mod ik_refine;
 pub mod jacobian;
@@ -22,6 +23,7 @@ pub mod robot;
 
 use nalgebra::{Matrix3, Rotation3, SVector, Translation3, Vector3};
 
+pub use correction::JointCorrection;
 pub use ik::{ArmConfig, IkError, Sign, SrsArm};
 pub use limits::JointLimits;
 pub use mdh::{IIWA7_NOMINAL, IIWA7_PAPER_TABLE6, MdhChain, MdhRow};

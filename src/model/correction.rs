@@ -1,0 +1,77 @@
+//! What a calibration adds to the joint angles a robot reports before its kinematics see them:
+//! each joint's compliance (the gear's twist under the torque it carries, beyond what the
+//! controller's own stiffness model takes off) and its gear's kinematic error once per output
+//! turn (a harmonic drive's transmission error has a component at the output's own period,
+//! smooth in the joint angle, so neighbouring poses share it and no noise model covers it).
+
+use super::JointVector;
+
+/// The corrections of the reported joint angles; all zero for a rigid, perfect arm.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct JointCorrection {
+    /// Per joint [rad/Nm]: the corrected angle gains compliance times the measured torque.
+    pub compliance: JointVector,
+    /// Per joint, the sine and cosine coefficients of the gear error once per output turn
+    /// [rad]: the corrected angle gains `sine sin q + cosine cos q`, `q` the reported angle.
+    pub gear_sine: JointVector,
+    pub gear_cosine: JointVector,
+}
+
+impl JointCorrection {
+    /// Whether it changes nothing.
+    pub fn is_zero(&self) -> bool {
+        self == &Self::default()
+    }
+
+    /// Whether any gear error is set.
+    pub fn has_gear_error(&self) -> bool {
+        self.gear_sine
+            .iter()
+            .chain(self.gear_cosine.iter())
+            .any(|&c| c != 0.0)
+    }
+
+    /// The corrected joint angles at reported angles `q` carrying `torque` [Nm]; without
+    /// torques (a measurement that has none) the compliances are left out.
+    pub fn corrected(&self, q: &JointVector, torque: Option<&JointVector>) -> JointVector {
+        let mut corrected = *q;
+        if let Some(torque) = torque {
+            corrected += self.compliance.component_mul(torque);
+        }
+        if self.has_gear_error() {
+            for i in 0..q.len() {
+                let (sine, cosine) = q[i].sin_cos();
+                corrected[i] += self.gear_sine[i] * sine + self.gear_cosine[i] * cosine;
+            }
+        }
+        corrected
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn each_term_adds_its_own_part() {
+        let q = JointVector::from_fn(|i, _| 0.3 * i as f64 - 0.9);
+        let torque = JointVector::from_fn(|i, _| 10.0 - 3.0 * i as f64);
+        let mut correction = JointCorrection::default();
+        assert!(correction.is_zero());
+        assert_eq!(correction.corrected(&q, Some(&torque)), q);
+        correction.compliance[2] = 1e-5;
+        correction.gear_sine[4] = 2e-4;
+        correction.gear_cosine[4] = -1e-4;
+        let corrected = correction.corrected(&q, Some(&torque));
+        assert!((corrected[2] - q[2] - 1e-5 * torque[2]).abs() < 1e-15);
+        let gear = 2e-4 * q[4].sin() - 1e-4 * q[4].cos();
+        assert!((corrected[4] - q[4] - gear).abs() < 1e-15);
+        // Without torques, the gear error stays and the compliance goes.
+        let untorqued = correction.corrected(&q, None);
+        assert_eq!(untorqued[2], q[2]);
+        assert!((untorqued[4] - q[4] - gear).abs() < 1e-15);
+        for i in [0, 1, 3, 5, 6] {
+            assert_eq!(corrected[i], q[i]);
+        }
+    }
+}
