@@ -32,10 +32,10 @@ use nalgebra::{DMatrix, DVector, Dyn, Matrix3, Rotation3, Vector3};
 use super::identify::{observability_of, paper_parameters};
 use super::{CalibError, PoseSet};
 use crate::model::jacobian::{
-    BASE_ROTATION_COLUMN, COMPLIANCE_COLUMN, GEAR_COSINE_COLUMN, GEAR_SINE_COLUMN, MDH_PARAMETERS,
-    TOOL_COLUMN, UNKNOWNS, mdh_column, parameter_name,
+    BASE_ROTATION_COLUMN, COMPLIANCE_COLUMN, MDH_PARAMETERS, TOOL_COLUMN, UNKNOWNS,
+    correction_term, mdh_column, parameter_name,
 };
-use crate::model::{JointCorrection, JointVector};
+use crate::model::{CorrectionTerm, JointCorrection, JointVector};
 use crate::model::{MdhChain, MdhRow, Pose, RobotModel};
 use crate::store::PoseKey;
 
@@ -111,11 +111,12 @@ pub struct Prior {
 impl Prior {
     /// The standard deviation of `column`'s change.
     pub fn sigma(&self, column: usize) -> f64 {
-        if column >= GEAR_SINE_COLUMN {
-            return self.gear_rad;
-        }
-        if column >= COMPLIANCE_COLUMN {
-            return self.compliance_rad_per_nm;
+        match correction_term(column) {
+            Some((CorrectionTerm::Compliance, _)) => return self.compliance_rad_per_nm,
+            Some((CorrectionTerm::GearSine | CorrectionTerm::GearCosine, _)) => {
+                return self.gear_rad;
+            }
+            None => {}
         }
         if column >= MDH_PARAMETERS {
             return self.length_mm;
@@ -254,10 +255,13 @@ impl Fit {
                         "mm",
                     )
                 }
-            } else if column >= GEAR_SINE_COLUMN {
-                (0.0, PLAUSIBLE_GEAR_ERROR_RAD, "rad")
-            } else if column >= COMPLIANCE_COLUMN {
-                (0.0, PLAUSIBLE_COMPLIANCE_RAD_PER_NM, "rad/Nm")
+            } else if let Some((term, _)) = correction_term(column) {
+                match term {
+                    CorrectionTerm::Compliance => (0.0, PLAUSIBLE_COMPLIANCE_RAD_PER_NM, "rad/Nm"),
+                    CorrectionTerm::GearSine | CorrectionTerm::GearCosine => {
+                        (0.0, PLAUSIBLE_GEAR_ERROR_RAD, "rad")
+                    }
+                }
             } else {
                 (
                     start.tool[column - TOOL_COLUMN],
@@ -398,12 +402,8 @@ impl Problem {
         for (&column, &delta) in self.columns.iter().zip(x.iter()) {
             if column < MDH_PARAMETERS {
                 rows[column / 4][column % 4] += delta;
-            } else if column >= GEAR_COSINE_COLUMN {
-                correction.gear_cosine[column - GEAR_COSINE_COLUMN] += delta;
-            } else if column >= GEAR_SINE_COLUMN {
-                correction.gear_sine[column - GEAR_SINE_COLUMN] += delta;
-            } else if column >= COMPLIANCE_COLUMN {
-                correction.compliance[column - COMPLIANCE_COLUMN] += delta;
+            } else if let Some((term, joint)) = correction_term(column) {
+                correction.coefficients_mut(term)[joint] += delta;
             } else {
                 tool[column - TOOL_COLUMN] += delta;
             }
@@ -567,20 +567,14 @@ impl Problem {
             let reported = &self.joints[i];
             for (c, &column) in self.columns.iter().enumerate() {
                 for r in 0..3 {
-                    // A compliance moves the TCP as its joint's offset does, times the torque;
-                    // a gear error's coefficient, times the sine or cosine of the reported angle.
-                    let offset = |joint: usize| full[(r, mdh_column(joint, 2))];
-                    let entry = if column >= GEAR_COSINE_COLUMN {
-                        let joint = column - GEAR_COSINE_COLUMN;
-                        offset(joint) * reported[joint].cos()
-                    } else if column >= GEAR_SINE_COLUMN {
-                        let joint = column - GEAR_SINE_COLUMN;
-                        offset(joint) * reported[joint].sin()
-                    } else if column >= COMPLIANCE_COLUMN {
-                        let joint = column - COMPLIANCE_COLUMN;
-                        offset(joint) * self.torques[i][joint]
-                    } else {
-                        full[(r, column)]
+                    // A correction term moves the TCP as its joint's offset does, times its
+                    // basis (the torque, or the sine or cosine of the reported angle).
+                    let entry = match correction_term(column) {
+                        Some((term, joint)) => {
+                            full[(r, mdh_column(joint, 2))]
+                                * term.basis(reported[joint], self.torques[i][joint])
+                        }
+                        None => full[(r, column)],
                     };
                     per_pose[(3 * i + r, c)] = entry;
                     mean[s][(r, c)] += w * entry;
@@ -846,12 +840,8 @@ fn parameter_values(problem: &Problem, x: &DVector<f64>) -> Vec<f64> {
         .map(|&c| {
             if c < MDH_PARAMETERS {
                 rows[c / 4][c % 4]
-            } else if c >= GEAR_COSINE_COLUMN {
-                estimate.correction.gear_cosine[c - GEAR_COSINE_COLUMN]
-            } else if c >= GEAR_SINE_COLUMN {
-                estimate.correction.gear_sine[c - GEAR_SINE_COLUMN]
-            } else if c >= COMPLIANCE_COLUMN {
-                estimate.correction.compliance[c - COMPLIANCE_COLUMN]
+            } else if let Some((term, joint)) = correction_term(c) {
+                estimate.correction.coefficients(term)[joint]
             } else {
                 estimate.tool[c - TOOL_COLUMN]
             }
@@ -1036,6 +1026,7 @@ mod tests {
     use super::*;
     use crate::calib::RecordedPose;
     use crate::model::IIWA7_PAPER_TABLE6;
+    use crate::model::jacobian::{GEAR_COSINE_COLUMN, GEAR_SINE_COLUMN};
 
     fn synthetic_set(truth: &RobotModel, per_sphere: usize) -> PoseSet {
         let spheres = [

@@ -6,6 +6,30 @@
 
 use super::JointVector;
 
+/// One kind of correction term, a coefficient per joint.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum CorrectionTerm {
+    /// The compliance [rad/Nm], times the joint's measured torque.
+    Compliance,
+    /// The gear error's sine coefficient [rad], times the sine of the reported angle.
+    GearSine,
+    /// The gear error's cosine coefficient [rad], times its cosine.
+    GearCosine,
+}
+
+impl CorrectionTerm {
+    /// What the term's coefficient is multiplied by in the corrected angle of a joint at
+    /// reported angle `q` carrying `torque` [Nm]: the derivative of that angle by the
+    /// coefficient.
+    pub fn basis(self, q: f64, torque: f64) -> f64 {
+        match self {
+            Self::Compliance => torque,
+            Self::GearSine => q.sin(),
+            Self::GearCosine => q.cos(),
+        }
+    }
+}
+
 /// The corrections of the reported joint angles; all zero for a rigid, perfect arm.
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
 pub struct JointCorrection {
@@ -18,6 +42,24 @@ pub struct JointCorrection {
 }
 
 impl JointCorrection {
+    /// The coefficients of `term`, one per joint.
+    pub fn coefficients(&self, term: CorrectionTerm) -> &JointVector {
+        match term {
+            CorrectionTerm::Compliance => &self.compliance,
+            CorrectionTerm::GearSine => &self.gear_sine,
+            CorrectionTerm::GearCosine => &self.gear_cosine,
+        }
+    }
+
+    /// [`JointCorrection::coefficients`], to change.
+    pub fn coefficients_mut(&mut self, term: CorrectionTerm) -> &mut JointVector {
+        match term {
+            CorrectionTerm::Compliance => &mut self.compliance,
+            CorrectionTerm::GearSine => &mut self.gear_sine,
+            CorrectionTerm::GearCosine => &mut self.gear_cosine,
+        }
+    }
+
     /// Whether it changes nothing.
     pub fn is_zero(&self) -> bool {
         self == &Self::default()

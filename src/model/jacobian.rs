@@ -8,6 +8,7 @@
 
 use nalgebra::{Cholesky, Matrix6, SMatrix, Vector3, Vector6};
 
+use super::correction::CorrectionTerm;
 use super::{JOINTS, JointVector, MdhChain, Pose, RobotModel};
 
 /// Geometric Jacobian of the TCP in the world frame: rows are linear velocity [mm/rad] then
@@ -70,6 +71,17 @@ pub const GEAR_SINE_COLUMN: usize = PARAMETERS + JOINTS;
 pub const GEAR_COSINE_COLUMN: usize = PARAMETERS + 2 * JOINTS;
 /// Every unknown a calibration may fit: the parameters, the compliances and the gear errors.
 pub const UNKNOWNS: usize = PARAMETERS + 3 * JOINTS;
+
+/// The joint-correction term a calibration column stands for, and its joint (0-based); `None`
+/// for the kinematic parameters.
+pub fn correction_term(column: usize) -> Option<(CorrectionTerm, usize)> {
+    match column {
+        c if !(COMPLIANCE_COLUMN..UNKNOWNS).contains(&c) => None,
+        c if c >= GEAR_COSINE_COLUMN => Some((CorrectionTerm::GearCosine, c - GEAR_COSINE_COLUMN)),
+        c if c >= GEAR_SINE_COLUMN => Some((CorrectionTerm::GearSine, c - GEAR_SINE_COLUMN)),
+        c => Some((CorrectionTerm::Compliance, c - COMPLIANCE_COLUMN)),
+    }
+}
 
 /// TCP position Jacobian in the kinematic parameters, in the world frame [mm per mm or rad].
 pub type ParameterJacobian = SMatrix<f64, 3, PARAMETERS>;
@@ -236,6 +248,20 @@ mod tests {
         assert_eq!(parameter_name(GEAR_SINE_COLUMN), "gear_sin1");
         assert_eq!(parameter_name(UNKNOWNS - 1), "gear_cos7");
         assert_eq!(column_of_name("gear_cos7"), Some(UNKNOWNS - 1));
+        assert_eq!(correction_term(PARAMETERS - 1), None);
+        assert_eq!(
+            correction_term(COMPLIANCE_COLUMN + 2),
+            Some((CorrectionTerm::Compliance, 2))
+        );
+        assert_eq!(
+            correction_term(GEAR_SINE_COLUMN + 6),
+            Some((CorrectionTerm::GearSine, 6))
+        );
+        assert_eq!(
+            correction_term(GEAR_COSINE_COLUMN),
+            Some((CorrectionTerm::GearCosine, 0))
+        );
+        assert_eq!(correction_term(UNKNOWNS), None);
         assert_eq!(parameter_name(PARAMETERS - 1), "base_rz");
     }
 }

@@ -23,7 +23,7 @@ pub mod robot;
 
 use nalgebra::{Matrix3, Rotation3, SVector, Translation3, Vector3};
 
-pub use correction::JointCorrection;
+pub use correction::{CorrectionTerm, JointCorrection};
 pub use ik::{ArmConfig, IkError, Sign, SrsArm};
 pub use limits::JointLimits;
 pub use mdh::{IIWA7_NOMINAL, IIWA7_PAPER_TABLE6, MdhChain, MdhRow};

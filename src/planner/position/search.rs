@@ -178,7 +178,7 @@ pub(super) fn held_motion(
         let linear = 2.0 * first_jerk * sum - 4.0 * first_jerk * held;
         let constant = sum * sum - 4.0 * first_jerk * (change - held * total) - 4.0 * squares;
         let peaks = roots_in(&[constant, linear, quadratic], -slack, total + slack);
-        for u in peaks.into_iter().take(2) {
+        for u in peaks {
             let _ = roots.try_push(total - u);
         }
         // A plateau at the limit: (2 L - from - to) / j1 + (dv - ramps) / L + h = total, with
