@@ -872,14 +872,129 @@ fn dry_run(out: &mut impl Write, args: DryRunArgs) -> Result<ExitCode> {
         "  rows share the frames the tracker measures (the simulator's true base and tool), as the paper's did; \"nominal, configured frames\" is the nominal model placed as the configuration says"
     )?;
     write!(out, "{}", calibration.validation.table)?;
+    writeln!(out)?;
+    match &calibration.laser {
+        Ok(laser) => print_laser(out, laser)?,
+        Err(e) => writeln!(out, "laser calibration: failed: {e}")?,
+    }
     writeln!(out, "model  {}", calibration.ours.model_path.display())?;
     if let Ok(paper) = &calibration.paper {
         writeln!(out, "model  {}", paper.model_path.display())?;
     }
-    for plot in calibration.ours.plots.iter().chain(&calibration.plots) {
+    let laser_plots = calibration.laser.iter().flat_map(|l| &l.plots);
+    for plot in calibration
+        .ours
+        .plots
+        .iter()
+        .chain(&calibration.plots)
+        .chain(laser_plots)
+    {
         writeln!(out, "plot   {}", plot.display())?;
     }
     Ok(ExitCode::SUCCESS)
+}
+
+/// The dry-run's laser calibration: the frames from the arcs against the truth, the fit, and
+/// Table 5 in the arcs' frames.
+fn print_laser(out: &mut impl Write, laser: &selfcal::run::dry_run::LaserValidation) -> Result<()> {
+    let simulated = &laser.laser;
+    let calibration = &simulated.calibration;
+    let frames = &calibration.frames;
+    let sigma = &calibration.uncertainty;
+    let errors = &simulated.frame_errors;
+    let arcs = &simulated.measurements.arcs;
+    let arc_points: usize = arcs.iter().map(|a| a.measurements.len()).sum();
+    writeln!(
+        out,
+        "laser calibration: the simulated tracker's own campaign, {arc_points} measurements on {} arcs (joints 1, 2 for the base; 5, 6, 7 for the tool) and {} configurations spread like Table 3 ({})",
+        arcs.len(),
+        simulated.measurements.calibration.len(),
+        simulated.folder.display()
+    )?;
+    let row = |v: &nalgebra::Vector3<f64>, scale: f64| {
+        format!(
+            "[{:+.4}, {:+.4}, {:+.4}]",
+            v.x * scale,
+            v.y * scale,
+            v.z * scale
+        )
+    };
+    let base = calibration.placement.base;
+    writeln!(
+        out,
+        "  base            origin {} mm +/- {} ; rotation {} deg +/- {}",
+        row(&base.translation.vector, 1.0),
+        row(&sigma.base_translation_mm, 1.0),
+        row(&base.rotation.scaled_axis(), 1f64.to_degrees()),
+        row(&sigma.base_rotation_rad, 1f64.to_degrees()),
+    )?;
+    writeln!(
+        out,
+        "  tool            {} mm +/- {} (flange frame, {} bootstrap redraws)",
+        row(&calibration.placement.tool, 1.0),
+        row(&sigma.tool_mm, 1.0),
+        sigma.replicates
+    )?;
+    writeln!(
+        out,
+        "  against truth   base {} mm, {} deg; tool {} mm: at most {:.1} sigma",
+        row(&errors.base_translation_mm, 1.0),
+        row(&errors.base_rotation_rad, 1f64.to_degrees()),
+        row(&errors.tool_mm, 1.0),
+        errors.worst_sigmas(sigma)
+    )?;
+    let circles: Vec<String> = frames
+        .circles
+        .iter()
+        .map(|(j, c)| {
+            format!(
+                "joint {} r {:.0} mm rms {:.0} um",
+                j + 1,
+                c.radius,
+                c.rms_mm * 1e3
+            )
+        })
+        .collect();
+    writeln!(
+        out,
+        "  arcs            {}; axes 1-2 miss by {:.1} um, 5-6-7 by {:.1} um",
+        circles.join(", "),
+        frames.shoulder_miss_mm * 1e3,
+        frames.wrist_miss_mm * 1e3
+    )?;
+    let fit = &calibration.fit;
+    writeln!(
+        out,
+        "  fit             {} unknowns by Levenberg-Marquardt ({}): rms {:.3} -> {:.3} mm, max {:.3} mm, condition {:.2e}, {} evaluations, {:.0} ms",
+        fit.columns.len(),
+        fit.reasons.first().map_or("", String::as_str),
+        fit.initial_rms_mm,
+        fit.rms_mm,
+        fit.max_mm,
+        fit.condition,
+        fit.evaluations,
+        fit.wall_time_s * 1e3
+    )?;
+    writeln!(
+        out,
+        "Table 5 in the frames from the tracker's arcs (the paper's control variables: each chain gets the base and tool the arcs give it):"
+    )?;
+    write!(out, "{}", laser.validation.table)?;
+    if let (Some(l), Some(s)) = (
+        laser.validation.table.get(pipeline::LASER),
+        laser.validation.table.get(pipeline::OURS),
+    ) {
+        writeln!(
+            out,
+            "  laser / sphere (ours): mean {:.3} / {:.3} mm ({:+.1}%), max {:.3} / {:.3} mm (the paper: 0.645 / 0.677, 0.932 / 0.990)",
+            l.mean,
+            s.mean,
+            100.0 * (l.mean / s.mean - 1.0),
+            l.max,
+            s.max
+        )?;
+    }
+    Ok(())
 }
 
 fn sim_robot(out: &mut impl Write, args: SimRobotArgs) -> Result<ExitCode> {

@@ -8,11 +8,12 @@ use std::sync::Arc;
 use std::sync::atomic::AtomicBool;
 
 use selfcal::calib::pipeline::{
-    self, MethodSpec, NOMINAL, OURS, PAPER_METHOD, TRUE_MODEL, calibrate_store,
+    self, Candidate, LASER, LASER_PAPER, MethodSpec, NOMINAL, OURS, PAPER_METHOD, TRUE_MODEL,
+    calibrate_store, laser_in_simulator, validate_in_arc_frames,
 };
-use selfcal::calib::validate::{ErrorStats, PAPER_TABLE5};
+use selfcal::calib::validate::{ErrorStats, PAPER_TABLE5, read_measurements};
 use selfcal::campaign::Quiet;
-use selfcal::config::Config;
+use selfcal::config::{CalibratedModel, Config};
 use selfcal::model::MdhRow;
 use selfcal::model::jacobian::{
     COMPLIANCE_COLUMN, MDH_PARAMETERS, TOOL_COLUMN, mdh_column, parameter_name,
@@ -34,6 +35,11 @@ struct Outcome {
     paper_converged: bool,
     /// Ours' fitted values and deviations against the truth: (name, value, truth, sigma).
     ours_parameters: Vec<(String, f64, f64, f64)>,
+    /// In the frames from the tracker's arcs: the laser calibration (ours, and the paper's
+    /// parameters alone) and ours from the spheres.
+    laser: ErrorStats,
+    laser_paper: ErrorStats,
+    sphere_in_arc_frames: ErrorStats,
 }
 
 impl Outcome {
@@ -112,7 +118,32 @@ fn full_campaign(root: &Path, scenario_text: Option<&str>, seed: u64) -> Outcome
             (parameter_name(c), value, true_value, sigma)
         })
         .collect();
+    let laser = laser_in_simulator(&ours.config, &report.scenario, seed, &folder).unwrap();
+    let measurements = read_measurements(&folder.join(pipeline::MEASUREMENTS_FILE)).unwrap();
+    let ours_model = CalibratedModel::load(&ours.model_path).unwrap();
+    let (in_arc_frames, _) = validate_in_arc_frames(
+        &ours.config,
+        &laser.calibration,
+        &[Candidate {
+            name: OURS,
+            model: &ours_model,
+            paper: None,
+            own_frames: None,
+        }],
+        &measurements,
+        OURS,
+        &folder.join("plots"),
+    )
+    .unwrap();
+    println!(
+        "seed {seed}, in the frames from the arcs:\n{}",
+        in_arc_frames.table
+    );
+    let arc_row = |name: &str| *in_arc_frames.table.get(name).unwrap();
     Outcome {
+        laser: arc_row(LASER),
+        laser_paper: arc_row(LASER_PAPER),
+        sphere_in_arc_frames: arc_row(OURS),
         nominal: row(NOMINAL),
         paper: row(PAPER_METHOD),
         ours: row(OURS),
@@ -169,6 +200,15 @@ fn the_real_cell_reproduces_the_papers_rows_and_ours_beats_them() {
     // micrometres on the spheres (the ideal cell: 0.08 um).
     assert!(outcome.floor.mean > 0.05, "{:?}", outcome.floor);
     assert!(outcome.rms_um > 20.0, "{} um", outcome.rms_um);
+    // The tracker sees the whole workspace, the spheres three points of it: on this cell the
+    // laser calibration is the better one (the paper's real cell had them within 5%).
+    assert!(
+        outcome.laser.mean < outcome.sphere_in_arc_frames.mean,
+        "laser {:?} against the spheres' {:?}",
+        outcome.laser,
+        outcome.sphere_in_arc_frames
+    );
+    assert!(outcome.laser.mean < 0.2 * outcome.nominal.mean);
 }
 
 /// Five seeds (five robots of the same make, five validations): the averages of the nominal
@@ -233,6 +273,31 @@ fn five_seeds_reproduce_the_papers_rows_and_compare_ours() {
         average(&|o| o.ours.max)
     );
     assert!(outcomes.iter().all(|(_, o)| o.paper_converged));
+    println!("\nIn the frames from the tracker's arcs:");
+    println!(
+        "| seed | laser mean | laser max | laser, the paper's parameters, mean | max | ours (spheres) mean | max |"
+    );
+    println!("|---|---|---|---|---|---|---|");
+    for (seed, o) in &outcomes {
+        println!(
+            "| {seed} | {:.3} | {:.3} | {:.3} | {:.3} | {:.3} | {:.3} |",
+            o.laser.mean,
+            o.laser.max,
+            o.laser_paper.mean,
+            o.laser_paper.max,
+            o.sphere_in_arc_frames.mean,
+            o.sphere_in_arc_frames.max
+        );
+    }
+    println!(
+        "| average | {:.3} | {:.3} | {:.3} | {:.3} | {:.3} | {:.3} |",
+        average(&|o| o.laser.mean),
+        average(&|o| o.laser.max),
+        average(&|o| o.laser_paper.mean),
+        average(&|o| o.laser_paper.max),
+        average(&|o| o.sphere_in_arc_frames.mean),
+        average(&|o| o.sphere_in_arc_frames.max)
+    );
 }
 
 /// Eight seeds: how often ours' reported standard deviations cover the true parameters (the

@@ -25,11 +25,10 @@ use std::time::Instant;
 
 use argmin::core::{CostFunction, Executor, State};
 use argmin::solver::neldermead::NelderMead;
-use levenberg_marquardt::{LeastSquaresProblem, LevenbergMarquardt};
-use nalgebra::storage::Owned;
-use nalgebra::{DMatrix, DVector, Dyn, Matrix3, Rotation3, Vector3};
+use nalgebra::{DMatrix, DVector, Matrix3, Rotation3, Vector3};
 
 use super::identify::{observability_of, paper_parameters};
+use super::least_squares::{Residuals, minimize};
 use super::{CalibError, PoseSet};
 use crate::model::jacobian::{
     BASE_ROTATION_COLUMN, COMPLIANCE_COLUMN, MDH_PARAMETERS, TOOL_COLUMN, UNKNOWNS,
@@ -629,33 +628,13 @@ fn so3_left_jacobian(omega: &Vector3<f64>) -> Matrix3<f64> {
     Matrix3::identity() + a * skew + b * skew * skew
 }
 
-/// Levenberg-Marquardt's view of the problem.
-struct LmProblem<'a> {
-    problem: &'a Problem,
-    x: DVector<f64>,
-}
-
-impl LeastSquaresProblem<f64, Dyn, Dyn> for LmProblem<'_> {
-    type ResidualStorage = Owned<f64, Dyn>;
-    type JacobianStorage = Owned<f64, Dyn, Dyn>;
-    type ParameterStorage = Owned<f64, Dyn>;
-
-    fn set_params(&mut self, x: &DVector<f64>) {
-        self.x.copy_from(x);
+impl Residuals for Problem {
+    fn residuals_at(&self, x: &DVector<f64>) -> Option<DVector<f64>> {
+        Some(self.residuals(x))
     }
 
-    fn params(&self) -> DVector<f64> {
-        self.x.clone()
-    }
-
-    fn residuals(&self) -> Option<DVector<f64>> {
-        let r = self.problem.residuals(&self.x);
-        r.iter().all(|v| v.is_finite()).then_some(r)
-    }
-
-    fn jacobian(&self) -> Option<DMatrix<f64>> {
-        let j = self.problem.jacobian(&self.x);
-        j.iter().all(|v| v.is_finite()).then_some(j)
+    fn jacobian_at(&self, x: &DVector<f64>) -> Option<DMatrix<f64>> {
+        Some(self.jacobian(x))
     }
 }
 
@@ -691,10 +670,7 @@ const NM_DEFAULT_EVALUATIONS_PER_UNKNOWN: u64 = 2500;
 fn solve(problem: &Problem, x0: &DVector<f64>, options: &FitOptions) -> Result<Solved, CalibError> {
     match options.solver {
         Solver::LevenbergMarquardt => {
-            let (solved, report) = LevenbergMarquardt::new().minimize(LmProblem {
-                problem,
-                x: x0.clone(),
-            });
+            let (x, report) = minimize(problem, x0.clone());
             if report.termination.was_usage_issue() {
                 return Err(CalibError::Solver {
                     solver: Solver::LevenbergMarquardt.name(),
@@ -702,7 +678,7 @@ fn solve(problem: &Problem, x0: &DVector<f64>, options: &FitOptions) -> Result<S
                 });
             }
             Ok(Solved {
-                x: solved.x,
+                x,
                 evaluations: report.number_of_evaluations,
                 converged: report.termination.was_successful(),
                 termination: lm_termination(&report.termination),

@@ -23,11 +23,11 @@ use super::identify::{
     halton_configurations, paper_candidates, paper_parameters, redundant_parameters,
 };
 use crate::config::{CalibrationConfig, Config, ParameterChoice};
-use crate::model::JOINTS;
 use crate::model::jacobian::{
     COMPLIANCE_COLUMN, GEAR_COSINE_COLUMN, GEAR_SINE_COLUMN, TOOL_COLUMN, mdh_column,
     parameter_name,
 };
+use crate::model::{JOINTS, JointVector};
 
 /// Which method.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -231,14 +231,19 @@ pub struct Unknowns {
 /// The joints (0-based) whose recorded torques change sign and span at least `span_nm`, and a
 /// line for each joint with why it is or is not fitted.
 pub fn compliant_joints(set: &PoseSet, span_nm: f64) -> (Vec<usize>, Vec<String>) {
+    let torques: Vec<JointVector> = set.poses.iter().map(|p| p.torque).collect();
+    compliant_joints_of(&torques, span_nm)
+}
+
+/// [`compliant_joints`] over any set of recorded `torques`.
+pub fn compliant_joints_of(torques: &[JointVector], span_nm: f64) -> (Vec<usize>, Vec<String>) {
     let mut fitted = Vec::new();
     let mut notes = Vec::new();
     for joint in 0..JOINTS {
-        let (low, high) = set
-            .poses
+        let (low, high) = torques
             .iter()
-            .fold((f64::INFINITY, f64::NEG_INFINITY), |(l, h), p| {
-                (l.min(p.torque[joint]), h.max(p.torque[joint]))
+            .fold((f64::INFINITY, f64::NEG_INFINITY), |(l, h), t| {
+                (l.min(t[joint]), h.max(t[joint]))
             });
         let name = parameter_name(COMPLIANCE_COLUMN + joint);
         if low < 0.0 && high > 0.0 && high - low >= span_nm {

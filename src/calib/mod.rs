@@ -15,10 +15,14 @@
 //! Nothing here talks to a robot: it reads a [`crate::store::Store`] (or plain values) and
 //! writes files, so it runs the same on a laptop as beside the cell.
 
+pub mod absolute;
+pub mod arcs;
 pub mod fit;
 pub mod frames;
 pub mod holdout;
 pub mod identify;
+pub mod laser;
+pub mod least_squares;
 pub mod method;
 pub mod model_file;
 pub mod pipeline;

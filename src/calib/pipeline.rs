@@ -10,10 +10,13 @@ use super::fit::{Fit, FitOptions, Problem, fit};
 use super::frames::{Registration, register};
 use super::holdout::{Holdout, cross_validate};
 use super::identify::observability_of;
+use super::laser::{
+    FrameErrors, LaserCalibration, TrackerMeasurements, TrackerPlan, laser_calibration,
+};
 use super::method::{Method, MethodName, Unknowns};
 use super::validate::{
-    Measurement, PAPER_NOMINAL, PAPER_SPHERE, Table5, errors_with_correction,
-    simulated_measurements,
+    Measurement, PAPER_LASER, PAPER_NOMINAL, PAPER_SPHERE, Table5, errors_with_correction,
+    measure_in_simulator, simulated_measurements,
 };
 use super::{CalibError, PoseSet, model_file, plot};
 use crate::config::{CalibratedModel, Config};
@@ -741,6 +744,131 @@ pub fn validate_in_simulator(
     validation.push(TRUE_MODEL, &true_rigid, None, &measurements, None);
     let plots = validation_plots(&validation, &folder.join(PLOTS_FOLDER), OURS, PAPER_METHOD)?;
     Ok((validation, plots))
+}
+
+/// The laser calibration in the simulator: the tracker campaign of [`TrackerPlan::paper`]
+/// (planned on the nominal model) measured in the campaign's own cell (`seed`), each group
+/// written to `folder` (`laser/`), and calibrated with the configuration's compliance rule.
+pub struct SimulatedLaser {
+    pub calibration: LaserCalibration,
+    /// The frames the arcs give the simulator's true (warm) chain against its true base and
+    /// tool: what the arcs' uncertainty should cover.
+    pub frame_errors: FrameErrors,
+    pub measurements: TrackerMeasurements,
+    pub folder: PathBuf,
+}
+
+/// The folder of a dry-run's tracker measurements.
+pub const LASER_FOLDER: &str = "laser";
+
+/// Runs the tracker campaign in `config`'s simulated cell (seed `seed`) and calibrates from it.
+pub fn laser_in_simulator(
+    config: &Config,
+    scenario: &Scenario,
+    seed: u64,
+    folder: &Path,
+) -> Result<SimulatedLaser, CalibError> {
+    let cell = Cell::new(config, scenario, seed);
+    let truth = cell.true_robot.with_chain(cell.warm_chain(scenario));
+    let nominal = config.nominal_model();
+    let plan = TrackerPlan::paper(&nominal, seed ^ LASER_PLAN_STREAM);
+    let groups = measure_in_simulator(cell, scenario.clone(), seed ^ LASER_STREAM, &plan.groups())?;
+    let folder = folder.join(LASER_FOLDER);
+    crate::files::create_dir_all(&folder).map_err(|source| CalibError::Io {
+        path: folder.display().to_string(),
+        source,
+    })?;
+    for (group, file) in groups.iter().zip(plan.group_names()) {
+        super::validate::write_measurements(&folder.join(file), group)?;
+    }
+    let measurements = TrackerMeasurements::from_groups(&plan, groups)?;
+    let calibration = laser_calibration(
+        &nominal,
+        &measurements,
+        config.calibration.compliance_torque_span_nm,
+        seed ^ LASER_PLAN_STREAM,
+    )?;
+    Ok(SimulatedLaser {
+        frame_errors: FrameErrors::of(&calibration.frames, &truth),
+        calibration,
+        measurements,
+        folder,
+    })
+}
+
+/// Seeds the tracker campaign's configurations and its readings (apart from the validation's).
+const LASER_PLAN_STREAM: u64 = 0x1a5e_4000_0000_0001;
+const LASER_STREAM: u64 = 0x1a5e_4000_0000_0002;
+
+pub const LASER: &str = "laser";
+pub const LASER_PAPER: &str = "laser, the paper's parameters";
+
+/// Table 5 as the paper computed it: every model in the frames the tracker's arcs measured
+/// (each chain with the base and tool the arcs give it), the nominal chain, the laser
+/// calibration and each candidate; Figure 12 (laser against `sphere`) in `plots`.
+pub fn validate_in_arc_frames(
+    config: &Config,
+    laser: &LaserCalibration,
+    candidates: &[Candidate],
+    measurements: &[Measurement],
+    sphere: &str,
+    plots: &Path,
+) -> Result<(Validation, Vec<PathBuf>), CalibError> {
+    let frames = &laser.frames;
+    let placed = |model: &RobotModel| {
+        let mut placed = model.clone();
+        placed.base = frames.base_for(&model.chain);
+        placed.tool = frames.tool_for(&model.chain);
+        placed
+    };
+    let nominal = config.nominal_model();
+    let mut validation = Validation::new();
+    validation.push(
+        NOMINAL,
+        &placed(&nominal),
+        None,
+        measurements,
+        Some(PAPER_NOMINAL),
+    );
+    validation.push(
+        LASER_PAPER,
+        &laser.paper_model(),
+        None,
+        measurements,
+        Some(PAPER_LASER),
+    );
+    validation.push(
+        LASER,
+        &laser.model(),
+        Some(&laser.fit.correction),
+        measurements,
+        Some(PAPER_LASER),
+    );
+    for candidate in candidates {
+        let model = candidate.model;
+        validation.push(
+            candidate.name,
+            &placed(&nominal.with_chain(model.chain.clone())),
+            model.correction.as_ref(),
+            measurements,
+            candidate.paper,
+        );
+    }
+    crate::files::create_dir_all(plots).map_err(|source| CalibError::Io {
+        path: plots.display().to_string(),
+        source,
+    })?;
+    let mut written = Vec::new();
+    if let (Some(l), Some(s)) = (validation.errors_of(LASER), validation.errors_of(sphere)) {
+        let path = plots.join("figure-12-laser-vs-sphere.svg");
+        plot::error_histogram(
+            &path,
+            "Figure 12: validation errors of the laser and the sphere calibrations",
+            &[(LASER, l), (sphere, s)],
+        )?;
+        written.push(path);
+    }
+    Ok((validation, written))
 }
 
 /// Figures 11 (the nominal model against the row `calibrated`) and 12 (the row

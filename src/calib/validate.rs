@@ -333,19 +333,41 @@ impl std::fmt::Display for Table5 {
     }
 }
 
-/// Table 4's box of validation TCP positions in the base frame [mm]: min and max per axis.
-pub const TABLE4_BOX: [[f64; 2]; 3] =
-    [[-24.214, 995.460], [-578.336, 523.221], [137.178, 1135.052]];
+/// How a set of tracker configurations spreads its TCP positions in the base frame [mm]: the
+/// box they lie in (min and max per axis) and their mean and standard deviation per axis.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Spread {
+    pub bounds: [[f64; 2]; 3],
+    pub mean_std: [[f64; 2]; 3],
+}
 
-/// Table 4's mean and standard deviation of the validation TCP positions per axis [mm].
-pub const TABLE4_MEAN_STD: [[f64; 2]; 3] =
-    [[501.986, 211.902], [-7.856, 252.262], [750.930, 227.457]];
+/// Table 4: the paper's 125 validation configurations.
+pub const TABLE4: Spread = Spread {
+    bounds: [[-24.214, 995.460], [-578.336, 523.221], [137.178, 1135.052]],
+    mean_std: [[501.986, 211.902], [-7.856, 252.262], [750.930, 227.457]],
+};
 
-/// Joint vectors for validation: uniform within 90% of the joint limits, kept when the TCP (of
-/// `model`, in its base frame) lies in Table 4's box, and then with a probability shaped like
-/// Table 4's normal spread on each axis, so the set's mean and spread resemble the paper's
-/// (the joint-space draw alone puts the TCP nearer the base than the paper's measurements).
+/// Table 3: the paper's 284 configurations for the laser calibration.
+pub const TABLE3: Spread = Spread {
+    bounds: [[-7.304, 947.042], [-560.339, 452.969], [198.322, 1197.046]],
+    mean_std: [[525.872, 160.031], [-69.712, 220.397], [650.021, 186.840]],
+};
+
+/// Joint vectors for validation: [`spread_configurations`] like Table 4.
 pub fn validation_configurations(model: &RobotModel, count: usize, seed: u64) -> Vec<JointVector> {
+    spread_configurations(model, &TABLE4, count, seed)
+}
+
+/// Joint vectors uniform within 90% of the joint limits, kept when the TCP (of `model`, in
+/// its base frame) lies in `spread`'s box, and then with a probability shaped like its normal
+/// spread on each axis, so the set's mean and spread resemble the paper's (the joint-space
+/// draw alone puts the TCP nearer the base than the paper's measurements).
+pub fn spread_configurations(
+    model: &RobotModel,
+    spread: &Spread,
+    count: usize,
+    seed: u64,
+) -> Vec<JointVector> {
     let mut rng = SmallRng::seed_from_u64(seed);
     let mut configurations = Vec::with_capacity(count);
     // The box holds a large share of the joint space: the bound is a guard, never reached.
@@ -360,17 +382,17 @@ pub fn validation_configurations(model: &RobotModel, count: usize, seed: u64) ->
         let tcp = model.base.inverse() * nalgebra::Point3::from(model.tcp_position(&q));
         if !tcp
             .iter()
-            .zip(&TABLE4_BOX)
+            .zip(&spread.bounds)
             .all(|(x, [lo, hi])| lo <= x && x <= hi)
         {
             continue;
         }
-        // The joint-space draw is itself spread: a target shape wider than Table 4's leaves
-        // the product about as wide as Table 4.
+        // The joint-space draw is itself spread: a target shape wider than the table's leaves
+        // the product about as wide as the table.
         const WIDEN: f64 = 1.3;
         let shape: f64 = tcp
             .iter()
-            .zip(&TABLE4_MEAN_STD)
+            .zip(&spread.mean_std)
             .map(|(x, [mean, std])| (-0.5 * ((x - mean) / (WIDEN * std)).powi(2)).exp())
             .product();
         if rng.random::<f64>() < shape {
@@ -390,24 +412,47 @@ pub fn simulated_measurements(
     seed: u64,
 ) -> Result<Vec<Measurement>, CalibError> {
     let configurations = validation_configurations(&cell.true_robot, count, seed);
-    let Some(&start) = configurations.first() else {
+    if configurations.is_empty() {
         return Err(CalibError::Data(
             "no validation configuration found inside Table 4's box".into(),
         ));
+    }
+    let mut measured =
+        measure_in_simulator(cell, scenario, seed ^ 0x7a11_da7e, &[&configurations])?;
+    Ok(measured.remove(0))
+}
+
+/// The simulated tracker's readings at each group of `configurations`, in order: the warm arm
+/// placed at each one (at rest under its weight), its measured joints and torques and the
+/// tracker's reading of its true TCP. One simulator for all groups, so one `seed` gives one
+/// stream of readings.
+pub fn measure_in_simulator(
+    cell: Cell,
+    scenario: crate::sim::Scenario,
+    seed: u64,
+    configurations: &[&[JointVector]],
+) -> Result<Vec<Vec<Measurement>>, CalibError> {
+    let Some(&start) = configurations.iter().find_map(|group| group.first()) else {
+        return Err(CalibError::Data("no configuration to measure".into()));
     };
-    let mut simulator = Simulator::new(cell, scenario, seed ^ 0x7a11_da7e, start)
+    let mut simulator = Simulator::new(cell, scenario, seed, start)
         .map_err(|e| CalibError::Data(format!("the simulator cannot start: {e}")))?;
     simulator.warm_up_to(f64::INFINITY);
     Ok(configurations
         .iter()
-        .map(|&q| {
-            simulator.place(q);
-            let state = *simulator.state();
-            Measurement {
-                joints: state.measured_joints,
-                position: simulator.tracker_measurement(),
-                torque: Some(state.measured_torque),
-            }
+        .map(|group| {
+            group
+                .iter()
+                .map(|&q| {
+                    simulator.place(q);
+                    let state = *simulator.state();
+                    Measurement {
+                        joints: state.measured_joints,
+                        position: simulator.tracker_measurement(),
+                        torque: Some(state.measured_torque),
+                    }
+                })
+                .collect()
         })
         .collect())
 }
@@ -472,7 +517,7 @@ mod tests {
         model.tool = Vector3::new(35.0, 0.0, 95.0);
         let q = validation_configurations(&model, 125, 11);
         assert_eq!(q.len(), 125);
-        for (axis, [mean, std]) in TABLE4_MEAN_STD.iter().enumerate() {
+        for (axis, [mean, std]) in TABLE4.mean_std.iter().enumerate() {
             let values: Vec<f64> = q.iter().map(|q| model.tcp_position(q)[axis]).collect();
             let stats = ErrorStats::of(&values);
             println!(

@@ -11,9 +11,10 @@ use super::backend::{child_client, sim_backend, simulator_of};
 use super::robot_process::{LOOPBACK_MAX_MISSED, RobotProcess};
 use super::{OpenCampaign, Opening, RunError, loop_settings, open_campaign};
 use crate::calib::pipeline::{self, MethodSpec, StoreCalibration, Validation};
+use crate::calib::validate::{PAPER_SPHERE, read_measurements};
 use crate::calib::{CalibError, method::Method};
 use crate::campaign::{Campaign, Progress, Summary, shutdown};
-use crate::config::Config;
+use crate::config::{CalibratedModel, Config};
 use crate::control::{self, LoopStats};
 use crate::sim::{Scenario, Simulator};
 use crate::store::STORE_FILE;
@@ -146,6 +147,17 @@ pub struct DryRunCalibration {
     pub plots: Vec<PathBuf>,
     /// Where the tracker's measurements were written.
     pub measurements: PathBuf,
+    /// The tracker's own campaign and calibration, and Table 5 in the frames its arcs
+    /// measured; its failure is reported, not fatal.
+    pub laser: Result<LaserValidation, CalibError>,
+}
+
+/// The laser calibration of a dry-run's cell and the validation beside it.
+pub struct LaserValidation {
+    pub laser: pipeline::SimulatedLaser,
+    /// Table 5 in the frames from the arcs: nominal, laser, the paper's method and ours.
+    pub validation: Validation,
+    pub plots: Vec<PathBuf>,
 }
 
 /// Fits our method and the paper's to a finished dry-run's recordings and validates both
@@ -177,12 +189,61 @@ pub fn calibrate_and_validate(report: &DryRunReport) -> Result<DryRunCalibration
         VALIDATION_POSES,
     )
     .map_err(|error| RunError::Validation(Box::new(error)))?;
+    let measurements = folder.join(pipeline::MEASUREMENTS_FILE);
+    let laser = laser_validation(report, &folder, &measurements, &ours, paper.as_ref().ok());
     Ok(DryRunCalibration {
         ours,
         paper,
         validation,
         plots,
-        measurements: folder.join(pipeline::MEASUREMENTS_FILE),
+        measurements,
+        laser,
+    })
+}
+
+/// The tracker's campaign in the dry-run's cell, its calibration, and Table 5 in its arcs'
+/// frames on the validation's `measurements`.
+fn laser_validation(
+    report: &DryRunReport,
+    folder: &Path,
+    measurements: &Path,
+    ours: &StoreCalibration,
+    paper: Option<&StoreCalibration>,
+) -> Result<LaserValidation, CalibError> {
+    let config = &ours.config;
+    let laser = pipeline::laser_in_simulator(config, &report.scenario, report.seed, folder)?;
+    let measured = read_measurements(measurements)?;
+    let ours_model = CalibratedModel::load(&ours.model_path)?;
+    let paper_model = paper
+        .map(|p| CalibratedModel::load(&p.model_path))
+        .transpose()?;
+    let mut candidates = Vec::new();
+    if let Some(model) = &paper_model {
+        candidates.push(pipeline::Candidate {
+            name: pipeline::PAPER_METHOD,
+            model,
+            paper: None,
+            own_frames: None,
+        });
+    }
+    candidates.push(pipeline::Candidate {
+        name: pipeline::OURS,
+        model: &ours_model,
+        paper: Some(PAPER_SPHERE),
+        own_frames: None,
+    });
+    let (validation, plots) = pipeline::validate_in_arc_frames(
+        config,
+        &laser.calibration,
+        &candidates,
+        &measured,
+        pipeline::OURS,
+        &folder.join(pipeline::PLOTS_FOLDER),
+    )?;
+    Ok(LaserValidation {
+        laser,
+        validation,
+        plots,
     })
 }
 

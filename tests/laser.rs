@@ -1,0 +1,178 @@
+//! The paper's other half in the simulator: the tracker's arcs give the base and tool frames
+//! within their printed uncertainty of the truth, and the laser calibration from Table 3's
+//! configurations validates far below the nominal model.
+
+use std::path::Path;
+
+use selfcal::calib::arcs::ArcFrames;
+use selfcal::calib::laser::FrameErrors;
+use selfcal::calib::pipeline::{SimulatedLaser, laser_in_simulator};
+use selfcal::calib::validate::{ErrorStats, errors_with_correction, simulated_measurements};
+use selfcal::config::Config;
+use selfcal::sim::{Cell, Scenario};
+
+mod common;
+
+/// The tracker campaign and calibration in `scenario` with `seed`, written under `folder`.
+fn laser(scenario: &Scenario, seed: u64, folder: &Path) -> SimulatedLaser {
+    let config = Config::paper_default().unwrap();
+    laser_in_simulator(&config, scenario, seed, folder).unwrap()
+}
+
+/// Per frame component (base x y z, base rotation x y z, tool x y z): error over sigma.
+fn sigmas(errors: &FrameErrors, laser: &SimulatedLaser) -> [f64; 9] {
+    let u = &laser.calibration.uncertainty;
+    let pairs = [
+        (errors.base_translation_mm, u.base_translation_mm),
+        (errors.base_rotation_rad, u.base_rotation_rad),
+        (errors.tool_mm, u.tool_mm),
+    ];
+    let mut out = [0.0; 9];
+    for (k, (e, s)) in pairs.iter().enumerate() {
+        for axis in 0..3 {
+            out[3 * k + axis] = e[axis] / s[axis];
+        }
+    }
+    out
+}
+
+/// The validation of the laser model against the dry-run's 125 tracker measurements.
+fn validation(scenario: &Scenario, seed: u64, laser: &SimulatedLaser) -> (ErrorStats, ErrorStats) {
+    let config = Config::paper_default().unwrap();
+    let cell = Cell::new(&config, scenario, seed);
+    let measurements = simulated_measurements(cell, scenario.clone(), 125, seed).unwrap();
+    let calibration = &laser.calibration;
+    let fitted = errors_with_correction(
+        &calibration.model(),
+        Some(&calibration.fit.correction),
+        &measurements,
+    );
+    let nominal = errors_with_correction(&calibration.placement, None, &measurements);
+    (ErrorStats::of(&fitted), ErrorStats::of(&nominal))
+}
+
+#[test]
+#[ignore = "a diagnostic: prints the frames' errors in sigmas per error source and seed"]
+fn frame_errors_by_error_source() {
+    let root = tempfile::tempdir().unwrap();
+    let sources: [(&str, &str); 6] = [
+        ("ideal", ""),
+        ("elasticity", "[elasticity]\nenabled = true\n"),
+        ("transmission", "[transmission]\nenabled = true\n"),
+        ("thermal", "[thermal]\nenabled = true\n"),
+        ("tracker", "[tracker]\nmpe_mm = 0.049\n"),
+        ("real cell", "ALL"),
+    ];
+    for (name, keys) in sources {
+        let text = if keys == "ALL" {
+            selfcal::sim::scenario::REAL_CELL_TOML.to_owned()
+        } else {
+            common::ideal_cell_with(keys)
+        };
+        let scenario = Scenario::parse(&text, Path::new("source.toml")).unwrap();
+        for seed in 1..=3 {
+            let l = laser(&scenario, seed, root.path());
+            let s = sigmas(&l.frame_errors, &l);
+            let e = &l.frame_errors;
+            println!(
+                "{name:12} seed {seed}: sigmas {:?}\n    base {:?} um tool {:?} um; circles rms {:?} um",
+                s.map(|v| (v * 10.0).round() / 10.0),
+                (e.base_translation_mm * 1e3).map(|v| v.round()).as_slice(),
+                (e.tool_mm * 1e3).map(|v| v.round()).as_slice(),
+                l.calibration
+                    .frames
+                    .circles
+                    .iter()
+                    .map(|(_, c)| (c.rms_mm * 1e3).round())
+                    .collect::<Vec<_>>()
+            );
+        }
+    }
+}
+
+/// The seeds the coverage is checked over.
+const SEEDS: std::ops::RangeInclusive<u64> = 1..=16;
+
+#[test]
+fn the_frames_from_the_arcs_are_within_their_uncertainty_of_the_truth() {
+    let root = tempfile::tempdir().unwrap();
+    let scenario = Scenario::default();
+    let mut all = Vec::new();
+    for seed in SEEDS {
+        let l = laser(&scenario, seed, root.path());
+        let s = sigmas(&l.frame_errors, &l);
+        // The deviations are of micrometres: a frame off by a tracker's whole error is not
+        // covered by them.
+        let u = &l.calibration.uncertainty;
+        assert!(
+            u.base_translation_mm.max() < 0.03 && u.tool_mm.max() < 0.06,
+            "{u:?}"
+        );
+        assert!(u.base_rotation_rad.max() < 1e-4, "{u:?}");
+        all.extend(s);
+    }
+    let within = all.iter().filter(|s| s.abs() <= 2.0).count();
+    let worst = all.iter().fold(0.0f64, |w, s| w.max(s.abs()));
+    println!(
+        "{within} of {} within 2 sigma, worst {worst:.2} sigma",
+        all.len()
+    );
+    assert!(
+        within as f64 >= 0.9 * all.len() as f64,
+        "{within} of {}",
+        all.len()
+    );
+    assert!(worst < 4.0, "{worst}");
+}
+
+#[test]
+fn the_laser_calibration_validates_far_below_the_nominal_model() {
+    let root = tempfile::tempdir().unwrap();
+    let scenario = Scenario::default();
+    for seed in 1..=3 {
+        let l = laser(&scenario, seed, root.path());
+        let (fitted, nominal) = validation(&scenario, seed, &l);
+        println!("seed {seed}: laser {fitted:?}, nominal {nominal:?}");
+        assert!(nominal.mean > 0.8, "{nominal:?}");
+        assert!(
+            fitted.mean < 0.15 * nominal.mean,
+            "{fitted:?} against {nominal:?}"
+        );
+        assert!(fitted.max < 0.4, "{fitted:?}");
+        let fit = &l.calibration.fit;
+        assert!(fit.converged && fit.rms_mm < 0.15, "{fit:?}");
+        // The paper's parameters alone explain less: the compliances are worth fitting.
+        assert!(l.calibration.paper_fit.rms_mm > fit.rms_mm);
+    }
+}
+
+#[test]
+fn arcs_that_break_the_procedure_are_refused_naming_the_joint() {
+    let root = tempfile::tempdir().unwrap();
+    let l = laser(&Scenario::default(), 1, root.path());
+    let mut arcs = l.measurements.arcs.clone();
+    // Joint 1 drifting during the first joint-2 arc.
+    let arc = arcs.iter_mut().find(|a| a.joint == 1).unwrap();
+    for (k, m) in arc.measurements.iter_mut().enumerate() {
+        m.joints[0] += 1e-4 * k as f64;
+    }
+    let error = ArcFrames::measure(&arcs).unwrap_err().to_string();
+    assert!(
+        error.contains("joint 1 moved during joint 2's arc"),
+        "{error}"
+    );
+    let mut arcs = l.measurements.arcs.clone();
+    arcs.retain(|a| a.joint != 6);
+    let error = ArcFrames::measure(&arcs).unwrap_err().to_string();
+    assert!(
+        error.contains("one arc of joint 7; the campaign has 0"),
+        "{error}"
+    );
+    let mut arcs = l.measurements.arcs.clone();
+    arcs[0].measurements.truncate(5);
+    let error = ArcFrames::measure(&arcs).unwrap_err().to_string();
+    assert!(
+        error.contains("joint 1's arc: an arc has 5 points"),
+        "{error}"
+    );
+}
