@@ -19,4 +19,5 @@ pub mod service;
 pub mod sim;
 pub mod store;
 pub mod text;
+pub mod tracker;
 pub mod wire;

@@ -201,6 +201,11 @@ struct DryRunArgs {
     /// Run the campaign only: no calibration and validation at its end.
     #[arg(long)]
     no_calibrate: bool,
+    /// Run the tracker campaign instead of the spheres' (the paper's Section 4.3: arcs of
+    /// joints 1, 2, 5, 6, 7 for the frames, 284 configurations spread like Table 3), measured
+    /// by the simulated laser tracker, then the laser calibration from its store.
+    #[arg(long, conflicts_with = "poses_per_sphere")]
+    tracker: bool,
     /// Where the simulated robot runs: in this process, or as `selfcal sim-robot` in its own
     /// process over UDP on loopback in real time, speaking selfcal's FRI-style protocol
     /// (fri-udp) or KUKA's FRI itself with the Cartesian impedance on this side (kuka-fri).
@@ -739,6 +744,9 @@ fn dry_run(out: &mut impl Write, args: DryRunArgs) -> Result<ExitCode> {
             },
         },
     };
+    if args.tracker {
+        return dry_run_tracker(out, &options, args.no_calibrate);
+    }
     if !args.no_calibrate && args.resume.is_none() {
         options.check_calibratable()?;
     }
@@ -874,7 +882,21 @@ fn dry_run(out: &mut impl Write, args: DryRunArgs) -> Result<ExitCode> {
     write!(out, "{}", calibration.validation.table)?;
     writeln!(out)?;
     match &calibration.laser {
-        Ok(laser) => print_laser(out, laser)?,
+        Ok(laser) => {
+            let simulated = &laser.laser;
+            writeln!(
+                out,
+                "laser calibration: the simulated tracker's own campaign, the arm placed at each configuration ({})",
+                simulated.folder.display()
+            )?;
+            print_laser(
+                out,
+                &simulated.calibration,
+                &simulated.frame_errors,
+                &simulated.measurements,
+                &laser.validation,
+            )?
+        }
         Err(e) => writeln!(out, "laser calibration: failed: {e}")?,
     }
     writeln!(out, "model  {}", calibration.ours.model_path.display())?;
@@ -894,22 +916,91 @@ fn dry_run(out: &mut impl Write, args: DryRunArgs) -> Result<ExitCode> {
     Ok(ExitCode::SUCCESS)
 }
 
+/// `dry-run --tracker`: the tracker campaign through the simulated robot, then the laser
+/// calibration from its store, validated on the simulated tracker's 125 configurations.
+fn dry_run_tracker(
+    out: &mut impl Write,
+    options: &selfcal::run::dry_run::DryRunOptions,
+    no_calibrate: bool,
+) -> Result<ExitCode> {
+    use selfcal::run::dry_run::{self, VALIDATION_POSES};
+
+    let abort = selfcal::run::stop_on_signals()?;
+    let report = dry_run::run_tracker(options, &mut selfcal::campaign::Quiet, abort)?;
+    let s = &report.summary;
+    writeln!(
+        out,
+        "tracker campaign {}",
+        if s.aborted {
+            "aborted (went home)"
+        } else {
+            "complete"
+        }
+    )?;
+    writeln!(out, "  cell            {}", report.scenario.description)?;
+    writeln!(
+        out,
+        "  points          {} planned, {} measured here, {} skipped, {} faults",
+        s.planned, s.recorded, s.skipped, s.faults
+    )?;
+    writeln!(
+        out,
+        "  robot time      {:.1} s, wall {:.1} s ({:.0}x)",
+        s.robot_time_s,
+        report.wall_time_s,
+        s.robot_time_s / report.wall_time_s.max(1e-9)
+    )?;
+    writeln!(out, "  store           {}", report.store_path.display())?;
+    if s.aborted || no_calibrate {
+        return Ok(ExitCode::SUCCESS);
+    }
+    let config = &options.config;
+    let (calibration, errors, measured) = dry_run::laser_from_tracker_store(&report, config)?;
+    let cell = selfcal::sim::Cell::new(config, &report.scenario, report.seed);
+    let validation_measurements = selfcal::calib::validate::simulated_measurements(
+        cell,
+        report.scenario.clone(),
+        VALIDATION_POSES,
+        report.seed,
+    )?;
+    let (validation, plots) = pipeline::validate_in_arc_frames(
+        config,
+        &calibration,
+        &[],
+        &validation_measurements,
+        pipeline::OURS,
+        &options.folder.join(pipeline::PLOTS_FOLDER),
+    )?;
+    writeln!(out)?;
+    writeln!(
+        out,
+        "laser calibration: from the tracker campaign's store, validated at {VALIDATION_POSES} configurations spread like Table 4"
+    )?;
+    print_laser(out, &calibration, &errors, &measured, &validation)?;
+    for plot in plots {
+        writeln!(out, "plot   {}", plot.display())?;
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
 /// The dry-run's laser calibration: the frames from the arcs against the truth, the fit, and
 /// Table 5 in the arcs' frames.
-fn print_laser(out: &mut impl Write, laser: &selfcal::run::dry_run::LaserValidation) -> Result<()> {
-    let simulated = &laser.laser;
-    let calibration = &simulated.calibration;
+fn print_laser(
+    out: &mut impl Write,
+    calibration: &selfcal::calib::laser::LaserCalibration,
+    errors: &selfcal::calib::laser::FrameErrors,
+    measured: &selfcal::calib::laser::TrackerMeasurements,
+    validation: &pipeline::Validation,
+) -> Result<()> {
     let frames = &calibration.frames;
     let sigma = &calibration.uncertainty;
-    let errors = &simulated.frame_errors;
-    let arcs = &simulated.measurements.arcs;
+    let arcs = &measured.arcs;
     let arc_points: usize = arcs.iter().map(|a| a.measurements.len()).sum();
     writeln!(
         out,
-        "laser calibration: the simulated tracker's own campaign, {arc_points} measurements on {} arcs (joints 1, 2 for the base; 5, 6, 7 for the tool) and {} configurations spread like Table 3 ({})",
+        "  measurements    {arc_points} on {} arcs (joints 1, 2 for the base; 5, 6, 7 for the tool), {} configurations spread like Table 3",
         arcs.len(),
-        simulated.measurements.calibration.len(),
-        simulated.folder.display()
+        measured.calibration.len(),
     )?;
     let row = |v: &nalgebra::Vector3<f64>, scale: f64| {
         format!(
@@ -979,10 +1070,10 @@ fn print_laser(out: &mut impl Write, laser: &selfcal::run::dry_run::LaserValidat
         out,
         "Table 5 in the frames from the tracker's arcs (the paper's control variables: each chain gets the base and tool the arcs give it):"
     )?;
-    write!(out, "{}", laser.validation.table)?;
+    write!(out, "{}", validation.table)?;
     if let (Some(l), Some(s)) = (
-        laser.validation.table.get(pipeline::LASER),
-        laser.validation.table.get(pipeline::OURS),
+        validation.table.get(pipeline::LASER),
+        validation.table.get(pipeline::OURS),
     ) {
         writeln!(
             out,

@@ -31,6 +31,39 @@ fn dry_run(folder: &std::path::Path, resume: bool) -> Command {
     command
 }
 
+/// Starts `command` and kills it with SIGKILL `delay` after `reached` first holds of its
+/// campaign folder (a random point of the step in progress, whatever the machine's pace).
+fn kill_after(
+    mut command: Command,
+    folder: &std::path::Path,
+    trial: usize,
+    delay: Duration,
+    reached: impl Fn(&std::path::Path) -> bool,
+) {
+    let mut child = command.spawn().expect("start selfcal");
+    let started = Instant::now();
+    let mut reached_at = None;
+    loop {
+        if let Some(status) = child.try_wait().unwrap() {
+            let stderr = std::fs::read_to_string(stderr_file(folder)).unwrap_or_default();
+            panic!("trial {trial}: the dry-run ended ({status}) before the kill: {stderr}");
+        }
+        if reached_at.is_none() && reached(folder) {
+            reached_at = Some(Instant::now());
+        }
+        if reached_at.is_some_and(|t| t.elapsed() >= delay) {
+            break;
+        }
+        assert!(
+            started.elapsed() < Duration::from_secs(120),
+            "the dry-run hangs"
+        );
+        std::thread::sleep(Duration::from_millis(1));
+    }
+    child.kill().unwrap();
+    child.wait().unwrap();
+}
+
 /// Recorded poses in the store, if it can be read yet.
 fn recorded_count(folder: &std::path::Path) -> Option<usize> {
     let path = folder.join("campaign.sqlite");
@@ -91,28 +124,9 @@ fn killed_at_random_instants_and_resumed_the_store_holds_every_pose_once() {
         let folder = dir.path().join(format!("campaign-{trial}"));
         let target = rng.random_range(1..20);
         let delay = Duration::from_millis(rng.random_range(0..60));
-        let mut child = dry_run(&folder, false).spawn().expect("start selfcal");
-        let started = Instant::now();
-        let mut reached_at = None;
-        loop {
-            if let Some(status) = child.try_wait().unwrap() {
-                let stderr = std::fs::read_to_string(stderr_file(&folder)).unwrap_or_default();
-                panic!("trial {trial}: the dry-run ended ({status}) before the kill: {stderr}");
-            }
-            if reached_at.is_none() && recorded_count(&folder).is_some_and(|n| n >= target) {
-                reached_at = Some(Instant::now());
-            }
-            if reached_at.is_some_and(|t| t.elapsed() >= delay) {
-                break;
-            }
-            assert!(
-                started.elapsed() < Duration::from_secs(120),
-                "the dry-run hangs"
-            );
-            std::thread::sleep(Duration::from_millis(1));
-        }
-        child.kill().unwrap();
-        child.wait().unwrap();
+        kill_after(dry_run(&folder, false), &folder, trial, delay, |folder| {
+            recorded_count(folder).is_some_and(|n| n >= target)
+        });
         let store = Store::open(&folder.join("campaign.sqlite")).unwrap();
         let recorded = store
             .poses()
@@ -405,4 +419,84 @@ fn a_damaged_store_is_named_as_such_by_every_job_that_reads_it() {
         },
         "is finished but not in the pose log",
     );
+}
+
+fn tracker_dry_run(folder: &std::path::Path, resume: bool) -> Command {
+    let mut command = Command::new(env!("CARGO_BIN_EXE_selfcal"));
+    command
+        .arg("dry-run")
+        .arg("--tracker")
+        .arg("--no-calibrate");
+    if resume {
+        command.arg("--resume").arg(folder);
+    } else {
+        command.arg("--out").arg(folder).arg("--seed").arg("7");
+    }
+    let stderr = std::fs::File::create(stderr_file(folder)).expect("create the stderr file");
+    command.stdout(Stdio::null()).stderr(Stdio::from(stderr));
+    command
+}
+
+/// Finished tracker points: (group, point) -> (sequence, recorded position).
+type FinishedPoints = std::collections::BTreeMap<(usize, usize), (u64, Option<[f64; 3]>)>;
+
+/// The tracker points the store holds as finished, if the store can be read yet.
+fn tracker_points(folder: &std::path::Path) -> Option<FinishedPoints> {
+    let path = folder.join("campaign.sqlite");
+    if !path.is_file() {
+        return None;
+    }
+    let store = Store::open_read_only(&path).ok()?;
+    let rows = store.tracker_rows().ok()?;
+    Some(
+        rows.iter()
+            .filter_map(|r| {
+                let sequence = r.sequence?;
+                let position = r.measured.map(|m| m.position_mm.into());
+                Some(((r.key.group, r.key.point), (sequence, position)))
+            })
+            .collect(),
+    )
+}
+
+#[test]
+fn a_tracker_campaign_killed_at_random_instants_loses_and_repeats_no_measurement() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut rng = rand::rngs::StdRng::seed_from_u64(11);
+    for trial in 0..10 {
+        let folder = dir.path().join(format!("tracker-{trial}"));
+        let target = rng.random_range(1..550);
+        let delay = Duration::from_millis(rng.random_range(0..20));
+        kill_after(
+            tracker_dry_run(&folder, false),
+            &folder,
+            trial,
+            delay,
+            |folder| tracker_points(folder).is_some_and(|points| points.len() >= target),
+        );
+        let before = tracker_points(&folder).expect("a store after the kill");
+        assert!(before.len() < 587, "trial {trial}: killed mid-campaign");
+        let status = tracker_dry_run(&folder, true).status().unwrap();
+        let stderr = std::fs::read_to_string(stderr_file(&folder)).unwrap_or_default();
+        assert!(status.success(), "trial {trial}: --resume failed: {stderr}");
+        let after = tracker_points(&folder).unwrap();
+        let store = Store::open_read_only(&folder.join("campaign.sqlite")).unwrap();
+        assert_eq!(store.tracker_rows().unwrap().len(), 587, "every point once");
+        assert_eq!(after.len(), 587, "trial {trial}: every point finished");
+        // Nothing committed before the kill was lost or measured again.
+        for (key, value) in &before {
+            assert_eq!(after.get(key), Some(value), "trial {trial}: point {key:?}");
+        }
+        // One number each, in the order they finished, none twice.
+        let mut sequences: Vec<u64> = after.values().map(|(s, _)| *s).collect();
+        sequences.sort_unstable();
+        assert_eq!(sequences, (1..=587).collect::<Vec<u64>>(), "trial {trial}");
+        let recorded = after.values().filter(|(_, p)| p.is_some()).count();
+        assert!(recorded >= 580, "trial {trial}: {recorded} recorded");
+        let resumes = store.events(selfcal::store::EventKind::Resume).unwrap();
+        assert!(
+            resumes.iter().any(|r| r.contains("interrupted")),
+            "trial {trial}: {resumes:?}"
+        );
+    }
 }

@@ -176,3 +176,97 @@ fn arcs_that_break_the_procedure_are_refused_naming_the_joint() {
         "{error}"
     );
 }
+
+/// `dry-run --tracker` in-process: the tracker campaign through the simulated robot into
+/// `folder`, in the cell of `scenario_text` (the real cell when `None`).
+fn tracker_campaign(
+    folder: &Path,
+    scenario_text: Option<&str>,
+    seed: u64,
+) -> selfcal::run::dry_run::TrackerDryRunReport {
+    let scenario = scenario_text.map(|text| {
+        let path = folder.with_extension("toml");
+        std::fs::write(&path, text).unwrap();
+        path
+    });
+    let options = selfcal::run::dry_run::DryRunOptions {
+        config: Config::paper_default().unwrap(),
+        poses_per_sphere: None,
+        realtime: false,
+        seed: Some(seed),
+        scenario,
+        folder: folder.to_owned(),
+        opening: selfcal::run::Opening::New,
+        robot: selfcal::run::dry_run::RobotSide::InProcess,
+    };
+    selfcal::run::dry_run::run_tracker(
+        &options,
+        &mut selfcal::campaign::Quiet,
+        std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false)),
+    )
+    .unwrap()
+}
+
+#[test]
+fn the_tracker_campaign_through_the_robot_calibrates_from_its_store() {
+    let root = tempfile::tempdir().unwrap();
+    let report = tracker_campaign(&root.path().join("tracker"), None, 3);
+    let s = &report.summary;
+    assert_eq!((s.planned, s.recorded, s.skipped), (587, 587, 0), "{s:?}");
+    let config = Config::paper_default().unwrap();
+    let (calibration, errors, measured) =
+        selfcal::run::dry_run::laser_from_tracker_store(&report, &config).unwrap();
+    assert_eq!(measured.arcs.len(), 7);
+    assert_eq!(measured.calibration.len(), 284);
+    let worst = errors.worst_sigmas(&calibration.uncertainty);
+    assert!(
+        worst < 4.0,
+        "{errors:?} against {:?}",
+        calibration.uncertainty
+    );
+    let cell = Cell::new(&config, &report.scenario, 3);
+    let validation = simulated_measurements(cell, report.scenario.clone(), 125, 3).unwrap();
+    let laser = ErrorStats::of(&errors_with_correction(
+        &calibration.model(),
+        Some(&calibration.fit.correction),
+        &validation,
+    ));
+    let nominal = ErrorStats::of(&errors_with_correction(
+        &calibration.placement,
+        None,
+        &validation,
+    ));
+    assert!(
+        laser.mean < 0.15 * nominal.mean,
+        "{laser:?} against {nominal:?}"
+    );
+}
+
+#[test]
+fn a_tracker_that_cannot_measure_leaves_every_point_skipped_with_its_reason() {
+    let root = tempfile::tempdir().unwrap();
+    let text = selfcal::sim::scenario::REAL_CELL_TOML.replace(
+        "position_mm = [2500.0, -1500.0, 0.0]",
+        "position_mm = [40000.0, 0.0, 0.0]",
+    );
+    assert_ne!(text, selfcal::sim::scenario::REAL_CELL_TOML);
+    let folder = root.path().join("far");
+    let report = tracker_campaign(&folder, Some(&text), 3);
+    assert_eq!(report.summary.recorded, 0);
+    assert_eq!(report.summary.skipped, 587);
+    let store = selfcal::store::Store::open_read_only(&report.store_path).unwrap();
+    let rows = store.tracker_rows().unwrap();
+    assert!(
+        rows.iter().all(|r| r.reason.as_deref().is_some_and(
+            |reason| reason.contains("m from the tracker, outside its range of 0.2 to 35 m")
+        ))
+    );
+    let error =
+        selfcal::run::dry_run::laser_from_tracker_store(&report, &Config::paper_default().unwrap())
+            .unwrap_err()
+            .to_string();
+    assert!(
+        error.contains("one arc of joint 1; the campaign has 0"),
+        "{error}"
+    );
+}

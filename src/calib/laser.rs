@@ -14,6 +14,7 @@ use super::arcs::{
 use super::identify::paper_parameters;
 use super::validate::{Measurement, Spread, TABLE3, spread_configurations};
 use crate::model::{JointVector, RobotModel};
+use crate::store::{TrackerGroup, TrackerRow};
 
 /// The paper's laser calibration set: 284 configurations spread like Table 3.
 pub const PAPER_LASER_CONFIGURATIONS: usize = 284;
@@ -96,6 +97,59 @@ impl TrackerMeasurements {
                 .collect(),
             calibration,
         })
+    }
+}
+
+impl TrackerPlan {
+    /// The plan's groups as the store keeps them.
+    pub fn store_groups(&self) -> Vec<TrackerGroup> {
+        self.arcs
+            .iter()
+            .map(|a| TrackerGroup {
+                joint: Some(a.joint),
+                configurations: a.configurations.clone(),
+            })
+            .chain([TrackerGroup {
+                joint: None,
+                configurations: self.calibration.clone(),
+            }])
+            .collect()
+    }
+}
+
+impl TrackerMeasurements {
+    /// A tracker campaign's store rows: each arc's recorded points and the calibration set's
+    /// (skipped points left out).
+    pub fn from_rows(rows: &[TrackerRow]) -> Self {
+        let mut arcs: Vec<(usize, Arc)> = Vec::new();
+        let mut calibration = Vec::new();
+        for row in rows {
+            let Some(measured) = &row.measured else {
+                continue;
+            };
+            let measurement = Measurement {
+                joints: measured.joints,
+                position: measured.position_mm,
+                torque: Some(measured.torque),
+            };
+            match row.joint {
+                None => calibration.push(measurement),
+                Some(joint) => match arcs.iter_mut().find(|(g, _)| *g == row.key.group) {
+                    Some((_, arc)) => arc.measurements.push(measurement),
+                    None => arcs.push((
+                        row.key.group,
+                        Arc {
+                            joint,
+                            measurements: vec![measurement],
+                        },
+                    )),
+                },
+            }
+        }
+        Self {
+            arcs: arcs.into_iter().map(|(_, arc)| arc).collect(),
+            calibration,
+        }
     }
 }
 

@@ -796,8 +796,9 @@ pub fn laser_in_simulator(
     })
 }
 
-/// Seeds the tracker campaign's configurations and its readings (apart from the validation's).
-const LASER_PLAN_STREAM: u64 = 0x1a5e_4000_0000_0001;
+/// Seeds the tracker campaign's configurations and its readings (apart from the validation's);
+/// the dry-run's tracker campaign plans with the first.
+pub const LASER_PLAN_STREAM: u64 = 0x1a5e_4000_0000_0001;
 const LASER_STREAM: u64 = 0x1a5e_4000_0000_0002;
 
 pub const LASER: &str = "laser";

@@ -25,7 +25,11 @@
 //! state that has moved the robot to `Recover` and then home. Each recorded pose is stored in
 //! one transaction; a resumed campaign skips what the store already holds.
 
+mod driver;
 pub mod sweep;
+pub mod tracker;
+
+use driver::{Driver, MotionResult};
 
 use std::collections::{HashMap, HashSet};
 use std::sync::Arc;
@@ -36,8 +40,8 @@ use nalgebra::{Rotation3, Translation3, Vector3};
 
 use crate::config::{Config, ProcessConfig};
 use crate::control::{
-    CartesianMove, ControlHandle, Decouple, Event, Hold, JointMove, LOOP_STALL, Motion, MotionKind,
-    MotionLimits, Outcome, Request, Sample, StallWatch, UntilForce,
+    CartesianMove, ControlHandle, Decouple, Hold, JointMove, MotionKind, MotionLimits, Outcome,
+    Request, Sample, UntilForce,
 };
 use crate::hal::{Backend, Impedance, RobotState, SafetyState, SessionState};
 use crate::model::{ArmConfig, JointVector, Pose, RobotModel};
@@ -108,6 +112,10 @@ pub enum CampaignError {
         "the robot link is down ({0}): the campaign stopped with everything recorded so far; resume it once the robot is back"
     )]
     LinkDown(String),
+    #[error(
+        "the tracker cannot be reached ({0}): the campaign stopped with everything measured so far; resume it once the tracker is back"
+    )]
+    Tracker(String),
 }
 
 /// Whether a motion ended because the link or the commanding session went away: a wait for
@@ -262,21 +270,14 @@ struct PoseFailure {
     outcome: Outcome,
 }
 
-struct MotionResult {
-    outcome: Outcome,
-    state: RobotState,
-}
-
 /// A campaign running over a control loop.
 pub struct Campaign<'a, B: Backend> {
     settings: CampaignSettings,
-    control: &'a mut ControlHandle<B>,
+    driver: Driver<'a, B>,
     store: &'a mut Store,
     progress: &'a mut dyn Progress,
     abort: Arc<AtomicBool>,
     plans: Vec<SpherePlan>,
-    next_motion: u32,
-    samples: Vec<Sample>,
     summary: Summary,
     pose_attempts: HashMap<PoseKey, u32>,
     /// Poses finished (recorded or skipped), read from the store once and kept with it: asking
@@ -287,13 +288,8 @@ pub struct Campaign<'a, B: Backend> {
     centre: Vector3<f64>,
     /// Where the coupled setpoint is in the sweep's coordinates.
     at: SweepPoint,
-    last_state: RobotState,
-    /// The last motion event written, so that a run of identical waiting holds is one event.
-    last_motion_detail: String,
     /// Coupled steps the link has cut off since a pose was last recorded.
     link_cuts: u32,
-    /// The loop's heartbeat, watched while waiting for it.
-    stall_watch: std::cell::Cell<StallWatch>,
 }
 
 fn impedance(translational: Vector3<f64>, process: &ProcessConfig) -> Impedance {
@@ -385,23 +381,18 @@ impl<'a, B: Backend> Campaign<'a, B> {
         };
         Self {
             settings: plan.settings,
-            control,
+            driver: Driver::new(control),
             store,
             progress,
             abort,
             plans: plan.spheres,
-            next_motion: 1,
-            samples: Vec::with_capacity(8192),
             summary,
             pose_attempts: HashMap::new(),
             finished: HashSet::new(),
             contact_failures: [0; 3],
             centre: Vector3::zeros(),
             at: SweepPoint::COUPLED,
-            last_state: RobotState::default(),
-            last_motion_detail: String::new(),
             link_cuts: 0,
-            stall_watch: std::cell::Cell::new(StallWatch::default()),
         }
     }
 
@@ -454,7 +445,7 @@ impl<'a, B: Backend> Campaign<'a, B> {
             .filter(recorded)
             .filter(|p| p.attempts > 1)
             .count();
-        self.summary.robot_time_s = self.last_state.time;
+        self.summary.robot_time_s = self.driver.last_state.time;
         let status = if self.summary.aborted {
             CampaignStatus::Aborted
         } else {
@@ -469,12 +460,12 @@ impl<'a, B: Backend> Campaign<'a, B> {
     fn on_abort(&mut self, state: State) -> Result<State, CampaignError> {
         self.summary.aborted = true;
         self.store.event(
-            self.last_state.time,
+            self.driver.last_state.time,
             EventKind::Abort,
             None,
             "abort requested",
         )?;
-        let moved = self.next_motion > 1;
+        let moved = self.driver.moved();
         Ok(match state {
             _ if !moved => State::Done,
             State::Approach { sphere }
@@ -698,7 +689,7 @@ impl<'a, B: Backend> Campaign<'a, B> {
             None => format!("{what}: {outcome}"),
         };
         self.store
-            .event(self.last_state.time, EventKind::Fault, pose, &detail)?;
+            .event(self.driver.last_state.time, EventKind::Fault, pose, &detail)?;
         self.progress.fault(&detail);
         Ok(())
     }
@@ -742,7 +733,7 @@ impl<'a, B: Backend> Campaign<'a, B> {
         let limits = self.limits(time, process.contact_travel_limit_mm, None);
         let result = self.run_motion(kind, limits, true)?;
         self.store
-            .stream(sphere, StreamKind::Contact, &self.samples)?;
+            .stream(sphere, StreamKind::Contact, &self.driver.samples)?;
         Ok(match result.outcome {
             Outcome::Triggered => {
                 self.store.event(
@@ -784,12 +775,12 @@ impl<'a, B: Backend> Campaign<'a, B> {
         );
         let result = self.run_motion(kind, limits, true)?;
         self.store
-            .stream(sphere, StreamKind::Settle, &self.samples)?;
+            .stream(sphere, StreamKind::Settle, &self.driver.samples)?;
         if result.outcome != Outcome::Done {
             self.fault(Some(sphere), None, "settle", result.outcome)?;
             return Ok(Err(result.outcome));
         }
-        let tail = &self.samples[self.samples.len().saturating_sub(CENTRE_SAMPLES)..];
+        let tail = &self.driver.samples[self.driver.samples.len().saturating_sub(CENTRE_SAMPLES)..];
         let mean = JointVector::from_fn(|j, _| {
             tail.iter().map(|s| s.joints[j]).sum::<f64>() / tail.len().max(1) as f64
         });
@@ -890,9 +881,9 @@ impl<'a, B: Backend> Campaign<'a, B> {
                 outcome: result.outcome,
             }));
         }
-        let whole = self.samples.len() as f64 >= RECORDING_MIN_FRACTION * expected as f64
-            && self.samples.len() <= expected
-            && on_the_cycle_grid(&self.samples);
+        let whole = self.driver.samples.len() as f64 >= RECORDING_MIN_FRACTION * expected as f64
+            && self.driver.samples.len() <= expected
+            && on_the_cycle_grid(&self.driver.samples);
         if !whole {
             return Ok(Err(PoseFailure {
                 what: "recording had lost cycles".into(),
@@ -904,7 +895,8 @@ impl<'a, B: Backend> Campaign<'a, B> {
             index: self.plans[sphere].poses[pose].0.index,
         };
         let attempts = self.pose_attempts.get(&key).copied().unwrap_or(0) + 1;
-        self.store.record_pose(key, attempts, &self.samples)?;
+        self.store
+            .record_pose(key, attempts, &self.driver.samples)?;
         self.link_cuts = 0;
         self.finished.insert(key);
         self.progress.pose_finished(key, true);
@@ -1073,16 +1065,16 @@ impl<'a, B: Backend> Campaign<'a, B> {
                 || state.session != SessionState::CommandingActive
                 || state.external_force.norm() > threshold
         };
-        if !blocked(&self.last_state) {
+        if !blocked(&self.driver.last_state) {
             return Ok(());
         }
         let (kind, limits) = self.waiting_hold();
-        let start = self.last_state.time;
+        let start = self.driver.last_state.time;
         // The robot's clock bounds the wait while states arrive; the count bounds it when
         // none do (a silent link: each attempt then ends after the loop's lost-cycle limit).
         let mut attempts = 0;
-        while blocked(&self.last_state)
-            && self.last_state.time - start < STOP_WAIT_S
+        while blocked(&self.driver.last_state)
+            && self.driver.last_state.time - start < STOP_WAIT_S
             && attempts < STOP_WAIT_ATTEMPTS
         {
             attempts += 1;
@@ -1091,66 +1083,22 @@ impl<'a, B: Backend> Campaign<'a, B> {
         Ok(())
     }
 
-    /// Holds until a motion gets through the link again (states arriving, the session
-    /// commanding), for at most [`LINK_WAIT`] of wall time: while the link is down every
-    /// motion ends on its first cycle, and moving then would fail every step at once. A wait
-    /// is logged with its length; one that runs out stops the campaign, resumable.
+    /// [`Driver::wait_for_the_link`] with the waiting hold.
     fn wait_for_the_link(&mut self) -> Result<(), CampaignError> {
-        let (kind, limits) = self.waiting_hold();
-        let began = std::time::Instant::now();
-        let robot_time = self.last_state.time;
-        let mut waited = false;
-        loop {
-            let result = self.run_motion(kind, limits, false)?;
-            if !link_lost(result.outcome) {
-                if waited {
-                    let detail = format!(
-                        "back after {:.1} s of wall time ({:.3} s of robot time)",
-                        began.elapsed().as_secs_f64(),
-                        self.last_state.time - robot_time
-                    );
-                    self.store
-                        .event(self.last_state.time, EventKind::Link, None, &detail)?;
-                }
-                return Ok(());
-            }
-            if !waited {
-                waited = true;
-                let detail = format!("lost ({}): waiting for it", result.outcome);
-                self.store
-                    .event(self.last_state.time, EventKind::Link, None, &detail)?;
-            }
-            if began.elapsed() > LINK_WAIT {
-                return Err(CampaignError::LinkDown(format!(
-                    "{} for {} s",
-                    result.outcome,
-                    LINK_WAIT.as_secs()
-                )));
-            }
-            // The robot's clock is not running for us: wait on the wall clock.
-            std::thread::sleep(Duration::from_millis(1));
-        }
+        let hold = self.waiting_hold();
+        self.driver.wait_for_the_link(self.store, hold)
     }
 
-    /// Runs a motion that needs no coupling (a decouple, a retreat, a joint move), waiting for
-    /// the link and running it again whenever the link takes it away: a lost link is never a
-    /// failed step.
+    /// [`Driver::run_motion_through_link`], waiting with the waiting hold.
     fn run_motion_through_link(
         &mut self,
         kind: MotionKind,
         limits: MotionLimits,
         what: &str,
     ) -> Result<MotionResult, CampaignError> {
-        for _ in 0..LINK_RETRIES {
-            let result = self.run_motion(kind, limits, false)?;
-            if !link_lost(result.outcome) {
-                return Ok(result);
-            }
-            self.wait_for_the_link()?;
-        }
-        Err(CampaignError::LinkDown(format!(
-            "{what} was cut off {LINK_RETRIES} times"
-        )))
+        let hold = self.waiting_hold();
+        self.driver
+            .run_motion_through_link(self.store, kind, limits, what, hold)
     }
 
     /// A short hold at the settle stiffness, with no force limit: what waiting for a stop, a
@@ -1181,94 +1129,13 @@ impl<'a, B: Backend> Campaign<'a, B> {
         self.run_motion_through_link(kind, limits, "joint move")
     }
 
-    /// Sends one motion and waits for its end, collecting its samples into `self.samples`.
     fn run_motion(
         &mut self,
         kind: MotionKind,
         limits: MotionLimits,
         record: bool,
     ) -> Result<MotionResult, CampaignError> {
-        let id = self.next_motion;
-        self.next_motion += 1;
-        self.samples.clear();
-        let motion = Motion {
-            id,
-            kind,
-            limits,
-            record,
-        };
-        // The stiffness schedule, for the record.
-        let detail = match kind.impedance() {
-            None => kind.name().to_owned(),
-            Some(impedance) => {
-                let k = impedance.translational;
-                format!(
-                    "{}: stiffness {} {} {} N/m, {} Nm/rad, damping {}",
-                    kind.name(),
-                    k.x,
-                    k.y,
-                    k.z,
-                    impedance.rotational,
-                    impedance.damping_ratio
-                )
-            }
-        };
-        // A wait repeats one short hold until the link or a stop clears: one event for the
-        // run of them, not one per hold (a 3 s silence made 1,400).
-        let repeated_hold =
-            matches!(kind, MotionKind::Hold(_)) && detail == self.last_motion_detail;
-        if !repeated_hold {
-            self.store
-                .event(self.last_state.time, EventKind::Motion, None, &detail)?;
-            self.last_motion_detail = detail;
-        }
-        let mut request = Request::Start(motion);
-        loop {
-            match self.control.requests.push(request) {
-                Ok(()) => break,
-                Err(rtrb::PushError::Full(back)) => {
-                    request = back;
-                    self.idle()?;
-                }
-            }
-        }
-        loop {
-            match self.control.events.pop() {
-                Ok(Event::Sample { motion, sample }) if motion == id => self.samples.push(sample),
-                Ok(Event::Sample { .. }) => {}
-                Ok(Event::Ended {
-                    motion,
-                    outcome,
-                    state,
-                }) => {
-                    self.last_state = state;
-                    if motion == id {
-                        return Ok(MotionResult { outcome, state });
-                    }
-                }
-                Err(_) => self.idle()?,
-            }
-        }
-    }
-
-    fn idle(&self) -> Result<(), CampaignError> {
-        if self.control.thread.is_finished() {
-            return Err(CampaignError::ControlLost(
-                "the control thread has exited".into(),
-            ));
-        }
-        // A loop stuck inside its backend (a hung driver) is reached by no request.
-        let mut watch = self.stall_watch.get();
-        let stalled = watch.stalled(&self.control.telemetry);
-        self.stall_watch.set(watch);
-        if stalled {
-            return Err(CampaignError::ControlLost(format!(
-                "the control loop has not cycled for {} s: the robot driver hangs (restart the robot link, then resume)",
-                LOOP_STALL.as_secs()
-            )));
-        }
-        std::thread::sleep(Duration::from_micros(50));
-        Ok(())
+        self.driver.run_motion(self.store, kind, limits, record)
     }
 }
 

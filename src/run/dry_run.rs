@@ -9,14 +9,18 @@ use std::time::Instant;
 
 use super::backend::{child_client, sim_backend, simulator_of};
 use super::robot_process::{LOOPBACK_MAX_MISSED, RobotProcess};
-use super::{OpenCampaign, Opening, RunError, loop_settings, open_campaign};
+use super::{OpenCampaign, OpenStore, Opening, RunError, loop_settings, open_campaign, open_store};
+use crate::calib::laser::{
+    FrameErrors, LaserCalibration, TrackerMeasurements, TrackerPlan, laser_calibration,
+};
 use crate::calib::pipeline::{self, MethodSpec, StoreCalibration, Validation};
 use crate::calib::validate::{PAPER_SPHERE, read_measurements};
 use crate::calib::{CalibError, method::Method};
+use crate::campaign::tracker::{TrackerCampaign, TrackerSummary};
 use crate::campaign::{Campaign, Progress, Summary, shutdown};
 use crate::config::{CalibratedModel, Config};
 use crate::control::{self, LoopStats};
-use crate::sim::{Scenario, Simulator};
+use crate::sim::{Scenario, SimulatedTracker, Simulator};
 use crate::store::STORE_FILE;
 
 /// Where the simulated robot runs.
@@ -245,6 +249,107 @@ fn laser_validation(
         validation,
         plots,
     })
+}
+
+/// What `dry-run --tracker` did: the tracker campaign through the simulated robot, and the
+/// laser calibration from its store.
+pub struct TrackerDryRunReport {
+    pub summary: TrackerSummary,
+    pub seed: u64,
+    pub store_path: PathBuf,
+    pub wall_time_s: f64,
+    pub scenario: Scenario,
+    pub resumed: Option<crate::store::CampaignStatus>,
+}
+
+/// Seeds the simulated tracker's readings in a tracker campaign.
+const TRACKER_READINGS_STREAM: u64 = 0x1a5e_4000_0000_0003;
+
+/// Runs (or resumes) the tracker campaign of [`TrackerPlan::paper`] in `options.folder`
+/// against the simulator and its tracker, in-process on the virtual clock (or in real time).
+pub fn run_tracker(
+    options: &DryRunOptions,
+    progress: &mut dyn Progress,
+    abort: Arc<AtomicBool>,
+) -> Result<TrackerDryRunReport, RunError> {
+    let config = &options.config;
+    let started = Instant::now();
+    if options.robot != RobotSide::InProcess {
+        return Err(RunError::Robot(
+            "the tracker campaign runs against the in-process simulator only".into(),
+        ));
+    }
+    let OpenStore {
+        mut store,
+        store_path,
+        seed,
+        scenario,
+        resumed,
+        ..
+    } = open_store(
+        &options.folder,
+        config,
+        options.opening,
+        None,
+        options.seed,
+        options.scenario.as_deref(),
+    )?;
+    let plan = TrackerPlan::paper(&config.nominal_model(), seed ^ pipeline::LASER_PLAN_STREAM);
+    let groups = plan.store_groups();
+    store.plan_tracker(&groups)?;
+    let mut simulator = simulator_of(config, scenario.clone(), seed)?;
+    let mut tracker = SimulatedTracker::new(
+        simulator.truth_tap(),
+        scenario.tracker.clone(),
+        seed ^ TRACKER_READINGS_STREAM,
+    );
+    let backend = sim_backend(simulator, options.realtime, 1.0);
+    let settings = loop_settings(config, !options.realtime);
+    let mut control = control::spawn(backend, settings).map_err(RunError::Thread)?;
+    let outcome = TrackerCampaign::new(
+        groups,
+        config.process.clone(),
+        &mut control,
+        &mut store,
+        &mut tracker,
+        progress,
+        abort,
+    )
+    .run();
+    let shut = shutdown(control);
+    let summary = outcome?;
+    shut?;
+    Ok(TrackerDryRunReport {
+        summary,
+        seed,
+        store_path,
+        wall_time_s: started.elapsed().as_secs_f64(),
+        scenario,
+        resumed,
+    })
+}
+
+/// The laser calibration from a tracker campaign's store, and the frames' errors against the
+/// simulated cell's truth.
+pub fn laser_from_tracker_store(
+    report: &TrackerDryRunReport,
+    config: &Config,
+) -> Result<(LaserCalibration, FrameErrors, TrackerMeasurements), CalibError> {
+    let store = crate::store::Store::open_read_only(&report.store_path)?;
+    store.check_integrity()?;
+    let measured = TrackerMeasurements::from_rows(&store.tracker_rows()?);
+    let calibration = laser_calibration(
+        &config.nominal_model(),
+        &measured,
+        config.calibration.compliance_torque_span_nm,
+        report.seed,
+    )?;
+    let cell = crate::sim::Cell::new(config, &report.scenario, report.seed);
+    let truth = cell
+        .true_robot
+        .with_chain(cell.warm_chain(&report.scenario));
+    let errors = FrameErrors::of(&calibration.frames, &truth);
+    Ok((calibration, errors, measured))
 }
 
 impl DryRunReport {

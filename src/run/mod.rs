@@ -181,18 +181,27 @@ fn check_resumable(store_path: &Path) -> Result<(), RunError> {
     })
 }
 
-/// Opens the campaign in `folder` and plans it, creating it for [`Opening::New`]:
-/// `poses_per_sphere`, `seed` and `scenario` apply to a new campaign; resuming one with other
-/// values is an error.
-pub fn open_campaign(
+/// A campaign store opened (or created) and begun, before any plan.
+pub struct OpenStore {
+    pub store: Store,
+    pub store_path: PathBuf,
+    pub seed: u64,
+    pub scenario: Scenario,
+    pub scenario_text: String,
+    pub resumed: Option<CampaignStatus>,
+    pub poses_per_sphere: Option<usize>,
+}
+
+/// Opens the store in `folder` for a new campaign or a resumed one ([`open_campaign`]'s
+/// rules), writes its campaign row, and logs a resume.
+pub fn open_store(
     folder: &Path,
     config: &Config,
     opening: Opening,
     poses_per_sphere: Option<usize>,
     seed: Option<u64>,
     scenario: Option<&Path>,
-) -> Result<OpenCampaign, RunError> {
-    check_poses_per_sphere(poses_per_sphere, config)?;
+) -> Result<OpenStore, RunError> {
     let store_path = folder.join(STORE_FILE);
     if opening == Opening::Resume {
         check_resumable(&store_path)?;
@@ -249,13 +258,6 @@ pub fn open_campaign(
         &centres,
     )?;
 
-    let mut settings = CampaignSettings::from_config(config);
-    settings.poses_per_sphere = poses_per_sphere;
-    for sphere in 0..3 {
-        if let Some(offset) = scenario.approach_offset(sphere) {
-            settings.approach_offsets[sphere] = Vector3::from(offset);
-        }
-    }
     if let Some(previous) = resumed {
         let detail = match previous {
             CampaignStatus::Running => {
@@ -266,6 +268,45 @@ pub fn open_campaign(
         };
         store.event(0.0, EventKind::Resume, None, detail)?;
         store.set_status(CampaignStatus::Running)?;
+    }
+    Ok(OpenStore {
+        store,
+        store_path,
+        seed,
+        scenario,
+        scenario_text,
+        resumed,
+        poses_per_sphere,
+    })
+}
+
+/// Opens the campaign in `folder` and plans it, creating it for [`Opening::New`]:
+/// `poses_per_sphere`, `seed` and `scenario` apply to a new campaign; resuming one with other
+/// values is an error.
+pub fn open_campaign(
+    folder: &Path,
+    config: &Config,
+    opening: Opening,
+    poses_per_sphere: Option<usize>,
+    seed: Option<u64>,
+    scenario: Option<&Path>,
+) -> Result<OpenCampaign, RunError> {
+    check_poses_per_sphere(poses_per_sphere, config)?;
+    let OpenStore {
+        mut store,
+        store_path,
+        seed,
+        scenario,
+        scenario_text,
+        resumed,
+        poses_per_sphere,
+    } = open_store(folder, config, opening, poses_per_sphere, seed, scenario)?;
+    let mut settings = CampaignSettings::from_config(config);
+    settings.poses_per_sphere = poses_per_sphere;
+    for sphere in 0..3 {
+        if let Some(offset) = scenario.approach_offset(sphere) {
+            settings.approach_offsets[sphere] = Vector3::from(offset);
+        }
     }
     let plan = Plan::new(settings, &mut store)?;
     Ok(OpenCampaign {

@@ -35,6 +35,9 @@ pub mod fri_server;
 pub mod gravity;
 pub mod joint;
 pub mod scenario;
+pub mod tracker;
+
+use std::sync::Arc;
 
 use nalgebra::{Cholesky, Matrix3, Matrix6, Rotation3, SMatrix, Vector3, Vector6};
 use rand::rngs::SmallRng;
@@ -53,6 +56,7 @@ pub use coupling::Cup;
 pub use gravity::GravityModel;
 pub use joint::Joints;
 pub use scenario::{Fault, Scenario, ScenarioError, TrueModel};
+pub use tracker::{SimulatedTracker, TruthTap};
 
 /// How far the seat's drift correction moves the TCP per cycle, as a share of the error.
 const SEAT_CORRECTION_GAIN: f64 = 0.5;
@@ -239,6 +243,8 @@ pub struct Simulator {
     seat_rng: SmallRng,
     delivery_rng: SmallRng,
     tracker_rng: SmallRng,
+    /// Where the true TCP is published every step, once a simulated tracker asked for it.
+    truth_tap: Option<Arc<TruthTap>>,
 }
 
 /// The paper's Table 6, or the chain the scenario asks for.
@@ -427,6 +433,27 @@ fn thermal_rise(scenario: &Scenario, t: f64) -> f64 {
     th.rise_k * (1.0 - (-t.max(0.0) / th.time_constant_s).exp())
 }
 
+/// A tracker of `spec` reading `tcp` (world, mm): the reading and its standard deviation per
+/// axis [mm] (half the datasheet's maximum permissible error at that distance, in every
+/// direction).
+pub(crate) fn tracker_reading(
+    spec: &scenario::Tracker,
+    tcp: &Vector3<f64>,
+    rng: &mut SmallRng,
+) -> (Vector3<f64>, f64) {
+    let line = tcp - Vector3::from(spec.position_mm);
+    let distance_m = line.norm() * 1e-3;
+    let sigma = 0.5 * (spec.mpe_mm + spec.mpe_per_m_mm * distance_m);
+    let radial = line.try_normalize(1e-9).unwrap_or_else(Vector3::x);
+    let across = radial
+        .cross(&Vector3::z())
+        .try_normalize(1e-9)
+        .unwrap_or_else(|| radial.cross(&Vector3::x()).normalize());
+    let up = radial.cross(&across);
+    let error = (radial * normal(rng) + across * normal(rng) + up * normal(rng)) * sigma;
+    (tcp + error, sigma)
+}
+
 fn normal(rng: &mut SmallRng) -> f64 {
     StandardNormal.sample(rng)
 }
@@ -498,6 +525,7 @@ impl Simulator {
             seat_rng: SmallRng::seed_from_u64(seed ^ 0x5ea7_0000_0000_0004),
             delivery_rng: SmallRng::seed_from_u64(seed ^ 0x5eed_de11_7e4e_0001),
             tracker_rng: SmallRng::seed_from_u64(seed ^ 0x7ac6_e400_0000_0002),
+            truth_tap: None,
             cell,
             scenario,
         };
@@ -560,20 +588,22 @@ impl Simulator {
     /// normal in the line of sight and across it, with the datasheet's maximum permissible
     /// error at the distance as two standard deviations. Validation only.
     pub fn tracker_measurement(&mut self) -> Vector3<f64> {
-        let tracker = &self.scenario.tracker;
         let tcp = self.true_tcp().translation.vector;
-        let line = tcp - Vector3::from(tracker.position_mm);
-        let distance_m = line.norm() * 1e-3;
-        let sigma = 0.5 * (tracker.mpe_mm + tracker.mpe_per_m_mm * distance_m);
-        let radial = line.try_normalize(1e-9).unwrap_or_else(Vector3::x);
-        let across = radial
-            .cross(&Vector3::z())
-            .try_normalize(1e-9)
-            .unwrap_or_else(|| radial.cross(&Vector3::x()).normalize());
-        let up = radial.cross(&across);
-        let rng = &mut self.tracker_rng;
-        let error = (radial * normal(rng) + across * normal(rng) + up * normal(rng)) * sigma;
-        tcp + error
+        tracker_reading(&self.scenario.tracker, &tcp, &mut self.tracker_rng).0
+    }
+
+    /// A tap the simulator publishes its true TCP into every step, for a simulated tracker
+    /// ([`tracker::SimulatedTracker`]) on another thread.
+    pub fn truth_tap(&mut self) -> Arc<TruthTap> {
+        let tap = Arc::clone(self.truth_tap.get_or_insert_with(Arc::default));
+        self.publish_truth();
+        tap
+    }
+
+    fn publish_truth(&self) {
+        if let Some(tap) = &self.truth_tap {
+            tap.publish(&self.true_tcp().translation.vector, self.time);
+        }
     }
 
     /// Puts the arm at joints `q` (as it reports them), at rest, uncoupled, its joints settled under
@@ -1090,6 +1120,7 @@ impl Simulator {
     /// encoders' motor-side angles, the torque sensors' joint torques, and the estimated
     /// external wrench and its joint torques.
     fn measure(&mut self, external: &Vector6<f64>) {
+        self.publish_truth();
         let noise = &self.scenario.noise;
         let external_torque = self
             .torque_jacobian

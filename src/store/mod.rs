@@ -19,8 +19,11 @@ use crate::control::Sample;
 
 pub mod record;
 pub mod status;
+pub mod tracker;
 
 pub use status::{CampaignStatus, EventKind, PoseStatus, SphereStatus, StreamKind};
+use tracker::TRACKER_SCHEMA;
+pub use tracker::{MeasuredPoint, PointKey, TrackerGroup, TrackerRow};
 
 /// The largest sequence number a store can hold (SQLite's integers are signed 64-bit).
 pub const MAX_SEQUENCE: u64 = i64::MAX as u64;
@@ -397,7 +400,7 @@ impl Store {
         let sample_format = sample_format(&connection, &name)?;
         // All tables or none: a kill while creating them leaves no half-made store.
         connection
-            .execute_batch(&format!("BEGIN IMMEDIATE;{SCHEMA}COMMIT;"))
+            .execute_batch(&format!("BEGIN IMMEDIATE;{SCHEMA}{TRACKER_SCHEMA}COMMIT;"))
             .map_err(sqlite)?;
         // A store without a campaign holds no samples yet: it gets this build's format. One
         // with a campaign keeps its own; from before the version was written, that is 1.
