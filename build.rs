@@ -1,5 +1,6 @@
 //! Compiles the cell's gRPC API (`proto/selfcal.proto`), the MCAP export's messages
-//! (`proto/export.proto`) and KUKA's FRI messages (`proto/kuka_fri.proto`) with protox, a protobuf compiler written in Rust, so a machine needs
+//! (`proto/export.proto`), KUKA's FRI messages (`proto/kuka_fri.proto`) and the tracker
+//! service (`proto/tracker.proto`) with protox, a protobuf compiler written in Rust, so a machine needs
 //! no system `protoc`; and keeps their encoded descriptors in OUT_DIR: the API's for the
 //! daemon's reflection service, the export's as the schema every MCAP file carries.
 
@@ -24,5 +25,9 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         .build_client(false)
         .build_server(false)
         .compile_fds(fri)?;
+    // The tracker service: its client is the tracker campaign's, its server what a bridge
+    // and the tests serve.
+    let tracker = protox::compile(["tracker.proto"], ["proto"])?;
+    tonic_prost_build::configure().compile_fds(tracker)?;
     Ok(())
 }

@@ -206,6 +206,10 @@ struct DryRunArgs {
     /// by the simulated laser tracker, then the laser calibration from its store.
     #[arg(long, conflicts_with = "poses_per_sphere")]
     tracker: bool,
+    /// With --tracker: serve the simulated tracker on loopback by the tracker service
+    /// (proto/tracker.proto) and measure through its client, as a real tracker's bridge is.
+    #[arg(long, requires = "tracker")]
+    tracker_over_grpc: bool,
     /// Where the simulated robot runs: in this process, or as `selfcal sim-robot` in its own
     /// process over UDP on loopback in real time, speaking selfcal's FRI-style protocol
     /// (fri-udp) or KUKA's FRI itself with the Cartesian impedance on this side (kuka-fri).
@@ -745,7 +749,7 @@ fn dry_run(out: &mut impl Write, args: DryRunArgs) -> Result<ExitCode> {
         },
     };
     if args.tracker {
-        return dry_run_tracker(out, &options, args.no_calibrate);
+        return dry_run_tracker(out, &options, args.tracker_over_grpc, args.no_calibrate);
     }
     if !args.no_calibrate && args.resume.is_none() {
         options.check_calibratable()?;
@@ -921,12 +925,13 @@ fn dry_run(out: &mut impl Write, args: DryRunArgs) -> Result<ExitCode> {
 fn dry_run_tracker(
     out: &mut impl Write,
     options: &selfcal::run::dry_run::DryRunOptions,
+    over_grpc: bool,
     no_calibrate: bool,
 ) -> Result<ExitCode> {
     use selfcal::run::dry_run::{self, VALIDATION_POSES};
 
     let abort = selfcal::run::stop_on_signals()?;
-    let report = dry_run::run_tracker(options, &mut selfcal::campaign::Quiet, abort)?;
+    let report = dry_run::run_tracker(options, over_grpc, &mut selfcal::campaign::Quiet, abort)?;
     let s = &report.summary;
     writeln!(
         out,
@@ -938,6 +943,12 @@ fn dry_run_tracker(
         }
     )?;
     writeln!(out, "  cell            {}", report.scenario.description)?;
+    if over_grpc {
+        writeln!(
+            out,
+            "  tracker         the simulated tracker over the tracker service on loopback"
+        )?;
+    }
     writeln!(
         out,
         "  points          {} planned, {} measured here, {} skipped, {} faults",

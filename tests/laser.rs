@@ -183,6 +183,7 @@ fn tracker_campaign(
     folder: &Path,
     scenario_text: Option<&str>,
     seed: u64,
+    over_grpc: bool,
 ) -> selfcal::run::dry_run::TrackerDryRunReport {
     let scenario = scenario_text.map(|text| {
         let path = folder.with_extension("toml");
@@ -201,6 +202,7 @@ fn tracker_campaign(
     };
     selfcal::run::dry_run::run_tracker(
         &options,
+        over_grpc,
         &mut selfcal::campaign::Quiet,
         std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false)),
     )
@@ -210,7 +212,8 @@ fn tracker_campaign(
 #[test]
 fn the_tracker_campaign_through_the_robot_calibrates_from_its_store() {
     let root = tempfile::tempdir().unwrap();
-    let report = tracker_campaign(&root.path().join("tracker"), None, 3);
+    // Over the tracker service: the campaign measures through the network client.
+    let report = tracker_campaign(&root.path().join("tracker"), None, 3, true);
     let s = &report.summary;
     assert_eq!((s.planned, s.recorded, s.skipped), (587, 587, 0), "{s:?}");
     let config = Config::paper_default().unwrap();
@@ -251,7 +254,7 @@ fn a_tracker_that_cannot_measure_leaves_every_point_skipped_with_its_reason() {
     );
     assert_ne!(text, selfcal::sim::scenario::REAL_CELL_TOML);
     let folder = root.path().join("far");
-    let report = tracker_campaign(&folder, Some(&text), 3);
+    let report = tracker_campaign(&folder, Some(&text), 3, false);
     assert_eq!(report.summary.recorded, 0);
     assert_eq!(report.summary.skipped, 587);
     let store = selfcal::store::Store::open_read_only(&report.store_path).unwrap();

@@ -22,6 +22,8 @@ use crate::config::{CalibratedModel, Config};
 use crate::control::{self, LoopStats};
 use crate::sim::{Scenario, SimulatedTracker, Simulator};
 use crate::store::STORE_FILE;
+use crate::tracker::Tracker;
+use crate::tracker::grpc::{self, GrpcTracker};
 
 /// Where the simulated robot runs.
 #[derive(Clone, Debug, Default, PartialEq)]
@@ -266,9 +268,12 @@ pub struct TrackerDryRunReport {
 const TRACKER_READINGS_STREAM: u64 = 0x1a5e_4000_0000_0003;
 
 /// Runs (or resumes) the tracker campaign of [`TrackerPlan::paper`] in `options.folder`
-/// against the simulator and its tracker, in-process on the virtual clock (or in real time).
+/// against the simulator and its tracker, in-process on the virtual clock (or in real time);
+/// `over_grpc`: the simulated tracker served on loopback by the tracker service and measured
+/// through its client, as a bridge would be.
 pub fn run_tracker(
     options: &DryRunOptions,
+    over_grpc: bool,
     progress: &mut dyn Progress,
     abort: Arc<AtomicBool>,
 ) -> Result<TrackerDryRunReport, RunError> {
@@ -298,11 +303,26 @@ pub fn run_tracker(
     let groups = plan.store_groups();
     store.plan_tracker(&groups)?;
     let mut simulator = simulator_of(config, scenario.clone(), seed)?;
-    let mut tracker = SimulatedTracker::new(
+    let simulated = SimulatedTracker::new(
         simulator.truth_tap(),
         scenario.tracker.clone(),
         seed ^ TRACKER_READINGS_STREAM,
     );
+    // Kept until the campaign ends: dropping it stops the service.
+    let mut served = None;
+    let mut tracker: Box<dyn Tracker> = if over_grpc {
+        let loopback = std::net::SocketAddr::from(([127, 0, 0, 1], 0));
+        let service = grpc::serve(simulated, "the simulated laser tracker", loopback)
+            .map_err(|e| RunError::Robot(format!("cannot serve the simulated tracker: {e}")))?;
+        let client = GrpcTracker::connect(&service.address.to_string(), grpc::DEFAULT_TIMEOUT)
+            .map_err(|e| {
+                RunError::Campaign(crate::campaign::CampaignError::Tracker(e.to_string()))
+            })?;
+        served = Some(service);
+        Box::new(client)
+    } else {
+        Box::new(simulated)
+    };
     let backend = sim_backend(simulator, options.realtime, 1.0);
     let settings = loop_settings(config, !options.realtime);
     let mut control = control::spawn(backend, settings).map_err(RunError::Thread)?;
@@ -317,6 +337,7 @@ pub fn run_tracker(
     )
     .run();
     let shut = shutdown(control);
+    drop(served);
     let summary = outcome?;
     shut?;
     Ok(TrackerDryRunReport {

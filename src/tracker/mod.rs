@@ -43,3 +43,11 @@ pub trait Tracker {
     /// Measures the target now (the robot holds still while it does).
     fn measure(&mut self) -> Result<TrackerReading, TrackerError>;
 }
+
+impl<T: Tracker + ?Sized> Tracker for Box<T> {
+    fn measure(&mut self) -> Result<TrackerReading, TrackerError> {
+        (**self).measure()
+    }
+}
+
+pub mod grpc;
