@@ -99,6 +99,9 @@ enum Command {
     /// Cell configuration files.
     #[command(subcommand)]
     Config(ConfigCommand),
+    /// Write a campaign's plan as a file to read, edit and run (`dry-run --tracker --plan`).
+    #[command(subcommand)]
+    Plan(PlanCommand),
     /// Kinematics of the configured robot, for checking poses by hand.
     #[command(subcommand)]
     Model(ModelCommand),
@@ -210,6 +213,11 @@ struct DryRunArgs {
     /// (proto/tracker.proto) and measure through its client, as a real tracker's bridge is.
     #[arg(long, requires = "tracker")]
     tracker_over_grpc: bool,
+    /// With --tracker: measure the configurations of this plan file (`selfcal plan tracker`
+    /// writes one) instead of the paper's; those beyond a joint limit are skipped, with the
+    /// reason, before the robot moves.
+    #[arg(long, requires = "tracker")]
+    plan: Option<PathBuf>,
     /// Where the simulated robot runs: in this process, or as `selfcal sim-robot` in its own
     /// process over UDP on loopback in real time, speaking selfcal's FRI-style protocol
     /// (fri-udp) or KUKA's FRI itself with the Cartesian impedance on this side (kuka-fri).
@@ -316,6 +324,23 @@ enum LossArg {
 }
 
 #[derive(Subcommand)]
+enum PlanCommand {
+    /// The tracker campaign's plan: the arcs for the base and tool frames and the laser
+    /// calibration's configurations spread like Table 3, planned on the nominal model.
+    Tracker {
+        /// Where to write it (TOML, joint angles in degrees; docs/TRACKER.md).
+        #[arg(long)]
+        out: PathBuf,
+        /// Cell configuration (default: the built-in paper cell).
+        #[arg(long)]
+        config: Option<PathBuf>,
+        /// Seed of the calibration configurations' draw (default: the configuration's).
+        #[arg(long)]
+        seed: Option<u64>,
+    },
+}
+
+#[derive(Subcommand)]
 enum ConfigCommand {
     /// Validate a configuration file and print the effective configuration.
     Check { file: PathBuf },
@@ -416,6 +441,11 @@ fn run(out: &mut impl Write, command: Command) -> Result<ExitCode> {
         Command::Export(args) => export(out, args),
         Command::Ctl(args) => ctl(out, args),
         Command::Config(ConfigCommand::Check { file }) => config_check(out, &file),
+        Command::Plan(PlanCommand::Tracker {
+            out: path,
+            config,
+            seed,
+        }) => plan_tracker(out, &path, config.as_deref(), seed),
         Command::Config(ConfigCommand::Default) => {
             write!(out, "{DEFAULT_CONFIG_TOML}")?;
             Ok(ExitCode::SUCCESS)
@@ -749,7 +779,11 @@ fn dry_run(out: &mut impl Write, args: DryRunArgs) -> Result<ExitCode> {
         },
     };
     if args.tracker {
-        return dry_run_tracker(out, &options, args.tracker_over_grpc, args.no_calibrate);
+        let tracker = dry_run::TrackerOptions {
+            over_grpc: args.tracker_over_grpc,
+            plan: args.plan.clone(),
+        };
+        return dry_run_tracker(out, &options, &tracker, args.no_calibrate);
     }
     if !args.no_calibrate && args.resume.is_none() {
         options.check_calibratable()?;
@@ -920,18 +954,43 @@ fn dry_run(out: &mut impl Write, args: DryRunArgs) -> Result<ExitCode> {
     Ok(ExitCode::SUCCESS)
 }
 
+/// `selfcal plan tracker`: the paper's tracker plan for the cell, as a file.
+fn plan_tracker(
+    out: &mut impl Write,
+    path: &Path,
+    config: Option<&Path>,
+    seed: Option<u64>,
+) -> Result<ExitCode> {
+    let config = load_or_default(config)?;
+    let seed = seed.unwrap_or_else(|| config.backend.simulator_seed());
+    let plan = selfcal::calib::laser::TrackerPlan::paper(
+        &config.nominal_model(),
+        seed ^ pipeline::LASER_PLAN_STREAM,
+    );
+    selfcal::calib::plan_file::write_plan(path, &plan)?;
+    let arc_points: usize = plan.arcs.iter().map(|a| a.configurations.len()).sum();
+    writeln!(
+        out,
+        "wrote {}: {arc_points} configurations on {} arcs and {} for the laser calibration",
+        path.display(),
+        plan.arcs.len(),
+        plan.calibration.len()
+    )?;
+    Ok(ExitCode::SUCCESS)
+}
+
 /// `dry-run --tracker`: the tracker campaign through the simulated robot, then the laser
 /// calibration from its store, validated on the simulated tracker's 125 configurations.
 fn dry_run_tracker(
     out: &mut impl Write,
     options: &selfcal::run::dry_run::DryRunOptions,
-    over_grpc: bool,
+    tracker: &selfcal::run::dry_run::TrackerOptions,
     no_calibrate: bool,
 ) -> Result<ExitCode> {
     use selfcal::run::dry_run::{self, VALIDATION_POSES};
 
     let abort = selfcal::run::stop_on_signals()?;
-    let report = dry_run::run_tracker(options, over_grpc, &mut selfcal::campaign::Quiet, abort)?;
+    let report = dry_run::run_tracker(options, tracker, &mut selfcal::campaign::Quiet, abort)?;
     let s = &report.summary;
     writeln!(
         out,
@@ -943,7 +1002,7 @@ fn dry_run_tracker(
         }
     )?;
     writeln!(out, "  cell            {}", report.scenario.description)?;
-    if over_grpc {
+    if tracker.over_grpc {
         writeln!(
             out,
             "  tracker         the simulated tracker over the tracker service on loopback"

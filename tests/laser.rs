@@ -185,6 +185,17 @@ fn tracker_campaign(
     seed: u64,
     over_grpc: bool,
 ) -> selfcal::run::dry_run::TrackerDryRunReport {
+    tracker_campaign_of(folder, scenario_text, seed, over_grpc, None)
+}
+
+/// [`tracker_campaign`] with a plan file.
+fn tracker_campaign_of(
+    folder: &Path,
+    scenario_text: Option<&str>,
+    seed: u64,
+    over_grpc: bool,
+    plan: Option<std::path::PathBuf>,
+) -> selfcal::run::dry_run::TrackerDryRunReport {
     let scenario = scenario_text.map(|text| {
         let path = folder.with_extension("toml");
         std::fs::write(&path, text).unwrap();
@@ -202,7 +213,7 @@ fn tracker_campaign(
     };
     selfcal::run::dry_run::run_tracker(
         &options,
-        over_grpc,
+        &selfcal::run::dry_run::TrackerOptions { over_grpc, plan },
         &mut selfcal::campaign::Quiet,
         std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false)),
     )
@@ -272,4 +283,55 @@ fn a_tracker_that_cannot_measure_leaves_every_point_skipped_with_its_reason() {
         error.contains("one arc of joint 1; the campaign has 0"),
         "{error}"
     );
+}
+
+#[test]
+fn a_plan_file_runs_exactly_its_configurations_and_refuses_the_unreachable_first() {
+    let root = tempfile::tempdir().unwrap();
+    let path = root.path().join("plan.toml");
+    let q: [[f64; 7]; 5] = [
+        [10.0, 30.0, 0.0, -60.0, 0.0, 45.0, 0.0],
+        [-20.0, 45.0, 10.0, -80.0, 5.0, 30.0, 20.0],
+        [35.0, 20.0, -15.0, -100.0, 0.0, 60.0, -40.0],
+        // Joint 4 beyond 120 deg less the margin: refused before the robot moves.
+        [0.0, 30.0, 0.0, -119.8, 0.0, 45.0, 0.0],
+        [60.0, 50.0, 5.0, -45.0, -10.0, 70.0, 90.0],
+    ];
+    let rows: Vec<String> = q.iter().map(|q| format!("{q:?}")).collect();
+    std::fs::write(&path, format!("[[group]]\nq_deg = [{}]\n", rows.join(", "))).unwrap();
+    let report = tracker_campaign_of(&root.path().join("planned"), None, 2, false, Some(path));
+    assert_eq!(report.summary.planned, 5);
+    assert_eq!(report.summary.recorded, 4, "{:?}", report.summary);
+    let store = selfcal::store::Store::open_read_only(&report.store_path).unwrap();
+    let stored = store.tracker_rows().unwrap();
+    assert_eq!(
+        stored.len(),
+        q.len(),
+        "exactly the submitted configurations"
+    );
+    for (row, q) in stored.iter().zip(&q) {
+        for (planned, q) in row.planned.iter().zip(q) {
+            assert!((planned - q.to_radians()).abs() < 1e-12, "{row:?}");
+        }
+    }
+    let refused = &stored[3];
+    assert_eq!(refused.status, selfcal::store::PoseStatus::Skipped);
+    assert_eq!(refused.attempts, 0, "never tried");
+    let reason = refused.reason.as_deref().unwrap();
+    assert!(
+        reason.contains("refused before the robot moved: joint 4 at -119.80 deg"),
+        "{reason}"
+    );
+    // Refused first: it took the first number, before any measurement.
+    assert_eq!(refused.sequence, Some(1));
+    for row in stored.iter().filter(|r| r.key.point != 3) {
+        let measured = row.measured.unwrap();
+        for j in 0..7 {
+            // The robot's mean joints are the planned ones, to its settling and noise.
+            assert!(
+                (measured.joints[j] - row.planned[j]).abs() < 1e-3,
+                "{row:?}"
+            );
+        }
+    }
 }

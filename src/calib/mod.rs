@@ -26,6 +26,7 @@ pub mod least_squares;
 pub mod method;
 pub mod model_file;
 pub mod pipeline;
+pub mod plan_file;
 pub mod plot;
 pub mod validate;
 

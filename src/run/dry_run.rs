@@ -14,6 +14,7 @@ use crate::calib::laser::{
     FrameErrors, LaserCalibration, TrackerMeasurements, TrackerPlan, laser_calibration,
 };
 use crate::calib::pipeline::{self, MethodSpec, StoreCalibration, Validation};
+use crate::calib::plan_file::{read_plan, refusals};
 use crate::calib::validate::{PAPER_SPHERE, read_measurements};
 use crate::calib::{CalibError, method::Method};
 use crate::campaign::tracker::{TrackerCampaign, TrackerSummary};
@@ -22,6 +23,7 @@ use crate::config::{CalibratedModel, Config};
 use crate::control::{self, LoopStats};
 use crate::sim::{Scenario, SimulatedTracker, Simulator};
 use crate::store::STORE_FILE;
+use crate::store::TrackerGroup;
 use crate::tracker::Tracker;
 use crate::tracker::grpc::{self, GrpcTracker};
 
@@ -267,13 +269,23 @@ pub struct TrackerDryRunReport {
 /// Seeds the simulated tracker's readings in a tracker campaign.
 const TRACKER_READINGS_STREAM: u64 = 0x1a5e_4000_0000_0003;
 
-/// Runs (or resumes) the tracker campaign of [`TrackerPlan::paper`] in `options.folder`
-/// against the simulator and its tracker, in-process on the virtual clock (or in real time);
-/// `over_grpc`: the simulated tracker served on loopback by the tracker service and measured
-/// through its client, as a bridge would be.
+/// How `dry-run --tracker` measures.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct TrackerOptions {
+    /// The simulated tracker served on loopback by the tracker service and measured through
+    /// its client, as a bridge would be.
+    pub over_grpc: bool,
+    /// A plan file ([`crate::calib::plan_file`]); `None`: [`TrackerPlan::paper`]. A resumed
+    /// campaign keeps the plan its store holds.
+    pub plan: Option<PathBuf>,
+}
+
+/// Runs (or resumes) a tracker campaign in `options.folder` against the simulator and its
+/// tracker, in-process on the virtual clock (or in real time). Configurations beyond a joint
+/// limit are stored as skipped, with the reason, before the robot moves.
 pub fn run_tracker(
     options: &DryRunOptions,
-    over_grpc: bool,
+    tracker_options: &TrackerOptions,
     progress: &mut dyn Progress,
     abort: Arc<AtomicBool>,
 ) -> Result<TrackerDryRunReport, RunError> {
@@ -299,9 +311,22 @@ pub fn run_tracker(
         options.seed,
         options.scenario.as_deref(),
     )?;
-    let plan = TrackerPlan::paper(&config.nominal_model(), seed ^ pipeline::LASER_PLAN_STREAM);
-    let groups = plan.store_groups();
+    let stored = store.tracker_rows()?;
+    let groups = match &tracker_options.plan {
+        Some(path) => read_plan(path)
+            .map_err(|e| RunError::Plan(Box::new(e)))?
+            .store_groups(),
+        None if !stored.is_empty() => TrackerGroup::from_rows(&stored),
+        None => TrackerPlan::paper(&config.nominal_model(), seed ^ pipeline::LASER_PLAN_STREAM)
+            .store_groups(),
+    };
     store.plan_tracker(&groups)?;
+    let finished = store.tracker_finished()?;
+    for (key, reason) in refusals(&groups, &config.robot.limits.position) {
+        if !finished.contains(&key) {
+            store.skip_tracker_point(key, 0, &reason)?;
+        }
+    }
     let mut simulator = simulator_of(config, scenario.clone(), seed)?;
     let simulated = SimulatedTracker::new(
         simulator.truth_tap(),
@@ -310,7 +335,7 @@ pub fn run_tracker(
     );
     // Kept until the campaign ends: dropping it stops the service.
     let mut served = None;
-    let mut tracker: Box<dyn Tracker> = if over_grpc {
+    let mut tracker: Box<dyn Tracker> = if tracker_options.over_grpc {
         let loopback = std::net::SocketAddr::from(([127, 0, 0, 1], 0));
         let service = grpc::serve(simulated, "the simulated laser tracker", loopback)
             .map_err(|e| RunError::Robot(format!("cannot serve the simulated tracker: {e}")))?;

@@ -90,6 +90,8 @@ pub enum RunError {
     },
     #[error("validation failed: {0}")]
     Validation(Box<crate::calib::CalibError>),
+    #[error("the tracker plan: {0}")]
+    Plan(Box<crate::calib::CalibError>),
     #[error("cannot start the control thread: {0}")]
     Thread(std::io::Error),
     #[error(

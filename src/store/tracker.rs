@@ -38,6 +38,23 @@ pub struct TrackerGroup {
     pub configurations: Vec<JointVector>,
 }
 
+impl TrackerGroup {
+    /// The plan a store holds, from its rows (in plan order).
+    pub fn from_rows(rows: &[TrackerRow]) -> Vec<Self> {
+        let mut groups: Vec<Self> = Vec::new();
+        for row in rows {
+            if groups.len() <= row.key.group {
+                groups.resize_with(row.key.group + 1, || Self {
+                    joint: row.joint,
+                    configurations: Vec::new(),
+                });
+            }
+            groups[row.key.group].configurations.push(row.planned);
+        }
+        groups
+    }
+}
+
 /// A point of the tracker campaign: group and index in it.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord)]
 pub struct PointKey {
