@@ -154,6 +154,10 @@ enum CtlSubcommand {
         /// A reduced sweep of this many poses per sphere (new campaigns only).
         #[arg(long)]
         poses_per_sphere: Option<u32>,
+        /// Record the poses of this sphere plan file (`selfcal plan spheres` writes one),
+        /// pushed to the daemon; a new campaign only.
+        #[arg(long, conflicts_with = "poses_per_sphere")]
+        plan: Option<PathBuf>,
     },
     /// Abort the running campaign safely (the recorded poses stay; `start` resumes it).
     Abort,
@@ -213,10 +217,10 @@ struct DryRunArgs {
     /// (proto/tracker.proto) and measure through its client, as a real tracker's bridge is.
     #[arg(long, requires = "tracker")]
     tracker_over_grpc: bool,
-    /// With --tracker: measure the configurations of this plan file (`selfcal plan tracker`
-    /// writes one) instead of the paper's; those beyond a joint limit are skipped, with the
-    /// reason, before the robot moves.
-    #[arg(long, requires = "tracker")]
+    /// Record the poses of this plan file instead of the grid's: a sphere plan (`selfcal plan
+    /// spheres`), or with --tracker a tracker plan (`selfcal plan tracker`). Poses the robot
+    /// cannot reach are skipped, with the reason, before it moves.
+    #[arg(long, conflicts_with_all = ["poses_per_sphere", "resume"])]
     plan: Option<PathBuf>,
     /// Where the simulated robot runs: in this process, or as `selfcal sim-robot` in its own
     /// process over UDP on loopback in real time, speaking selfcal's FRI-style protocol
@@ -338,6 +342,27 @@ enum PlanCommand {
         #[arg(long)]
         seed: Option<u64>,
     },
+    /// A sphere campaign's plan: the configured grid's poses in the campaign's order (or this
+    /// many a sphere spread over it), each checked against the robot's reach.
+    Spheres {
+        /// Where to write it (TOML, angles in degrees; docs/CALIBRATION.md, "Plans").
+        #[arg(long)]
+        out: PathBuf,
+        /// Cell configuration (default: the built-in paper cell).
+        #[arg(long)]
+        config: Option<PathBuf>,
+        /// Poses per sphere, spread over the grid (default: the whole grid).
+        #[arg(long)]
+        poses_per_sphere: Option<usize>,
+    },
+    /// Checks a sphere plan file against the cell: which poses the robot cannot reach, and
+    /// why (what a campaign of it would skip before the robot moves).
+    Check {
+        file: PathBuf,
+        /// Cell configuration (default: the built-in paper cell).
+        #[arg(long)]
+        config: Option<PathBuf>,
+    },
 }
 
 #[derive(Subcommand)]
@@ -446,6 +471,14 @@ fn run(out: &mut impl Write, command: Command) -> Result<ExitCode> {
             config,
             seed,
         }) => plan_tracker(out, &path, config.as_deref(), seed),
+        Command::Plan(PlanCommand::Spheres {
+            out: path,
+            config,
+            poses_per_sphere,
+        }) => plan_spheres(out, &path, config.as_deref(), poses_per_sphere),
+        Command::Plan(PlanCommand::Check { file, config }) => {
+            plan_check(out, &file, config.as_deref())
+        }
         Command::Config(ConfigCommand::Default) => {
             write!(out, "{DEFAULT_CONFIG_TOML}")?;
             Ok(ExitCode::SUCCESS)
@@ -510,9 +543,11 @@ fn ctl(out: &mut impl Write, args: CtlArgs) -> Result<ExitCode> {
         CtlSubcommand::Start {
             new,
             poses_per_sphere,
+            plan,
         } => CtlCommand::Start {
             new_campaign: new,
             poses_per_sphere,
+            plan,
         },
         CtlSubcommand::Abort => CtlCommand::Abort,
         CtlSubcommand::Watch => CtlCommand::Watch,
@@ -755,6 +790,10 @@ fn dry_run(out: &mut impl Write, args: DryRunArgs) -> Result<ExitCode> {
     let options = DryRunOptions {
         config,
         poses_per_sphere: args.poses_per_sphere,
+        plan: match &args.plan {
+            Some(path) if !args.tracker => Some(selfcal::campaign::plan_file::read_plan(path)?),
+            _ => None,
+        },
         realtime: args.realtime,
         seed: args.seed,
         scenario: args.scenario.clone(),
@@ -789,7 +828,7 @@ fn dry_run(out: &mut impl Write, args: DryRunArgs) -> Result<ExitCode> {
         options.check_calibratable()?;
     }
     let abort = selfcal::run::stop_on_signals()?;
-    let bar = indicatif::ProgressBar::new(3 * options.planned_per_sphere() as u64);
+    let bar = indicatif::ProgressBar::new(options.planned() as u64);
     bar.set_style(
         indicatif::ProgressStyle::with_template("{bar:40} {pos}/{len} poses | {msg} | ETA {eta}")
             .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
@@ -834,7 +873,10 @@ fn dry_run(out: &mut impl Write, args: DryRunArgs) -> Result<ExitCode> {
             }
         )?;
     }
-    writeln!(out, "  poses planned   {}", s.planned)?;
+    match &report.plan_origin {
+        Some(origin) => writeln!(out, "  poses planned   {} from {origin}", s.planned)?,
+        None => writeln!(out, "  poses planned   {}", s.planned)?,
+    }
     writeln!(out, "  recorded        {}", s.recorded)?;
     writeln!(out, "  skipped         {}", s.skipped)?;
     writeln!(out, "  retried         {}", s.retried)?;
@@ -955,6 +997,64 @@ fn dry_run(out: &mut impl Write, args: DryRunArgs) -> Result<ExitCode> {
 }
 
 /// `selfcal plan tracker`: the paper's tracker plan for the cell, as a file.
+/// The sphere plan's reach on `config`'s cell, printed: `true` when every pose is reachable.
+fn print_plan_reach(
+    out: &mut impl Write,
+    config: &selfcal::config::Config,
+    plan: &selfcal::campaign::plan_file::SweepPlan,
+) -> Result<bool> {
+    let mut settings = selfcal::campaign::CampaignSettings::from_config(config);
+    settings.plan = Some(plan.clone());
+    let (planned, _) = selfcal::campaign::Plan::compute(settings)?;
+    let unreachable = planned.unreachable();
+    let per_sphere = plan.spheres.each_ref().map(Vec::len);
+    writeln!(
+        out,
+        "{} poses (spheres 1, 2, 3: {}, {}, {}); {} the robot cannot reach, skipped before it moves",
+        plan.len(),
+        per_sphere[0],
+        per_sphere[1],
+        per_sphere[2],
+        unreachable.len()
+    )?;
+    for (key, reason) in &unreachable {
+        writeln!(
+            out,
+            "  sphere {} pose_index {}: {reason}",
+            key.sphere + 1,
+            key.index
+        )?;
+    }
+    Ok(unreachable.is_empty())
+}
+
+fn plan_spheres(
+    out: &mut impl Write,
+    path: &Path,
+    config: Option<&Path>,
+    poses_per_sphere: Option<usize>,
+) -> Result<ExitCode> {
+    let config = load_or_default(config)?;
+    selfcal::run::check_poses_per_sphere(poses_per_sphere, &config)?;
+    let plan =
+        selfcal::campaign::plan_file::SweepPlan::from_grid(&config.process.sweep, poses_per_sphere);
+    selfcal::campaign::plan_file::write_plan(path, &plan)?;
+    write!(out, "wrote {}: ", path.display())?;
+    print_plan_reach(out, &config, &plan)?;
+    Ok(ExitCode::SUCCESS)
+}
+
+fn plan_check(out: &mut impl Write, path: &Path, config: Option<&Path>) -> Result<ExitCode> {
+    let config = load_or_default(config)?;
+    let plan = selfcal::campaign::plan_file::read_plan(path)?;
+    write!(out, "{}: ", path.display())?;
+    Ok(if print_plan_reach(out, &config, &plan)? {
+        ExitCode::SUCCESS
+    } else {
+        ExitCode::FAILURE
+    })
+}
+
 fn plan_tracker(
     out: &mut impl Write,
     path: &Path,

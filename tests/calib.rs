@@ -82,6 +82,7 @@ fn campaign(poses: Option<usize>, scenario: Option<&str>, name: &str) -> PathBuf
     let options = DryRunOptions {
         config: Config::paper_default().unwrap(),
         poses_per_sphere: poses,
+        plan: None,
         realtime: false,
         seed: Some(11),
         scenario,

@@ -23,6 +23,7 @@ fn options(poses: usize, scenario: Option<&str>, folder: &std::path::Path) -> Dr
     DryRunOptions {
         config: Config::paper_default().unwrap(),
         poses_per_sphere: Some(poses),
+        plan: None,
         realtime: false,
         seed: Some(3),
         scenario,
@@ -363,6 +364,19 @@ impl Progress for AbortAfter {
     }
 }
 
+/// Runs `options`' campaign and aborts it after `after` recorded poses.
+fn run_aborted_after(options: &DryRunOptions, after: usize) -> DryRunReport {
+    let flag = Arc::new(AtomicBool::new(false));
+    let mut progress = AbortAfter {
+        flag: Arc::clone(&flag),
+        after,
+        seen: 0,
+    };
+    let report = dry_run::run(options, &mut progress, flag).unwrap();
+    assert!(report.summary.aborted);
+    report
+}
+
 /// The simulated coupling is free and the arm at home (the end of every abort).
 fn assert_decoupled_at_home(report: &DryRunReport) {
     let truth = report.simulator.as_ref().unwrap().ground_truth();
@@ -415,14 +429,7 @@ fn an_abort_during_the_settle_pulls_the_coupling_off_and_goes_home() {
 fn an_abort_request_decouples_and_goes_home() {
     let dir = tempfile::tempdir().unwrap();
     let options = options(6, None, dir.path());
-    let flag = Arc::new(AtomicBool::new(false));
-    let mut progress = AbortAfter {
-        flag: Arc::clone(&flag),
-        after: 2,
-        seen: 0,
-    };
-    let report = dry_run::run(&options, &mut progress, flag).unwrap();
-    assert!(report.summary.aborted);
+    let report = run_aborted_after(&options, 2);
     assert_eq!(report.summary.recorded, 2);
     assert_decoupled_at_home(&report);
     // And a resumed run finishes the rest without repeating a pose.
@@ -491,6 +498,7 @@ fn campaign_with_outages<O: Outages>(
         config,
         Opening::New,
         Some(6),
+        None,
         Some(3),
         scenario,
     )
@@ -644,4 +652,175 @@ fn a_link_that_keeps_failing_stops_the_campaign_resumable_instead_of_going_round
         .filter(|p| p.status == PoseStatus::Skipped)
         .collect();
     assert!(skipped.is_empty(), "{skipped:?}");
+}
+
+/// The poses of a plan as a file: sphere 1's third and fifth beyond a joint limit, sphere 3
+/// before sphere 2.
+const PLAN: &str = "[[sphere]]
+sphere = 1
+poses_deg = [[-20.0, -20.0, 0.0, 10.0], [10.0, 10.0, -10.0, -10.0], [0.0, 0.0, 0.0, 170.0], [-10.0, 0.0, 10.0, 0.0], [90.0, 0.0, 0.0, 0.0], [20.0, -10.0, 0.0, 20.0]]
+[[sphere]]
+sphere = 3
+poses_deg = [[-20.0, -20.0, 0.0, 10.0], [0.0, -10.0, 0.0, 20.0], [10.0, 20.0, -20.0, 0.0], [20.0, 0.0, 10.0, -10.0], [-10.0, 10.0, 0.0, 0.0]]
+[[sphere]]
+sphere = 2
+poses_deg = [[20.0, 20.0, 0.0, -10.0], [0.0, 10.0, 10.0, 20.0], [-20.0, -20.0, 0.0, 10.0], [-20.0, 0.0, -10.0, 10.0], [10.0, -10.0, 0.0, -20.0]]
+";
+
+fn plan_options(folder: &std::path::Path, text: &str) -> DryRunOptions {
+    let mut options = options(5, None, folder);
+    let path = folder.join("plan.toml");
+    std::fs::write(&path, text).unwrap();
+    options.poses_per_sphere = None;
+    options.plan = Some(selfcal::campaign::plan_file::read_plan(&path).unwrap());
+    options
+}
+
+#[test]
+fn a_plan_file_records_exactly_its_poses_and_refuses_the_unreachable_before_the_robot_moves() {
+    let dir = tempfile::tempdir().unwrap();
+    let options = plan_options(dir.path(), PLAN);
+    let plan = options.plan.clone().unwrap();
+    options.check_calibratable().unwrap();
+    // Aborted after two recordings, then resumed without the plan: it keeps its own.
+    let report = run_aborted_after(&options, 2);
+    assert!(report.plan_origin.as_deref().unwrap().contains("plan.toml"));
+    let mut resumed = options.clone();
+    resumed.plan = None;
+    resumed.opening = selfcal::run::Opening::Resume;
+    let report = dry_run::run(&resumed, &mut Quiet, Arc::new(AtomicBool::new(false))).unwrap();
+    assert!(!report.summary.aborted);
+    assert!(report.plan_origin.as_deref().unwrap().contains("plan.toml"));
+    assert_eq!(report.summary.planned, 16);
+    assert_eq!(report.summary.recorded, 14, "{:?}", report.summary);
+    assert_eq!(report.summary.skipped, 2);
+
+    let store = Store::open_read_only(&report.store_path).unwrap();
+    let rows = store.poses().unwrap();
+    let submitted = plan.planned_poses();
+    assert_eq!(rows.len(), submitted.len(), "exactly the submitted poses");
+    for (row, pose) in rows.iter().zip(&submitted) {
+        assert_eq!(row.planned, *pose);
+    }
+    let finished = store.finished_since(1, usize::MAX).unwrap();
+    // The refused come first, before a pose was recorded, never tried, with their reasons.
+    for (finished, (index, joint)) in finished.iter().zip([(2, "joint 2"), (4, "joint 6")]) {
+        assert_eq!(finished.row.planned.key, PoseKey { sphere: 0, index });
+        assert_eq!(finished.row.status, PoseStatus::Skipped);
+        assert_eq!(finished.row.attempts, 0);
+        let reason = finished.row.reason.as_deref().unwrap();
+        assert!(
+            reason.starts_with("unreachable: ") && reason.contains(joint),
+            "{reason}"
+        );
+    }
+    let order: Vec<PoseKey> = finished[2..].iter().map(|p| p.row.planned.key).collect();
+    let in_plan_order: Vec<PoseKey> = [
+        (0, 0),
+        (0, 1),
+        (0, 3),
+        (0, 5),
+        (1, 0),
+        (1, 1),
+        (1, 2),
+        (1, 3),
+        (1, 4),
+        (2, 0),
+        (2, 1),
+        (2, 2),
+        (2, 3),
+        (2, 4),
+    ]
+    .iter()
+    .map(|&(sphere, index)| PoseKey { sphere, index })
+    .collect();
+    assert_eq!(order, in_plan_order, "recorded in the plan's order");
+    let recorded = check_recordings(&report);
+    assert_eq!(recorded.len(), 14);
+    // The calibration runs on the plan's poses.
+    let calibrated = selfcal::calib::pipeline::calibrate_store(
+        &options.folder,
+        None,
+        &selfcal::calib::pipeline::MethodSpec::Ours,
+        None,
+    );
+    assert!(calibrated.is_ok(), "{:?}", calibrated.err());
+}
+
+#[test]
+fn a_campaign_resumed_with_another_sweep_than_its_own_is_refused() {
+    let dir = tempfile::tempdir().unwrap();
+    let options = plan_options(dir.path(), PLAN);
+    run_aborted_after(&options, 1);
+    let other = plan_options(
+        dir.path(),
+        &PLAN.replace("[-20.0, -20.0, 0.0, 10.0]", "[-20.0, -20.0, 0.0, 0.0]"),
+    );
+    let mut grid = options.clone();
+    grid.plan = None;
+    grid.poses_per_sphere = Some(5);
+    for (options, stored, requested) in [
+        (
+            other,
+            "16 poses from the plan file",
+            "16 poses from the plan file",
+        ),
+        (grid, "16 poses from the plan file", "5 poses per sphere"),
+    ] {
+        let error = dry_run::run(&options, &mut Quiet, Arc::new(AtomicBool::new(false)))
+            .err()
+            .unwrap()
+            .to_string();
+        assert!(
+            error.contains(&format!("holds a campaign of {stored}"))
+                && error.contains(&format!("not {requested}")),
+            "{error}"
+        );
+    }
+    // A campaign of the grid refuses a plan.
+    let grid_dir = tempfile::tempdir().unwrap();
+    let grid = self::options(5, None, grid_dir.path());
+    run_aborted_after(&grid, 1);
+    let mut planned = plan_options(grid_dir.path(), PLAN);
+    planned.folder = grid.folder.clone();
+    let error = dry_run::run(&planned, &mut Quiet, Arc::new(AtomicBool::new(false)))
+        .err()
+        .unwrap()
+        .to_string();
+    assert!(
+        error.contains("holds a campaign of 5 poses per sphere, not 16 poses from"),
+        "{error}"
+    );
+}
+
+#[test]
+fn a_plan_with_a_sphere_too_small_to_calibrate_is_refused_before_the_robot_moves() {
+    let dir = tempfile::tempdir().unwrap();
+    let five = "[[0.0, 0.0, 0.0, 0.0], [0.0, 10.0, 0.0, 0.0], [10.0, 0.0, 0.0, 0.0], [0.0, 0.0, 10.0, 0.0], [0.0, 0.0, 0.0, 10.0]]";
+    let two = "[[0.0, 0.0, 0.0, 0.0], [0.0, 10.0, 0.0, 0.0]]";
+    for (spheres, refused) in [
+        ([five, two, five], "sphere 2 of the plan has 2 poses"),
+        ([five, five, ""], "sphere 3 of the plan has 0 poses"),
+        ([five, five, five], ""),
+    ] {
+        let text: String = spheres
+            .iter()
+            .enumerate()
+            .filter(|(_, poses)| !poses.is_empty())
+            .map(|(s, poses)| format!("[[sphere]]\nsphere = {}\nposes_deg = {poses}\n", s + 1))
+            .collect();
+        let options = plan_options(dir.path(), &text);
+        match options.check_calibratable() {
+            Ok(()) => assert!(refused.is_empty(), "{text}: accepted"),
+            Err(error) => {
+                let error = error.to_string();
+                assert!(
+                    !refused.is_empty()
+                        && error.contains(refused)
+                        && error.contains("the fit needs at least 5 on each of the three spheres"),
+                    "{error}"
+                );
+            }
+        }
+    }
 }

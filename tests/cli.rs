@@ -332,3 +332,67 @@ fn joint_lists_take_a_leading_minus_and_spaces_and_are_required() {
     let stderr = String::from_utf8_lossy(&bad.stderr);
     assert!(stderr.contains("`x` is not a number"), "{stderr}");
 }
+
+#[test]
+fn plan_spheres_writes_a_plan_that_plan_check_and_dry_run_take() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("plan.toml");
+    let path_text = path.to_str().unwrap();
+    let out = selfcal(&[
+        "plan",
+        "spheres",
+        "--out",
+        path_text,
+        "--poses-per-sphere",
+        "5",
+    ]);
+    let text = String::from_utf8_lossy(&out.stdout);
+    assert!(out.status.success(), "{text}");
+    assert!(
+        text.contains("15 poses (spheres 1, 2, 3: 5, 5, 5); 0 the robot cannot reach"),
+        "{text}"
+    );
+    let check = selfcal(&["plan", "check", path_text]);
+    assert!(check.status.success());
+    // One pose the robot cannot reach: listed with its reason, and the check fails.
+    let plan = std::fs::read_to_string(&path).unwrap();
+    let plan = plan.replacen("poses_deg = [[", "poses_deg = [[90.0, 0.0, 0.0, 0.0], [", 1);
+    std::fs::write(&path, plan).unwrap();
+    let check = selfcal(&["plan", "check", path_text]);
+    let text = String::from_utf8_lossy(&check.stdout);
+    assert_eq!(check.status.code(), Some(1), "{text}");
+    assert!(
+        text.contains("16 poses (spheres 1, 2, 3: 6, 5, 5); 1 the robot cannot reach")
+            && text.contains("sphere 1 pose_index 0: unreachable: joint 6 would be at"),
+        "{text}"
+    );
+    // A tracker plan is not a sphere plan.
+    let tracker = dir.path().join("tracker.toml");
+    let out = selfcal(&["plan", "tracker", "--out", tracker.to_str().unwrap()]);
+    assert!(out.status.success());
+    let check = selfcal(&["plan", "check", tracker.to_str().unwrap()]);
+    let error = String::from_utf8_lossy(&check.stderr);
+    assert!(!check.status.success());
+    assert!(error.contains("it is a tracker plan"), "{error}");
+    // The dry-run records the plan's poses, refusing the unreachable one before it moves.
+    let folder = dir.path().join("run");
+    let out = selfcal(&[
+        "dry-run",
+        "--plan",
+        path_text,
+        "--out",
+        folder.to_str().unwrap(),
+        "--no-calibrate",
+    ]);
+    let text = String::from_utf8_lossy(&out.stdout);
+    assert!(out.status.success(), "{text}");
+    assert!(
+        text.contains("poses planned   16 from the plan file")
+            && text.contains("recorded        15")
+            && text.contains("skipped         1"),
+        "{text}"
+    );
+    // A plan and a reduced sweep are one too many.
+    let out = selfcal(&["dry-run", "--plan", path_text, "--poses-per-sphere", "5"]);
+    assert!(!out.status.success());
+}

@@ -28,6 +28,7 @@ fn campaign(dir: &Path) -> (std::path::PathBuf, Vec<FinishedPose>) {
     let options = DryRunOptions {
         config: Config::paper_default().unwrap(),
         poses_per_sphere: Some(4),
+        plan: None,
         realtime: false,
         seed: Some(5),
         scenario: Some(scenario),
@@ -307,7 +308,7 @@ fn a_store_from_before_the_pose_log_is_numbered_in_pose_order() {
     {
         let mut store = Store::open(&path).unwrap();
         store
-            .begin_campaign(1, Some(2), "", "", &[[0.0; 3]; 3])
+            .begin_campaign(1, Some(2), None, "", "", &[[0.0; 3]; 3])
             .unwrap();
         let planned: Vec<PlannedPose> = [key(0, 7), key(0, 3), key(1, 5)]
             .into_iter()
@@ -390,7 +391,7 @@ fn a_store_names_its_sample_format_and_one_from_a_newer_build_is_refused() {
         {
             let mut store = Store::open(&path).unwrap();
             store
-                .begin_campaign(1, Some(1), "", "", &[[0.0; 3]; 3])
+                .begin_campaign(1, Some(1), None, "", "", &[[0.0; 3]; 3])
                 .unwrap();
             store
                 .plan(&[PlannedPose {

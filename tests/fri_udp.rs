@@ -33,6 +33,7 @@ fn campaign(folder: &Path, poses: usize, robot: RobotSide) -> DryRunReport {
     let options = DryRunOptions {
         config: Config::paper_default().unwrap(),
         poses_per_sphere: Some(poses),
+        plan: None,
         realtime: false,
         seed: Some(SEED),
         scenario: None,
@@ -290,6 +291,7 @@ fn soak_an_hour_of_campaigns_at_one_percent_loss_with_flat_memory() {
         let options = DryRunOptions {
             config: Config::paper_default().unwrap(),
             poses_per_sphere: Some(1),
+            plan: None,
             realtime: false,
             seed: Some(SEED + campaigns),
             scenario: None,
@@ -426,6 +428,7 @@ fn a_link_cut_twice_for_seconds_through_a_recovery_costs_no_coupling_attempt() {
     let options = DryRunOptions {
         config,
         poses_per_sphere: Some(1),
+        plan: None,
         realtime: false,
         seed: Some(SEED),
         scenario: None,

@@ -204,6 +204,7 @@ fn tracker_campaign_of(
     let options = selfcal::run::dry_run::DryRunOptions {
         config: Config::paper_default().unwrap(),
         poses_per_sphere: None,
+        plan: None,
         realtime: false,
         seed: Some(seed),
         scenario,

@@ -70,6 +70,7 @@ fn full_campaign(root: &Path, scenario_text: Option<&str>, seed: u64) -> Outcome
     let options = DryRunOptions {
         config: Config::paper_default().unwrap(),
         poses_per_sphere: None,
+        plan: None,
         realtime: false,
         seed: Some(seed),
         scenario,

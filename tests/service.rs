@@ -13,7 +13,8 @@ use std::time::{Duration, Instant};
 use selfcal::config::DEFAULT_CONFIG_TOML;
 use selfcal::service::client::{self, BearerToken, Client};
 use selfcal::service::proto::{
-    AbortCampaignRequest, GetStatusRequest, PoseRecord, StartCampaignRequest, StreamPosesRequest,
+    AbortCampaignRequest, GetStatusRequest, PlanPose, PoseRecord, StartCampaignRequest,
+    StreamPosesRequest,
 };
 use selfcal::store::{EventKind, PoseStatus, Store};
 
@@ -232,6 +233,7 @@ fn a_campaign_over_grpc_streams_every_pose_once_through_a_reconnect_a_stop_and_a
             .start_campaign(StartCampaignRequest {
                 new_campaign: false,
                 poses_per_sphere: 6,
+                ..Default::default()
             })
             .await
             .unwrap()
@@ -309,6 +311,7 @@ fn a_campaign_over_grpc_streams_every_pose_once_through_a_reconnect_a_stop_and_a
             .start_campaign(StartCampaignRequest {
                 new_campaign: false,
                 poses_per_sphere: 0,
+                ..Default::default()
             })
             .await
             .unwrap()
@@ -412,6 +415,234 @@ fn a_campaign_over_grpc_streams_every_pose_once_through_a_reconnect_a_stop_and_a
 }
 
 /// A token file as an operator makes one: the owner's alone.
+/// A pose of a pushed plan, its angles in degrees.
+fn plan_pose(sphere: u32, [x, y, z, arm]: [f64; 4]) -> PlanPose {
+    PlanPose {
+        sphere,
+        rotation_x: x.to_radians(),
+        rotation_y: y.to_radians(),
+        rotation_z: z.to_radians(),
+        arm_angle: arm.to_radians(),
+    }
+}
+
+/// Asks the daemon to start a campaign of `plan`.
+async fn start_plan(
+    client: &mut Client,
+    new_campaign: bool,
+    plan: &[PlanPose],
+) -> Result<selfcal::service::proto::StartCampaignReply, tonic::Status> {
+    client
+        .start_campaign(StartCampaignRequest {
+            new_campaign,
+            plan: plan.to_vec(),
+            ..Default::default()
+        })
+        .await
+        .map(tonic::Response::into_inner)
+}
+
+/// Waits until the daemon is idle with the last campaign's outcome `outcome`.
+async fn idle_with(client: &mut Client, outcome: &str, within: Duration) {
+    let deadline = Instant::now() + within;
+    loop {
+        let status = get_status(client).await;
+        if status.outcome == outcome
+            && status.state == selfcal::service::proto::DaemonState::Idle as i32
+        {
+            return;
+        }
+        assert!(
+            Instant::now() < deadline,
+            "not {outcome} in time: {status:?}"
+        );
+        tokio::time::sleep(Duration::from_millis(50)).await;
+    }
+}
+
+#[test]
+fn a_plan_pushed_over_the_api_records_exactly_its_poses_and_refuses_the_unreachable_first() {
+    let dir = tempfile::tempdir().unwrap();
+    let config = cell_config(dir.path(), "calibrate = false", "");
+    let runtime = runtime();
+    let daemon = Daemon::start(&config, &[]);
+    let address = daemon.address.clone();
+    // Sphere 3 first in the request: each sphere keeps its own order, spheres run 1, 2, 3.
+    let plan = vec![
+        plan_pose(3, [-20.0, -20.0, 0.0, 10.0]),
+        plan_pose(1, [-20.0, -20.0, 0.0, 10.0]),
+        plan_pose(1, [90.0, 0.0, 0.0, 0.0]),
+        plan_pose(3, [0.0, -10.0, 0.0, 20.0]),
+        plan_pose(1, [10.0, 10.0, -10.0, -10.0]),
+    ];
+    let (campaign, refused) = runtime.block_on(async {
+        let mut client = connect(&address, None).await;
+        // Plans that are not plans: refused whole, naming the pose, before anything starts.
+        for (poses, poses_per_sphere, why) in [
+            (
+                vec![plan_pose(4, [0.0; 4])],
+                0,
+                "pose 1: sphere 4, but the cell's spheres are 1, 2 and 3",
+            ),
+            (
+                vec![
+                    plan_pose(1, [0.0; 4]),
+                    plan_pose(2, [0.0, f64::NAN, 0.0, 0.0]),
+                ],
+                0,
+                "pose 2 (sphere 2): its rotation about y is not a number",
+            ),
+            (
+                vec![plan_pose(1, [0.0, 0.0, 0.0, 200.0])],
+                0,
+                "beyond +-180 deg",
+            ),
+            (plan.clone(), 5, "a plan and poses_per_sphere"),
+        ] {
+            let refused = client
+                .start_campaign(StartCampaignRequest {
+                    new_campaign: true,
+                    poses_per_sphere,
+                    plan: poses,
+                })
+                .await
+                .unwrap_err();
+            assert_eq!(refused.code(), tonic::Code::InvalidArgument, "{refused}");
+            assert!(refused.message().contains(why), "{}", refused.message());
+        }
+        assert_eq!(
+            get_status(&mut client).await.campaign,
+            "",
+            "nothing started"
+        );
+        // A campaign left unfinished: a plan does not resume it.
+        let first = start_plan(&mut client, true, &plan).await.unwrap();
+        client
+            .abort_campaign(AbortCampaignRequest {})
+            .await
+            .unwrap();
+        idle_with(&mut client, "aborted", Duration::from_secs(60)).await;
+        let refused = start_plan(&mut client, false, &plan).await.unwrap_err();
+        assert_eq!(refused.code(), tonic::Code::FailedPrecondition, "{refused}");
+        assert!(
+            refused.message().contains(&format!(
+                "campaign {} is unfinished and would be resumed with its own poses",
+                first.campaign
+            )),
+            "{}",
+            refused.message()
+        );
+        let started = start_plan(&mut client, true, &plan).await.unwrap();
+        assert_ne!(started.campaign, first.campaign);
+        assert_eq!(started.planned, 5);
+        let mut stream = poses_from(&mut client, &started.campaign, 1, false).await;
+        let streamed = read_poses(&mut stream, None).await;
+        idle_with(&mut client, "complete", Duration::from_secs(120)).await;
+        assert_eq!(streamed.len(), 5);
+        assert_eq!(
+            streamed[0].status, "skipped",
+            "the refused first: {:?}",
+            streamed[0]
+        );
+        (started.campaign, started.refused)
+    });
+    // The reply named the unreachable pose and why.
+    assert_eq!(refused.len(), 1, "{refused:?}");
+    assert_eq!((refused[0].sphere, refused[0].pose_index), (1, 1));
+    assert!(
+        refused[0]
+            .reason
+            .contains("joint 6 would be at 128.6 deg, beyond its 120.0 deg limit"),
+        "{}",
+        refused[0].reason
+    );
+    let store_path = dir
+        .path()
+        .join("campaigns")
+        .join(&campaign)
+        .join("campaign.sqlite");
+    let store = Store::open_read_only(&store_path).unwrap();
+    assert_eq!(
+        store.campaign_plan_source().unwrap().as_deref(),
+        Some("the plan pushed over the API")
+    );
+    let rows = store.poses().unwrap();
+    let expected = [
+        (0, 0, [-20.0, -20.0, 0.0, 10.0]),
+        (0, 1, [90.0, 0.0, 0.0, 0.0]),
+        (0, 2, [10.0, 10.0, -10.0, -10.0]),
+        (2, 0, [-20.0, -20.0, 0.0, 10.0]),
+        (2, 1, [0.0, -10.0, 0.0, 20.0]),
+    ];
+    assert_eq!(rows.len(), expected.len(), "exactly the pushed poses");
+    for (row, (sphere, index, degrees)) in rows.iter().zip(expected) {
+        assert_eq!(
+            (row.planned.key.sphere, row.planned.key.index),
+            (sphere, index)
+        );
+        let got = [
+            row.planned.rotation[0],
+            row.planned.rotation[1],
+            row.planned.rotation[2],
+            row.planned.arm_angle,
+        ];
+        for (got, want) in got.iter().zip(degrees) {
+            assert!((got - f64::to_radians(want)).abs() < 1e-12, "{row:?}");
+        }
+        let reached = (sphere, index) != (0, 1);
+        assert_eq!(
+            row.status,
+            if reached {
+                PoseStatus::Recorded
+            } else {
+                PoseStatus::Skipped
+            },
+            "{row:?}"
+        );
+        if !reached {
+            assert_eq!(row.attempts, 0, "never tried");
+            assert_eq!(row.reason.as_deref(), Some(refused[0].reason.as_str()));
+        }
+    }
+    // `selfcal ctl start --plan FILE` reads a plan file and pushes it the same way.
+    let file = dir.path().join("plan.toml");
+    std::fs::write(
+        &file,
+        "[[sphere]]\nsphere = 2\nposes_deg = [[0.0, -10.0, 0.0, 20.0], [0.0, 0.0, 0.0, 170.0]]\n",
+    )
+    .unwrap();
+    let ctl = |args: &[&str]| {
+        Command::new(env!("CARGO_BIN_EXE_selfcal"))
+            .args(["ctl", "--address", &address])
+            .args(args)
+            .output()
+            .unwrap()
+    };
+    let out = ctl(&["start", "--new", "--plan", file.to_str().unwrap()]);
+    let text = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success(),
+        "{text} {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(
+        text.contains("started: 2 poses planned")
+            && text.contains("1 refused before the robot moves (stored as skipped):")
+            && text.contains("sphere 2 pose_index 1: unreachable: joint 2 would be at"),
+        "{text}"
+    );
+    // A file that is not a plan never reaches the daemon.
+    std::fs::write(&file, "[[sphere]]\nsphere = 2\nposes_deg = [[0.0, 0.0]]\n").unwrap();
+    let out = ctl(&["start", "--new", "--plan", file.to_str().unwrap()]);
+    let error = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success());
+    assert!(
+        error.contains("sphere 2 pose 1: 2 angles, not 4"),
+        "{error}"
+    );
+    drop(daemon);
+}
+
 fn write_token(path: &Path, token: &str) {
     std::fs::write(path, token).unwrap();
     std::fs::set_permissions(path, Permissions::from_mode(0o600)).unwrap();
@@ -695,6 +926,7 @@ fn a_sighup_is_announced_as_a_reload_and_the_status_line_follows_the_campaign() 
             .start_campaign(StartCampaignRequest {
                 new_campaign: true,
                 poses_per_sphere: 5,
+                ..Default::default()
             })
             .await
             .unwrap();
@@ -704,6 +936,7 @@ fn a_sighup_is_announced_as_a_reload_and_the_status_line_follows_the_campaign() 
                 .start_campaign(StartCampaignRequest {
                     new_campaign: true,
                     poses_per_sphere: asked,
+                    ..Default::default()
                 })
                 .await
                 .unwrap_err();

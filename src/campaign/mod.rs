@@ -26,6 +26,7 @@
 //! one transaction; a resumed campaign skips what the store already holds.
 
 mod driver;
+pub mod plan_file;
 pub mod sweep;
 pub mod tracker;
 
@@ -166,6 +167,8 @@ pub struct CampaignSettings {
     /// The taught approach frames' error (a scenario's fault), per sphere [mm].
     pub approach_offsets: [Vector3<f64>; 3],
     pub poses_per_sphere: Option<usize>,
+    /// The poses to record instead of the grid's ([`plan_file`]).
+    pub plan: Option<plan_file::SweepPlan>,
 }
 
 impl CampaignSettings {
@@ -176,6 +179,7 @@ impl CampaignSettings {
             spheres: config.cell.sphere_centres,
             approach_offsets: [Vector3::zeros(); 3],
             poses_per_sphere: None,
+            plan: None,
         }
     }
 }
@@ -300,6 +304,11 @@ fn impedance(translational: Vector3<f64>, process: &ProcessConfig) -> Impedance 
     }
 }
 
+/// Why an unreachable pose is skipped, as the store keeps it.
+fn unreachable_reason(reason: &str) -> String {
+    format!("unreachable: {reason}")
+}
+
 /// The campaign's plan: per sphere, the approach orientation and the ordered poses with their
 /// reachability. Computed before the robot moves (it takes a moment: the approach search solves
 /// the inverse kinematics of every pose for each candidate orientation).
@@ -312,6 +321,13 @@ pub struct Plan {
 impl Plan {
     /// Plans the campaign and records the planned poses in `store`.
     pub fn new(settings: CampaignSettings, store: &mut Store) -> Result<Self, CampaignError> {
+        let (plan, planned) = Self::compute(settings)?;
+        store.plan(&planned)?;
+        Ok(plan)
+    }
+
+    /// Plans the campaign without a store (to check a plan): the plan and its poses' rows.
+    pub fn compute(settings: CampaignSettings) -> Result<(Self, Vec<PlannedPose>), CampaignError> {
         let (_, config) = settings
             .model
             .arm_angle(&settings.process.home_joints)
@@ -321,11 +337,15 @@ impl Plan {
         let mut spheres = Vec::with_capacity(3);
         let mut planned = Vec::new();
         for (sphere, centre) in settings.spheres.iter().enumerate() {
+            let poses = match &settings.plan {
+                Some(plan) => &plan.spheres[sphere],
+                None => &grid_poses,
+            };
             let (approach, reach) = sweep::plan_sphere(
                 &settings.model,
                 centre,
                 settings.process.approach_height_mm,
-                &grid_poses,
+                poses,
                 &full_grid,
                 config,
             );
@@ -349,17 +369,43 @@ impl Plan {
                 poses,
             });
         }
-        store.plan(&planned)?;
-        Ok(Self {
+        let plan = Self {
             settings,
             spheres,
             planned: planned.len(),
-        })
+        };
+        Ok((plan, planned))
     }
 
     /// Poses planned over all spheres.
     pub fn len(&self) -> usize {
         self.planned
+    }
+
+    /// Where the poses came from when they are a plan's rather than the configured grid's.
+    pub fn plan_origin(&self) -> Option<&str> {
+        self.settings.plan.as_ref().map(|plan| plan.origin.as_str())
+    }
+
+    /// The planned poses the robot cannot reach, with the reason: skipped before it moves.
+    pub fn unreachable(&self) -> Vec<(PoseKey, String)> {
+        self.spheres
+            .iter()
+            .enumerate()
+            .flat_map(|(sphere, plan)| {
+                plan.poses.iter().filter_map(move |(pose, reach)| {
+                    reach.as_ref().err().map(|reason| {
+                        (
+                            PoseKey {
+                                sphere,
+                                index: pose.index,
+                            },
+                            unreachable_reason(reason),
+                        )
+                    })
+                })
+            })
+            .collect()
     }
 
     pub fn is_empty(&self) -> bool {
@@ -411,8 +457,7 @@ impl<'a, B: Backend> Campaign<'a, B> {
                 if let Err(reason) = reach
                     && !self.finished.contains(&key)
                 {
-                    self.store
-                        .skip_pose(key, 0, &format!("unreachable: {reason}"))?;
+                    self.store.skip_pose(key, 0, &unreachable_reason(reason))?;
                     self.finished.insert(key);
                     self.progress.pose_finished(key, false);
                 }

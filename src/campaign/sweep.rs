@@ -369,18 +369,24 @@ fn orders_of_four() -> Vec<[usize; 4]> {
     orders
 }
 
+/// A grid of five values a step of 0.1 rad apart on every axis, for tests.
+#[cfg(test)]
+pub(crate) fn test_grid() -> SweepGrid {
+    let five = vec![-0.2, -0.1, 0.0, 0.1, 0.2];
+    SweepGrid {
+        rotation_x: five.clone(),
+        rotation_y: five.clone(),
+        rotation_z: five.clone(),
+        arm_angle: five,
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
 
     fn grid() -> SweepGrid {
-        let five = vec![-0.2, -0.1, 0.0, 0.1, 0.2];
-        SweepGrid {
-            rotation_x: five.clone(),
-            rotation_y: five.clone(),
-            rotation_z: five.clone(),
-            arm_angle: five,
-        }
+        test_grid()
     }
 
     #[test]

@@ -17,6 +17,7 @@ use crate::calib::pipeline::{self, MethodSpec, StoreCalibration, Validation};
 use crate::calib::plan_file::{read_plan, refusals};
 use crate::calib::validate::{PAPER_SPHERE, read_measurements};
 use crate::calib::{CalibError, method::Method};
+use crate::campaign::plan_file::SweepPlan;
 use crate::campaign::tracker::{TrackerCampaign, TrackerSummary};
 use crate::campaign::{Campaign, Progress, Summary, shutdown};
 use crate::config::{CalibratedModel, Config};
@@ -48,6 +49,8 @@ pub enum RobotSide {
 pub struct DryRunOptions {
     pub config: Config,
     pub poses_per_sphere: Option<usize>,
+    /// The poses to record instead of the grid's (`poses_per_sphere` is then `None`).
+    pub plan: Option<SweepPlan>,
     pub realtime: bool,
     /// `None`: the configuration's seed (or, resuming, the stored one).
     pub seed: Option<u64>,
@@ -77,6 +80,8 @@ pub struct DryRunReport {
     pub link: Option<LinkReport>,
     /// For a resumed campaign, how its last run ended (see [`super::OpenCampaign::resumed`]).
     pub resumed: Option<crate::store::CampaignStatus>,
+    /// Where the poses came from when the campaign ran a plan.
+    pub plan_origin: Option<String>,
 }
 
 /// What the UDP link saw, both ends.
@@ -93,6 +98,14 @@ impl DryRunOptions {
     pub fn planned_per_sphere(&self) -> usize {
         let grid = self.config.process.sweep.len();
         self.poses_per_sphere.unwrap_or(grid).min(grid)
+    }
+
+    /// Poses the campaign plans over all spheres.
+    pub fn planned(&self) -> usize {
+        match &self.plan {
+            Some(plan) => plan.len(),
+            None => 3 * self.planned_per_sphere(),
+        }
     }
 }
 
@@ -128,6 +141,9 @@ pub fn campaign_folder(
 impl DryRunOptions {
     /// Refuses, before the robot moves, a campaign too small for the calibration at its end.
     pub fn check_calibratable(&self) -> Result<(), RunError> {
+        if let Some(plan) = &self.plan {
+            return super::check_plan_calibratable(plan);
+        }
         super::check_poses_per_sphere(self.poses_per_sphere, &self.config)?;
         let requested = self.planned_per_sphere();
         if requested < super::MIN_POSES_TO_CALIBRATE {
@@ -308,6 +324,7 @@ pub fn run_tracker(
         config,
         options.opening,
         None,
+        None,
         options.seed,
         options.scenario.as_deref(),
     )?;
@@ -427,9 +444,11 @@ pub fn run(
         config,
         options.opening,
         options.poses_per_sphere,
+        options.plan.as_ref(),
         options.seed,
         options.scenario.as_deref(),
     )?;
+    let plan_origin = plan.plan_origin().map(str::to_owned);
     let mut loop_settings = loop_settings(
         config,
         !options.realtime && options.robot == RobotSide::InProcess,
@@ -488,5 +507,6 @@ pub fn run(
         scenario,
         link,
         resumed,
+        plan_origin,
     })
 }

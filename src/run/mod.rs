@@ -18,6 +18,7 @@ use std::path::{Path, PathBuf};
 
 use nalgebra::Vector3;
 
+use crate::campaign::plan_file::SweepPlan;
 use crate::campaign::{CampaignError, CampaignSettings, Plan};
 use crate::config::Config;
 use crate::control::LoopSettings;
@@ -92,6 +93,24 @@ pub enum RunError {
     Validation(Box<crate::calib::CalibError>),
     #[error("the tracker plan: {0}")]
     Plan(Box<crate::calib::CalibError>),
+    #[error(transparent)]
+    SweepPlan(#[from] crate::campaign::plan_file::PlanError),
+    #[error(
+        "sphere {sphere} of the plan has {poses} poses: the fit needs at least {minimum} on each of the three spheres; add poses, or record only, without calibrating"
+    )]
+    PlanTooSmall {
+        sphere: usize,
+        poses: usize,
+        minimum: usize,
+    },
+    #[error(
+        "{path} holds a campaign of {stored}, not {requested}: resume it as it is, or start a new one"
+    )]
+    PlanMismatch {
+        path: PathBuf,
+        stored: String,
+        requested: String,
+    },
     #[error("cannot start the control thread: {0}")]
     Thread(std::io::Error),
     #[error(
@@ -192,6 +211,8 @@ pub struct OpenStore {
     pub scenario_text: String,
     pub resumed: Option<CampaignStatus>,
     pub poses_per_sphere: Option<usize>,
+    /// The campaign's plan, when it runs one (a resumed campaign: the one its store holds).
+    pub plan: Option<SweepPlan>,
 }
 
 /// Opens the store in `folder` for a new campaign or a resumed one ([`open_campaign`]'s
@@ -201,6 +222,7 @@ pub fn open_store(
     config: &Config,
     opening: Opening,
     poses_per_sphere: Option<usize>,
+    plan: Option<&SweepPlan>,
     seed: Option<u64>,
     scenario: Option<&Path>,
 ) -> Result<OpenStore, RunError> {
@@ -230,20 +252,20 @@ pub fn open_store(
         (None, None) => configured_seed,
     };
     // A resumed campaign runs in the cell it was started in, with its own sweep.
-    let (stored_scenario, poses_per_sphere) = if stored_seed.is_some() {
+    let (stored_scenario, poses_per_sphere, plan) = if stored_seed.is_some() {
         let stored = store.campaign_poses_per_sphere()?;
-        if let Some(requested) = poses_per_sphere
-            && stored != Some(requested)
-        {
-            return Err(RunError::PosesMismatch {
-                path: store_path,
-                stored: stored.map_or_else(|| "the full grid's".to_owned(), |n| n.to_string()),
-                requested,
-            });
-        }
-        (store.campaign_scenario()?, stored)
+        let stored_plan = match store.campaign_plan_source()? {
+            Some(origin) => Some(SweepPlan::from_rows(&origin, &store.poses()?)),
+            None => None,
+        };
+        check_same_sweep(
+            &store_path,
+            (stored, stored_plan.as_ref()),
+            (poses_per_sphere, plan),
+        )?;
+        (store.campaign_scenario()?, stored, stored_plan)
     } else {
-        (None, poses_per_sphere)
+        (None, poses_per_sphere, plan.cloned())
     };
     let resumed = if stored_seed.is_some() {
         store.campaign_status()?
@@ -252,9 +274,13 @@ pub fn open_store(
     };
     let (scenario, scenario_text) = scenario_of(scenario, stored_scenario)?;
     let centres = config.cell.sphere_centres.map(|c| [c.x, c.y, c.z]);
+    let planned = plan.as_ref().map(SweepPlan::planned_poses);
     store.begin_campaign(
         seed,
         poses_per_sphere,
+        plan.as_ref()
+            .zip(planned.as_deref())
+            .map(|(plan, poses)| (plan.origin.as_str(), poses)),
         &scenario_text,
         &config.text,
         &centres,
@@ -279,17 +305,69 @@ pub fn open_store(
         scenario_text,
         resumed,
         poses_per_sphere,
+        plan,
     })
 }
 
+/// Refuses to resume a campaign with another sweep than its store's: `stored` and
+/// `requested` are each a reduced grid's size and a plan (neither: the whole grid; nothing
+/// requested: whatever is stored).
+fn check_same_sweep(
+    store_path: &Path,
+    stored: (Option<usize>, Option<&SweepPlan>),
+    requested: (Option<usize>, Option<&SweepPlan>),
+) -> Result<(), RunError> {
+    let describe = |(poses, plan): (Option<usize>, Option<&SweepPlan>)| match (poses, plan) {
+        (_, Some(plan)) => format!("{} poses from {}", plan.len(), plan.origin),
+        (Some(n), None) => format!("{n} poses per sphere"),
+        (None, None) => "the full grid".to_owned(),
+    };
+    let mismatch = || RunError::PlanMismatch {
+        path: store_path.to_owned(),
+        stored: describe(stored),
+        requested: describe(requested),
+    };
+    match (stored, requested) {
+        (_, (None, None)) => Ok(()),
+        ((stored, None), (Some(requested), None)) if stored != Some(requested) => {
+            Err(RunError::PosesMismatch {
+                path: store_path.to_owned(),
+                stored: stored.map_or_else(|| "the full grid's".to_owned(), |n| n.to_string()),
+                requested,
+            })
+        }
+        ((_, Some(stored)), (None, Some(requested))) if stored.spheres != requested.spheres => {
+            Err(mismatch())
+        }
+        ((_, None), (_, Some(_))) | ((_, Some(_)), (Some(_), _)) => Err(mismatch()),
+        _ => Ok(()),
+    }
+}
+
+/// Refuses, before the robot moves, a plan with a sphere too small for the calibration (the
+/// relative-distance fit measures every sphere).
+pub fn check_plan_calibratable(plan: &SweepPlan) -> Result<(), RunError> {
+    for (s, poses) in plan.spheres.iter().enumerate() {
+        if poses.len() < MIN_POSES_TO_CALIBRATE {
+            return Err(RunError::PlanTooSmall {
+                sphere: s + 1,
+                poses: poses.len(),
+                minimum: MIN_POSES_TO_CALIBRATE,
+            });
+        }
+    }
+    Ok(())
+}
+
 /// Opens the campaign in `folder` and plans it, creating it for [`Opening::New`]:
-/// `poses_per_sphere`, `seed` and `scenario` apply to a new campaign; resuming one with other
-/// values is an error.
+/// `poses_per_sphere` (or a `plan`), `seed` and `scenario` apply to a new campaign; resuming
+/// one with other values is an error.
 pub fn open_campaign(
     folder: &Path,
     config: &Config,
     opening: Opening,
     poses_per_sphere: Option<usize>,
+    plan: Option<&SweepPlan>,
     seed: Option<u64>,
     scenario: Option<&Path>,
 ) -> Result<OpenCampaign, RunError> {
@@ -302,9 +380,19 @@ pub fn open_campaign(
         scenario_text,
         resumed,
         poses_per_sphere,
-    } = open_store(folder, config, opening, poses_per_sphere, seed, scenario)?;
+        plan,
+    } = open_store(
+        folder,
+        config,
+        opening,
+        poses_per_sphere,
+        plan,
+        seed,
+        scenario,
+    )?;
     let mut settings = CampaignSettings::from_config(config);
     settings.poses_per_sphere = poses_per_sphere;
+    settings.plan = plan;
     for sphere in 0..3 {
         if let Some(offset) = scenario.approach_offset(sphere) {
             settings.approach_offsets[sphere] = Vector3::from(offset);

@@ -21,11 +21,12 @@ use super::notify;
 use super::proto::cell_server::{Cell, CellServer};
 use super::proto::{
     AbortCampaignReply, AbortCampaignRequest, Calibration, GetCalibrationRequest, GetStatusRequest,
-    PoseRecord, Sample as WireSample, StartCampaignReply, StartCampaignRequest, Status,
-    StreamPosesRequest,
+    PlanPose, PoseRecord, RefusedPose, Sample as WireSample, StartCampaignReply,
+    StartCampaignRequest, Status, StreamPosesRequest,
 };
 use super::shared::{ServiceError, Shared, StartRequest};
 use crate::calib::pipeline::{MODEL_FILE, REJECTED_MODEL_FILE};
+use crate::campaign::plan_file::{self, SweepPlan};
 use crate::control::Sample;
 use crate::store::STORE_FILE;
 use crate::store::{FinishedPose, MAX_SEQUENCE, Store};
@@ -178,6 +179,39 @@ fn bearer_token(value: &str) -> Option<&str> {
         .then(|| token.trim_start_matches(' '))
 }
 
+/// The plan of a StartCampaign request, checked whole: `None` when it has none.
+fn pushed_plan(
+    poses: &[PlanPose],
+    poses_per_sphere: usize,
+    calibrate: bool,
+) -> Result<Option<SweepPlan>, RpcStatus> {
+    if poses.is_empty() {
+        return Ok(None);
+    }
+    if poses_per_sphere > 0 {
+        return Err(RpcStatus::invalid_argument(
+            "a plan and poses_per_sphere: give one (poses_per_sphere 0 with a plan)",
+        ));
+    }
+    let plan = SweepPlan::from_poses(
+        "the plan pushed over the API",
+        poses.iter().map(|pose| plan_file::PlanPose {
+            sphere: pose.sphere as usize,
+            rotation: [pose.rotation_x, pose.rotation_y, pose.rotation_z],
+            arm_angle: pose.arm_angle,
+        }),
+    )
+    .map_err(|e| RpcStatus::invalid_argument(e.to_string()))?;
+    if calibrate {
+        crate::run::check_plan_calibratable(&plan).map_err(|e| {
+            RpcStatus::invalid_argument(format!(
+                "{e} (or set service.calibrate = false to record only)"
+            ))
+        })?;
+    }
+    Ok(Some(plan))
+}
+
 struct Api {
     shared: Arc<Shared>,
 }
@@ -204,6 +238,7 @@ impl Cell for Api {
                  ask for more, or set service.calibrate = false to record only"
             )));
         }
+        let plan = pushed_plan(&request.plan, asked, config.service.calibrate)?;
         // A campaign cannot start on a robot that is not there: it would fail its first motion.
         if self.shared.loop_stalled.load(Ordering::Relaxed) {
             return Err(RpcStatus::unavailable(
@@ -223,6 +258,7 @@ impl Cell for Api {
             new_campaign: request.new_campaign,
             poses_per_sphere: (request.poses_per_sphere > 0)
                 .then_some(request.poses_per_sphere as usize),
+            plan,
             reply: Some(reply),
         };
         let sent = match self.shared.starts.lock() {
@@ -234,9 +270,20 @@ impl Cell for Api {
             return Err(RpcStatus::unavailable("the supervisor is gone"));
         }
         match answer.await {
-            Ok(Ok((campaign, resumed))) => {
-                Ok(Response::new(StartCampaignReply { campaign, resumed }))
-            }
+            Ok(Ok(started)) => Ok(Response::new(StartCampaignReply {
+                campaign: started.campaign,
+                resumed: started.resumed,
+                planned: started.planned as u32,
+                refused: started
+                    .unreachable
+                    .into_iter()
+                    .map(|(key, reason)| RefusedPose {
+                        sphere: key.sphere as u32 + 1,
+                        pose_index: key.index as u32,
+                        reason,
+                    })
+                    .collect(),
+            })),
             Ok(Err(refused)) => Err(RpcStatus::failed_precondition(refused.to_string())),
             Err(_) => Err(RpcStatus::unavailable("the supervisor stopped")),
         }

@@ -10,8 +10,8 @@ use tonic::transport::Channel;
 
 use super::proto::cell_client::CellClient;
 use super::proto::{
-    AbortCampaignRequest, DaemonState, GetCalibrationRequest, GetStatusRequest, PoseRecord,
-    StartCampaignRequest, Status, StreamPosesRequest,
+    AbortCampaignRequest, DaemonState, GetCalibrationRequest, GetStatusRequest, PlanPose,
+    PoseRecord, StartCampaignRequest, Status, StreamPosesRequest,
 };
 
 impl From<tonic::Status> for ClientError {
@@ -62,6 +62,8 @@ pub enum ClientError {
     Runtime(std::io::Error),
     #[error("cannot write the output: {0}")]
     Output(std::io::Error),
+    #[error(transparent)]
+    Plan(#[from] crate::campaign::plan_file::PlanError),
 }
 
 /// Adds `authorization: Bearer <token>` to every call when there is a token.
@@ -131,6 +133,19 @@ fn resume_note(resumed: bool, asked: Option<u32>) -> Option<String> {
     })
 }
 
+/// A plan's poses as StartCampaign carries them.
+pub fn plan_poses(plan: &crate::campaign::plan_file::SweepPlan) -> Vec<PlanPose> {
+    plan.poses()
+        .map(|pose| PlanPose {
+            sphere: pose.sphere as u32,
+            rotation_x: pose.rotation[0],
+            rotation_y: pose.rotation[1],
+            rotation_z: pose.rotation[2],
+            arm_angle: pose.arm_angle,
+        })
+        .collect()
+}
+
 /// Connects to the daemon at `address` (`http://host:port`, or `host:port`).
 pub async fn connect(address: &str, token: BearerToken) -> Result<Client, ClientError> {
     let failed = |message: String| ClientError::Connect {
@@ -154,6 +169,8 @@ pub enum CtlCommand {
     Start {
         new_campaign: bool,
         poses_per_sphere: Option<u32>,
+        /// A sphere plan file, read here and pushed over the API.
+        plan: Option<std::path::PathBuf>,
     },
     Abort,
     /// Print every status change until the daemon or the user ends it.
@@ -181,6 +198,13 @@ pub fn run(
         .enable_all()
         .build()
         .map_err(ClientError::Runtime)?;
+    // A plan file that is not one is refused before the daemon is asked.
+    let plan = match &command {
+        CtlCommand::Start {
+            plan: Some(path), ..
+        } => plan_poses(&crate::campaign::plan_file::read_plan(path)?),
+        _ => Vec::new(),
+    };
     runtime.block_on(async {
         let mut client = connect(address, token).await?;
         let output = ClientError::Output;
@@ -192,18 +216,41 @@ pub fn run(
             CtlCommand::Start {
                 new_campaign,
                 poses_per_sphere,
+                plan: _,
             } => {
                 let reply = client
                     .start_campaign(StartCampaignRequest {
                         new_campaign,
                         poses_per_sphere: poses_per_sphere.unwrap_or(0),
+                        plan,
                     })
                     .await?
                     .into_inner();
                 let verb = if reply.resumed { "resumed" } else { "started" };
-                writeln!(out, "campaign {} {verb}", reply.campaign).map_err(output)?;
+                writeln!(
+                    out,
+                    "campaign {} {verb}: {} poses planned",
+                    reply.campaign, reply.planned
+                )
+                .map_err(output)?;
                 if let Some(note) = resume_note(reply.resumed, poses_per_sphere) {
                     writeln!(out, "{note}").map_err(output)?;
+                }
+                if !reply.refused.is_empty() {
+                    writeln!(
+                        out,
+                        "{} refused before the robot moves (stored as skipped):",
+                        reply.refused.len()
+                    )
+                    .map_err(output)?;
+                }
+                for refused in &reply.refused {
+                    writeln!(
+                        out,
+                        "  sphere {} pose_index {}: {}",
+                        refused.sphere, refused.pose_index, refused.reason
+                    )
+                    .map_err(output)?;
                 }
             }
             CtlCommand::Abort => {

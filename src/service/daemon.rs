@@ -16,7 +16,7 @@ use tokio::sync::watch;
 
 use super::proto::{DaemonState, Status};
 use super::shared::{
-    ResumeError, ServiceError, Shared, StartError, StartRequest, latest_campaign,
+    ResumeError, ServiceError, Shared, StartError, StartRequest, Started, latest_campaign,
     next_campaign_name, read_token,
 };
 use super::{notify, realtime};
@@ -208,6 +208,7 @@ impl Supervisor {
             self.start(StartRequest {
                 new_campaign: false,
                 poses_per_sphere: self.config.service.poses_per_sphere,
+                plan: None,
                 reply: None,
             });
         }
@@ -271,6 +272,13 @@ impl Supervisor {
         } else {
             latest_campaign(&self.shared.store_root).and_then(|name| self.unfinished(&name))
         };
+        if let (Some(name), Some(_)) = (&resume, &request.plan) {
+            if let Some(reply) = request.reply {
+                let _ = reply.send(Err(StartError::PlanWouldResume { name: name.clone() }));
+            }
+            self.shared.release();
+            return;
+        }
         let resumed = resume.is_some();
         let name = resume.unwrap_or_else(|| next_campaign_name(&self.shared.store_root));
         let folder = self.shared.store_root.join(&name);
@@ -297,12 +305,21 @@ impl Supervisor {
             } else {
                 Opening::New
             };
-            open_campaign(&folder, &config, opening, poses, None, scenario.as_deref())
-                .map(|opened| (opened, config))
-                .map_err(|source| StartError::Open {
-                    name: name.clone(),
-                    source,
-                })
+            let plan = request.plan.as_ref();
+            open_campaign(
+                &folder,
+                &config,
+                opening,
+                poses,
+                plan,
+                None,
+                scenario.as_deref(),
+            )
+            .map(|opened| (opened, config))
+            .map_err(|source| StartError::Open {
+                name: name.clone(),
+                source,
+            })
         });
         let (opened, config) = match opened {
             Ok(opened) => opened,
@@ -322,7 +339,12 @@ impl Supervisor {
         );
         self.announce(&name, &folder, &opened);
         if let Some(reply) = request.reply {
-            let _ = reply.send(Ok((name.clone(), resumed)));
+            let _ = reply.send(Ok(Started {
+                campaign: name.clone(),
+                resumed,
+                planned: opened.plan.len(),
+                unreachable: opened.plan.unreachable(),
+            }));
         }
         self.run_campaign(&name, &folder, opened, &config);
         self.shared.set_state(DaemonState::Idle);

@@ -10,11 +10,12 @@ use std::sync::{Arc, Mutex, RwLock};
 use tokio::sync::{oneshot, watch};
 
 use super::proto::{DaemonState, Status};
+use crate::campaign::plan_file::SweepPlan;
 use crate::config::{Config, ConfigError};
 use crate::control::Telemetry;
 use crate::hal::SessionState;
 use crate::run::RunError;
-use crate::store::{STORE_FILE, StoreError};
+use crate::store::{PoseKey, STORE_FILE, StoreError};
 
 /// Prefix of the campaign folders the daemon creates under the store path, followed by the
 /// campaign's number (1, 2, ...; six digits).
@@ -52,6 +53,10 @@ pub enum StartError {
     Resume { name: String, source: ResumeError },
     #[error("cannot start campaign {name}: {source}")]
     Open { name: String, source: RunError },
+    #[error(
+        "campaign {name} is unfinished and would be resumed with its own poses, not the plan: start the plan as a new campaign (new_campaign), or resume {name} without one"
+    )]
+    PlanWouldResume { name: String },
 }
 
 /// Why an unfinished campaign cannot be resumed by the daemon as it runs now.
@@ -82,13 +87,21 @@ pub enum FolderError {
 /// Longest campaign name looked up (a file name's limit on Linux) [bytes].
 const MAX_NAME_BYTES: usize = 255;
 
-/// A started campaign's name, and whether it was resumed.
-pub(crate) type Started = (String, bool);
+/// A started campaign.
+pub(crate) struct Started {
+    pub campaign: String,
+    pub resumed: bool,
+    pub planned: usize,
+    /// The planned poses the robot cannot reach, with the reason (skipped before it moves).
+    pub unreachable: Vec<(PoseKey, String)>,
+}
 
 /// A request to start (or resume) a campaign, and where to say how it went.
 pub(crate) struct StartRequest {
     pub new_campaign: bool,
     pub poses_per_sphere: Option<usize>,
+    /// The poses to record instead of the grid's: a new campaign only.
+    pub plan: Option<SweepPlan>,
     pub reply: Option<oneshot::Sender<Result<Started, StartError>>>,
 }
 

@@ -145,6 +145,10 @@ CREATE TABLE IF NOT EXISTS campaign (
     config TEXT NOT NULL,
     status TEXT NOT NULL
 );
+CREATE TABLE IF NOT EXISTS campaign_plan (
+    id INTEGER PRIMARY KEY CHECK (id = 1),
+    source TEXT NOT NULL
+);
 CREATE TABLE IF NOT EXISTS spheres (
     sphere INTEGER PRIMARY KEY,
     x_mm REAL NOT NULL, y_mm REAL NOT NULL, z_mm REAL NOT NULL,
@@ -197,6 +201,26 @@ CREATE TABLE IF NOT EXISTS events (
     detail TEXT NOT NULL
 );
 ";
+
+/// Adds the planned poses that are not in the store yet, inside `tx`.
+fn insert_planned(tx: &rusqlite::Transaction, poses: &[PlannedPose]) -> rusqlite::Result<()> {
+    let mut insert = tx.prepare(
+        "INSERT OR IGNORE INTO poses (sphere, pose_index, rx, ry, rz, arm_angle, status)
+         VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7)",
+    )?;
+    for pose in poses {
+        insert.execute(params![
+            pose.key.sphere as i64,
+            pose.key.index as i64,
+            pose.rotation[0],
+            pose.rotation[1],
+            pose.rotation[2],
+            pose.arm_angle,
+            PoseStatus::Pending
+        ])?;
+    }
+    Ok(())
+}
 
 /// The tables every campaign store has had (the pose log came later).
 const CAMPAIGN_TABLES: [&str; 5] = ["campaign", "spheres", "poses", "samples", "summaries"];
@@ -497,11 +521,14 @@ impl Store {
         }
     }
 
-    /// Writes the campaign row the first time; later opens keep the first one.
+    /// Writes the campaign row the first time; later opens keep the first one. A campaign of
+    /// a plan (`plan`: where it came from, and its poses) stores its poses in the same
+    /// transaction: it is never begun without them.
     pub fn begin_campaign(
         &mut self,
         seed: u64,
         poses_per_sphere: Option<usize>,
+        plan: Option<(&str, &[PlannedPose])>,
         scenario: &str,
         config: &str,
         spheres: &[[f64; 3]; 3],
@@ -533,7 +560,25 @@ impl Store {
             )
             .map_err(&err)?;
         }
+        if let Some((source, poses)) = plan {
+            tx.execute(
+                "INSERT OR IGNORE INTO campaign_plan (id, source) VALUES (1, ?1)",
+                params![source],
+            )
+            .map_err(&err)?;
+            insert_planned(&tx, poses).map_err(&err)?;
+        }
         tx.commit().map_err(&err)
+    }
+
+    /// Where a campaign's plan came from, when it runs one rather than the configured grid.
+    pub fn campaign_plan_source(&self) -> Result<Option<String>, StoreError> {
+        self.connection
+            .query_row("SELECT source FROM campaign_plan WHERE id = 1", [], |row| {
+                row.get(0)
+            })
+            .optional()
+            .map_err(|e| self.sqlite(e))
     }
 
     /// The seed the campaign was started with, if it was.
@@ -599,27 +644,7 @@ impl Store {
             .connection
             .transaction_with_behavior(rusqlite::TransactionBehavior::Immediate)
             .map_err(&err)?;
-        {
-            let mut insert = tx
-                .prepare(
-                    "INSERT OR IGNORE INTO poses (sphere, pose_index, rx, ry, rz, arm_angle, status)
-                     VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7)",
-                )
-                .map_err(&err)?;
-            for pose in poses {
-                insert
-                    .execute(params![
-                        pose.key.sphere as i64,
-                        pose.key.index as i64,
-                        pose.rotation[0],
-                        pose.rotation[1],
-                        pose.rotation[2],
-                        pose.arm_angle,
-                        PoseStatus::Pending
-                    ])
-                    .map_err(&err)?;
-            }
-        }
+        insert_planned(&tx, poses).map_err(&err)?;
         tx.commit().map_err(&err)
     }
 
