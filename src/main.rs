@@ -354,6 +354,15 @@ enum PlanCommand {
         /// Poses per sphere, spread over the grid (default: the whole grid).
         #[arg(long)]
         poses_per_sphere: Option<usize>,
+        /// This many poses in all, chosen from the grid's reachable poses by what they teach
+        /// the fit (D-optimal for the configured method's parameters, at least 5 a sphere)
+        /// and ordered for the robot.
+        #[arg(long, conflicts_with = "poses_per_sphere")]
+        optimal: Option<usize>,
+        /// The most poses spread over the grid (the same count on each sphere) whose
+        /// predicted robot time is at most this many minutes.
+        #[arg(long, conflicts_with_all = ["poses_per_sphere", "optimal"])]
+        minutes: Option<f64>,
     },
     /// Checks a sphere plan file against the cell: which poses the robot cannot reach, and
     /// why (what a campaign of it would skip before the robot moves).
@@ -475,7 +484,16 @@ fn run(out: &mut impl Write, command: Command) -> Result<ExitCode> {
             out: path,
             config,
             poses_per_sphere,
-        }) => plan_spheres(out, &path, config.as_deref(), poses_per_sphere),
+            optimal,
+            minutes,
+        }) => plan_spheres(
+            out,
+            &path,
+            config.as_deref(),
+            poses_per_sphere,
+            optimal,
+            minutes,
+        ),
         Command::Plan(PlanCommand::Check { file, config }) => {
             plan_check(out, &file, config.as_deref())
         }
@@ -886,6 +904,12 @@ fn dry_run(out: &mut impl Write, args: DryRunArgs) -> Result<ExitCode> {
         writeln!(out, "  sphere {} skipped: {reason}", sphere + 1)?;
     }
     writeln!(out, "  robot time      {:.1} s", s.robot_time_s)?;
+    let predicted = report.predicted.total_s();
+    writeln!(
+        out,
+        "  predicted       {predicted:.1} s before the robot moved ({:+.1}%; faults not foreseen)",
+        100.0 * (predicted / s.robot_time_s.max(1e-9) - 1.0)
+    )?;
     writeln!(out, "  wall time       {:.1} s", report.wall_time_s)?;
     writeln!(out, "  speed-up        {:.0}x real time", report.speed_up())?;
     let compute = &report.stats.compute;
@@ -1007,6 +1031,7 @@ fn print_plan_reach(
     settings.plan = Some(plan.clone());
     let (planned, _) = selfcal::campaign::Plan::compute(settings)?;
     let unreachable = planned.unreachable();
+    let time = planned.robot_time();
     let per_sphere = plan.spheres.each_ref().map(Vec::len);
     writeln!(
         out,
@@ -1017,6 +1042,17 @@ fn print_plan_reach(
         per_sphere[2],
         unreachable.len()
     )?;
+    writeln!(
+        out,
+        "predicted robot time {:.1} s ({:.1} min): joint moves {:.1} s, {} coupled moves {:.1} s, recording {:.1} s, contact, settle and pull-off {:.1} s; faults not foreseen",
+        time.total_s(),
+        time.total_s() / 60.0,
+        time.joint_moves_s,
+        time.coupled_moves,
+        time.coupled_moves_s,
+        time.recording_s,
+        time.overhead_s
+    )?;
     for (key, reason) in &unreachable {
         writeln!(
             out,
@@ -1025,6 +1061,18 @@ fn print_plan_reach(
             key.index
         )?;
     }
+    let columns = selfcal::calib::selection::design_columns(config)?;
+    let design = selfcal::calib::selection::Design::new(config, &columns)?;
+    writeln!(
+        out,
+        "information {:.1} nats on the {} parameters of the configured method (log-determinant of their covariance, prior over posterior; the configured grid's whole: {:.1})",
+        design.information_of_plan(plan),
+        columns.len(),
+        design.information_of_plan(&selfcal::campaign::plan_file::SweepPlan::from_grid(
+            &config.process.sweep,
+            None
+        ))
+    )?;
     Ok(unreachable.is_empty())
 }
 
@@ -1033,11 +1081,54 @@ fn plan_spheres(
     path: &Path,
     config: Option<&Path>,
     poses_per_sphere: Option<usize>,
+    optimal: Option<usize>,
+    minutes: Option<f64>,
 ) -> Result<ExitCode> {
+    use selfcal::calib::selection;
     let config = load_or_default(config)?;
     selfcal::run::check_poses_per_sphere(poses_per_sphere, &config)?;
-    let plan =
-        selfcal::campaign::plan_file::SweepPlan::from_grid(&config.process.sweep, poses_per_sphere);
+    let plan = match (optimal, minutes) {
+        (_, Some(minutes)) => {
+            if !(minutes.is_finite() && minutes > 0.0) {
+                anyhow::bail!("--minutes {minutes}: give a robot-time budget above 0");
+            }
+            let minimum = selfcal::run::MIN_POSES_TO_CALIBRATE;
+            match selfcal::campaign::estimate::largest_spread_within(
+                &config,
+                60.0 * minutes,
+                minimum,
+            )? {
+                Some((plan, _)) => plan,
+                None => anyhow::bail!(
+                    "--minutes {minutes}: even {minimum} poses a sphere take longer; give more time"
+                ),
+            }
+        }
+        (Some(count), None) => {
+            let started = std::time::Instant::now();
+            let columns = selection::design_columns(&config)?;
+            let chosen = selection::select(
+                &config,
+                &columns,
+                count,
+                selfcal::run::MIN_POSES_TO_CALIBRATE,
+            )?;
+            writeln!(
+                out,
+                "chose {} of {} reachable poses for {} parameters in {:.1} s: information {:.1} nats on the parameters (log-determinant of their covariance, prior over posterior)",
+                chosen.plan.len(),
+                chosen.candidates.iter().sum::<usize>(),
+                chosen.columns.len(),
+                started.elapsed().as_secs_f64(),
+                chosen.information
+            )?;
+            chosen.plan
+        }
+        (None, None) => selfcal::campaign::plan_file::SweepPlan::from_grid(
+            &config.process.sweep,
+            poses_per_sphere,
+        ),
+    };
     selfcal::campaign::plan_file::write_plan(path, &plan)?;
     write!(out, "wrote {}: ", path.display())?;
     print_plan_reach(out, &config, &plan)?;

@@ -824,3 +824,33 @@ fn a_plan_with_a_sphere_too_small_to_calibrate_is_refused_before_the_robot_moves
         }
     }
 }
+
+#[test]
+fn the_predicted_robot_time_of_a_plan_is_the_dry_runs_within_five_percent() {
+    let config = Config::paper_default().unwrap();
+    let columns = selfcal::calib::selection::design_columns(&config).unwrap();
+    for (name, plan) in [
+        (
+            "8 a sphere spread over the grid",
+            selfcal::campaign::plan_file::SweepPlan::from_grid(&config.process.sweep, Some(8)),
+        ),
+        (
+            "a selection of 24",
+            selfcal::calib::selection::select(&config, &columns, 24, 5)
+                .unwrap()
+                .plan,
+        ),
+    ] {
+        let dir = tempfile::tempdir().unwrap();
+        let mut options = options(5, None, dir.path());
+        options.poses_per_sphere = None;
+        options.plan = Some(plan);
+        let report = dry_run::run(&options, &mut Quiet, Arc::new(AtomicBool::new(false))).unwrap();
+        assert_eq!(report.summary.faults, 0, "{name}: {:?}", report.summary);
+        let (predicted, measured) = (report.predicted.total_s(), report.summary.robot_time_s);
+        assert!(
+            (predicted / measured - 1.0).abs() < 0.05,
+            "{name}: predicted {predicted:.1} s, the robot's clock {measured:.1} s"
+        );
+    }
+}

@@ -396,3 +396,39 @@ fn plan_spheres_writes_a_plan_that_plan_check_and_dry_run_take() {
     let out = selfcal(&["dry-run", "--plan", path_text, "--poses-per-sphere", "5"]);
     assert!(!out.status.success());
 }
+
+#[test]
+fn plan_spheres_for_a_robot_time_budget_predicts_within_it() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("plan.toml");
+    let out = selfcal(&[
+        "plan",
+        "spheres",
+        "--minutes",
+        "3",
+        "--out",
+        path.to_str().unwrap(),
+    ]);
+    let text = String::from_utf8_lossy(&out.stdout);
+    assert!(out.status.success(), "{text}");
+    let predicted: f64 = text
+        .split("predicted robot time ")
+        .nth(1)
+        .and_then(|rest| rest.split(' ').next())
+        .and_then(|s| s.parse().ok())
+        .unwrap_or_else(|| panic!("{text}"));
+    assert!(predicted <= 180.0 && predicted > 120.0, "{text}");
+    for minutes in ["0.5", "0", "nan"] {
+        let out = selfcal(&[
+            "plan",
+            "spheres",
+            "--minutes",
+            minutes,
+            "--out",
+            path.to_str().unwrap(),
+        ]);
+        let error = String::from_utf8_lossy(&out.stderr);
+        assert!(!out.status.success(), "{minutes}");
+        assert!(error.contains("--minutes"), "{error}");
+    }
+}

@@ -28,6 +28,7 @@ pub mod model_file;
 pub mod pipeline;
 pub mod plan_file;
 pub mod plot;
+pub mod selection;
 pub mod validate;
 
 use nalgebra::Vector3;

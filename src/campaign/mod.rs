@@ -26,6 +26,7 @@
 //! one transaction; a resumed campaign skips what the store already holds.
 
 mod driver;
+pub mod estimate;
 pub mod plan_file;
 pub mod sweep;
 pub mod tracker;

@@ -30,6 +30,7 @@ use crate::model::{JointVector, RobotModel};
 use motion::Active;
 pub use motion::{
     CartesianMove, Decouple, Hold, JointMove, Motion, MotionKind, MotionLimits, UntilForce,
+    cartesian_path_duration, joint_move_duration,
 };
 use planning::{PlanReply, PlanRequest, Planner};
 pub use stats::{Histogram, LoopStats};

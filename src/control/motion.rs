@@ -446,6 +446,42 @@ fn joint_limits(model: &RobotModel, fraction: f64) -> [PositionLimits; JOINTS] {
     })
 }
 
+/// How long a joint move from `from` to `to` at `velocity_fraction` of the joints' limits runs
+/// [s]: its planned duration (what the control loop plans for it); `None` when no plan exists.
+pub fn joint_move_duration(
+    model: &RobotModel,
+    from: &JointVector,
+    to: &JointVector,
+    velocity_fraction: f64,
+) -> Option<f64> {
+    let input = PositionInput {
+        current: std::array::from_fn(|i| DofState::new(from[i], 0.0, 0.0)),
+        target: std::array::from_fn(|i| DofState::new(to[i], 0.0, 0.0)),
+        limits: joint_limits(model, velocity_fraction),
+        synchronization: Synchronization::Time,
+    };
+    plan_position(&input).ok().map(|t| t.duration)
+}
+
+/// How long the path of a Cartesian move of `translation_mm` and a turn of `turn_rad` (the
+/// rotation or the arm angle's change, the larger) runs at `linear_mm_s` and `angular_rad_s`
+/// [s]: its planned duration (the arm then settles on the target, the caller's to add).
+pub fn cartesian_path_duration(
+    translation_mm: f64,
+    turn_rad: f64,
+    linear_mm_s: f64,
+    angular_rad_s: f64,
+) -> Option<f64> {
+    let time = (translation_mm / linear_mm_s).max(turn_rad / angular_rad_s);
+    if !time.is_finite() {
+        return None;
+    }
+    if time < 1e-9 {
+        return Some(0.0);
+    }
+    path_plan(1.0 / time).ok().map(|path| path.duration)
+}
+
 fn path_plan(velocity: f64) -> Result<Trajectory<1>, Outcome> {
     let limits = proportional_limits(
         velocity,

@@ -82,6 +82,9 @@ pub struct DryRunReport {
     pub resumed: Option<crate::store::CampaignStatus>,
     /// Where the poses came from when the campaign ran a plan.
     pub plan_origin: Option<String>,
+    /// The robot time the plan was predicted to take, before the robot moved (all of it,
+    /// the part a resumed campaign had done included).
+    pub predicted: crate::campaign::estimate::RobotTime,
 }
 
 /// What the UDP link saw, both ends.
@@ -449,6 +452,7 @@ pub fn run(
         options.scenario.as_deref(),
     )?;
     let plan_origin = plan.plan_origin().map(str::to_owned);
+    let predicted = plan.robot_time();
     let mut loop_settings = loop_settings(
         config,
         !options.realtime && options.robot == RobotSide::InProcess,
@@ -508,5 +512,6 @@ pub fn run(
         link,
         resumed,
         plan_origin,
+        predicted,
     })
 }

@@ -1,0 +1,552 @@
+//! Poses chosen by what they teach the fit: a D-optimal design over the reachable grid.
+//!
+//! Most of a full sweep's 1875 poses repeat what their neighbours say. The fit's information
+//! about its unknowns is the sum of each pose's `B_i^T B_i`, where `B_i` is the pose's
+//! sensitivity (its TCP's change with the fitted parameters, and with its sphere's centre,
+//! which the fit also places), on top of what is known before any pose: the prior (each
+//! parameter within its manufacturing tolerance) and the spheres' known distances (the plate).
+//! The selection adds, one at a time, the candidate that raises the log-determinant of that
+//! information the most (greedy D-optimality; the gain of a 3-row block is
+//! `log det(I + B_i P B_i^T)` with `P` the current inverse, updated by Woodbury), never the
+//! same pose twice, until the count is reached; a sphere short of the fit's minimum then gets
+//! its best candidates. The chosen poses of each sphere are ordered for the robot: a
+//! nearest-neighbour tour from the start of the sweep in joint space (the largest joint change
+//! sets a coupled move's time), improved by 2-opt.
+//!
+//! The design is computed on the configured (nominal) model, at the joints the campaign's own
+//! inverse kinematics gives each pose; the compliances are not in it (their sensitivity is the
+//! joint torque, which the planner does not model), so it serves the geometry and the tool.
+
+use nalgebra::{DMatrix, Matrix3, Vector3};
+
+use super::CalibError;
+use super::fit::Prior;
+use crate::campaign::plan_file::SweepPlan;
+use crate::campaign::sweep::{self, SweepPose};
+use crate::config::Config;
+use crate::model::jacobian::TOOL_COLUMN;
+use crate::model::{JointVector, RobotModel};
+
+/// The per-axis scatter of a recorded pose about its sphere's centre that the design assumes
+/// [mm]: a real cell's (the simulated real cell's fits leave 40-50 um an axis). It only sets
+/// how much a pose weighs against the prior.
+pub const DATA_SIGMA_MM: f64 = 0.04;
+
+/// The prior assumed when the configuration has none: weak (1 mm, 0.01 rad), only so that the
+/// first poses have a well-posed information to add to.
+const WEAK_PRIOR: Prior = Prior {
+    length_mm: 1.0,
+    offset_mm: 1.0,
+    angle_rad: 0.01,
+    compliance_rad_per_nm: 1e-4,
+    gear_rad: 1e-3,
+};
+
+/// Weight of the plate's known distances against a pose's scatter: the plate is known to 4 um
+/// where a pose scatters 40 um an axis.
+const PLATE_WEIGHT: f64 = 10.0;
+
+/// What is known of each sphere's centre before its poses [mm] (the configured cell, to its
+/// teaching), and of the world's rotation [rad], in the units of a pose's scatter.
+const CENTRE_SIGMA_MM: f64 = 10.0;
+const ROTATION_SIGMA_RAD: f64 = 0.01;
+/// A lever arm that turns the rotation's uncertainty into millimetres at the spheres [mm].
+const ROTATION_LEVER_MM: f64 = 1000.0;
+
+/// A reachable candidate pose: its sphere, its place in the grid, and the joints that take it.
+#[derive(Clone, Copy, Debug)]
+struct Candidate {
+    sphere: usize,
+    pose: SweepPose,
+    joints: JointVector,
+}
+
+/// What the selection did.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Selection {
+    pub plan: SweepPlan,
+    /// The fitted columns the design is for.
+    pub columns: Vec<usize>,
+    /// Reachable candidates per sphere.
+    pub candidates: [usize; 3],
+    /// The information the poses add on the parameters: the log-determinant of their
+    /// covariance before (the prior's) over after [nats; each unit a factor e less volume].
+    pub information: f64,
+}
+
+/// The reachable candidates of a cell, what each would tell the fit, and what is known before
+/// any pose.
+pub struct Design {
+    candidates: Vec<Candidate>,
+    blocks: Vec<DMatrix<f64>>,
+    /// The information before any pose.
+    prior: DMatrix<f64>,
+    /// Fitted columns (the first unknowns; the centres and the rotation follow).
+    columns: usize,
+}
+
+impl Design {
+    /// The design of `config`'s grid for fitting `columns`.
+    pub fn new(config: &Config, columns: &[usize]) -> Result<Self, CalibError> {
+        let model = config.robot_model();
+        let candidates = reachable_candidates(config, &model)?;
+        let mut chassis = model.clone();
+        chassis.base = crate::model::Pose::identity();
+        let blocks = candidates
+            .iter()
+            .map(|c| sensitivity(&chassis, columns, c))
+            .collect();
+        let prior = config.calibration.prior.map_or(WEAK_PRIOR, |p| Prior {
+            length_mm: p.length_mm,
+            offset_mm: p.offset_mm,
+            angle_rad: p.angle_rad,
+            compliance_rad_per_nm: p.compliance_rad_per_nm,
+            gear_rad: p.gear_rad,
+        });
+        let prior = prior_information(config, &chassis, columns, &prior, &candidates);
+        if prior.clone().cholesky().is_none() {
+            return Err(CalibError::Degenerate(
+                "the prior information is not positive definite".into(),
+            ));
+        }
+        Ok(Self {
+            candidates,
+            blocks,
+            prior,
+            columns: columns.len(),
+        })
+    }
+
+    /// Reachable candidates per sphere.
+    pub fn candidates_per_sphere(&self) -> [usize; 3] {
+        std::array::from_fn(|s| self.candidates.iter().filter(|c| c.sphere == s).count())
+    }
+
+    /// The information the candidates `chosen` (sphere, index in the full grid) add on the
+    /// parameters (see [`Selection::information`]); those not reachable add nothing.
+    pub fn information_of(&self, chosen: &[(usize, usize)]) -> f64 {
+        let mut information = self.prior.clone();
+        for (k, c) in self.candidates.iter().enumerate() {
+            if chosen.contains(&(c.sphere, c.pose.index)) {
+                information += self.blocks[k].transpose() * &self.blocks[k];
+            }
+        }
+        self.information(&information)
+    }
+
+    /// The information a plan's poses add (see [`Selection::information`]), each matched to
+    /// the grid pose it is (a pose off the grid, or unreachable, adds nothing).
+    pub fn information_of_plan(&self, plan: &SweepPlan) -> f64 {
+        let same = |a: &SweepPose, b: &SweepPose| {
+            a.rotation
+                .iter()
+                .zip(&b.rotation)
+                .all(|(x, y)| (x - y).abs() < 1e-9)
+                && (a.arm_angle - b.arm_angle).abs() < 1e-9
+        };
+        let chosen: Vec<(usize, usize)> = self
+            .candidates
+            .iter()
+            .filter(|c| {
+                plan.spheres[c.sphere]
+                    .iter()
+                    .any(|pose| same(pose, &c.pose))
+            })
+            .map(|c| (c.sphere, c.pose.index))
+            .collect();
+        self.information_of(&chosen)
+    }
+
+    /// What `information` tells of the parameters beyond the prior: the log-determinant of
+    /// their covariance (the centres and the rotation marginalised out) before over after.
+    fn information(&self, information: &DMatrix<f64>) -> f64 {
+        let k = self.columns;
+        let log_det_covariance = |m: &DMatrix<f64>| {
+            covariance(m).map_or(f64::NAN, |c| {
+                c.view((0, 0), (k, k))
+                    .clone_owned()
+                    .cholesky()
+                    .map_or(f64::NAN, |l| {
+                        2.0 * l.l().diagonal().iter().map(|d| d.ln()).sum::<f64>()
+                    })
+            })
+        };
+        log_det_covariance(&self.prior) - log_det_covariance(information)
+    }
+}
+
+/// The inverse of an information matrix (symmetric positive definite), by Cholesky.
+fn covariance(information: &DMatrix<f64>) -> Option<DMatrix<f64>> {
+    information.clone().cholesky().map(|c| c.inverse())
+}
+
+/// The columns the design serves: ours, as `config` configures it, without the compliances
+/// (see the module doc).
+pub fn design_columns(config: &Config) -> Result<Vec<usize>, CalibError> {
+    let method = super::method::Method::ours(&config.calibration);
+    let set = super::ideal_sweep(config, &config.robot_model(), Some(27))?;
+    Ok(method.unknowns(config, &set)?.columns)
+}
+
+/// Chooses `count` poses (at least `minimum_per_sphere` on each sphere) of `config`'s grid for
+/// fitting `columns`, ordered for the robot.
+pub fn select(
+    config: &Config,
+    columns: &[usize],
+    count: usize,
+    minimum_per_sphere: usize,
+) -> Result<Selection, CalibError> {
+    let model = config.robot_model();
+    let design = Design::new(config, columns)?;
+    let (candidates, blocks) = (&design.candidates, &design.blocks);
+    let per_sphere = design.candidates_per_sphere();
+    if let Some(s) = (0..3).find(|&s| per_sphere[s] < minimum_per_sphere) {
+        return Err(CalibError::Data(format!(
+            "sphere {} has {} reachable poses on the grid, fewer than the {minimum_per_sphere} a sphere the fit needs",
+            s + 1,
+            per_sphere[s]
+        )));
+    }
+    let count = count.min(candidates.len()).max(3 * minimum_per_sphere);
+    let mut information = design.prior.clone();
+    let mut inverse = covariance(&information)
+        .ok_or_else(|| CalibError::Degenerate("the prior information is singular".into()))?;
+    let mut chosen = vec![false; candidates.len()];
+    let mut taken = [0usize; 3];
+    let best = |inverse: &DMatrix<f64>, chosen: &[bool], sphere: usize| {
+        let mut best: Option<(f64, usize)> = None;
+        for (k, b) in blocks.iter().enumerate() {
+            if chosen[k] || candidates[k].sphere != sphere {
+                continue;
+            }
+            let gain = (b * inverse * b.transpose() + DMatrix::identity(3, 3))
+                .determinant()
+                .ln();
+            if best.is_none_or(|(g, _)| gain > g) {
+                best = Some((gain, k));
+            }
+        }
+        best.map(|(_, k)| k)
+    };
+    // Round the spheres, each taking its best candidate in turn: the fit places every sphere's
+    // centre from its own poses, and a design left to itself spends most poses on one sphere
+    // (71 of 81 on sphere 1 of the paper's cell), which validated worse still.
+    while taken.iter().sum::<usize>() < count {
+        let Some(sphere) = (0..3)
+            .filter(|&s| taken[s] < per_sphere[s])
+            .min_by_key(|&s| taken[s])
+        else {
+            break;
+        };
+        let Some(k) = best(&inverse, &chosen, sphere) else {
+            break;
+        };
+        // The information grows by the pose's block; its inverse is recomputed whole (35 by 35:
+        // microseconds), which stays exact where rank updates of the inverse drift.
+        information += blocks[k].transpose() * &blocks[k];
+        let Some(next) = covariance(&information) else {
+            break;
+        };
+        inverse = next;
+        chosen[k] = true;
+        taken[sphere] += 1;
+    }
+    let mut spheres: [Vec<SweepPose>; 3] = Default::default();
+    for (s, list) in spheres.iter_mut().enumerate() {
+        let picked: Vec<&Candidate> = candidates
+            .iter()
+            .zip(&chosen)
+            .filter(|(c, chosen)| **chosen && c.sphere == s)
+            .map(|(c, _)| c)
+            .collect();
+        let start = picked
+            .first()
+            .map(|_| start_joints(config, &model, s))
+            .transpose()?;
+        let order = tour(&picked, start.as_ref());
+        *list = order
+            .into_iter()
+            .enumerate()
+            .map(|(index, k)| SweepPose {
+                index,
+                ..picked[k].pose
+            })
+            .collect();
+    }
+    Ok(Selection {
+        plan: SweepPlan {
+            origin: format!("a D-optimal selection of {count} poses from the grid"),
+            spheres,
+        },
+        columns: columns.to_vec(),
+        candidates: per_sphere,
+        information: design.information(&information),
+    })
+}
+
+/// Every pose of the configured grid the robot can reach, on each sphere, with its joints.
+fn reachable_candidates(config: &Config, model: &RobotModel) -> Result<Vec<Candidate>, CalibError> {
+    let (_, arm_config) = model
+        .arm_angle(&config.process.home_joints)
+        .map_err(|e| CalibError::Data(format!("the home posture has no arm angle: {e}")))?;
+    let grid = sweep::ordered(&config.process.sweep, None);
+    let mut candidates = Vec::new();
+    for (sphere, centre) in config.cell.sphere_centres.iter().enumerate() {
+        let (_, reach) = sweep::plan_sphere(
+            model,
+            centre,
+            config.process.approach_height_mm,
+            &grid,
+            &grid,
+            arm_config,
+        );
+        candidates.extend(reach.into_iter().filter_map(|(pose, reach)| {
+            reach.ok().map(|joints| Candidate {
+                sphere,
+                pose,
+                joints,
+            })
+        }));
+    }
+    Ok(candidates)
+}
+
+/// Where the robot is when a sphere's sweep begins: coupled at the approach orientation, arm
+/// angle 0 (the campaign's [`sweep::SweepPoint::start`]).
+fn start_joints(
+    config: &Config,
+    model: &RobotModel,
+    sphere: usize,
+) -> Result<JointVector, CalibError> {
+    let (_, arm_config) = model
+        .arm_angle(&config.process.home_joints)
+        .map_err(|e| CalibError::Data(format!("the home posture has no arm angle: {e}")))?;
+    let centre = config.cell.sphere_centres[sphere];
+    let grid = sweep::ordered(&config.process.sweep, None);
+    let (approach, _) = sweep::plan_sphere(
+        model,
+        &centre,
+        config.process.approach_height_mm,
+        &[],
+        &grid,
+        arm_config,
+    );
+    let target = crate::model::Pose::from_parts(centre.into(), approach);
+    model
+        .inverse(&target, 0.0, arm_config)
+        .map_err(|e| CalibError::Data(format!("sphere {}'s coupled start: {e}", sphere + 1)))
+}
+
+/// Number of unknowns beyond the fitted columns: three centres.
+const CENTRES: usize = 9;
+
+/// A candidate's 3-row sensitivity: its TCP (base frame) against the columns, and against
+/// its sphere's centre (the residual is TCP minus centre).
+fn sensitivity(chassis: &RobotModel, columns: &[usize], candidate: &Candidate) -> DMatrix<f64> {
+    let full = chassis.parameter_jacobian(&candidate.joints);
+    let k = columns.len();
+    let mut block = DMatrix::zeros(3, k + CENTRES + 3);
+    for (c, &column) in columns.iter().enumerate() {
+        for r in 0..3 {
+            block[(r, c)] = if column < TOOL_COLUMN + 3 {
+                full[(r, column)]
+            } else {
+                0.0
+            };
+        }
+    }
+    for r in 0..3 {
+        block[(r, k + 3 * candidate.sphere + r)] = -1.0;
+    }
+    block
+}
+
+/// The information before any pose: the prior on the columns, the plate's three distances
+/// (which tie the centres together up to the world's rotation, itself an unknown), and what
+/// the configuration says of the centres and the rotation.
+fn prior_information(
+    config: &Config,
+    chassis: &RobotModel,
+    columns: &[usize],
+    prior: &Prior,
+    candidates: &[Candidate],
+) -> DMatrix<f64> {
+    let k = columns.len();
+    let n = k + CENTRES + 3;
+    let mut information = DMatrix::zeros(n, n);
+    for (c, &column) in columns.iter().enumerate() {
+        information[(c, c)] = (DATA_SIGMA_MM / prior.sigma(column)).powi(2);
+    }
+    for d in k..k + CENTRES {
+        information[(d, d)] = (DATA_SIGMA_MM / CENTRE_SIGMA_MM).powi(2);
+    }
+    for d in k + CENTRES..n {
+        information[(d, d)] = (DATA_SIGMA_MM / (ROTATION_SIGMA_RAD * ROTATION_LEVER_MM)).powi(2);
+    }
+    // The centres in the base frame, as the nominal model places them (any candidate's TCP).
+    let mut centres = [Vector3::zeros(); 3];
+    for (s, centre) in centres.iter_mut().enumerate() {
+        if let Some(c) = candidates.iter().find(|c| c.sphere == s) {
+            *centre = chassis.tcp(&c.joints).translation.vector;
+        }
+    }
+    let rotation = *config.robot_model().base.rotation.matrix();
+    for (a, b) in [(0, 1), (0, 2), (1, 2)] {
+        // d/dc of R (c_a - c_b), and d/dw of exp(w) R (c_a - c_b) = -[R u]x.
+        let mut rows = DMatrix::zeros(3, n);
+        rows.view_mut((0, k + 3 * a), (3, 3)).copy_from(&rotation);
+        rows.view_mut((0, k + 3 * b), (3, 3))
+            .copy_from(&(-rotation));
+        let turned: Vector3<f64> = rotation * (centres[a] - centres[b]);
+        let cross: Matrix3<f64> = -turned.cross_matrix();
+        rows.view_mut((0, k + CENTRES), (3, 3)).copy_from(&cross);
+        information += rows.transpose() * rows * PLATE_WEIGHT.powi(2);
+    }
+    information
+}
+
+/// An order of `picked` for the robot: nearest neighbour from `start` (the largest joint
+/// change as the distance), then 2-opt until no swap of a stretch shortens the tour.
+fn tour(picked: &[&Candidate], start: Option<&JointVector>) -> Vec<usize> {
+    let n = picked.len();
+    if n == 0 {
+        return Vec::new();
+    }
+    let distance = |a: &JointVector, b: &JointVector| (a - b).amax();
+    let mut order = Vec::with_capacity(n);
+    let mut left: Vec<usize> = (0..n).collect();
+    let mut at = start.copied().unwrap_or(picked[0].joints);
+    while !left.is_empty() {
+        let (position, _) = left
+            .iter()
+            .enumerate()
+            .map(|(p, &k)| (p, distance(&at, &picked[k].joints)))
+            .fold((0, f64::INFINITY), |best, next| {
+                if next.1 < best.1 { next } else { best }
+            });
+        let k = left.swap_remove(position);
+        at = picked[k].joints;
+        order.push(k);
+    }
+    let origin = start.copied().unwrap_or(picked[order[0]].joints);
+    let point = |order: &[usize], i: usize| -> JointVector {
+        if i == 0 {
+            origin
+        } else {
+            picked[order[i - 1]].joints
+        }
+    };
+    // 2-opt on the open path from the start: reversing order[i..=j] replaces the legs into i
+    // and out of j.
+    let mut improved = true;
+    let mut rounds = 0;
+    while improved && rounds < 50 {
+        improved = false;
+        rounds += 1;
+        for i in 0..n {
+            for j in i + 1..n {
+                let before = point(&order, i);
+                let first = picked[order[i]].joints;
+                let last = picked[order[j]].joints;
+                let old = distance(&before, &first)
+                    + if j + 1 < n {
+                        distance(&last, &picked[order[j + 1]].joints)
+                    } else {
+                        0.0
+                    };
+                let new = distance(&before, &last)
+                    + if j + 1 < n {
+                        distance(&first, &picked[order[j + 1]].joints)
+                    } else {
+                        0.0
+                    };
+                if new < old - 1e-12 {
+                    order[i..=j].reverse();
+                    improved = true;
+                }
+            }
+        }
+    }
+    order
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_selection_takes_distinct_reachable_poses_evenly_and_beats_a_spread_of_as_many() {
+        let config = Config::paper_default().unwrap();
+        let columns = design_columns(&config).unwrap();
+        let chosen = select(&config, &columns, 45, 5).unwrap();
+        assert_eq!(chosen.plan.spheres.each_ref().map(Vec::len), [15; 3]);
+        assert_eq!(
+            chosen,
+            select(&config, &columns, 45, 5).unwrap(),
+            "deterministic"
+        );
+        let design = Design::new(&config, &columns).unwrap();
+        for (s, poses) in chosen.plan.spheres.iter().enumerate() {
+            for (k, pose) in poses.iter().enumerate() {
+                assert_eq!(pose.index, k, "indexed in the plan's order");
+                assert!(
+                    design.candidates.iter().any(|c| c.sphere == s
+                        && c.pose.rotation == pose.rotation
+                        && c.pose.arm_angle == pose.arm_angle),
+                    "a reachable grid pose: {pose:?}"
+                );
+                assert!(
+                    !poses[..k]
+                        .iter()
+                        .any(|p| p.rotation == pose.rotation && p.arm_angle == pose.arm_angle),
+                    "taken twice: {pose:?}"
+                );
+            }
+        }
+        // What it maximises: more than the grid's even spread of as many poses, less than the
+        // whole grid.
+        let spread =
+            design.information_of_plan(&SweepPlan::from_grid(&config.process.sweep, Some(15)));
+        let whole = design.information_of_plan(&SweepPlan::from_grid(&config.process.sweep, None));
+        assert!((chosen.information - design.information_of_plan(&chosen.plan)).abs() < 1e-6);
+        assert!(
+            spread < chosen.information && chosen.information < whole,
+            "spread {spread}, chosen {}, whole {whole}",
+            chosen.information
+        );
+    }
+
+    #[test]
+    fn the_tour_is_no_longer_than_the_grid_order_and_visits_each_pose_once() {
+        let config = Config::paper_default().unwrap();
+        let model = config.robot_model();
+        let candidates = reachable_candidates(&config, &model).unwrap();
+        // Every 40th of sphere 2's candidates: far apart, as a selection's are.
+        let picked: Vec<&Candidate> = candidates
+            .iter()
+            .filter(|c| c.sphere == 1)
+            .step_by(40)
+            .collect();
+        let start = start_joints(&config, &model, 1).unwrap();
+        let order = tour(&picked, Some(&start));
+        let mut seen = order.clone();
+        seen.sort_unstable();
+        assert_eq!(seen, (0..picked.len()).collect::<Vec<_>>());
+        let length = |order: &[usize]| {
+            let mut at = start;
+            let mut sum = 0.0;
+            for &k in order {
+                sum += (picked[k].joints - at).amax();
+                at = picked[k].joints;
+            }
+            sum
+        };
+        let listed: Vec<usize> = (0..picked.len()).collect();
+        assert!(
+            length(&order) <= length(&listed),
+            "{} against {}",
+            length(&order),
+            length(&listed)
+        );
+    }
+}

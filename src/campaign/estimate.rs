@@ -1,0 +1,163 @@
+//! The robot time a campaign's plan will take, before the robot moves: what `selfcal plan`
+//! prints and the status's first estimate.
+//!
+//! The motions are the campaign's own, timed as the control loop plans them: each sphere's
+//! joint moves from home to its approach frame and back ([`joint_move_duration`]), each pose's
+//! coupled legs (the straight move or the staircase [`sweep::Coupled::path`] routes, each its
+//! path's [`cartesian_path_duration`] and the arm's settling on the target, measured:
+//! [`LEG_TIME_FACTOR`], [`LEG_TIME_OFFSET_S`]) and its recording hold. What the plan cannot
+//! time exactly (the contact's travel until the trigger, the settle, the pull-off and the
+//! retreat, the settling after a joint move) is [`SPHERE_OVERHEAD_S`] a sphere, measured.
+//! Faults and their recoveries are not foreseen: a campaign with faults takes longer.
+//!
+//! The three measured constants are a least-squares fit to the dry-run's robot clock on the
+//! simulated real cell (seed 1: the full grid, 27 and 54 poses a sphere spread over it, two
+//! 81-pose selections), each plan's robot time within 0.5% of the fit; docs/PERFORMANCE.md,
+//! "Robot time of a plan", has the table and its check on plans the fit did not see.
+
+use nalgebra::{Translation3, Vector3};
+
+use super::sweep::{self, SweepPoint};
+use super::{JOINT_MOVE_VELOCITY_FRACTION, Plan};
+use crate::control::{cartesian_path_duration, joint_move_duration};
+use crate::model::Pose;
+
+/// A sphere's time beyond its joint moves and its poses [s]: the contact move until the
+/// trigger, the settle hold, the pull-off, the retreat to the approach frame. Measured.
+pub const SPHERE_OVERHEAD_S: f64 = 10.0;
+
+/// A coupled move's time over its path's planned duration, and beyond it [s]: the impedance-
+/// controlled arm lags its setpoint in proportion to the path's speed, and must then stay on
+/// the target 0.1 s. Measured.
+pub const LEG_TIME_FACTOR: f64 = 1.207;
+pub const LEG_TIME_OFFSET_S: f64 = -0.035;
+
+/// A plan's robot time, part by part [s].
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct RobotTime {
+    /// The joint moves between home and the spheres.
+    pub joint_moves_s: f64,
+    /// The coupled moves between poses.
+    pub coupled_moves_s: f64,
+    /// How many coupled moves (a staircase is several).
+    pub coupled_moves: usize,
+    /// The recording holds.
+    pub recording_s: f64,
+    /// [`SPHERE_OVERHEAD_S`] for each sphere visited.
+    pub overhead_s: f64,
+}
+
+impl RobotTime {
+    pub fn total_s(&self) -> f64 {
+        self.joint_moves_s + self.coupled_moves_s + self.recording_s + self.overhead_s
+    }
+}
+
+impl Plan {
+    /// The robot time this plan takes without faults (its reachable poses only: the others
+    /// are skipped before the robot moves).
+    pub fn robot_time(&self) -> RobotTime {
+        let settings = &self.settings;
+        let process = &settings.process;
+        let model = &settings.model;
+        let home = process.home_joints;
+        let mut time = RobotTime::default();
+        for (sphere, plan) in self.spheres.iter().enumerate() {
+            let reachable: Vec<_> = plan
+                .poses
+                .iter()
+                .filter(|(_, reach)| reach.is_ok())
+                .map(|(pose, _)| SweepPoint::from(pose))
+                .collect();
+            if reachable.is_empty() {
+                continue;
+            }
+            let centre = settings.spheres[sphere] + settings.approach_offsets[sphere];
+            let axis = plan.approach * Vector3::z();
+            let above = Pose::from_parts(
+                Translation3::from(centre - axis * process.approach_height_mm),
+                plan.approach,
+            );
+            if let Ok(q) = model.inverse(&above, 0.0, plan.config) {
+                let there = joint_move_duration(model, &home, &q, JOINT_MOVE_VELOCITY_FRACTION);
+                let back = joint_move_duration(model, &q, &home, JOINT_MOVE_VELOCITY_FRACTION);
+                time.joint_moves_s += there.unwrap_or(0.0) + back.unwrap_or(0.0);
+            }
+            time.overhead_s += SPHERE_OVERHEAD_S;
+            let coupled = sweep::Coupled {
+                model,
+                centre: &centre,
+                approach: &plan.approach,
+                config: plan.config,
+            };
+            let mut at = SweepPoint::COUPLED;
+            for point in reachable {
+                for waypoint in coupled.path(at, point) {
+                    time.coupled_moves_s += leg_duration(&plan.approach, at, waypoint, process);
+                    time.coupled_moves += 1;
+                    at = waypoint;
+                }
+                time.recording_s += process.record_hold_s;
+            }
+        }
+        time
+    }
+}
+
+/// One coupled leg's time: the turn of the orientation or of the arm angle, the larger.
+fn leg_duration(
+    approach: &nalgebra::Rotation3<f64>,
+    from: SweepPoint,
+    to: SweepPoint,
+    process: &crate::config::ProcessConfig,
+) -> f64 {
+    let turn = crate::model::rotation_vector(
+        &(to.orientation(approach) * from.orientation(approach).inverse()),
+    )
+    .norm()
+    .max((to.arm_angle - from.arm_angle).abs());
+    let path = cartesian_path_duration(
+        0.0,
+        turn,
+        process.free_velocity_mm_s,
+        process.sweep_angular_velocity,
+    )
+    .unwrap_or(0.0);
+    (LEG_TIME_FACTOR * path + LEG_TIME_OFFSET_S).max(0.0)
+}
+
+/// The configured grid's largest spread (the same count on every sphere, at least `minimum`)
+/// whose plan takes at most `budget_s` of robot time, and its time; `None` when even
+/// `minimum` a sphere takes longer. The time grows with the count (more poses, each as far
+/// from the last or nearer), so a bisection finds it.
+pub fn largest_spread_within(
+    config: &crate::config::Config,
+    budget_s: f64,
+    minimum: usize,
+) -> Result<Option<(super::plan_file::SweepPlan, RobotTime)>, super::CampaignError> {
+    let timed = |per_sphere: usize| -> Result<_, super::CampaignError> {
+        let plan = super::plan_file::SweepPlan::from_grid(&config.process.sweep, Some(per_sphere));
+        let mut settings = super::CampaignSettings::from_config(config);
+        settings.plan = Some(plan.clone());
+        let (planned, _) = Plan::compute(settings)?;
+        Ok((plan, planned.robot_time()))
+    };
+    let grid = config.process.sweep.len();
+    let smallest = timed(minimum.min(grid))?;
+    if smallest.1.total_s() > budget_s {
+        return Ok(None);
+    }
+    let (mut fits, mut fails) = (minimum.min(grid), grid + 1);
+    let mut best = smallest;
+    while fails - fits > 1 {
+        let middle = (fits + fails) / 2;
+        let candidate = timed(middle)?;
+        if candidate.1.total_s() <= budget_s {
+            fits = middle;
+            best = candidate;
+        } else {
+            fails = middle;
+        }
+    }
+    Ok(Some(best))
+}
