@@ -1007,6 +1007,10 @@ fn dry_run(out: &mut impl Write, args: DryRunArgs) -> Result<ExitCode> {
     if let Ok(paper) = &calibration.paper {
         writeln!(out, "model  {}", paper.model_path.display())?;
     }
+    if let Ok(laser) = &calibration.laser {
+        let path = laser.laser.folder.join(pipeline::LASER_MODEL_FILE);
+        writeln!(out, "model  {}", path.display())?;
+    }
     let laser_plots = calibration.laser.iter().flat_map(|l| &l.plots);
     for plot in calibration
         .ours
@@ -1238,6 +1242,9 @@ fn dry_run_tracker(
         "laser calibration: from the tracker campaign's store, validated at {VALIDATION_POSES} configurations spread like Table 4"
     )?;
     print_laser(out, &calibration, &errors, &measured, &validation)?;
+    let model_path = options.folder.join(pipeline::LASER_MODEL_FILE);
+    selfcal::calib::model_file::write_laser(&model_path, &calibration)?;
+    writeln!(out, "model  {}", model_path.display())?;
     for plot in plots {
         writeln!(out, "plot   {}", plot.display())?;
     }

@@ -255,6 +255,25 @@ fn the_tracker_campaign_through_the_robot_calibrates_from_its_store() {
         laser.mean < 0.15 * nominal.mean,
         "{laser:?} against {nominal:?}"
     );
+    // Its model file loads as a cell's calibrated model and is the calibration, frames and all.
+    let path = root.path().join("calibrated.laser.toml");
+    selfcal::calib::model_file::write_laser(&path, &calibration).unwrap();
+    let loaded = selfcal::config::CalibratedModel::load(&path).unwrap();
+    let model = calibration.model();
+    let mut placed = model.with_chain(loaded.chain.clone());
+    placed.tool = loaded.tool.unwrap();
+    placed.base = loaded.base.unwrap();
+    for q in measured.calibration.iter().map(|m| m.joints).take(20) {
+        let (a, b) = (
+            model.tcp(&q).translation.vector,
+            placed.tcp(&q).translation.vector,
+        );
+        assert!((a - b).norm() < 1e-6, "{a} against {b}");
+    }
+    let correction = loaded.correction.unwrap();
+    assert_eq!(correction.compliance, calibration.fit.correction.compliance);
+    let text = std::fs::read_to_string(&path).unwrap();
+    assert!(text.contains("[report.frames]") && text.contains("from the tracker's arcs"));
 }
 
 #[test]

@@ -761,6 +761,9 @@ pub struct SimulatedLaser {
 /// The folder of a dry-run's tracker measurements.
 pub const LASER_FOLDER: &str = "laser";
 
+/// The laser calibration's model file, in the tracker campaign's folder.
+pub const LASER_MODEL_FILE: &str = "calibrated.laser.toml";
+
 /// Runs the tracker campaign in `config`'s simulated cell (seed `seed`) and calibrates from it.
 pub fn laser_in_simulator(
     config: &Config,
@@ -788,6 +791,7 @@ pub fn laser_in_simulator(
         config.calibration.compliance_torque_span_nm,
         seed ^ LASER_PLAN_STREAM,
     )?;
+    super::model_file::write_laser(&folder.join(LASER_MODEL_FILE), &calibration)?;
     Ok(SimulatedLaser {
         frame_errors: FrameErrors::of(&calibration.frames, &truth),
         calibration,

@@ -407,6 +407,11 @@ fn prior_information(
 
 /// An order of `picked` for the robot: nearest neighbour from `start` (the largest joint
 /// change as the distance), then 2-opt until no swap of a stretch shortens the tour.
+///
+/// In joint space rather than by the turn that times a coupled move: a tour by turn was
+/// shorter on paper (309 s predicted for 81 poses against 320 s) but put far-apart joint
+/// configurations next to each other, and 5 of 81 moves ended on another arm-angle branch
+/// (faults, retried: 409 s on the robot's clock against 322 s).
 fn tour(picked: &[&Candidate], start: Option<&JointVector>) -> Vec<usize> {
     let n = picked.len();
     if n == 0 {
