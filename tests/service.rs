@@ -351,13 +351,15 @@ fn a_campaign_over_grpc_streams_every_pose_once_through_a_reconnect_a_stop_and_a
     let mut daemon = Daemon::start(&config, &[]);
     runtime.block_on(async {
         let mut client = connect(&daemon.address, None).await;
-        let next = next_sequence(&received);
-        let mut stream = poses_from(&mut client, &campaign, next, false).await;
         let refused = client
             .start_campaign(StartCampaignRequest::default())
             .await
             .unwrap_err();
         assert_eq!(refused.code(), tonic::Code::FailedPrecondition, "{refused}");
+        // Followed once the refusal shows the campaign running: a stream opened before the
+        // autostart has claimed it would find nothing running, and end with what was stored.
+        let next = next_sequence(&received);
+        let mut stream = poses_from(&mut client, &campaign, next, false).await;
         received.extend(read_poses(&mut stream, None).await);
         let status = get_status(&mut client).await;
         assert_eq!(status.outcome, "complete", "{status:?}");

@@ -45,11 +45,24 @@ pub struct RobotTime {
     pub recording_s: f64,
     /// [`SPHERE_OVERHEAD_S`] for each sphere visited.
     pub overhead_s: f64,
+    /// The reachable poses, and the spheres that have any.
+    pub poses: usize,
+    pub spheres: usize,
 }
 
 impl RobotTime {
     pub fn total_s(&self) -> f64 {
         self.joint_moves_s + self.coupled_moves_s + self.recording_s + self.overhead_s
+    }
+
+    /// A pose's share: its coupled moves and its recording, on average (`None` without poses).
+    pub fn per_pose_s(&self) -> Option<f64> {
+        (self.poses > 0).then(|| (self.coupled_moves_s + self.recording_s) / self.poses as f64)
+    }
+
+    /// A sphere's share beyond its poses: its joint moves, contact, settle and pull-off.
+    pub fn per_sphere_s(&self) -> Option<f64> {
+        (self.spheres > 0).then(|| (self.joint_moves_s + self.overhead_s) / self.spheres as f64)
     }
 }
 
@@ -84,6 +97,8 @@ impl Plan {
                 time.joint_moves_s += there.unwrap_or(0.0) + back.unwrap_or(0.0);
             }
             time.overhead_s += SPHERE_OVERHEAD_S;
+            time.spheres += 1;
+            time.poses += reachable.len();
             let coupled = sweep::Coupled {
                 model,
                 centre: &centre,
@@ -160,4 +175,49 @@ pub fn largest_spread_within(
         }
     }
     Ok(Some(best))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::campaign::CampaignSettings;
+    use crate::campaign::plan_file::SweepPlan;
+    use crate::config::Config;
+
+    fn predicted(config: &Config, plan: Option<SweepPlan>) -> RobotTime {
+        let mut settings = CampaignSettings::from_config(config);
+        settings.plan = plan;
+        Plan::compute(settings).unwrap().0.robot_time()
+    }
+
+    #[test]
+    fn a_plan_is_timed_by_its_parts_and_more_poses_take_longer() {
+        let config = Config::paper_default().unwrap();
+        let small = predicted(
+            &config,
+            Some(SweepPlan::from_grid(&config.process.sweep, Some(5))),
+        );
+        let large = predicted(
+            &config,
+            Some(SweepPlan::from_grid(&config.process.sweep, Some(20))),
+        );
+        assert_eq!((small.poses, small.spheres), (15, 3));
+        assert_eq!(small.recording_s, 15.0 * config.process.record_hold_s);
+        assert_eq!(small.overhead_s, 3.0 * SPHERE_OVERHEAD_S);
+        assert!(small.joint_moves_s > 0.0 && small.coupled_moves >= 15);
+        assert!(large.total_s() > small.total_s());
+        assert_eq!(small.joint_moves_s, large.joint_moves_s, "the same spheres");
+        let per_pose = large.per_pose_s().unwrap();
+        assert!(per_pose > config.process.record_hold_s, "{per_pose}");
+        let total = large.per_pose_s().unwrap() * 60.0 + large.per_sphere_s().unwrap() * 3.0;
+        assert!((total - large.total_s()).abs() < 1e-9);
+        // A sphere with no pose is not visited, and a plan of none takes nothing.
+        let mut one = SweepPlan::from_grid(&config.process.sweep, Some(5));
+        one.spheres[1].clear();
+        one.spheres[2].clear();
+        let one = predicted(&config, Some(one));
+        assert_eq!((one.poses, one.spheres), (5, 1));
+        assert_eq!(RobotTime::default().per_pose_s(), None);
+        assert_eq!(RobotTime::default().per_sphere_s(), None);
+    }
 }

@@ -417,7 +417,7 @@ impl Supervisor {
             return;
         }
         let _campaign_span = tracing::info_span!("campaign", name).entered();
-        let mut progress = StatusProgress::new(&self.shared);
+        let mut progress = StatusProgress::new(&self.shared, &plan.robot_time());
         let result = Campaign::new(
             plan,
             &mut self.control,
@@ -500,18 +500,14 @@ impl Supervisor {
     }
 }
 
-/// Robot time per pose before a run has measured its own: the full campaign's, 4141 s for
-/// 1858 poses on the real cell at speed 1 (docs/PERFORMANCE.md).
+/// Robot time per pose, and per sphere besides its poses (home, approach, contact, settle,
+/// pull-off), when the plan predicts none (it has no reachable pose): the full campaign's.
 const ROBOT_SECONDS_PER_POSE_ESTIMATE: f64 = 2.23;
+const SPHERE_OVERHEAD_ESTIMATE_S: f64 = 15.0;
 
-/// Poses of a run after which its own pace replaces the estimate (the first includes the
-/// approach to the first sphere).
+/// Poses of a run after which its own pace replaces the plan's prediction (the first includes
+/// the approach to the first sphere).
 const POSES_BEFORE_OWN_PACE: u32 = 3;
-
-/// Robot time a sphere takes besides its poses (home, approach, contact, settle, pull-off):
-/// the 27-pose-a-sphere campaign's 333 s less its 81 poses at the full campaign's pace, over
-/// its 3 spheres (docs/CALIBRATION.md).
-const SPHERE_OVERHEAD_ESTIMATE_S: f64 = 50.0;
 
 /// The campaign's progress, into the status every API watcher sees, and into the log.
 struct StatusProgress<'a> {
@@ -521,10 +517,14 @@ struct StatusProgress<'a> {
     started_wall: std::time::Instant,
     finished: u32,
     sphere_span: Option<tracing::span::EnteredSpan>,
+    /// The plan's predicted robot time a pose, and a sphere besides its poses
+    /// ([`crate::campaign::estimate`]).
+    per_pose_s: f64,
+    per_sphere_s: f64,
 }
 
 impl<'a> StatusProgress<'a> {
-    fn new(shared: &'a Shared) -> Self {
+    fn new(shared: &'a Shared, predicted: &crate::campaign::estimate::RobotTime) -> Self {
         shared
             .run_started
             .store(shared.telemetry.robot_time().to_bits(), Ordering::Relaxed);
@@ -533,6 +533,12 @@ impl<'a> StatusProgress<'a> {
             started_wall: std::time::Instant::now(),
             finished: 0,
             sphere_span: None,
+            per_pose_s: predicted
+                .per_pose_s()
+                .unwrap_or(ROBOT_SECONDS_PER_POSE_ESTIMATE),
+            per_sphere_s: predicted
+                .per_sphere_s()
+                .unwrap_or(SPHERE_OVERHEAD_ESTIMATE_S),
         };
         progress.update_estimates();
         progress
@@ -543,17 +549,18 @@ impl<'a> StatusProgress<'a> {
         let robot_time = self.shared.telemetry.robot_time() - started;
         let wall_time = self.started_wall.elapsed().as_secs_f64();
         let (finished, own_pace) = (self.finished, self.finished >= POSES_BEFORE_OWN_PACE);
+        let (per_pose_s, per_sphere_s) = (self.per_pose_s, self.per_sphere_s);
         self.shared.status.send_modify(|s| {
             let left = s.planned.saturating_sub(s.recorded + s.skipped);
             let per_pose = if own_pace {
                 robot_time / f64::from(finished)
             } else {
-                ROBOT_SECONDS_PER_POSE_ESTIMATE
+                per_pose_s
             };
             // The spheres not begun yet still have their approaches and contacts ahead.
             let spheres_ahead = 3u32.saturating_sub(s.sphere.max(1)) + u32::from(s.sphere == 0);
             s.remaining_robot_time = per_pose * f64::from(left)
-                + SPHERE_OVERHEAD_ESTIMATE_S * f64::from(if left > 0 { spheres_ahead } else { 0 });
+                + per_sphere_s * f64::from(if left > 0 { spheres_ahead } else { 0 });
             s.remaining_wall_time = if finished > 0 {
                 wall_time / f64::from(finished) * f64::from(left)
             } else {
