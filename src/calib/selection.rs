@@ -4,18 +4,21 @@
 //! about its unknowns is the sum of each pose's `B_i^T B_i`, where `B_i` is the pose's
 //! sensitivity (its TCP's change with the fitted parameters, and with its sphere's centre,
 //! which the fit also places), on top of what is known before any pose: the prior (each
-//! parameter within its manufacturing tolerance) and the spheres' known distances (the plate).
-//! The selection adds, one at a time, the candidate that raises the log-determinant of that
-//! information the most (greedy D-optimality; the gain of a 3-row block is
-//! `log det(I + B_i P B_i^T)` with `P` the current inverse, updated by Woodbury), never the
-//! same pose twice, until the count is reached; a sphere short of the fit's minimum then gets
-//! its best candidates. The chosen poses of each sphere are ordered for the robot: a
-//! nearest-neighbour tour from the start of the sweep in joint space (the largest joint change
-//! sets a coupled move's time), improved by 2-opt.
+//! parameter within its manufacturing tolerance), the spheres' known distances (the plate), and
+//! the configured centres and world rotation. The spheres take turns; each adds the candidate
+//! that raises the log-determinant of that information the most (greedy D-optimality; a 3-row
+//! block's gain is `log det(I + B_i P B_i^T)`, `P` the current inverse, recomputed whole after
+//! each pick), never the same pose twice, until the count is reached. The chosen poses of each
+//! sphere are then ordered for the robot: a nearest-neighbour tour in joint space from the
+//! sweep's start, improved by 2-opt.
 //!
 //! The design is computed on the configured (nominal) model, at the joints the campaign's own
 //! inverse kinematics gives each pose; the compliances are not in it (their sensitivity is the
 //! joint torque, which the planner does not model), so it serves the geometry and the tool.
+//! Measured on the simulated real cell (docs/PERFORMANCE.md, "Plans"), it has more information
+//! than the grid's even spread of as many poses yet validates no better: that cell's errors
+//! are mostly not noise, and a noise-optimal design favours the extreme poses where they are
+//! largest. It is offered as `plan spheres --optimal`; the spread stays the default.
 
 use nalgebra::{DMatrix, Matrix3, Vector3};
 
