@@ -89,6 +89,12 @@ pub fn read_plan(path: &Path) -> Result<TrackerPlan, CalibError> {
         path: name.clone(),
         source,
     })?;
+    let table: toml::Table = toml::from_str(&text).map_err(|e| refused(e.to_string()))?;
+    if table.contains_key("sphere") {
+        return Err(refused(
+            "it is a sphere plan ([[sphere]] of coupled poses): run it with dry-run --plan, without --tracker".into(),
+        ));
+    }
     let raw: RawPlan = toml::from_str(&text).map_err(|e| refused(e.to_string()))?;
     if raw.group.is_empty() {
         return Err(refused("the plan has no [[group]]".into()));
@@ -238,6 +244,10 @@ mod tests {
             ),
             (&format!("[[group]]\nq = [{q}]\n"), "unknown field `q`"),
             ("[[group]]\nq_deg = []\n", "group 1 has no configuration"),
+            (
+                "[[sphere]]\nsphere = 1\nposes_deg = [[0.0, 0.0, 0.0, 0.0]]\n",
+                "it is a sphere plan",
+            ),
         ] {
             let message = refused(text);
             assert!(message.contains(why), "{text}: {message}");
