@@ -64,6 +64,9 @@ struct Candidate {
     joints: JointVector,
 }
 
+/// Where a sphere's sweep starts, or why it cannot.
+type Start = Result<JointVector, String>;
+
 /// What the selection did.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Selection {
@@ -84,6 +87,9 @@ pub struct Design {
     blocks: Vec<DMatrix<f64>>,
     /// The information before any pose.
     prior: DMatrix<f64>,
+    /// Where each sphere's sweep starts (coupled at its approach orientation, arm angle 0), or
+    /// why it cannot.
+    starts: [Start; 3],
     /// Fitted columns (the first unknowns; the centres and the rotation follow).
     columns: usize,
 }
@@ -92,7 +98,7 @@ impl Design {
     /// The design of `config`'s grid for fitting `columns`.
     pub fn new(config: &Config, columns: &[usize]) -> Result<Self, CalibError> {
         let model = config.robot_model();
-        let candidates = reachable_candidates(config, &model)?;
+        let (candidates, starts) = reachable_candidates(config, &model)?;
         let mut chassis = model.clone();
         chassis.base = crate::model::Pose::identity();
         let blocks = candidates
@@ -116,6 +122,7 @@ impl Design {
             candidates,
             blocks,
             prior,
+            starts,
             columns: columns.len(),
         })
     }
@@ -199,7 +206,6 @@ pub fn select(
     count: usize,
     minimum_per_sphere: usize,
 ) -> Result<Selection, CalibError> {
-    let model = config.robot_model();
     let design = Design::new(config, columns)?;
     let (candidates, blocks) = (&design.candidates, &design.blocks);
     let per_sphere = design.candidates_per_sphere();
@@ -262,10 +268,11 @@ pub fn select(
             .filter(|(c, chosen)| **chosen && c.sphere == s)
             .map(|(c, _)| c)
             .collect();
-        let start = picked
-            .first()
-            .map(|_| start_joints(config, &model, s))
-            .transpose()?;
+        let start = match (&design.starts[s], picked.is_empty()) {
+            (_, true) => None,
+            (Ok(q), false) => Some(*q),
+            (Err(why), false) => return Err(CalibError::Data(why.clone())),
+        };
         let order = tour(&picked, start.as_ref());
         *list = order
             .into_iter()
@@ -287,15 +294,22 @@ pub fn select(
     })
 }
 
-/// Every pose of the configured grid the robot can reach, on each sphere, with its joints.
-fn reachable_candidates(config: &Config, model: &RobotModel) -> Result<Vec<Candidate>, CalibError> {
+/// Every pose of the configured grid the robot can reach, on each sphere, with its joints; and
+/// where each sphere's sweep starts (coupled at its approach orientation, arm angle 0: the
+/// campaign's [`sweep::SweepPoint::COUPLED`]), or why it cannot.
+fn reachable_candidates(
+    config: &Config,
+    model: &RobotModel,
+) -> Result<(Vec<Candidate>, [Start; 3]), CalibError> {
     let (_, arm_config) = model
         .arm_angle(&config.process.home_joints)
         .map_err(|e| CalibError::Data(format!("the home posture has no arm angle: {e}")))?;
     let grid = sweep::ordered(&config.process.sweep, None);
     let mut candidates = Vec::new();
+    // Each sphere's is set below (the cell has three).
+    let mut starts: [Start; 3] = std::array::from_fn(|_| Err(String::new()));
     for (sphere, centre) in config.cell.sphere_centres.iter().enumerate() {
-        let (_, reach) = sweep::plan_sphere(
+        let (approach, reach) = sweep::plan_sphere(
             model,
             centre,
             config.process.approach_height_mm,
@@ -310,34 +324,12 @@ fn reachable_candidates(config: &Config, model: &RobotModel) -> Result<Vec<Candi
                 joints,
             })
         }));
+        let coupled = crate::model::Pose::from_parts((*centre).into(), approach);
+        starts[sphere] = model
+            .inverse(&coupled, 0.0, arm_config)
+            .map_err(|e| format!("sphere {}'s coupled start: {e}", sphere + 1));
     }
-    Ok(candidates)
-}
-
-/// Where the robot is when a sphere's sweep begins: coupled at the approach orientation, arm
-/// angle 0 (the campaign's [`sweep::SweepPoint::start`]).
-fn start_joints(
-    config: &Config,
-    model: &RobotModel,
-    sphere: usize,
-) -> Result<JointVector, CalibError> {
-    let (_, arm_config) = model
-        .arm_angle(&config.process.home_joints)
-        .map_err(|e| CalibError::Data(format!("the home posture has no arm angle: {e}")))?;
-    let centre = config.cell.sphere_centres[sphere];
-    let grid = sweep::ordered(&config.process.sweep, None);
-    let (approach, _) = sweep::plan_sphere(
-        model,
-        &centre,
-        config.process.approach_height_mm,
-        &[],
-        &grid,
-        arm_config,
-    );
-    let target = crate::model::Pose::from_parts(centre.into(), approach);
-    model
-        .inverse(&target, 0.0, arm_config)
-        .map_err(|e| CalibError::Data(format!("sphere {}'s coupled start: {e}", sphere + 1)))
+    Ok((candidates, starts))
 }
 
 /// Number of unknowns beyond the fitted columns: three centres.
@@ -528,14 +520,14 @@ mod tests {
     fn the_tour_is_no_longer_than_the_grid_order_and_visits_each_pose_once() {
         let config = Config::paper_default().unwrap();
         let model = config.robot_model();
-        let candidates = reachable_candidates(&config, &model).unwrap();
+        let (candidates, starts) = reachable_candidates(&config, &model).unwrap();
         // Every 40th of sphere 2's candidates: far apart, as a selection's are.
         let picked: Vec<&Candidate> = candidates
             .iter()
             .filter(|c| c.sphere == 1)
             .step_by(40)
             .collect();
-        let start = start_joints(&config, &model, 1).unwrap();
+        let start = starts[1].clone().unwrap();
         let order = tour(&picked, Some(&start));
         let mut seen = order.clone();
         seen.sort_unstable();
