@@ -15,12 +15,9 @@
 //! 81-pose selections), each plan's robot time within 0.5% of the fit; docs/PERFORMANCE.md,
 //! "Robot time of a plan", has the table and its check on plans the fit did not see.
 
-use nalgebra::{Translation3, Vector3};
-
 use super::sweep::{self, SweepPoint};
 use super::{JOINT_MOVE_VELOCITY_FRACTION, Plan};
 use crate::control::{cartesian_path_duration, joint_move_duration};
-use crate::model::Pose;
 
 /// A sphere's time beyond its joint moves and its poses [s]: the contact move until the
 /// trigger, the settle hold, the pull-off, the retreat to the approach frame. Measured.
@@ -86,11 +83,7 @@ impl Plan {
                 continue;
             }
             let centre = settings.spheres[sphere] + settings.approach_offsets[sphere];
-            let axis = plan.approach * Vector3::z();
-            let above = Pose::from_parts(
-                Translation3::from(centre - axis * process.approach_height_mm),
-                plan.approach,
-            );
+            let above = sweep::approach_frame(&centre, &plan.approach, process.approach_height_mm);
             if let Ok(q) = model.inverse(&above, 0.0, plan.config) {
                 let there = joint_move_duration(model, &home, &q, JOINT_MOVE_VELOCITY_FRACTION);
                 let back = joint_move_duration(model, &q, &home, JOINT_MOVE_VELOCITY_FRACTION);

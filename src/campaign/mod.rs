@@ -703,12 +703,11 @@ impl<'a, B: Backend> Campaign<'a, B> {
     }
 
     fn approach_pose(&self, sphere: usize) -> Pose {
-        let plan = &self.plans[sphere];
-        let axis = plan.approach * Vector3::z();
         let centre = self.settings.spheres[sphere] + self.settings.approach_offsets[sphere];
-        Pose::from_parts(
-            Translation3::from(centre - axis * self.settings.process.approach_height_mm),
-            plan.approach,
+        sweep::approach_frame(
+            &centre,
+            &self.plans[sphere].approach,
+            self.settings.process.approach_height_mm,
         )
     }
 

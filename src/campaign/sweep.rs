@@ -164,6 +164,15 @@ fn beyond_limit(joint: usize, value: f64, limit: f64) -> String {
     format!("joint {joint} would be at {value} deg, beyond its {limit} deg limit")
 }
 
+/// The approach frame of a sphere at `centre` coupled at `orientation`: `height` mm back from
+/// the centre along the cup's axis.
+pub fn approach_frame(centre: &Vector3<f64>, orientation: &Rotation3<f64>, height: f64) -> Pose {
+    Pose::from_parts(
+        Translation3::from(centre - orientation * Vector3::z() * height),
+        *orientation,
+    )
+}
+
 /// The approach orientation for a sphere at `centre`: the cup's axis tilted from straight down
 /// and rolled about itself so that the most of `poses` are reachable in `config`, among the
 /// orientations whose approach frame (`height` mm back along the axis, arm angle 0) is
@@ -190,8 +199,7 @@ pub fn approach_orientation(
                 Rotation3::from_axis_angle(&tilt_axis, f64::from(tilt_deg).to_radians())
                     * down
                     * rotation_xyz(0.0, 0.0, f64::from(roll_deg).to_radians());
-            let above = centre - orientation * Vector3::z() * height;
-            let approach = Pose::from_parts(Translation3::from(above), orientation);
+            let approach = approach_frame(centre, &orientation, height);
             if model.inverse(&approach, 0.0, config).is_err() {
                 continue;
             }
