@@ -212,10 +212,7 @@ pub fn fit_absolute(
     let x0 = DVector::zeros(columns.len());
     let report = observability_of(&problem.jacobian(&x0), measurements.len(), columns);
     if report.rank < columns.len() {
-        let weakest: Vec<String> = report.pivot_order[report.rank..]
-            .iter()
-            .map(|&c| parameter_name(c))
-            .collect();
+        let weakest = report.weakest();
         return Err(CalibError::Degenerate(format!(
             "the identification Jacobian has rank {} for {} parameters; the configurations cannot tell apart {}",
             report.rank,

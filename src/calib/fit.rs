@@ -855,10 +855,7 @@ pub fn fit(start: &RobotModel, set: &PoseSet, options: &FitOptions) -> Result<Fi
     unknowns.extend(BASE_ROTATION_COLUMN..BASE_ROTATION_COLUMN + 3);
     let report = observability_of(&problem.jacobian(&x0), set.poses.len(), &unknowns);
     if report.rank < problem.dimension() {
-        let weakest: Vec<String> = report.pivot_order[report.rank..]
-            .iter()
-            .map(|&c| parameter_name(c))
-            .collect();
+        let weakest = report.weakest();
         return Err(CalibError::Degenerate(format!(
             "the identification Jacobian has rank {} for {} unknowns; the poses cannot tell apart {} (vary the orientations and arm angles, or fit fewer parameters)",
             report.rank,

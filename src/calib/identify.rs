@@ -295,6 +295,16 @@ pub fn observability_of(
     }
 }
 
+impl Observability {
+    /// The names of the directions beyond the rank (the weakest, or dependent, parameters).
+    pub fn weakest(&self) -> Vec<String> {
+        self.pivot_order[self.rank.min(self.pivot_order.len())..]
+            .iter()
+            .map(|&c| parameter_name(c))
+            .collect()
+    }
+}
+
 impl std::fmt::Display for Observability {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         writeln!(
