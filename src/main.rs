@@ -363,6 +363,10 @@ enum PlanCommand {
         /// predicted robot time is at most this many minutes.
         #[arg(long, conflicts_with_all = ["poses_per_sphere", "optimal"])]
         minutes: Option<f64>,
+        /// Each axis's first, middle and last value: all their combinations (81 a sphere) or
+        /// a balanced fraction of them (54 or 27), ordered for the robot.
+        #[arg(long, conflicts_with_all = ["poses_per_sphere", "optimal", "minutes"])]
+        factorial: Option<FactorialArg>,
     },
     /// Checks a sphere plan file against the cell: which poses the robot cannot reach, and
     /// why (what a campaign of it would skip before the robot moves).
@@ -372,6 +376,14 @@ enum PlanCommand {
         #[arg(long)]
         config: Option<PathBuf>,
     },
+}
+
+/// `plan spheres --factorial`: which part of the three-level factorial.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+enum FactorialArg {
+    Whole,
+    TwoThirds,
+    Third,
 }
 
 #[derive(Subcommand)]
@@ -486,6 +498,7 @@ fn run(out: &mut impl Write, command: Command) -> Result<ExitCode> {
             poses_per_sphere,
             optimal,
             minutes,
+            factorial,
         }) => plan_spheres(
             out,
             &path,
@@ -493,6 +506,7 @@ fn run(out: &mut impl Write, command: Command) -> Result<ExitCode> {
             poses_per_sphere,
             optimal,
             minutes,
+            factorial,
         ),
         Command::Plan(PlanCommand::Check { file, config }) => {
             plan_check(out, &file, config.as_deref())
@@ -1087,11 +1101,20 @@ fn plan_spheres(
     poses_per_sphere: Option<usize>,
     optimal: Option<usize>,
     minutes: Option<f64>,
+    factorial: Option<FactorialArg>,
 ) -> Result<ExitCode> {
     use selfcal::calib::selection;
     let config = load_or_default(config)?;
     selfcal::run::check_poses_per_sphere(poses_per_sphere, &config)?;
     let plan = match (optimal, minutes) {
+        _ if factorial.is_some() => selection::factorial(
+            &config,
+            match factorial {
+                Some(FactorialArg::TwoThirds) => selection::Fraction::TwoThirds,
+                Some(FactorialArg::Third) => selection::Fraction::Third,
+                _ => selection::Fraction::Whole,
+            },
+        )?,
         (_, Some(minutes)) => {
             if !(minutes.is_finite() && minutes > 0.0) {
                 anyhow::bail!("--minutes {minutes}: give a robot-time budget above 0");

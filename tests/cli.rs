@@ -432,3 +432,39 @@ fn plan_spheres_for_a_robot_time_budget_predicts_within_it() {
         assert!(error.contains("--minutes"), "{error}");
     }
 }
+
+#[test]
+fn plan_spheres_factorial_writes_the_balanced_fraction_and_refuses_another_budget() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("plan.toml");
+    let path_text = path.to_str().unwrap();
+    let out = selfcal(&[
+        "plan",
+        "spheres",
+        "--factorial",
+        "two-thirds",
+        "--out",
+        path_text,
+    ]);
+    let text = String::from_utf8_lossy(&out.stdout);
+    assert!(out.status.success(), "{text}");
+    // Sphere 2 reaches 52 of its 54 (joint 5 beyond its limit at two).
+    assert!(
+        text.contains("160 poses (spheres 1, 2, 3: 54, 52, 54); 0 the robot cannot reach"),
+        "{text}"
+    );
+    assert!(selfcal(&["plan", "check", path_text]).status.success());
+    // One budget at a time.
+    let out = selfcal(&[
+        "plan",
+        "spheres",
+        "--factorial",
+        "third",
+        "--minutes",
+        "5",
+        "--out",
+        path_text,
+    ]);
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("--factorial"));
+}

@@ -19,6 +19,12 @@
 //! than the grid's even spread of as many poses yet validates no better: that cell's errors
 //! are mostly not noise, and a noise-optimal design favours the extreme poses where they are
 //! largest. It is offered as `plan spheres --optimal`; the spread stays the default.
+//!
+//! [`factorial`] is the classical alternative, a design by balance rather than by information:
+//! each axis's extremes and middle, all combinations or a regular fraction of them. Where the
+//! errors are systematic, a balanced design averages them over the grid the way the full sweep
+//! does; on the simulated real cell its two-thirds fraction (160 poses, 9 minutes) calibrates as
+//! well as the full grid on average (docs/PERFORMANCE.md, "Plans").
 
 use nalgebra::{DMatrix, Matrix3, Vector3};
 
@@ -260,29 +266,7 @@ pub fn select(
         chosen[k] = true;
         taken[sphere] += 1;
     }
-    let mut spheres: [Vec<SweepPose>; 3] = Default::default();
-    for (s, list) in spheres.iter_mut().enumerate() {
-        let picked: Vec<&Candidate> = candidates
-            .iter()
-            .zip(&chosen)
-            .filter(|(c, chosen)| **chosen && c.sphere == s)
-            .map(|(c, _)| c)
-            .collect();
-        let start = match (&design.starts[s], picked.is_empty()) {
-            (_, true) => None,
-            (Ok(q), false) => Some(*q),
-            (Err(why), false) => return Err(CalibError::Data(why.clone())),
-        };
-        let order = tour(&picked, start.as_ref());
-        *list = order
-            .into_iter()
-            .enumerate()
-            .map(|(index, k)| SweepPose {
-                index,
-                ..picked[k].pose
-            })
-            .collect();
-    }
+    let spheres = toured(candidates, &design.starts, |k| chosen[k])?;
     Ok(Selection {
         plan: SweepPlan {
             origin: format!("a D-optimal selection of {count} poses from the grid"),
@@ -292,6 +276,106 @@ pub fn select(
         candidates: per_sphere,
         information: design.information(&information),
     })
+}
+
+/// Which poses of the three-level factorial of the grid a [`factorial`] plan keeps.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Fraction {
+    /// All of them: 3^4 = 81 a sphere.
+    Whole,
+    /// Two of the three blocks of a 3^(4-1) design: 54 a sphere.
+    TwoThirds,
+    /// One block: 27 a sphere.
+    Third,
+}
+
+/// A plan of each axis's first, middle and last value (every value of an axis with fewer than
+/// three), all their combinations or a regular fraction of them, on every sphere; the poses
+/// the robot cannot reach left out, the rest ordered for the robot as [`select`]'s are.
+///
+/// The fraction keeps the combinations whose levels (-1, 0, +1 an axis) sum to one of its
+/// residues modulo 3: each block of a 3^(4-1) design sees every pair of two axes' levels
+/// equally often, so a fraction stays balanced over the grid the way the full factorial is.
+pub fn factorial(config: &Config, fraction: Fraction) -> Result<SweepPlan, CalibError> {
+    let grid = &config.process.sweep;
+    let axes: [&[f64]; 4] = [
+        &grid.rotation_x,
+        &grid.rotation_y,
+        &grid.rotation_z,
+        &grid.arm_angle,
+    ];
+    // Each axis's value -> its level, for the values the factorial keeps.
+    let level = |axis: usize, value: f64| -> Option<i64> {
+        let values = axes[axis];
+        let n = values.len();
+        let position = values.iter().position(|&v| v == value)?;
+        if n < 3 {
+            return Some(position as i64);
+        }
+        match position {
+            0 => Some(-1),
+            p if p == n - 1 => Some(1),
+            p if p == (n - 1) / 2 => Some(0),
+            _ => None,
+        }
+    };
+    let residues: &[i64] = match fraction {
+        Fraction::Whole => &[0, 1, 2],
+        Fraction::TwoThirds => &[0, 1],
+        Fraction::Third => &[0],
+    };
+    let keep = |pose: &SweepPose| {
+        let levels: Option<Vec<i64>> = (0..4)
+            .map(|axis| {
+                let value = if axis < 3 {
+                    pose.rotation[axis]
+                } else {
+                    pose.arm_angle
+                };
+                level(axis, value)
+            })
+            .collect();
+        levels.is_some_and(|l| residues.contains(&l.iter().sum::<i64>().rem_euclid(3)))
+    };
+    let model = config.robot_model();
+    let (candidates, starts) = reachable_candidates(config, &model)?;
+    let spheres = toured(&candidates, &starts, |k| keep(&candidates[k].pose))?;
+    Ok(SweepPlan {
+        origin: format!("a three-level factorial of the grid ({fraction:?})"),
+        spheres,
+    })
+}
+
+/// The candidates `chosen` (by their place in `candidates`), each sphere's ordered for the
+/// robot from its start ([`tour`]) and indexed in that order.
+fn toured(
+    candidates: &[Candidate],
+    starts: &[Start; 3],
+    chosen: impl Fn(usize) -> bool,
+) -> Result<[Vec<SweepPose>; 3], CalibError> {
+    let mut spheres: [Vec<SweepPose>; 3] = Default::default();
+    for (s, list) in spheres.iter_mut().enumerate() {
+        let picked: Vec<&Candidate> = candidates
+            .iter()
+            .enumerate()
+            .filter(|&(k, c)| c.sphere == s && chosen(k))
+            .map(|(_, c)| c)
+            .collect();
+        let start = match (&starts[s], picked.is_empty()) {
+            (_, true) => None,
+            (Ok(q), false) => Some(*q),
+            (Err(why), false) => return Err(CalibError::Data(why.clone())),
+        };
+        *list = tour(&picked, start.as_ref())
+            .into_iter()
+            .enumerate()
+            .map(|(index, k)| SweepPose {
+                index,
+                ..picked[k].pose
+            })
+            .collect();
+    }
+    Ok(spheres)
 }
 
 /// Every pose of the configured grid the robot can reach, on each sphere, with its joints; and
@@ -513,6 +597,75 @@ mod tests {
             spread < chosen.information && chosen.information < whole,
             "spread {spread}, chosen {}, whole {whole}",
             chosen.information
+        );
+    }
+
+    /// The levels (-1, 0, +1) of a factorial plan's pose on the paper's grid (+-20, 0 deg).
+    fn levels(pose: &SweepPose) -> [i64; 4] {
+        let [x, y, z] = pose.rotation;
+        [x, y, z, pose.arm_angle].map(|v| (v.to_degrees() / 20.0).round() as i64)
+    }
+
+    #[test]
+    fn a_factorial_plan_takes_each_axis_extremes_and_middle_balanced_and_reachable() {
+        let config = Config::paper_default().unwrap();
+        let design = Design::new(&config, &design_columns(&config).unwrap()).unwrap();
+        let whole = factorial(&config, Fraction::Whole).unwrap();
+        let two_thirds = factorial(&config, Fraction::TwoThirds).unwrap();
+        let third = factorial(&config, Fraction::Third).unwrap();
+        // Sphere 2 cannot reach two of the 81 (joint 5 beyond its limit).
+        assert_eq!(whole.spheres.each_ref().map(Vec::len), [81, 79, 81]);
+        assert_eq!(third.spheres[0].len(), 27);
+        assert_eq!(two_thirds.spheres[0].len(), 54);
+        for plan in [&whole, &two_thirds, &third] {
+            for (s, poses) in plan.spheres.iter().enumerate() {
+                let mut seen = std::collections::HashSet::new();
+                for (k, pose) in poses.iter().enumerate() {
+                    assert_eq!(pose.index, k, "indexed in the plan's order");
+                    let l = levels(pose);
+                    assert!(
+                        [
+                            pose.rotation[0],
+                            pose.rotation[1],
+                            pose.rotation[2],
+                            pose.arm_angle
+                        ]
+                        .iter()
+                        .all(|v| [-20.0_f64, 0.0, 20.0]
+                            .iter()
+                            .any(|d| (v.to_degrees() - d).abs() < 1e-9)),
+                        "an extreme or the middle of each axis: {pose:?}"
+                    );
+                    assert!(seen.insert(l), "taken twice: {pose:?}");
+                    assert!(
+                        design.candidates.iter().any(|c| c.sphere == s
+                            && c.pose.rotation == pose.rotation
+                            && c.pose.arm_angle == pose.arm_angle),
+                        "a reachable grid pose: {pose:?}"
+                    );
+                }
+            }
+        }
+        // The third is the 3^(4-1) block whose levels sum to 0 modulo 3: each pair of axes sees
+        // each of its 9 level pairs 3 times; the two-thirds add the block of residue 1.
+        for pose in &third.spheres[0] {
+            assert_eq!(levels(pose).iter().sum::<i64>().rem_euclid(3), 0);
+        }
+        for a in 0..4 {
+            for b in a + 1..4 {
+                let mut count = std::collections::HashMap::new();
+                for pose in &third.spheres[0] {
+                    let l = levels(pose);
+                    *count.entry((l[a], l[b])).or_insert(0) += 1;
+                }
+                assert_eq!(count.len(), 9, "axes {a}, {b}");
+                assert!(count.values().all(|&n| n == 3), "axes {a}, {b}: {count:?}");
+            }
+        }
+        assert!(
+            two_thirds.spheres[0]
+                .iter()
+                .all(|p| levels(p).iter().sum::<i64>().rem_euclid(3) != 2)
         );
     }
 
