@@ -347,9 +347,11 @@ impl Supervisor {
             }));
         }
         self.run_campaign(&name, &folder, opened, &config);
+        // Free for the next start before saying idle: a client that reads idle may start at
+        // once. (Starts queue for this thread, so the next cannot begin before this returns.)
+        self.shared.release();
         self.shared.set_state(DaemonState::Idle);
         self.shared.status.send_modify(|s| s.sphere = 0);
-        self.shared.release();
     }
 
     /// Puts the opened campaign in the status (before StartCampaign answers, so a stream asked
