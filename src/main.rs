@@ -914,6 +914,7 @@ fn dry_run(out: &mut impl Write, args: DryRunArgs) -> Result<ExitCode> {
     writeln!(out, "  retried         {}", s.retried)?;
     writeln!(out, "  faults          {}", s.faults)?;
     writeln!(out, "  recoveries      {}", s.recoveries)?;
+    writeln!(out, "  re-couplings    {}", s.recouplings)?;
     for (sphere, reason) in &s.skipped_spheres {
         writeln!(out, "  sphere {} skipped: {reason}", sphere + 1)?;
     }
@@ -1062,14 +1063,16 @@ fn print_plan_reach(
     )?;
     writeln!(
         out,
-        "predicted robot time {:.1} s ({:.1} min): joint moves {:.1} s, {} coupled moves {:.1} s, recording {:.1} s, contact, settle and pull-off {:.1} s; faults not foreseen",
+        "predicted robot time {:.1} s ({:.1} min): joint moves {:.1} s, {} coupled moves {:.1} s, recording {:.1} s, contact, settle and pull-off {:.1} s, {} re-couplings {:.1} s; faults not foreseen",
         time.total_s(),
         time.total_s() / 60.0,
         time.joint_moves_s,
         time.coupled_moves,
         time.coupled_moves_s,
         time.recording_s,
-        time.overhead_s
+        time.overhead_s,
+        time.recouplings,
+        time.recoupling_s
     )?;
     for (key, reason) in &unreachable {
         writeln!(

@@ -854,3 +854,56 @@ fn the_predicted_robot_time_of_a_plan_is_the_dry_runs_within_five_percent() {
         );
     }
 }
+
+#[test]
+fn a_pose_beyond_the_wrists_wrap_is_reached_by_seating_the_coupling_again_without_a_fault() {
+    // On sphere 2, (0, -20, -20, -10) and (0, -20, -10, -10) have joint 5 at -147.0 and +167.3
+    // deg: the coupled move between them would pass the joint's 170 deg limit.
+    let text = "
+[[sphere]]
+sphere = 1
+poses_deg = [[10.0, 10.0, -10.0, -10.0], [-10.0, 0.0, 10.0, 0.0]]
+[[sphere]]
+sphere = 2
+poses_deg = [[0.0, -20.0, -20.0, -10.0], [0.0, -20.0, -10.0, -10.0], [0.0, -20.0, -10.0, -20.0]]
+[[sphere]]
+sphere = 3
+poses_deg = [[0.0, -10.0, 0.0, 20.0], [10.0, 20.0, -20.0, 0.0]]
+";
+    let dir = tempfile::tempdir().unwrap();
+    let options = plan_options(dir.path(), text);
+    let report = dry_run::run(&options, &mut Quiet, Arc::new(AtomicBool::new(false))).unwrap();
+    assert_eq!(report.summary.recorded, 7, "{:?}", report.summary);
+    assert_eq!(report.summary.faults, 0, "{:?}", report.summary);
+    assert_eq!(report.summary.recoveries, 0, "{:?}", report.summary);
+    assert_eq!(report.summary.recouplings, 1, "{:?}", report.summary);
+    let store = Store::open_read_only(&report.store_path).unwrap();
+    let recoupled = store.events(EventKind::Recouple).unwrap();
+    assert_eq!(recoupled.len(), 1, "{recoupled:?}");
+    assert!(
+        recoupled[0].starts_with("sphere 2: no coupled move reaches pose_index 1 "),
+        "{}",
+        recoupled[0]
+    );
+    // The estimate foresaw it.
+    assert_eq!(report.predicted.recouplings, 1);
+    let (predicted, measured) = (report.predicted.total_s(), report.summary.robot_time_s);
+    assert!(
+        (predicted / measured - 1.0).abs() < 0.05,
+        "predicted {predicted:.1} s, the robot's clock {measured:.1} s"
+    );
+}
+
+#[test]
+fn a_coupled_move_is_reached_though_the_true_arm_cannot_take_the_nominal_arm_angle() {
+    // Seed 2's true arm, held by the coupling, stays at an arm angle (as the nominal model
+    // reads its joints) 0.14 deg from the target on a few poses: a reached check at the
+    // orientation's 0.11 deg made four faults of one and skipped it.
+    let dir = tempfile::tempdir().unwrap();
+    let mut options = options(27, None, dir.path());
+    options.seed = Some(2);
+    let report = dry_run::run(&options, &mut Quiet, Arc::new(AtomicBool::new(false))).unwrap();
+    assert_eq!(report.summary.faults, 0, "{:?}", report.summary);
+    assert_eq!(report.summary.skipped, 0, "{:?}", report.summary);
+    assert_eq!(report.summary.recorded, 81);
+}

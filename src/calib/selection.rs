@@ -23,8 +23,9 @@
 //! [`factorial`] is the classical alternative, a design by balance rather than by information:
 //! each axis's extremes and middle, all combinations or a regular fraction of them. Where the
 //! errors are systematic, a balanced design averages them over the grid the way the full sweep
-//! does; on the simulated real cell its two-thirds fraction (160 poses, 9 minutes) calibrates as
-//! well as the full grid on average (docs/PERFORMANCE.md, "Plans").
+//! does: on the simulated real cell the whole factorial (241 poses, 12.6 minutes) calibrates as
+//! well as the full grid, its two-thirds fraction (160 poses, 9 minutes) within 6% of it over
+//! ten seeds (docs/PERFORMANCE.md, "Plans").
 
 use nalgebra::{DMatrix, Matrix3, Vector3};
 

@@ -3,31 +3,35 @@
 //!
 //! The motions are the campaign's own, timed as the control loop plans them: each sphere's
 //! joint moves from home to its approach frame and back ([`joint_move_duration`]), each pose's
-//! coupled legs (the straight move or the staircase [`sweep::Coupled::path`] routes, each its
+//! coupled legs (the straight move or the staircase [`sweep::Coupled::route`] gives, each its
 //! path's [`cartesian_path_duration`] and the arm's settling on the target, measured:
 //! [`LEG_TIME_FACTOR`], [`LEG_TIME_OFFSET_S`]) and its recording hold. What the plan cannot
 //! time exactly (the contact's travel until the trigger, the settle, the pull-off and the
-//! retreat, the settling after a joint move) is [`SPHERE_OVERHEAD_S`] a sphere, measured.
+//! retreat, the settling after a joint move) is [`SPHERE_OVERHEAD_S`] a sphere, measured, and
+//! as much again for each pose the sweep reaches only after seating the coupling again.
 //! Faults and their recoveries are not foreseen: a campaign with faults takes longer.
 //!
-//! The three measured constants are a least-squares fit to the dry-run's robot clock on the
-//! simulated real cell (seed 1: the full grid, 27 and 54 poses a sphere spread over it, two
-//! 81-pose selections), each plan's robot time within 0.5% of the fit; docs/PERFORMANCE.md,
-//! "Robot time of a plan", has the table and its check on plans the fit did not see.
+//! The three measured constants are a least-squares fit (relative) to the dry-run's robot
+//! clock on the simulated real cell, fault-free runs of seed 1: the full grid, 10, 27, 40 and
+//! 54 poses a sphere spread over it, an 81-pose D-optimal selection and the three factorial
+//! plans, each within 1% of the fit; docs/PERFORMANCE.md, "Plans", has the check on plans and
+//! seeds the fit did not see. (An earlier fit took in runs with faults, whose recoveries the
+//! constants then absorbed: 3-5% long on fault-free plans.)
 
-use super::sweep::{self, SweepPoint};
+use super::sweep::{self, Route, SweepPoint};
 use super::{JOINT_MOVE_VELOCITY_FRACTION, Plan};
 use crate::control::{cartesian_path_duration, joint_move_duration};
 
 /// A sphere's time beyond its joint moves and its poses [s]: the contact move until the
-/// trigger, the settle hold, the pull-off, the retreat to the approach frame. Measured.
-pub const SPHERE_OVERHEAD_S: f64 = 10.0;
+/// trigger, the settle hold, the pull-off, the retreat to the approach frame (a re-coupling's
+/// 12.8 s on the robot's clock is the same sequence). Measured.
+pub const SPHERE_OVERHEAD_S: f64 = 12.4;
 
 /// A coupled move's time over its path's planned duration, and beyond it [s]: the impedance-
-/// controlled arm lags its setpoint in proportion to the path's speed, and must then stay on
-/// the target 0.1 s. Measured.
-pub const LEG_TIME_FACTOR: f64 = 1.207;
-pub const LEG_TIME_OFFSET_S: f64 = -0.035;
+/// controlled arm lags its setpoint a little, and must then stay on the target 0.1 s (the
+/// control loop's 100 settled cycles). Measured.
+pub const LEG_TIME_FACTOR: f64 = 1.029;
+pub const LEG_TIME_OFFSET_S: f64 = 0.078;
 
 /// A plan's robot time, part by part [s].
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
@@ -42,6 +46,10 @@ pub struct RobotTime {
     pub recording_s: f64,
     /// [`SPHERE_OVERHEAD_S`] for each sphere visited.
     pub overhead_s: f64,
+    /// Poses reached only from the coupled start ([`Route::FromCoupledStart`]), and their
+    /// re-couplings' time ([`SPHERE_OVERHEAD_S`] each).
+    pub recouplings: usize,
+    pub recoupling_s: f64,
     /// The reachable poses, and the spheres that have any.
     pub poses: usize,
     pub spheres: usize,
@@ -49,12 +57,19 @@ pub struct RobotTime {
 
 impl RobotTime {
     pub fn total_s(&self) -> f64 {
-        self.joint_moves_s + self.coupled_moves_s + self.recording_s + self.overhead_s
+        self.joint_moves_s
+            + self.coupled_moves_s
+            + self.recording_s
+            + self.overhead_s
+            + self.recoupling_s
     }
 
-    /// A pose's share: its coupled moves and its recording, on average (`None` without poses).
+    /// A pose's share: its coupled moves, its recording and the re-couplings, on average
+    /// (`None` without poses).
     pub fn per_pose_s(&self) -> Option<f64> {
-        (self.poses > 0).then(|| (self.coupled_moves_s + self.recording_s) / self.poses as f64)
+        (self.poses > 0).then(|| {
+            (self.coupled_moves_s + self.recording_s + self.recoupling_s) / self.poses as f64
+        })
     }
 
     /// A sphere's share beyond its poses: its joint moves, contact, settle and pull-off.
@@ -100,7 +115,14 @@ impl Plan {
             };
             let mut at = SweepPoint::COUPLED;
             for point in reachable {
-                for waypoint in coupled.path(at, point) {
+                let route = coupled.route(at, point);
+                if let Route::FromCoupledStart(_) = route {
+                    // Pulled off, back to the approach frame, seated again: a sphere's start.
+                    time.recoupling_s += SPHERE_OVERHEAD_S;
+                    time.recouplings += 1;
+                    at = SweepPoint::COUPLED;
+                }
+                for &waypoint in route.waypoints() {
                     time.coupled_moves_s += leg_duration(&plan.approach, at, waypoint, process);
                     time.coupled_moves += 1;
                     at = waypoint;

@@ -15,6 +15,8 @@
 //!
 //!  out of coupling attempts (Approach, Contact, Settle) or approach frame unreachable:
 //!      SkipSphere(s) -> Approach(next sphere) | Home
+//!  no safe path to a pose from the last one, but from the coupled start:
+//!      Move(s,p) -> Recouple(s) -> Contact(s) -> Settle(s) -> Move(s,p)
 //! ```
 //!
 //! Every state runs its work (one function named for it: a motion of the control loop or a
@@ -51,7 +53,7 @@ use crate::store::{
     CampaignStatus, EventKind, PlannedPose, PoseKey, PoseRow, PoseStatus, SphereStatus, Store,
     StoreError, StreamKind,
 };
-use sweep::{SweepPoint, SweepPose};
+use sweep::{Route, SweepPoint, SweepPose};
 
 /// Stiffness of free moves between home and the approach frames [N/m].
 const FREE_STIFFNESS: f64 = 1000.0;
@@ -151,6 +153,8 @@ pub struct Summary {
     pub retried: usize,
     pub faults: usize,
     pub recoveries: usize,
+    /// Couplings seated again to reach a pose from the coupled start (not faults).
+    pub recouplings: usize,
     pub skipped_spheres: Vec<(usize, String)>,
     /// The robot's clock at the end [s].
     pub robot_time_s: f64,
@@ -225,6 +229,11 @@ enum State {
     Recover {
         sphere: usize,
     },
+    /// Coupled, before a pose no safe path reaches from where the sweep is: decouple and
+    /// retreat, to seat the coupling again and reach the pose from the coupled start.
+    Recouple {
+        sphere: usize,
+    },
     /// Out of coupling attempts: leave the sphere and skip what is left of it.
     SkipSphere {
         sphere: usize,
@@ -273,6 +282,14 @@ enum Contacted {
 struct PoseFailure {
     what: String,
     outcome: Outcome,
+}
+
+/// How a pose's coupled move ended.
+enum Moved {
+    Reached,
+    Failed(PoseFailure),
+    /// Not begun: only from the coupled start does a safe path reach the pose.
+    Recouple,
 }
 
 /// A campaign running over a control loop.
@@ -520,6 +537,7 @@ impl<'a, B: Backend> Campaign<'a, B> {
             | State::Move { sphere, .. }
             | State::Record { sphere, .. }
             | State::Retreat { sphere }
+            | State::Recouple { sphere }
             | State::SkipSphere { sphere, .. }
             | State::Release { sphere } => State::Recover { sphere },
             State::Recover { .. } | State::Home { .. } | State::Done => state,
@@ -569,11 +587,13 @@ impl<'a, B: Backend> Campaign<'a, B> {
                 Err(outcome) => self.coupling_failed(sphere, outcome)?,
             },
             State::Move { sphere, pose } => match self.move_to(sphere, pose)? {
-                Ok(()) => State::Record { sphere, pose },
-                Err(failure) => {
+                Moved::Reached => State::Record { sphere, pose },
+                Moved::Failed(failure) => {
                     self.pose_failed(sphere, pose, failure)?;
                     State::Recover { sphere }
                 }
+                // The pose stays the sphere's next: after the settle the sweep starts there.
+                Moved::Recouple => State::Recouple { sphere },
             },
             State::Record { sphere, pose } => match self.record(sphere, pose)? {
                 Ok(()) => match self.next_pose(sphere, pose + 1) {
@@ -596,6 +616,10 @@ impl<'a, B: Backend> Campaign<'a, B> {
                 } else {
                     State::Contact { sphere }
                 }
+            }
+            State::Recouple { sphere } => {
+                self.decouple_and_retreat(sphere, "decouple to seat the coupling again")?;
+                State::Contact { sphere }
             }
             State::SkipSphere {
                 sphere,
@@ -835,11 +859,7 @@ impl<'a, B: Backend> Campaign<'a, B> {
     }
 
     /// The coupled reorientation to pose `pose` of `sphere`, through the staircase's waypoints.
-    fn move_to(
-        &mut self,
-        sphere: usize,
-        pose: usize,
-    ) -> Result<Result<(), PoseFailure>, CampaignError> {
+    fn move_to(&mut self, sphere: usize, pose: usize) -> Result<Moved, CampaignError> {
         let (sweep_pose, _) = self.plans[sphere].poses[pose];
         let plan = &self.plans[sphere];
         let approach = plan.approach;
@@ -849,7 +869,28 @@ impl<'a, B: Backend> Campaign<'a, B> {
             approach: &approach,
             config: plan.config,
         };
-        let waypoints = coupled.path(self.at, SweepPoint::from(&sweep_pose));
+        let waypoints = match coupled.route(self.at, SweepPoint::from(&sweep_pose)) {
+            Route::FromCoupledStart(_) => {
+                let key = PoseKey {
+                    sphere,
+                    index: sweep_pose.index,
+                };
+                let detail = format!(
+                    "sphere {}: no coupled move reaches pose_index {} from the last pose without passing a joint limit; seating the coupling again to start from the coupled start",
+                    sphere + 1,
+                    sweep_pose.index
+                );
+                self.store.event(
+                    self.driver.last_state.time,
+                    EventKind::Recouple,
+                    Some(key),
+                    &detail,
+                )?;
+                self.summary.recouplings += 1;
+                return Ok(Moved::Recouple);
+            }
+            route => route.waypoints().to_vec(),
+        };
         let process = &self.settings.process;
         let move_impedance = impedance(Vector3::repeat(process.move_stiffness), process);
         let (linear_mm_s, angular_rad_s) =
@@ -879,7 +920,7 @@ impl<'a, B: Backend> Campaign<'a, B> {
             self.at = point;
         }
         let Some(failed) = last else {
-            return Ok(Ok(()));
+            return Ok(Moved::Reached);
         };
         let q = failed.state.measured_joints;
         let model = &self.settings.model;
@@ -896,7 +937,7 @@ impl<'a, B: Backend> Campaign<'a, B> {
             arm_error.to_degrees(),
             (tcp.translation.vector - self.centre).norm()
         );
-        Ok(Err(PoseFailure {
+        Ok(Moved::Failed(PoseFailure {
             what,
             outcome: failed.outcome,
         }))

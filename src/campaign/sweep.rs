@@ -297,23 +297,36 @@ pub struct Coupled<'a> {
 }
 
 impl Coupled<'_> {
-    /// Whether the straight move the control loop makes from `from` to `to` (the shortest
-    /// rotation, the arm angle linear) stays clear of singularities and joint limits: checked
-    /// at 16 points, each reachable in `config` with |q2|, |q4|, |q6| at least the margin and no
-    /// joint moving more than 15 deg between two of them (a jump means a branch switch).
-    pub fn leg_is_safe(&self, from: SweepPoint, to: SweepPoint) -> bool {
+    /// The inverse kinematics in `config` at 17 evenly spaced points of the straight move the
+    /// control loop makes from `from` to `to` (the shortest rotation, the arm angle linear),
+    /// both ends included.
+    fn along_leg(
+        &self,
+        from: SweepPoint,
+        to: SweepPoint,
+    ) -> impl Iterator<Item = Result<JointVector, IkError>> + '_ {
         const POINTS: usize = 16;
-        const MAX_STEP: f64 = 15.0 * std::f64::consts::PI / 180.0;
         let start = from.orientation(self.approach);
         let turn =
             crate::model::rotation_vector(&(to.orientation(self.approach) * start.inverse()));
-        let mut previous: Option<JointVector> = None;
-        for i in 0..=POINTS {
+        (0..=POINTS).map(move |i| {
             let s = i as f64 / POINTS as f64;
             let rotation = Rotation3::new(turn * s) * start;
             let psi = from.arm_angle + (to.arm_angle - from.arm_angle) * s;
             let pose = Pose::from_parts(Translation3::from(*self.centre), rotation);
-            let Ok(q) = self.model.inverse(&pose, psi, self.config) else {
+            self.model.inverse(&pose, psi, self.config)
+        })
+    }
+
+    /// Whether the straight move from `from` to `to` stays clear of singularities and joint
+    /// limits: every point of [`Self::along_leg`] reachable with |q2|, |q4|, |q6| at least the
+    /// margin and no joint moving more than 15 deg between two of them (a jump means a branch
+    /// switch).
+    pub fn leg_is_safe(&self, from: SweepPoint, to: SweepPoint) -> bool {
+        const MAX_STEP: f64 = 15.0 * std::f64::consts::PI / 180.0;
+        let mut previous: Option<JointVector> = None;
+        for q in self.along_leg(from, to) {
+            let Ok(q) = q else {
                 return false;
             };
             if [1, 3, 5].iter().any(|&j| q[j].abs() < SINGULARITY_MARGIN) {
@@ -327,12 +340,55 @@ impl Coupled<'_> {
         true
     }
 
-    /// Waypoints from `from` to `to` (ending with `to`): the straight move when it is safe,
-    /// else a staircase that changes one coordinate at a time, in the first order of the
-    /// coordinates whose every leg is safe; the straight move when none is.
-    pub fn path(&self, from: SweepPoint, to: SweepPoint) -> Vec<SweepPoint> {
+    /// How the sweep gets from `from` to `to`: by a safe path from here if there is one, else
+    /// by a safe path from the coupled start (the coupling released and seated again first),
+    /// else straight.
+    ///
+    /// Where a sphere's poses have a wrist joint near +-180 deg, neighbouring poses can sit on
+    /// either side of it (q5 at -163.6 and +167.3 deg one grid step apart on the paper's far
+    /// sphere): no motion of the seated coupling joins them without passing the joint's limit,
+    /// and a move tried anyway ends on another arm-angle branch, a fault. From the coupled
+    /// start the same pose is often a safe path away.
+    pub fn route(&self, from: SweepPoint, to: SweepPoint) -> Route {
+        if let Some(path) = self.safe_path(from, to) {
+            return Route::Safe(path);
+        }
+        if from != SweepPoint::COUPLED
+            && self.leg_passes_a_limit(from, to)
+            && let Some(path) = self.safe_path(SweepPoint::COUPLED, to)
+        {
+            return Route::FromCoupledStart(path);
+        }
+        Route::Straight(vec![to])
+    }
+
+    /// Whether the straight move from `from` to `to` needs a joint past its limit: a point of
+    /// [`Self::along_leg`] beyond one, or a joint whose angle jumps by more than half a turn
+    /// between two of them (it would have to go round through +-180 deg, beyond every limit).
+    /// A leg unsafe only for passing near a singularity usually succeeds, and is tried.
+    fn leg_passes_a_limit(&self, from: SweepPoint, to: SweepPoint) -> bool {
+        let mut previous: Option<JointVector> = None;
+        for q in self.along_leg(from, to) {
+            match q {
+                Err(IkError::OutsideLimits { .. }) => return true,
+                Err(_) => return false,
+                Ok(q) => {
+                    if previous.is_some_and(|p| (q - p).amax() > std::f64::consts::PI) {
+                        return true;
+                    }
+                    previous = Some(q);
+                }
+            }
+        }
+        false
+    }
+
+    /// Waypoints from `from` to `to` (ending with `to`), each leg safe: the straight move when
+    /// it is, else a staircase that changes one coordinate at a time, in the first order of the
+    /// coordinates whose every leg is safe; `None` when no order is.
+    fn safe_path(&self, from: SweepPoint, to: SweepPoint) -> Option<Vec<SweepPoint>> {
         if self.leg_is_safe(from, to) {
-            return vec![to];
+            return Some(vec![to]);
         }
         for order in orders_of_four() {
             let mut waypoints = Vec::with_capacity(4);
@@ -356,10 +412,32 @@ impl Coupled<'_> {
                 point = next;
             }
             if safe {
-                return waypoints;
+                return Some(waypoints);
             }
         }
-        vec![to]
+        None
+    }
+}
+
+/// How a coupled move reaches its pose ([`Coupled::route`]): the waypoints to move through,
+/// ending with the pose.
+#[derive(Clone, Debug, PartialEq)]
+pub enum Route {
+    /// From where the sweep is, every leg clear of the singularities and the joint limits.
+    Safe(Vec<SweepPoint>),
+    /// No safe path from where the sweep is, but from the coupled start: the coupling is
+    /// released and seated again, then these.
+    FromCoupledStart(Vec<SweepPoint>),
+    /// No safe path from either: the straight move, which may fault.
+    Straight(Vec<SweepPoint>),
+}
+
+impl Route {
+    /// The waypoints, from wherever the route starts.
+    pub fn waypoints(&self) -> &[SweepPoint] {
+        match self {
+            Route::Safe(path) | Route::FromCoupledStart(path) | Route::Straight(path) => path,
+        }
     }
 }
 
@@ -477,5 +555,84 @@ mod tests {
         }
         assert_eq!(ordered(&grid(), Some(4)).len(), 4);
         assert_eq!(ordered(&grid(), Some(625)).len(), 625);
+    }
+}
+
+#[cfg(test)]
+mod route_tests {
+    use super::*;
+    use crate::campaign::CampaignSettings;
+    use crate::config::Config;
+
+    fn point(degrees: [f64; 4]) -> SweepPoint {
+        let [x, y, z, psi] = degrees.map(f64::to_radians);
+        SweepPoint {
+            rotation: [x, y, z],
+            arm_angle: psi,
+        }
+    }
+
+    #[test]
+    fn a_move_whose_wrist_would_pass_its_limit_is_routed_from_the_coupled_start() {
+        let config = Config::paper_default().unwrap();
+        let settings = CampaignSettings::from_config(&config);
+        let (_, arm_config) = settings
+            .model
+            .arm_angle(&settings.process.home_joints)
+            .unwrap();
+        let full = ordered(&settings.process.sweep, None);
+        // The far sphere, where joint 5 sits near +-165 deg at ry = -20 deg.
+        let centre = settings.spheres[1];
+        let (approach, _) = plan_sphere(
+            &settings.model,
+            &centre,
+            settings.process.approach_height_mm,
+            &full,
+            &full,
+            arm_config,
+        );
+        let coupled = Coupled {
+            model: &settings.model,
+            centre: &centre,
+            approach: &approach,
+            config: arm_config,
+        };
+        let inverse = |p: SweepPoint| {
+            let pose = Pose::from_parts(Translation3::from(centre), p.orientation(&approach));
+            settings
+                .model
+                .inverse(&pose, p.arm_angle, arm_config)
+                .unwrap()
+        };
+        // One grid step apart, joint 5 on either side of +-180 deg (-147.0 and +167.3).
+        let (from, to) = (
+            point([0.0, -20.0, -20.0, -10.0]),
+            point([0.0, -20.0, -10.0, -10.0]),
+        );
+        let (q_from, q_to) = (inverse(from), inverse(to));
+        assert!(
+            q_from[4] < 0.0 && q_to[4] > 0.0 && q_to[4] - q_from[4] > std::f64::consts::PI,
+            "{:.1} {:.1}",
+            q_from[4].to_degrees(),
+            q_to[4].to_degrees()
+        );
+        assert!(coupled.leg_passes_a_limit(from, to));
+        match coupled.route(from, to) {
+            Route::FromCoupledStart(path) => assert_eq!(path.last(), Some(&to)),
+            other => panic!("{other:?}"),
+        }
+        // Back the other way, too; from the coupled start itself there is nothing to redo.
+        assert!(matches!(
+            coupled.route(to, from),
+            Route::FromCoupledStart(_)
+        ));
+        assert!(matches!(
+            coupled.route(SweepPoint::COUPLED, to),
+            Route::Safe(_)
+        ));
+        // A neighbour on the same side of the wrap: the plain move.
+        let beside = point([0.0, -20.0, -20.0, 0.0]);
+        assert!(!coupled.leg_passes_a_limit(from, beside));
+        assert!(matches!(coupled.route(from, beside), Route::Safe(_)));
     }
 }

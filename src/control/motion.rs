@@ -131,6 +131,10 @@ const PATH_JERK_PER_VELOCITY: f64 = 40.0;
 /// A Cartesian move is reached when the orientation and the arm angle are within this of the
 /// setpoint [rad]...
 const REACHED_ORIENTATION: f64 = 2e-3;
+/// ...the arm angle within this [rad]: it is only the sweep's coordinate, and a real arm held
+/// by the coupling cannot take the nominal joints of its target, so the arm angle the nominal
+/// model reads from its joints can stay a tenth of a degree off...
+const REACHED_ARM_ANGLE: f64 = 1e-2;
 /// ...for this many cycles in a row, so a recording that follows starts on a settled arm.
 const SETTLED_CYCLES: u32 = 100;
 /// ...and the joints (joint moves) within this [rad].
@@ -298,7 +302,7 @@ impl RunningCartesian {
                     .map_or(f64::INFINITY, |(psi, _)| (psi - target).abs()),
                 None => 0.0,
             };
-            error < REACHED_ORIENTATION && arm_error < REACHED_ORIENTATION
+            error < REACHED_ORIENTATION && arm_error < REACHED_ARM_ANGLE
         };
         if settled {
             self.settled_cycles += 1;

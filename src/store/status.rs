@@ -135,6 +135,9 @@ stored_as_text! {
         Resume = "resume",
         /// The daemon stopped, with the link's last word and the loop's counts.
         ServiceStop = "service-stop",
+        /// The coupling released and seated again before a pose that no coupled move reaches
+        /// from where the sweep was without passing a joint limit, with the pose.
+        Recouple = "recouple",
     }
 }
 
@@ -181,7 +184,8 @@ mod tests {
         let words: Vec<_> = CampaignStatus::ALL.iter().map(|s| s.as_str()).collect();
         assert_eq!(words, ["running", "complete", "aborted"]);
         let words: Vec<_> = EventKind::ALL.iter().map(|s| s.as_str()).collect();
-        // `link` and `resume` were added later; the others are as the first stores hold them.
+        // `link`, `resume` and `recouple` were added later; the others are as the first stores
+        // hold them.
         assert_eq!(
             words,
             [
@@ -191,7 +195,8 @@ mod tests {
                 "abort",
                 "link",
                 "resume",
-                "service-stop"
+                "service-stop",
+                "recouple"
             ]
         );
     }
