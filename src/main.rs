@@ -367,6 +367,11 @@ enum PlanCommand {
         /// a balanced fraction of them (54 or 27), ordered for the robot.
         #[arg(long, conflicts_with_all = ["poses_per_sphere", "optimal", "minutes"])]
         factorial: Option<FactorialArg>,
+        /// The cell's validation error no fitted parameter explains [mm], for the predicted
+        /// accuracy (default: the simulated real cell's; measure your cell's with one full
+        /// campaign validated by a tracker).
+        #[arg(long, default_value_t = selfcal::calib::selection::UNMODELLED_ERROR_MM)]
+        unmodelled_error_mm: f64,
     },
     /// Checks a sphere plan file against the cell: which poses the robot cannot reach, and
     /// why (what a campaign of it would skip before the robot moves).
@@ -375,6 +380,9 @@ enum PlanCommand {
         /// Cell configuration (default: the built-in paper cell).
         #[arg(long)]
         config: Option<PathBuf>,
+        /// As for `plan spheres`.
+        #[arg(long, default_value_t = selfcal::calib::selection::UNMODELLED_ERROR_MM)]
+        unmodelled_error_mm: f64,
     },
 }
 
@@ -499,18 +507,19 @@ fn run(out: &mut impl Write, command: Command) -> Result<ExitCode> {
             optimal,
             minutes,
             factorial,
+            unmodelled_error_mm,
         }) => plan_spheres(
             out,
             &path,
             config.as_deref(),
-            poses_per_sphere,
-            optimal,
-            minutes,
-            factorial,
+            SphereBudget::of(poses_per_sphere, optimal, minutes, factorial),
+            unmodelled_error_mm,
         ),
-        Command::Plan(PlanCommand::Check { file, config }) => {
-            plan_check(out, &file, config.as_deref())
-        }
+        Command::Plan(PlanCommand::Check {
+            file,
+            config,
+            unmodelled_error_mm,
+        }) => plan_check(out, &file, config.as_deref(), unmodelled_error_mm),
         Command::Config(ConfigCommand::Default) => {
             write!(out, "{DEFAULT_CONFIG_TOML}")?;
             Ok(ExitCode::SUCCESS)
@@ -1045,10 +1054,19 @@ fn print_plan_reach(
     out: &mut impl Write,
     config: &selfcal::config::Config,
     plan: &selfcal::campaign::plan_file::SweepPlan,
+    unmodelled_mm: f64,
 ) -> Result<bool> {
-    let mut settings = selfcal::campaign::CampaignSettings::from_config(config);
-    settings.plan = Some(plan.clone());
-    let (planned, _) = selfcal::campaign::Plan::compute(settings)?;
+    if !(unmodelled_mm.is_finite() && unmodelled_mm >= 0.0) {
+        anyhow::bail!(
+            "--unmodelled-error-mm {unmodelled_mm}: give the cell's unmodelled error, 0 or more millimetres"
+        );
+    }
+    let planned_of = |plan: &selfcal::campaign::plan_file::SweepPlan| {
+        let mut settings = selfcal::campaign::CampaignSettings::from_config(config);
+        settings.plan = Some(plan.clone());
+        selfcal::campaign::Plan::compute(settings).map(|(planned, _)| planned)
+    };
+    let planned = planned_of(plan)?;
     let unreachable = planned.unreachable();
     let time = planned.robot_time();
     let per_sphere = plan.spheres.each_ref().map(Vec::len);
@@ -1084,41 +1102,79 @@ fn print_plan_reach(
     }
     let columns = selfcal::calib::selection::design_columns(config)?;
     let design = selfcal::calib::selection::Design::new(config, &columns)?;
+    let whole = selfcal::campaign::plan_file::SweepPlan::from_grid(&config.process.sweep, None);
     writeln!(
         out,
         "information {:.1} nats on the {} parameters of the configured method (log-determinant of their covariance, prior over posterior; the configured grid's whole: {:.1})",
         design.information_of_plan(plan),
         columns.len(),
-        design.information_of_plan(&selfcal::campaign::plan_file::SweepPlan::from_grid(
-            &config.process.sweep,
-            None
-        ))
+        design.information_of_plan(&whole)
+    )?;
+    let accuracy = |plan| {
+        design
+            .predicted_accuracy(plan, unmodelled_mm)
+            .ok_or_else(|| anyhow::anyhow!("the plan's poses leave the fit's parameters unknown"))
+    };
+    let (ours, grid) = (accuracy(plan)?, accuracy(&whole)?);
+    writeln!(
+        out,
+        "predicted accuracy: validation mean {:.3} mm (the fit's parameters {:.3} mm beside the cell's unmodelled {:.3} mm, --unmodelled-error-mm)",
+        ours.mean_mm, ours.parameters_mm, ours.unmodelled_mm
+    )?;
+    writeln!(
+        out,
+        "the configured grid's whole, for comparison: {} poses, predicted robot time {:.1} min, validation mean {:.3} mm",
+        whole.len(),
+        planned_of(&whole)?.robot_time().total_s() / 60.0,
+        grid.mean_mm
     )?;
     Ok(unreachable.is_empty())
+}
+
+/// How `plan spheres` chooses its poses (its options exclude one another).
+enum SphereBudget {
+    /// The grid, or this many a sphere spread over it.
+    Grid(Option<usize>),
+    Optimal(usize),
+    Minutes(f64),
+    Factorial(FactorialArg),
+}
+
+impl SphereBudget {
+    fn of(
+        poses_per_sphere: Option<usize>,
+        optimal: Option<usize>,
+        minutes: Option<f64>,
+        factorial: Option<FactorialArg>,
+    ) -> Self {
+        match (optimal, minutes, factorial) {
+            (_, _, Some(fraction)) => Self::Factorial(fraction),
+            (_, Some(minutes), None) => Self::Minutes(minutes),
+            (Some(count), None, None) => Self::Optimal(count),
+            (None, None, None) => Self::Grid(poses_per_sphere),
+        }
+    }
 }
 
 fn plan_spheres(
     out: &mut impl Write,
     path: &Path,
     config: Option<&Path>,
-    poses_per_sphere: Option<usize>,
-    optimal: Option<usize>,
-    minutes: Option<f64>,
-    factorial: Option<FactorialArg>,
+    budget: SphereBudget,
+    unmodelled_mm: f64,
 ) -> Result<ExitCode> {
     use selfcal::calib::selection;
     let config = load_or_default(config)?;
-    selfcal::run::check_poses_per_sphere(poses_per_sphere, &config)?;
-    let plan = match (optimal, minutes) {
-        _ if factorial.is_some() => selection::factorial(
+    let plan = match budget {
+        SphereBudget::Factorial(fraction) => selection::factorial(
             &config,
-            match factorial {
-                Some(FactorialArg::TwoThirds) => selection::Fraction::TwoThirds,
-                Some(FactorialArg::Third) => selection::Fraction::Third,
-                _ => selection::Fraction::Whole,
+            match fraction {
+                FactorialArg::Whole => selection::Fraction::Whole,
+                FactorialArg::TwoThirds => selection::Fraction::TwoThirds,
+                FactorialArg::Third => selection::Fraction::Third,
             },
         )?,
-        (_, Some(minutes)) => {
+        SphereBudget::Minutes(minutes) => {
             if !(minutes.is_finite() && minutes > 0.0) {
                 anyhow::bail!("--minutes {minutes}: give a robot-time budget above 0");
             }
@@ -1134,7 +1190,7 @@ fn plan_spheres(
                 ),
             }
         }
-        (Some(count), None) => {
+        SphereBudget::Optimal(count) => {
             let started = std::time::Instant::now();
             let columns = selection::design_columns(&config)?;
             let chosen = selection::select(
@@ -1154,22 +1210,30 @@ fn plan_spheres(
             )?;
             chosen.plan
         }
-        (None, None) => selfcal::campaign::plan_file::SweepPlan::from_grid(
-            &config.process.sweep,
-            poses_per_sphere,
-        ),
+        SphereBudget::Grid(poses_per_sphere) => {
+            selfcal::run::check_poses_per_sphere(poses_per_sphere, &config)?;
+            selfcal::campaign::plan_file::SweepPlan::from_grid(
+                &config.process.sweep,
+                poses_per_sphere,
+            )
+        }
     };
     selfcal::campaign::plan_file::write_plan(path, &plan)?;
     write!(out, "wrote {}: ", path.display())?;
-    print_plan_reach(out, &config, &plan)?;
+    print_plan_reach(out, &config, &plan, unmodelled_mm)?;
     Ok(ExitCode::SUCCESS)
 }
 
-fn plan_check(out: &mut impl Write, path: &Path, config: Option<&Path>) -> Result<ExitCode> {
+fn plan_check(
+    out: &mut impl Write,
+    path: &Path,
+    config: Option<&Path>,
+    unmodelled_mm: f64,
+) -> Result<ExitCode> {
     let config = load_or_default(config)?;
     let plan = selfcal::campaign::plan_file::read_plan(path)?;
     write!(out, "{}: ", path.display())?;
-    Ok(if print_plan_reach(out, &config, &plan)? {
+    Ok(if print_plan_reach(out, &config, &plan, unmodelled_mm)? {
         ExitCode::SUCCESS
     } else {
         ExitCode::FAILURE

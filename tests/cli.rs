@@ -453,7 +453,24 @@ fn plan_spheres_factorial_writes_the_balanced_fraction_and_refuses_another_budge
         text.contains("160 poses (spheres 1, 2, 3: 54, 52, 54); 0 the robot cannot reach"),
         "{text}"
     );
-    assert!(selfcal(&["plan", "check", path_text]).status.success());
+    let check = selfcal(&["plan", "check", path_text]);
+    let text = String::from_utf8_lossy(&check.stdout);
+    assert!(check.status.success(), "{text}");
+    assert!(
+        text.contains("predicted accuracy: validation mean 0.4")
+            && text.contains("beside the cell's unmodelled 0.300 mm")
+            && text.contains("the configured grid's whole, for comparison: 1875 poses"),
+        "{text}"
+    );
+    let check = selfcal(&["plan", "check", path_text, "--unmodelled-error-mm", "0"]);
+    let text = String::from_utf8_lossy(&check.stdout);
+    assert!(
+        text.contains("beside the cell's unmodelled 0.000 mm"),
+        "{text}"
+    );
+    let check = selfcal(&["plan", "check", path_text, "--unmodelled-error-mm=-1"]);
+    assert!(!check.status.success());
+    assert!(String::from_utf8_lossy(&check.stderr).contains("--unmodelled-error-mm -1"));
     // One budget at a time.
     let out = selfcal(&[
         "plan",

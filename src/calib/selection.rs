@@ -26,6 +26,10 @@
 //! does: on the simulated real cell the whole factorial (241 poses, 12.6 minutes) calibrates as
 //! well as the full grid, its two-thirds fraction (160 poses, 9 minutes) within 6% of it over
 //! ten seeds (docs/PERFORMANCE.md, "Plans").
+//!
+//! [`Design::predicted_accuracy`] is what a plan is expected to validate at: the fit's
+//! covariance propagated to configurations spread like Table 4, beside the cell's unmodelled
+//! error, which no plan changes.
 
 use nalgebra::{DMatrix, Matrix3, Vector3};
 
@@ -99,6 +103,34 @@ pub struct Design {
     starts: [Start; 3],
     /// Fitted columns (the first unknowns; the centres and the rotation follow).
     columns: usize,
+    /// The TCP's sensitivity to the fitted columns at the configurations a prediction averages
+    /// over ([`PREDICTION_CONFIGURATIONS`] spread like Table 4), 3 x columns each.
+    validation: Vec<DMatrix<f64>>,
+}
+
+/// The validation error no parameter of the fit explains [mm], which no plan changes: on the
+/// simulated real cell, the full grid's validation mean (0.337 mm over seeds 1-5, 0.341 over
+/// 6-10) less its parameters' share (0.14 mm). A cell's own is measured once, by a full
+/// campaign validated with a tracker (`plan spheres --unmodelled-error-mm`).
+pub const UNMODELLED_ERROR_MM: f64 = 0.30;
+
+/// Configurations a predicted accuracy averages over: as many as the dry-run's validation,
+/// spread like Table 4, drawn with their own seed.
+const PREDICTION_CONFIGURATIONS: usize = 125;
+const PREDICTION_SEED: u64 = 1;
+
+/// What a calibration from a plan is predicted to validate at, before the robot moves: at each
+/// configuration the expected position error of the fitted model, `sqrt(u^2 + tr(J C J^T))`,
+/// the unmodelled error `u` beside the fit's covariance `C` (poses scattering
+/// [`DATA_SIGMA_MM`] an axis about their sphere) propagated through the configuration's
+/// sensitivity `J`; averaged over the configurations.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct PredictedAccuracy {
+    /// The predicted validation mean [mm].
+    pub mean_mm: f64,
+    /// The parameters' share alone: the mean of `sqrt(tr(J C J^T))` [mm].
+    pub parameters_mm: f64,
+    pub unmodelled_mm: f64,
 }
 
 impl Design {
@@ -125,12 +157,21 @@ impl Design {
                 "the prior information is not positive definite".into(),
             ));
         }
+        let validation = super::validate::validation_configurations(
+            &model,
+            PREDICTION_CONFIGURATIONS,
+            PREDICTION_SEED,
+        )
+        .iter()
+        .map(|q| fitted_sensitivity(&chassis, columns, q))
+        .collect();
         Ok(Self {
             candidates,
             blocks,
             prior,
             starts,
             columns: columns.len(),
+            validation,
         })
     }
 
@@ -139,21 +180,43 @@ impl Design {
         std::array::from_fn(|s| self.candidates.iter().filter(|c| c.sphere == s).count())
     }
 
-    /// The information the candidates `chosen` (sphere, index in the full grid) add on the
-    /// parameters (see [`Selection::information`]); those not reachable add nothing.
-    pub fn information_of(&self, chosen: &[(usize, usize)]) -> f64 {
-        let mut information = self.prior.clone();
-        for (k, c) in self.candidates.iter().enumerate() {
-            if chosen.contains(&(c.sphere, c.pose.index)) {
-                information += self.blocks[k].transpose() * &self.blocks[k];
-            }
-        }
-        self.information(&information)
-    }
-
     /// The information a plan's poses add (see [`Selection::information`]), each matched to
     /// the grid pose it is (a pose off the grid, or unreachable, adds nothing).
     pub fn information_of_plan(&self, plan: &SweepPlan) -> f64 {
+        self.information(&self.information_matrix_of_plan(plan))
+    }
+
+    /// The validation a calibration from `plan`'s poses is predicted to reach (see
+    /// [`PredictedAccuracy`]); `None` when the plan's information is singular.
+    pub fn predicted_accuracy(
+        &self,
+        plan: &SweepPlan,
+        unmodelled_mm: f64,
+    ) -> Option<PredictedAccuracy> {
+        let k = self.columns;
+        let covariance = covariance(&self.information_matrix_of_plan(plan))?
+            .view((0, 0), (k, k))
+            .clone_owned()
+            * DATA_SIGMA_MM.powi(2);
+        let n = self.validation.len().max(1) as f64;
+        let variances: Vec<f64> = self
+            .validation
+            .iter()
+            .map(|j| (j * &covariance * j.transpose()).trace().max(0.0))
+            .collect();
+        Some(PredictedAccuracy {
+            mean_mm: variances
+                .iter()
+                .map(|v| (unmodelled_mm.powi(2) + v).sqrt())
+                .sum::<f64>()
+                / n,
+            parameters_mm: variances.iter().map(|v| v.sqrt()).sum::<f64>() / n,
+            unmodelled_mm,
+        })
+    }
+
+    /// The prior's information plus each of `plan`'s poses' that is a reachable grid pose.
+    fn information_matrix_of_plan(&self, plan: &SweepPlan) -> DMatrix<f64> {
         let same = |a: &SweepPose, b: &SweepPose| {
             a.rotation
                 .iter()
@@ -161,17 +224,16 @@ impl Design {
                 .all(|(x, y)| (x - y).abs() < 1e-9)
                 && (a.arm_angle - b.arm_angle).abs() < 1e-9
         };
-        let chosen: Vec<(usize, usize)> = self
-            .candidates
-            .iter()
-            .filter(|c| {
-                plan.spheres[c.sphere]
-                    .iter()
-                    .any(|pose| same(pose, &c.pose))
-            })
-            .map(|c| (c.sphere, c.pose.index))
-            .collect();
-        self.information_of(&chosen)
+        let mut information = self.prior.clone();
+        for (k, c) in self.candidates.iter().enumerate() {
+            if plan.spheres[c.sphere]
+                .iter()
+                .any(|pose| same(pose, &c.pose))
+            {
+                information += self.blocks[k].transpose() * &self.blocks[k];
+            }
+        }
+        information
     }
 
     /// What `information` tells of the parameters beyond the prior: the log-determinant of
@@ -423,22 +485,29 @@ const CENTRES: usize = 9;
 /// A candidate's 3-row sensitivity: its TCP (base frame) against the columns, and against
 /// its sphere's centre (the residual is TCP minus centre).
 fn sensitivity(chassis: &RobotModel, columns: &[usize], candidate: &Candidate) -> DMatrix<f64> {
-    let full = chassis.parameter_jacobian(&candidate.joints);
     let k = columns.len();
     let mut block = DMatrix::zeros(3, k + CENTRES + 3);
-    for (c, &column) in columns.iter().enumerate() {
-        for r in 0..3 {
-            block[(r, c)] = if column < TOOL_COLUMN + 3 {
-                full[(r, column)]
-            } else {
-                0.0
-            };
-        }
-    }
+    block
+        .view_mut((0, 0), (3, k))
+        .copy_from(&fitted_sensitivity(chassis, columns, &candidate.joints));
     for r in 0..3 {
         block[(r, k + 3 * candidate.sphere + r)] = -1.0;
     }
     block
+}
+
+/// The TCP's sensitivity at `q` to the fitted `columns` (3 x columns): the geometry's and the
+/// tool's; the compliances and gear errors, whose sensitivity is a torque or an angle the
+/// planner does not model, have none here.
+fn fitted_sensitivity(chassis: &RobotModel, columns: &[usize], q: &JointVector) -> DMatrix<f64> {
+    let full = chassis.parameter_jacobian(q);
+    DMatrix::from_fn(3, columns.len(), |r, c| {
+        if columns[c] < TOOL_COLUMN + 3 {
+            full[(r, columns[c])]
+        } else {
+            0.0
+        }
+    })
 }
 
 /// The information before any pose: the prior on the columns, the plate's three distances
@@ -668,6 +737,37 @@ mod tests {
                 .iter()
                 .all(|p| levels(p).iter().sum::<i64>().rem_euclid(3) != 2)
         );
+    }
+
+    #[test]
+    fn the_predicted_accuracy_falls_with_the_poses_towards_the_unmodelled_error() {
+        let config = Config::paper_default().unwrap();
+        let design = Design::new(&config, &design_columns(&config).unwrap()).unwrap();
+        let grid = &config.process.sweep;
+        let predict =
+            |plan: &SweepPlan, unmodelled| design.predicted_accuracy(plan, unmodelled).unwrap();
+        let ten = predict(&SweepPlan::from_grid(grid, Some(10)), UNMODELLED_ERROR_MM);
+        let factorial = predict(&factorial(&config, Fraction::Whole).unwrap(), 0.3);
+        let whole = predict(&SweepPlan::from_grid(grid, None), UNMODELLED_ERROR_MM);
+        assert_eq!(ten.unmodelled_mm, UNMODELLED_ERROR_MM);
+        // The parameters' share at the design's scatter of 40 um a pose: measured on the
+        // simulated real cell, 10 a sphere validated at 0.665 mm, the whole grid at 0.337.
+        assert!((0.4..0.8).contains(&ten.parameters_mm), "{ten:?}");
+        assert!((0.05..0.25).contains(&whole.parameters_mm), "{whole:?}");
+        assert!(ten.parameters_mm > factorial.parameters_mm);
+        assert!(factorial.parameters_mm > whole.parameters_mm);
+        for p in [ten, factorial, whole] {
+            // Each configuration's error is the unmodelled and the parameters' in quadrature.
+            assert!(
+                p.mean_mm >= p.unmodelled_mm && p.mean_mm >= p.parameters_mm,
+                "{p:?}"
+            );
+            assert!(p.mean_mm <= p.unmodelled_mm + p.parameters_mm, "{p:?}");
+        }
+        // Without an unmodelled error the prediction is the parameters' share alone.
+        let bare = predict(&SweepPlan::from_grid(grid, None), 0.0);
+        assert!((bare.mean_mm - bare.parameters_mm).abs() < 1e-12);
+        assert!((bare.parameters_mm - whole.parameters_mm).abs() < 1e-12);
     }
 
     #[test]
