@@ -428,7 +428,9 @@ pub enum Route {
     /// No safe path from where the sweep is, but from the coupled start: the coupling is
     /// released and seated again, then these.
     FromCoupledStart(Vec<SweepPoint>),
-    /// No safe path from either: the straight move, which may fault.
+    /// No safe path from where the sweep is, and the straight move passes no joint limit (it
+    /// only nears a singularity, and usually succeeds) or the coupled start has no safe path
+    /// either: the straight move, which may fault.
     Straight(Vec<SweepPoint>),
 }
 
