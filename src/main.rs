@@ -988,6 +988,25 @@ fn dry_run(out: &mut impl Write, args: DryRunArgs) -> Result<ExitCode> {
     if args.no_calibrate {
         return Ok(ExitCode::SUCCESS);
     }
+    if args.resume.is_none() {
+        // What `selfcal plan check` would have promised for these poses, to read beside ours.
+        let plan = options.plan.clone().unwrap_or_else(|| {
+            selfcal::campaign::plan_file::SweepPlan::from_grid(
+                &options.config.process.sweep,
+                options.poses_per_sphere,
+            )
+        });
+        let columns = selfcal::calib::selection::design_columns(&options.config)?;
+        let design = selfcal::calib::selection::Design::new(&options.config, &columns)?;
+        let unmodelled = selfcal::calib::selection::UNMODELLED_ERROR_MM;
+        if let Some(predicted) = design.predicted_accuracy(&plan, unmodelled) {
+            writeln!(
+                out,
+                "  predicted fit   validation mean {:.3} mm for these poses before the robot moved (the fit's parameters {:.3} mm beside an unmodelled {unmodelled:.2} mm)",
+                predicted.mean_mm, predicted.parameters_mm
+            )?;
+        }
+    }
     let calibration = dry_run::calibrate_and_validate(&report)?;
     writeln!(out)?;
     print_fit(out, &calibration.ours)?;

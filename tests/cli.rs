@@ -462,6 +462,14 @@ fn plan_spheres_factorial_writes_the_balanced_fraction_and_refuses_another_budge
             && text.contains("the configured grid's whole, for comparison: 1875 poses"),
         "{text}"
     );
+    let mean_of = |text: &str, after: &str| {
+        text.split(after)
+            .nth(1)
+            .and_then(|rest| rest.split(" mm").next())
+            .map(str::to_owned)
+            .unwrap_or_else(|| panic!("{text}"))
+    };
+    let promised = mean_of(&text, "predicted accuracy: validation mean ");
     let check = selfcal(&["plan", "check", path_text, "--unmodelled-error-mm", "0"]);
     let text = String::from_utf8_lossy(&check.stdout);
     assert!(
@@ -471,6 +479,22 @@ fn plan_spheres_factorial_writes_the_balanced_fraction_and_refuses_another_budge
     let check = selfcal(&["plan", "check", path_text, "--unmodelled-error-mm=-1"]);
     assert!(!check.status.success());
     assert!(String::from_utf8_lossy(&check.stderr).contains("--unmodelled-error-mm -1"));
+    // The dry-run of the plan prints the same prediction before its calibration.
+    let run = dir.path().join("run");
+    let out = selfcal(&[
+        "dry-run",
+        "--plan",
+        path_text,
+        "--out",
+        run.to_str().unwrap(),
+    ]);
+    let text = String::from_utf8_lossy(&out.stdout);
+    assert!(out.status.success(), "{text}");
+    assert_eq!(
+        mean_of(&text, "  predicted fit   validation mean "),
+        promised
+    );
+    assert!(text.lines().any(|l| l.starts_with("ours ")), "{text}");
     // One budget at a time.
     let out = selfcal(&[
         "plan",
