@@ -370,7 +370,7 @@ enum PlanCommand {
         /// The cell's validation error no fitted parameter explains [mm], for the predicted
         /// accuracy (default: the simulated real cell's; measure your cell's with one full
         /// campaign validated by a tracker).
-        #[arg(long, default_value_t = selfcal::calib::selection::UNMODELLED_ERROR_MM)]
+        #[arg(long, default_value_t = selfcal::calib::selection::UNMODELLED_ERROR_MM, allow_hyphen_values = true, value_parser = millimetres)]
         unmodelled_error_mm: f64,
     },
     /// Checks a sphere plan file against the cell: which poses the robot cannot reach, and
@@ -381,7 +381,7 @@ enum PlanCommand {
         #[arg(long)]
         config: Option<PathBuf>,
         /// As for `plan spheres`.
-        #[arg(long, default_value_t = selfcal::calib::selection::UNMODELLED_ERROR_MM)]
+        #[arg(long, default_value_t = selfcal::calib::selection::UNMODELLED_ERROR_MM, allow_hyphen_values = true, value_parser = millimetres)]
         unmodelled_error_mm: f64,
     },
 }
@@ -431,6 +431,14 @@ fn number(text: &str) -> Result<f64, String> {
     text.trim()
         .parse()
         .map_err(|_| format!("`{}` is not a number", text.trim()))
+}
+
+/// A length of 0 mm or more (`--unmodelled-error-mm`).
+fn millimetres(text: &str) -> Result<f64, String> {
+    match number(text)? {
+        mm if mm.is_finite() && mm >= 0.0 => Ok(mm),
+        mm => Err(format!("{mm} mm: give 0 or more millimetres")),
+    }
 }
 
 fn main() -> ExitCode {
@@ -1075,11 +1083,6 @@ fn print_plan_reach(
     plan: &selfcal::campaign::plan_file::SweepPlan,
     unmodelled_mm: f64,
 ) -> Result<bool> {
-    if !(unmodelled_mm.is_finite() && unmodelled_mm >= 0.0) {
-        anyhow::bail!(
-            "--unmodelled-error-mm {unmodelled_mm}: give the cell's unmodelled error, 0 or more millimetres"
-        );
-    }
     let planned_of = |plan: &selfcal::campaign::plan_file::SweepPlan| {
         let mut settings = selfcal::campaign::CampaignSettings::from_config(config);
         settings.plan = Some(plan.clone());

@@ -478,7 +478,25 @@ fn plan_spheres_factorial_writes_the_balanced_fraction_and_refuses_another_budge
     );
     let check = selfcal(&["plan", "check", path_text, "--unmodelled-error-mm=-1"]);
     assert!(!check.status.success());
-    assert!(String::from_utf8_lossy(&check.stderr).contains("--unmodelled-error-mm -1"));
+    let error = String::from_utf8_lossy(&check.stderr);
+    assert!(
+        error.contains("--unmodelled-error-mm") && error.contains("-1 mm: give 0 or more"),
+        "{error}"
+    );
+    // Refused before anything is written.
+    let elsewhere = dir.path().join("never.toml");
+    let out = selfcal(&[
+        "plan",
+        "spheres",
+        "--factorial",
+        "third",
+        "--unmodelled-error-mm",
+        "nan",
+        "--out",
+        elsewhere.to_str().unwrap(),
+    ]);
+    assert!(!out.status.success());
+    assert!(!elsewhere.exists());
     // The dry-run of the plan prints the same prediction before its calibration.
     let run = dir.path().join("run");
     let out = selfcal(&[
