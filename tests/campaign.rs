@@ -34,8 +34,12 @@ fn options(poses: usize, scenario: Option<&str>, folder: &std::path::Path) -> Dr
 }
 
 fn run(poses: usize, scenario: Option<&str>, folder: &std::path::Path) -> DryRunReport {
-    let options = options(poses, scenario, folder);
-    dry_run::run(&options, &mut Quiet, Arc::new(AtomicBool::new(false)))
+    run_with(&options(poses, scenario, folder))
+}
+
+/// A dry-run of `options` to its end, never aborted.
+fn run_with(options: &DryRunOptions) -> DryRunReport {
+    dry_run::run(options, &mut Quiet, Arc::new(AtomicBool::new(false)))
         .unwrap_or_else(|e| panic!("{e}"))
 }
 
@@ -433,7 +437,7 @@ fn an_abort_request_decouples_and_goes_home() {
     assert_eq!(report.summary.recorded, 2);
     assert_decoupled_at_home(&report);
     // And a resumed run finishes the rest without repeating a pose.
-    let report = dry_run::run(&options, &mut Quiet, Arc::new(AtomicBool::new(false))).unwrap();
+    let report = run_with(&options);
     assert!(!report.summary.aborted);
     let recorded = check_recordings(&report);
     assert_eq!(recorded.len(), report.summary.recorded);
@@ -688,7 +692,7 @@ fn a_plan_file_records_exactly_its_poses_and_refuses_the_unreachable_before_the_
     let mut resumed = options.clone();
     resumed.plan = None;
     resumed.opening = selfcal::run::Opening::Resume;
-    let report = dry_run::run(&resumed, &mut Quiet, Arc::new(AtomicBool::new(false))).unwrap();
+    let report = run_with(&resumed);
     assert!(!report.summary.aborted);
     assert!(report.plan_origin.as_deref().unwrap().contains("plan.toml"));
     assert_eq!(report.summary.planned, 16);
@@ -845,7 +849,7 @@ fn the_predicted_robot_time_of_a_plan_is_the_dry_runs_within_five_percent() {
         let mut options = options(5, None, dir.path());
         options.poses_per_sphere = None;
         options.plan = Some(plan);
-        let report = dry_run::run(&options, &mut Quiet, Arc::new(AtomicBool::new(false))).unwrap();
+        let report = run_with(&options);
         assert_eq!(report.summary.faults, 0, "{name}: {:?}", report.summary);
         let (predicted, measured) = (report.predicted.total_s(), report.summary.robot_time_s);
         assert!(
@@ -872,7 +876,7 @@ poses_deg = [[0.0, -10.0, 0.0, 20.0], [10.0, 20.0, -20.0, 0.0]]
 ";
     let dir = tempfile::tempdir().unwrap();
     let options = plan_options(dir.path(), text);
-    let report = dry_run::run(&options, &mut Quiet, Arc::new(AtomicBool::new(false))).unwrap();
+    let report = run_with(&options);
     assert_eq!(report.summary.recorded, 7, "{:?}", report.summary);
     assert_eq!(report.summary.faults, 0, "{:?}", report.summary);
     assert_eq!(report.summary.recoveries, 0, "{:?}", report.summary);
@@ -902,7 +906,7 @@ fn a_coupled_move_is_reached_though_the_true_arm_cannot_take_the_nominal_arm_ang
     let dir = tempfile::tempdir().unwrap();
     let mut options = options(27, None, dir.path());
     options.seed = Some(2);
-    let report = dry_run::run(&options, &mut Quiet, Arc::new(AtomicBool::new(false))).unwrap();
+    let report = run_with(&options);
     assert_eq!(report.summary.faults, 0, "{:?}", report.summary);
     assert_eq!(report.summary.skipped, 0, "{:?}", report.summary);
     assert_eq!(report.summary.recorded, 81);

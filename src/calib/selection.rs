@@ -360,16 +360,8 @@ pub enum Fraction {
 /// residues modulo 3: each block of a 3^(4-1) design sees every pair of two axes' levels
 /// equally often, so a fraction stays balanced over the grid the way the full factorial is.
 pub fn factorial(config: &Config, fraction: Fraction) -> Result<SweepPlan, CalibError> {
-    let grid = &config.process.sweep;
-    let axes: [&[f64]; 4] = [
-        &grid.rotation_x,
-        &grid.rotation_y,
-        &grid.rotation_z,
-        &grid.arm_angle,
-    ];
     // Each axis's value -> its level, for the values the factorial keeps.
-    let level = |axis: usize, value: f64| -> Option<i64> {
-        let values = axes[axis];
+    let level = |values: &[f64], value: f64| -> Option<i64> {
         let n = values.len();
         let position = values.iter().position(|&v| v == value)?;
         if n < 3 {
@@ -387,16 +379,13 @@ pub fn factorial(config: &Config, fraction: Fraction) -> Result<SweepPlan, Calib
         Fraction::TwoThirds => &[0, 1],
         Fraction::Third => &[0],
     };
+    let axes = config.process.sweep.axes();
     let keep = |pose: &SweepPose| {
-        let levels: Option<Vec<i64>> = (0..4)
-            .map(|axis| {
-                let value = if axis < 3 {
-                    pose.rotation[axis]
-                } else {
-                    pose.arm_angle
-                };
-                level(axis, value)
-            })
+        let [x, y, z] = pose.rotation;
+        let levels: Option<Vec<i64>> = axes
+            .iter()
+            .zip([x, y, z, pose.arm_angle])
+            .map(|(values, value)| level(values, value))
             .collect();
         levels.is_some_and(|l| residues.contains(&l.iter().sum::<i64>().rem_euclid(3)))
     };

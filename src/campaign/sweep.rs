@@ -80,12 +80,7 @@ fn spread_cells(full: [usize; 4], limit: usize) -> Vec<[usize; 4]> {
 /// rotations, which keeps a reduced sweep as well conditioned as it can be), visited in the
 /// full serpentine's order so that consecutive poses stay close.
 pub fn ordered(grid: &SweepGrid, limit: Option<usize>) -> Vec<SweepPose> {
-    let axes: [&[f64]; 4] = [
-        &grid.rotation_x,
-        &grid.rotation_y,
-        &grid.rotation_z,
-        &grid.arm_angle,
-    ];
+    let axes = grid.axes();
     let full = axes.map(<[f64]>::len);
     let mut poses = Vec::with_capacity(grid.len());
     let mut forward = [true; 4];

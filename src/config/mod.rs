@@ -181,6 +181,16 @@ pub struct SweepGrid {
 }
 
 impl SweepGrid {
+    /// The four axes' values, in a pose's order: rotations about x, y, z, then the arm angle.
+    pub fn axes(&self) -> [&[f64]; 4] {
+        [
+            &self.rotation_x,
+            &self.rotation_y,
+            &self.rotation_z,
+            &self.arm_angle,
+        ]
+    }
+
     /// Poses per sphere.
     pub fn len(&self) -> usize {
         // Saturating: a hostile file's lists must not wrap their product to a small one.
