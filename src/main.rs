@@ -372,6 +372,13 @@ enum PlanCommand {
         /// campaign validated by a tracker).
         #[arg(long, default_value_t = selfcal::calib::selection::UNMODELLED_ERROR_MM, allow_hyphen_values = true, value_parser = millimetres)]
         unmodelled_error_mm: f64,
+        /// Each pose's recording [s], written into the plan (default: the configuration's
+        /// process.record_hold_s, the paper's 1 s). The fit uses a recording's mean joints,
+        /// valid from its first sample on a seated coupling: 0.25 s calibrates as 1 s does on
+        /// the simulated real cell (docs/PERFORMANCE.md, "Dwell times") and leaves a budget's
+        /// time to poses.
+        #[arg(long, allow_hyphen_values = true, value_parser = record_seconds)]
+        record_hold_s: Option<f64>,
     },
     /// Checks a sphere plan file against the cell: which poses the robot cannot reach, and
     /// why (what a campaign of it would skip before the robot moves).
@@ -438,6 +445,14 @@ fn millimetres(text: &str) -> Result<f64, String> {
     match number(text)? {
         mm if mm.is_finite() && mm >= 0.0 => Ok(mm),
         mm => Err(format!("{mm} mm: give 0 or more millimetres")),
+    }
+}
+
+fn record_seconds(text: &str) -> Result<f64, String> {
+    let (lo, hi) = selfcal::config::RECORD_HOLD_RANGE_S;
+    match number(text)? {
+        s if (lo..=hi).contains(&s) => Ok(s),
+        s => Err(format!("{s} s: give {lo} to {hi} s a pose")),
     }
 }
 
@@ -516,12 +531,14 @@ fn run(out: &mut impl Write, command: Command) -> Result<ExitCode> {
             minutes,
             factorial,
             unmodelled_error_mm,
+            record_hold_s,
         }) => plan_spheres(
             out,
             &path,
             config.as_deref(),
             SphereBudget::of(poses_per_sphere, optimal, minutes, factorial),
             unmodelled_error_mm,
+            record_hold_s,
         ),
         Command::Plan(PlanCommand::Check {
             file,
@@ -1114,6 +1131,13 @@ fn print_plan_reach(
         time.recouplings,
         time.recoupling_s
     )?;
+    if let Some(hold) = plan.record_hold_s {
+        writeln!(
+            out,
+            "each pose recorded {hold} s (the plan's record_hold_s; the configuration's {} s)",
+            config.process.record_hold_s
+        )?;
+    }
     for (key, reason) in &unreachable {
         writeln!(
             out,
@@ -1184,6 +1208,7 @@ fn plan_spheres(
     config: Option<&Path>,
     budget: SphereBudget,
     unmodelled_mm: f64,
+    record_hold_s: Option<f64>,
 ) -> Result<ExitCode> {
     use selfcal::calib::selection;
     let config = load_or_default(config)?;
@@ -1205,6 +1230,7 @@ fn plan_spheres(
                 &config,
                 60.0 * minutes,
                 minimum,
+                record_hold_s,
             )? {
                 Some((plan, _)) => plan,
                 None => anyhow::bail!(
@@ -1239,7 +1265,8 @@ fn plan_spheres(
                 poses_per_sphere,
             )
         }
-    };
+    }
+    .with_record_hold_s(record_hold_s)?;
     selfcal::campaign::plan_file::write_plan(path, &plan)?;
     write!(out, "wrote {}: ", path.display())?;
     print_plan_reach(out, &config, &plan, unmodelled_mm)?;

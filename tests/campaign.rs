@@ -58,6 +58,11 @@ fn mean_torque(samples: &[selfcal::control::Sample]) -> JointVector {
 /// Checks every recorded pose: 1000 samples 1 ms apart, at the record stiffness, and the true
 /// TCP of the recording on the true centre of its sphere. Returns the recorded keys.
 fn check_recordings(report: &DryRunReport) -> Vec<PoseKey> {
+    check_recordings_of(report, 1000)
+}
+
+/// [`check_recordings`] of a campaign recording `samples_per_pose` a pose.
+fn check_recordings_of(report: &DryRunReport, samples_per_pose: usize) -> Vec<PoseKey> {
     let store = Store::open(&report.store_path).unwrap();
     let cell = report
         .simulator
@@ -76,7 +81,7 @@ fn check_recordings(report: &DryRunReport) -> Vec<PoseKey> {
             .expect("a recorded pose has samples");
         // Up to 10% of a recording's cycles may be lost on the way; none is duplicated.
         assert!(
-            (900..=1000).contains(&samples.len()),
+            (samples_per_pose * 9 / 10..=samples_per_pose).contains(&samples.len()),
             "{key:?}: {} samples",
             samples.len()
         );
@@ -683,10 +688,12 @@ fn plan_options(folder: &std::path::Path, text: &str) -> DryRunOptions {
 #[test]
 fn a_plan_file_records_exactly_its_poses_and_refuses_the_unreachable_before_the_robot_moves() {
     let dir = tempfile::tempdir().unwrap();
-    let options = plan_options(dir.path(), PLAN);
+    let options = plan_options(dir.path(), &format!("record_hold_s = 0.4\n{PLAN}"));
     let plan = options.plan.clone().unwrap();
+    assert_eq!(plan.record_hold_s, Some(0.4));
     options.check_calibratable().unwrap();
-    // Aborted after two recordings, then resumed without the plan: it keeps its own.
+    // Aborted after two recordings, then resumed without the plan: it keeps its own poses
+    // and its own recording length.
     let report = run_aborted_after(&options, 2);
     assert!(report.plan_origin.as_deref().unwrap().contains("plan.toml"));
     let mut resumed = options.clone();
@@ -739,7 +746,7 @@ fn a_plan_file_records_exactly_its_poses_and_refuses_the_unreachable_before_the_
     .map(|&(sphere, index)| PoseKey { sphere, index })
     .collect();
     assert_eq!(order, in_plan_order, "recorded in the plan's order");
-    let recorded = check_recordings(&report);
+    let recorded = check_recordings_of(&report, 400);
     assert_eq!(recorded.len(), 14);
     // The calibration runs on the plan's poses.
     let calibrated = selfcal::calib::pipeline::calibrate_store(
@@ -760,12 +767,18 @@ fn a_campaign_resumed_with_another_sweep_than_its_own_is_refused() {
         dir.path(),
         &PLAN.replace("[-20.0, -20.0, 0.0, 10.0]", "[-20.0, -20.0, 0.0, 0.0]"),
     );
+    let shorter = plan_options(dir.path(), &format!("record_hold_s = 0.5\n{PLAN}"));
     let mut grid = options.clone();
     grid.plan = None;
     grid.poses_per_sphere = Some(5);
     for (options, stored, requested) in [
         (
             other,
+            "16 poses from the plan file",
+            "16 poses from the plan file",
+        ),
+        (
+            shorter,
             "16 poses from the plan file",
             "16 poses from the plan file",
         ),
@@ -781,6 +794,12 @@ fn a_campaign_resumed_with_another_sweep_than_its_own_is_refused() {
             "{error}"
         );
     }
+    let shorter = plan_options(dir.path(), &format!("record_hold_s = 0.5\n{PLAN}"));
+    let error = dry_run::run(&shorter, &mut Quiet, Arc::new(AtomicBool::new(false)))
+        .err()
+        .unwrap()
+        .to_string();
+    assert!(error.contains("recorded 0.5 s each"), "{error}");
     // A campaign of the grid refuses a plan.
     let grid_dir = tempfile::tempdir().unwrap();
     let grid = self::options(5, None, grid_dir.path());
@@ -843,6 +862,12 @@ fn the_predicted_robot_time_of_a_plan_is_the_dry_runs_within_five_percent() {
             selfcal::calib::selection::select(&config, &columns, 24, 5)
                 .unwrap()
                 .plan,
+        ),
+        (
+            "8 a sphere recorded 0.25 s each",
+            selfcal::campaign::plan_file::SweepPlan::from_grid(&config.process.sweep, Some(8))
+                .with_record_hold_s(Some(0.25))
+                .unwrap(),
         ),
     ] {
         let dir = tempfile::tempdir().unwrap();

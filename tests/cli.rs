@@ -397,6 +397,30 @@ fn plan_spheres_writes_a_plan_that_plan_check_and_dry_run_take() {
     assert!(!out.status.success());
 }
 
+/// `selfcal plan spheres ARGS --out PATH`, which must succeed: what it printed.
+fn plan_spheres(args: &[&str], path: &std::path::Path) -> String {
+    let mut all = vec!["plan", "spheres"];
+    all.extend_from_slice(args);
+    all.extend(["--out", path.to_str().unwrap()]);
+    let out = selfcal(&all);
+    let text = String::from_utf8_lossy(&out.stdout).into_owned();
+    assert!(
+        out.status.success(),
+        "{text} {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    text
+}
+
+/// The `predicted robot time N s` a plan's report gives [s].
+fn predicted_robot_time(text: &str) -> f64 {
+    text.split("predicted robot time ")
+        .nth(1)
+        .and_then(|rest| rest.split(' ').next())
+        .and_then(|s| s.parse().ok())
+        .unwrap_or_else(|| panic!("{text}"))
+}
+
 #[test]
 fn plan_spheres_for_a_robot_time_budget_predicts_within_it() {
     let dir = tempfile::tempdir().unwrap();
@@ -411,12 +435,7 @@ fn plan_spheres_for_a_robot_time_budget_predicts_within_it() {
     ]);
     let text = String::from_utf8_lossy(&out.stdout);
     assert!(out.status.success(), "{text}");
-    let predicted: f64 = text
-        .split("predicted robot time ")
-        .nth(1)
-        .and_then(|rest| rest.split(' ').next())
-        .and_then(|s| s.parse().ok())
-        .unwrap_or_else(|| panic!("{text}"));
+    let predicted = predicted_robot_time(&text);
     assert!(predicted <= 180.0 && predicted > 120.0, "{text}");
     for minutes in ["0.5", "0", "nan"] {
         let out = selfcal(&[
@@ -438,16 +457,7 @@ fn plan_spheres_factorial_writes_the_balanced_fraction_and_refuses_another_budge
     let dir = tempfile::tempdir().unwrap();
     let path = dir.path().join("plan.toml");
     let path_text = path.to_str().unwrap();
-    let out = selfcal(&[
-        "plan",
-        "spheres",
-        "--factorial",
-        "two-thirds",
-        "--out",
-        path_text,
-    ]);
-    let text = String::from_utf8_lossy(&out.stdout);
-    assert!(out.status.success(), "{text}");
+    let text = plan_spheres(&["--factorial", "two-thirds"], &path);
     // Sphere 2 reaches 52 of its 54 (joint 5 beyond its limit at two).
     assert!(
         text.contains("160 poses (spheres 1, 2, 3: 54, 52, 54); 0 the robot cannot reach"),
@@ -526,4 +536,52 @@ fn plan_spheres_factorial_writes_the_balanced_fraction_and_refuses_another_budge
     ]);
     assert!(!out.status.success());
     assert!(String::from_utf8_lossy(&out.stderr).contains("--factorial"));
+}
+
+#[test]
+fn plan_spheres_writes_its_own_recording_length_and_the_whole_factorial_fits_ten_minutes() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("plan.toml");
+    let path_text = path.to_str().unwrap();
+    let text = plan_spheres(&["--factorial", "whole", "--record-hold-s", "0.25"], &path);
+    assert!(
+        text.contains("241 poses")
+            && text.contains("recording 60.2 s")
+            && text.contains(
+                "each pose recorded 0.25 s (the plan's record_hold_s; the configuration's 1 s)"
+            ),
+        "{text}"
+    );
+    // Issue 24's ten-minute plan: the balanced design with the measured recording length.
+    assert!(predicted_robot_time(&text) < 600.0, "{text}");
+    let file = std::fs::read_to_string(&path).unwrap();
+    assert!(file.contains("\nrecord_hold_s = 0.25\n"), "{file}");
+    let check = selfcal(&["plan", "check", path_text]);
+    let checked = String::from_utf8_lossy(&check.stdout);
+    assert!(check.status.success(), "{checked}");
+    assert_eq!(predicted_robot_time(&checked), predicted_robot_time(&text));
+    assert!(checked.contains("each pose recorded 0.25 s"), "{checked}");
+    // Without it, the paper's 1 s a pose: three minutes longer.
+    let paper_text = plan_spheres(&["--factorial", "whole"], &dir.path().join("paper.toml"));
+    assert!(!paper_text.contains("each pose recorded"), "{paper_text}");
+    let saved = predicted_robot_time(&paper_text) - predicted_robot_time(&text);
+    assert!((saved - 241.0 * 0.75).abs() < 0.2, "{saved}");
+    for hold in ["0", "0.001", "-1", "nan", "601"] {
+        let never = dir.path().join("never.toml");
+        let out = selfcal(&[
+            "plan",
+            "spheres",
+            "--record-hold-s",
+            hold,
+            "--out",
+            never.to_str().unwrap(),
+        ]);
+        let error = String::from_utf8_lossy(&out.stderr);
+        assert!(!out.status.success(), "{hold}");
+        assert!(
+            error.contains("--record-hold-s") && error.contains("give 0.01 to 600 s"),
+            "{hold}: {error}"
+        );
+        assert!(!never.exists());
+    }
 }

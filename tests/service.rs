@@ -480,10 +480,11 @@ fn a_plan_pushed_over_the_api_records_exactly_its_poses_and_refuses_the_unreacha
     let (campaign, refused) = runtime.block_on(async {
         let mut client = connect(&address, None).await;
         // Plans that are not plans: refused whole, naming the pose, before anything starts.
-        for (poses, poses_per_sphere, why) in [
+        for (poses, poses_per_sphere, record_hold_s, why) in [
             (
                 vec![plan_pose(4, [0.0; 4])],
                 0,
+                None,
                 "pose 1: sphere 4, but the cell's spheres are 1, 2 and 3",
             ),
             (
@@ -492,20 +493,30 @@ fn a_plan_pushed_over_the_api_records_exactly_its_poses_and_refuses_the_unreacha
                     plan_pose(2, [0.0, f64::NAN, 0.0, 0.0]),
                 ],
                 0,
+                None,
                 "pose 2 (sphere 2): its rotation about y is not a number",
             ),
             (
                 vec![plan_pose(1, [0.0, 0.0, 0.0, 200.0])],
                 0,
+                None,
                 "beyond +-180 deg",
             ),
-            (plan.clone(), 5, "a plan and poses_per_sphere"),
+            (plan.clone(), 5, None, "a plan and poses_per_sphere"),
+            (
+                plan.clone(),
+                0,
+                Some(0.001),
+                "a recording of 0.001 s a pose: give 0.01 to 600 s",
+            ),
+            (Vec::new(), 5, Some(0.5), "record_hold_s without a plan"),
         ] {
             let refused = client
                 .start_campaign(StartCampaignRequest {
                     new_campaign: true,
                     poses_per_sphere,
                     plan: poses,
+                    record_hold_s,
                 })
                 .await
                 .unwrap_err();
@@ -565,7 +576,11 @@ fn a_plan_pushed_over_the_api_records_exactly_its_poses_and_refuses_the_unreacha
         .join("campaign.sqlite");
     let store = Store::open_read_only(&store_path).unwrap();
     assert_eq!(
-        store.campaign_plan_source().unwrap().as_deref(),
+        store
+            .campaign_plan()
+            .unwrap()
+            .map(|plan| plan.origin)
+            .as_deref(),
         Some("the plan pushed over the API")
     );
     let rows = store.poses().unwrap();
@@ -606,11 +621,15 @@ fn a_plan_pushed_over_the_api_records_exactly_its_poses_and_refuses_the_unreacha
             assert_eq!(row.reason.as_deref(), Some(refused[0].reason.as_str()));
         }
     }
-    // `selfcal ctl start --plan FILE` reads a plan file and pushes it the same way.
+    // Every recording as long as the configured 1 s.
+    let recorded = rows[0].planned.key;
+    assert_eq!(store.samples(recorded).unwrap().unwrap().len(), 1000);
+    // `selfcal ctl start --plan FILE` reads a plan file and pushes it the same way, its
+    // recording length too.
     let file = dir.path().join("plan.toml");
     std::fs::write(
         &file,
-        "[[sphere]]\nsphere = 2\nposes_deg = [[0.0, -10.0, 0.0, 20.0], [0.0, 0.0, 0.0, 170.0]]\n",
+        "record_hold_s = 0.3\n[[sphere]]\nsphere = 2\nposes_deg = [[0.0, -10.0, 0.0, 20.0], [0.0, 0.0, 0.0, 170.0]]\n",
     )
     .unwrap();
     let ctl = |args: &[&str]| {
@@ -633,6 +652,32 @@ fn a_plan_pushed_over_the_api_records_exactly_its_poses_and_refuses_the_unreacha
             && text.contains("sphere 2 pose_index 1: unreachable: joint 2 would be at"),
         "{text}"
     );
+    let campaign = text
+        .strip_prefix("campaign ")
+        .and_then(|rest| rest.split_once(' '))
+        .map(|(name, _)| name.to_owned())
+        .unwrap();
+    runtime.block_on(async {
+        let mut client = connect(&address, None).await;
+        idle_with(&mut client, "complete", Duration::from_secs(120)).await;
+    });
+    let store = Store::open_read_only(
+        &dir.path()
+            .join("campaigns")
+            .join(&campaign)
+            .join("campaign.sqlite"),
+    )
+    .unwrap();
+    assert_eq!(
+        store.campaign_plan().unwrap().unwrap().record_hold_s,
+        Some(0.3)
+    );
+    let recorded = selfcal::store::PoseKey {
+        sphere: 1,
+        index: 0,
+    };
+    assert_eq!(store.poses().unwrap()[0].status, PoseStatus::Recorded);
+    assert_eq!(store.samples(recorded).unwrap().unwrap().len(), 300);
     // A file that is not a plan never reaches the daemon.
     std::fs::write(&file, "[[sphere]]\nsphere = 2\nposes_deg = [[0.0, 0.0]]\n").unwrap();
     let out = ctl(&["start", "--new", "--plan", file.to_str().unwrap()]);

@@ -334,6 +334,7 @@ pub fn select(
         plan: SweepPlan {
             origin: format!("a D-optimal selection of {count} poses from the grid"),
             spheres,
+            record_hold_s: None,
         },
         columns: columns.to_vec(),
         candidates: per_sphere,
@@ -395,6 +396,7 @@ pub fn factorial(config: &Config, fraction: Fraction) -> Result<SweepPlan, Calib
     Ok(SweepPlan {
         origin: format!("a three-level factorial of the grid ({fraction:?})"),
         spheres,
+        record_hold_s: None,
     })
 }
 

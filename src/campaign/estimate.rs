@@ -157,16 +157,21 @@ fn leg_duration(
 }
 
 /// The configured grid's largest spread (the same count on every sphere, at least `minimum`)
-/// whose plan takes at most `budget_s` of robot time, and its time; `None` when even
-/// `minimum` a sphere takes longer. The time grows with the count (more poses, each as far
-/// from the last or nearer), so a bisection finds it.
+/// whose plan takes at most `budget_s` of robot time, each pose recorded `record_hold_s`
+/// (`None`: as configured), and its time; `None` when even `minimum` a sphere takes longer.
+/// The time grows with the count (more poses, each as far from the last or nearer), so a
+/// bisection finds it.
 pub fn largest_spread_within(
     config: &crate::config::Config,
     budget_s: f64,
     minimum: usize,
+    record_hold_s: Option<f64>,
 ) -> Result<Option<(super::plan_file::SweepPlan, RobotTime)>, super::CampaignError> {
     let timed = |per_sphere: usize| -> Result<_, super::CampaignError> {
-        let plan = super::plan_file::SweepPlan::from_grid(&config.process.sweep, Some(per_sphere));
+        let plan = super::plan_file::SweepPlan {
+            record_hold_s,
+            ..super::plan_file::SweepPlan::from_grid(&config.process.sweep, Some(per_sphere))
+        };
         let mut settings = super::CampaignSettings::from_config(config);
         settings.plan = Some(plan.clone());
         let (planned, _) = Plan::compute(settings)?;
@@ -234,5 +239,28 @@ mod tests {
         assert_eq!((one.poses, one.spheres), (5, 1));
         assert_eq!(RobotTime::default().per_pose_s(), None);
         assert_eq!(RobotTime::default().per_sphere_s(), None);
+    }
+
+    #[test]
+    fn a_plans_own_recording_length_is_what_it_is_timed_with() {
+        let config = Config::paper_default().unwrap();
+        let grid = SweepPlan::from_grid(&config.process.sweep, Some(5));
+        let paper = predicted(&config, Some(grid.clone()));
+        let short = predicted(&config, Some(grid.with_record_hold_s(Some(0.25)).unwrap()));
+        assert_eq!(config.process.record_hold_s, 1.0);
+        assert_eq!(short.recording_s, 15.0 * 0.25);
+        let saved = paper.total_s() - short.total_s();
+        assert!((saved - 15.0 * 0.75).abs() < 1e-9, "{saved}");
+        // A budget buys more poses with shorter recordings.
+        let within = |hold| {
+            largest_spread_within(&config, 150.0, 5, hold)
+                .unwrap()
+                .unwrap()
+        };
+        let (paper, paper_time) = within(None);
+        let (short, short_time) = within(Some(0.25));
+        assert_eq!(short.record_hold_s, Some(0.25));
+        assert!(short.len() > paper.len(), "{} {}", short.len(), paper.len());
+        assert!(paper_time.total_s() <= 150.0 && short_time.total_s() <= 150.0);
     }
 }

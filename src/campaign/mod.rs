@@ -345,7 +345,13 @@ impl Plan {
     }
 
     /// Plans the campaign without a store (to check a plan): the plan and its poses' rows.
-    pub fn compute(settings: CampaignSettings) -> Result<(Self, Vec<PlannedPose>), CampaignError> {
+    pub fn compute(
+        mut settings: CampaignSettings,
+    ) -> Result<(Self, Vec<PlannedPose>), CampaignError> {
+        // A plan's own recording length is the campaign's, its estimate's and its resume's.
+        if let Some(hold) = settings.plan.as_ref().and_then(|plan| plan.record_hold_s) {
+            settings.process.record_hold_s = hold;
+        }
         let (_, config) = settings
             .model
             .arm_angle(&settings.process.home_joints)

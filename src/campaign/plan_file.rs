@@ -4,6 +4,9 @@
 //! paper's `getPose()`).
 //!
 //! ```toml
+//! # Optional: how long each pose is held and recorded [s] (default: the configuration's
+//! # process.record_hold_s).
+//! record_hold_s = 0.25
 //! # Each pose: rotations of the coupling about the base x, y, z axes and the arm angle [deg],
 //! # applied to the sphere's approach orientation; recorded in the order given.
 //! [[sphere]]
@@ -17,13 +20,18 @@
 //! cell does not have) is refused whole, naming the pose; a pose the robot cannot reach (a
 //! joint limit, a singularity margin) is refused on its own, stored as skipped with its reason
 //! before the robot moves.
+//!
+//! A plan may set its own recording length: the pose's mean joints are what the fit uses, and
+//! a seated coupling holds the TCP on the sphere's centre from the recording's first sample,
+//! so its length only averages the encoders' noise (docs/PERFORMANCE.md, "Dwell times"). A
+//! plan for a robot-time budget spends that time on poses rather than on the paper's 1 s.
 
 use std::path::Path;
 
 use serde::{Deserialize, Serialize};
 
 use super::sweep::{self, SweepPose};
-use crate::config::SweepGrid;
+use crate::config::{RECORD_HOLD_RANGE_S, SweepGrid};
 use crate::store::{PlannedPose, PoseKey, PoseRow};
 
 /// The most poses a sphere's plan may have: 16 times the paper's grid, hours of robot time.
@@ -54,6 +62,9 @@ pub struct SweepPlan {
     /// keeps it with the campaign.
     pub origin: String,
     pub spheres: [Vec<SweepPose>; 3],
+    /// How long each pose is held and recorded [s]; `None`: the configured
+    /// `process.record_hold_s`.
+    pub record_hold_s: Option<f64>,
 }
 
 /// One pose as a plan gives it: 1-based sphere, rotations about the base axes and arm angle
@@ -123,6 +134,27 @@ impl SweepPlan {
         Ok(Self {
             origin: origin.to_owned(),
             spheres,
+            record_hold_s: None,
+        })
+    }
+
+    /// The plan with each pose held and recorded for `record_hold_s` (`None`: as configured);
+    /// refused outside [`RECORD_HOLD_RANGE_S`].
+    pub fn with_record_hold_s(self, record_hold_s: Option<f64>) -> Result<Self, PlanError> {
+        if let Some(hold) = record_hold_s {
+            let (lo, hi) = RECORD_HOLD_RANGE_S;
+            if !(lo..=hi).contains(&hold) {
+                return Err(PlanError::Invalid {
+                    origin: self.origin,
+                    message: format!(
+                        "a recording of {hold} s a pose: give {lo} to {hi} s (at least 10 samples at 1 kHz)"
+                    ),
+                });
+            }
+        }
+        Ok(Self {
+            record_hold_s,
+            ..self
         })
     }
 
@@ -137,12 +169,13 @@ impl SweepPlan {
         Self {
             origin: "the configured grid".to_owned(),
             spheres: [poses.clone(), poses.clone(), poses],
+            record_hold_s: None,
         }
     }
 
     /// The plan a store holds, from its pose rows (in sphere and index order) and the origin
-    /// it keeps.
-    pub fn from_rows(origin: &str, rows: &[PoseRow]) -> Self {
+    /// and recording length it keeps.
+    pub fn from_rows(origin: &str, record_hold_s: Option<f64>, rows: &[PoseRow]) -> Self {
         let mut spheres: [Vec<SweepPose>; 3] = Default::default();
         for row in rows.iter().filter(|row| row.planned.key.sphere < 3) {
             spheres[row.planned.key.sphere].push(SweepPose {
@@ -157,6 +190,7 @@ impl SweepPlan {
         Self {
             origin: origin.to_owned(),
             spheres,
+            record_hold_s,
         }
     }
 
@@ -202,6 +236,9 @@ impl SweepPlan {
 #[derive(Debug, Default, Deserialize, Serialize)]
 #[serde(deny_unknown_fields)]
 struct RawPlan {
+    // Before the [[sphere]] tables: TOML writes a table's plain values first.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    record_hold_s: Option<f64>,
     #[serde(default)]
     sphere: Vec<RawSphere>,
 }
@@ -213,11 +250,12 @@ struct RawSphere {
     poses_deg: Vec<Vec<f64>>,
 }
 
-const HEADER: &str = "# A sphere plan (docs/CALIBRATION.md, \"Plans\"): per sphere, the poses in the order they are\n# recorded, each [rotation about the base x, y, z, arm angle] in degrees, applied to the\n# sphere's approach orientation.\n";
+const HEADER: &str = "# A sphere plan (docs/CALIBRATION.md, \"Plans\"): per sphere, the poses in the order they are\n# recorded, each [rotation about the base x, y, z, arm angle] in degrees, applied to the\n# sphere's approach orientation; record_hold_s, when given, is each pose's recording [s].\n";
 
 /// Writes `plan` to `path` (whole, through a temporary file).
 pub fn write_plan(path: &Path, plan: &SweepPlan) -> Result<(), PlanError> {
     let raw = RawPlan {
+        record_hold_s: plan.record_hold_s,
         sphere: plan
             .spheres
             .iter()
@@ -292,7 +330,7 @@ pub fn parse_plan(origin: &str, text: &str) -> Result<SweepPlan, PlanError> {
             });
         }
     }
-    SweepPlan::from_poses(origin, poses)
+    SweepPlan::from_poses(origin, poses)?.with_record_hold_s(raw.record_hold_s)
 }
 
 #[cfg(test)]
@@ -309,6 +347,12 @@ mod tests {
         let path = dir.path().join("plan.toml");
         write_plan(&path, &plan).unwrap();
         let back = read_plan(&path).unwrap();
+        assert_eq!(back.record_hold_s, None);
+        assert!(
+            !std::fs::read_to_string(&path)
+                .unwrap()
+                .contains("record_hold_s =")
+        );
         assert_eq!(back.spheres.each_ref().map(Vec::len), [27; 3]);
         for (a, b) in back.poses().zip(plan.poses()) {
             assert_eq!(a.sphere, b.sphere);
@@ -322,6 +366,27 @@ mod tests {
                 .iter()
                 .enumerate()
                 .all(|(k, p)| p.index == k)
+        );
+    }
+
+    #[test]
+    fn a_plans_recording_length_round_trips_through_its_file() {
+        let plan = SweepPlan::from_grid(&grid(), Some(5))
+            .with_record_hold_s(Some(0.25))
+            .unwrap();
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("plan.toml");
+        write_plan(&path, &plan).unwrap();
+        let text = std::fs::read_to_string(&path).unwrap();
+        assert!(text.contains("\nrecord_hold_s = 0.25\n"), "{text}");
+        let back = read_plan(&path).unwrap();
+        assert_eq!(back.record_hold_s, Some(0.25));
+        assert_eq!(back.len(), 15);
+        let text =
+            "record_hold_s = 2.0\n[[sphere]]\nsphere = 1\nposes_deg = [[0.0, 0.0, 0.0, 0.0]]\n";
+        assert_eq!(
+            parse_plan("the plan", text).unwrap().record_hold_s,
+            Some(2.0)
         );
     }
 
@@ -355,7 +420,9 @@ mod tests {
 
     #[test]
     fn the_store_gives_back_the_plan_it_was_given() {
-        let plan = SweepPlan::from_grid(&grid(), Some(9));
+        let plan = SweepPlan::from_grid(&grid(), Some(9))
+            .with_record_hold_s(Some(0.5))
+            .unwrap();
         let rows: Vec<PoseRow> = plan
             .planned_poses()
             .into_iter()
@@ -367,7 +434,7 @@ mod tests {
                 reason: None,
             })
             .collect();
-        assert_eq!(SweepPlan::from_rows(&plan.origin, &rows), plan);
+        assert_eq!(SweepPlan::from_rows(&plan.origin, Some(0.5), &rows), plan);
     }
 
     fn refused(text: &str) -> String {
@@ -409,6 +476,22 @@ mod tests {
             (
                 "[[group]]\nq_deg = [[0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]]\n",
                 "it is a tracker plan",
+            ),
+            (
+                "record_hold_s = 0.001\n[[sphere]]\nsphere = 1\nposes_deg = [[0.0, 0.0, 0.0, 0.0]]\n",
+                "a recording of 0.001 s a pose: give 0.01 to 600 s",
+            ),
+            (
+                "record_hold_s = nan\n[[sphere]]\nsphere = 1\nposes_deg = [[0.0, 0.0, 0.0, 0.0]]\n",
+                "a recording of NaN s a pose",
+            ),
+            (
+                "record_hold_s = -1.0\n[[sphere]]\nsphere = 1\nposes_deg = [[0.0, 0.0, 0.0, 0.0]]\n",
+                "a recording of -1 s a pose",
+            ),
+            (
+                "record_hold_s = 1000.0\n[[sphere]]\nsphere = 1\nposes_deg = [[0.0, 0.0, 0.0, 0.0]]\n",
+                "a recording of 1000 s a pose",
             ),
         ] {
             let message = refused(text);

@@ -127,6 +127,10 @@ pub const MAX_RETRIES: u32 = 100;
 /// that size takes about two days of robot time).
 pub const MAX_SWEEP_POSES: usize = 10_000;
 
+/// The shortest and longest recording of a pose [s]: at least 10 samples at 1 kHz for a mean
+/// and a deviation; beyond 10 minutes a pose is not a recording but a stall.
+pub const RECORD_HOLD_RANGE_S: (f64, f64) = (0.01, 600.0);
+
 /// Algorithm 2's parameters, in SI-with-millimetres units.
 #[derive(Clone, Debug)]
 pub struct ProcessConfig {
@@ -859,11 +863,10 @@ fn resolve_process(
         )?,
         move_stiffness: stiffness(&p.move_stiffness_n_per_m, "move_stiffness_n_per_m")?,
         record_stiffness: stiffness(&p.record_stiffness_n_per_m, "record_stiffness_n_per_m")?,
-        // At least 10 samples at 1 kHz for a mean and a deviation.
         record_hold_s: source.plausible(
             &p.record_hold_s,
             "process.record_hold_s",
-            (0.01, 600.0),
+            RECORD_HOLD_RANGE_S,
             "s",
         )?,
         record_rate_hz: record_rate,

@@ -23,7 +23,9 @@ use crate::campaign::{CampaignError, CampaignSettings, Plan};
 use crate::config::Config;
 use crate::control::LoopSettings;
 use crate::sim::{Scenario, ScenarioError, SimError};
-use crate::store::{CampaignStatus, Contents, EventKind, STORE_FILE, Store, StoreError};
+use crate::store::{
+    CampaignPlan, CampaignStatus, Contents, EventKind, STORE_FILE, Store, StoreError,
+};
 
 pub use backend::{AnyBackend, backend_from_config, scenario_of, simulator_of};
 
@@ -254,8 +256,12 @@ pub fn open_store(
     // A resumed campaign runs in the cell it was started in, with its own sweep.
     let (stored_scenario, poses_per_sphere, plan) = if stored_seed.is_some() {
         let stored = store.campaign_poses_per_sphere()?;
-        let stored_plan = match store.campaign_plan_source()? {
-            Some(origin) => Some(SweepPlan::from_rows(&origin, &store.poses()?)),
+        let stored_plan = match store.campaign_plan()? {
+            Some(stored) => Some(SweepPlan::from_rows(
+                &stored.origin,
+                stored.record_hold_s,
+                &store.poses()?,
+            )),
             None => None,
         };
         check_same_sweep(
@@ -280,7 +286,11 @@ pub fn open_store(
         poses_per_sphere,
         plan.as_ref()
             .zip(planned.as_deref())
-            .map(|(plan, poses)| (plan.origin.as_str(), poses)),
+            .map(|(plan, poses)| CampaignPlan {
+                origin: &plan.origin,
+                record_hold_s: plan.record_hold_s,
+                poses,
+            }),
         &scenario_text,
         &config.text,
         &centres,
@@ -318,7 +328,14 @@ fn check_same_sweep(
     requested: (Option<usize>, Option<&SweepPlan>),
 ) -> Result<(), RunError> {
     let describe = |(poses, plan): (Option<usize>, Option<&SweepPlan>)| match (poses, plan) {
-        (_, Some(plan)) => format!("{} poses from {}", plan.len(), plan.origin),
+        (_, Some(plan)) => match plan.record_hold_s {
+            Some(hold) => format!(
+                "{} poses from {}, recorded {hold} s each",
+                plan.len(),
+                plan.origin
+            ),
+            None => format!("{} poses from {}", plan.len(), plan.origin),
+        },
         (Some(n), None) => format!("{n} poses per sphere"),
         (None, None) => "the full grid".to_owned(),
     };
@@ -336,7 +353,10 @@ fn check_same_sweep(
                 requested,
             })
         }
-        ((_, Some(stored)), (None, Some(requested))) if stored.spheres != requested.spheres => {
+        ((_, Some(stored)), (None, Some(requested)))
+            if stored.spheres != requested.spheres
+                || stored.record_hold_s != requested.record_hold_s =>
+        {
             Err(mismatch())
         }
         ((_, None), (_, Some(_))) | ((_, Some(_)), (Some(_), _)) => Err(mismatch()),

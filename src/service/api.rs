@@ -182,11 +182,17 @@ fn bearer_token(value: &str) -> Option<&str> {
 /// The plan of a StartCampaign request, checked whole: `None` when it has none.
 fn pushed_plan(
     poses: &[PlanPose],
+    record_hold_s: Option<f64>,
     poses_per_sphere: usize,
     calibrate: bool,
 ) -> Result<Option<SweepPlan>, RpcStatus> {
     if poses.is_empty() {
-        return Ok(None);
+        return match record_hold_s {
+            Some(_) => Err(RpcStatus::invalid_argument(
+                "record_hold_s without a plan: it sets a plan's recording length (the grid's is the daemon's process.record_hold_s)",
+            )),
+            None => Ok(None),
+        };
     }
     if poses_per_sphere > 0 {
         return Err(RpcStatus::invalid_argument(
@@ -201,6 +207,7 @@ fn pushed_plan(
             arm_angle: pose.arm_angle,
         }),
     )
+    .and_then(|plan| plan.with_record_hold_s(record_hold_s))
     .map_err(|e| RpcStatus::invalid_argument(e.to_string()))?;
     if calibrate {
         crate::run::check_plan_calibratable(&plan).map_err(|e| {
@@ -238,7 +245,12 @@ impl Cell for Api {
                  ask for more, or set service.calibrate = false to record only"
             )));
         }
-        let plan = pushed_plan(&request.plan, asked, config.service.calibrate)?;
+        let plan = pushed_plan(
+            &request.plan,
+            request.record_hold_s,
+            asked,
+            config.service.calibrate,
+        )?;
         // A campaign cannot start on a robot that is not there: it would fail its first motion.
         if self.shared.loop_stalled.load(Ordering::Relaxed) {
             return Err(RpcStatus::unavailable(

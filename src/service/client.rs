@@ -199,11 +199,14 @@ pub fn run(
         .build()
         .map_err(ClientError::Runtime)?;
     // A plan file that is not one is refused before the daemon is asked.
-    let plan = match &command {
+    let (plan, record_hold_s) = match &command {
         CtlCommand::Start {
             plan: Some(path), ..
-        } => plan_poses(&crate::campaign::plan_file::read_plan(path)?),
-        _ => Vec::new(),
+        } => {
+            let plan = crate::campaign::plan_file::read_plan(path)?;
+            (plan_poses(&plan), plan.record_hold_s)
+        }
+        _ => (Vec::new(), None),
     };
     runtime.block_on(async {
         let mut client = connect(address, token).await?;
@@ -223,6 +226,7 @@ pub fn run(
                         new_campaign,
                         poses_per_sphere: poses_per_sphere.unwrap_or(0),
                         plan,
+                        record_hold_s,
                     })
                     .await?
                     .into_inner();

@@ -78,6 +78,23 @@ pub struct PlannedPose {
     pub arm_angle: f64,
 }
 
+/// A campaign's plan as [`Store::begin_campaign`] takes it.
+#[derive(Clone, Copy, Debug)]
+pub struct CampaignPlan<'a> {
+    /// Where it came from ("the plan file x.toml").
+    pub origin: &'a str,
+    /// Each pose's recording [s]; `None`: the configured one.
+    pub record_hold_s: Option<f64>,
+    pub poses: &'a [PlannedPose],
+}
+
+/// What a store keeps of its campaign's plan beside the poses.
+#[derive(Clone, Debug, PartialEq)]
+pub struct StoredPlan {
+    pub origin: String,
+    pub record_hold_s: Option<f64>,
+}
+
 /// Per-pose statistics of a recording.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct PoseSummary {
@@ -148,6 +165,12 @@ CREATE TABLE IF NOT EXISTS campaign (
 CREATE TABLE IF NOT EXISTS campaign_plan (
     id INTEGER PRIMARY KEY CHECK (id = 1),
     source TEXT NOT NULL
+);
+-- A plan's own recording length, when it sets one (its own table: a store from before it
+-- existed gains it empty, and its plan records as configured).
+CREATE TABLE IF NOT EXISTS campaign_plan_recording (
+    id INTEGER PRIMARY KEY CHECK (id = 1),
+    record_hold_s REAL NOT NULL
 );
 CREATE TABLE IF NOT EXISTS spheres (
     sphere INTEGER PRIMARY KEY,
@@ -522,13 +545,12 @@ impl Store {
     }
 
     /// Writes the campaign row the first time; later opens keep the first one. A campaign of
-    /// a plan (`plan`: where it came from, and its poses) stores its poses in the same
-    /// transaction: it is never begun without them.
+    /// a plan stores its poses in the same transaction: it is never begun without them.
     pub fn begin_campaign(
         &mut self,
         seed: u64,
         poses_per_sphere: Option<usize>,
-        plan: Option<(&str, &[PlannedPose])>,
+        plan: Option<CampaignPlan<'_>>,
         scenario: &str,
         config: &str,
         spheres: &[[f64; 3]; 3],
@@ -560,23 +582,39 @@ impl Store {
             )
             .map_err(&err)?;
         }
-        if let Some((source, poses)) = plan {
+        if let Some(plan) = plan {
             tx.execute(
                 "INSERT OR IGNORE INTO campaign_plan (id, source) VALUES (1, ?1)",
-                params![source],
+                params![plan.origin],
             )
             .map_err(&err)?;
-            insert_planned(&tx, poses).map_err(&err)?;
+            if let Some(hold) = plan.record_hold_s {
+                tx.execute(
+                    "INSERT OR IGNORE INTO campaign_plan_recording (id, record_hold_s) VALUES (1, ?1)",
+                    params![hold],
+                )
+                .map_err(&err)?;
+            }
+            insert_planned(&tx, plan.poses).map_err(&err)?;
         }
         tx.commit().map_err(&err)
     }
 
-    /// Where a campaign's plan came from, when it runs one rather than the configured grid.
-    pub fn campaign_plan_source(&self) -> Result<Option<String>, StoreError> {
+    /// Where a campaign's plan came from and its recording length, when it runs one rather
+    /// than the configured grid.
+    pub fn campaign_plan(&self) -> Result<Option<StoredPlan>, StoreError> {
         self.connection
-            .query_row("SELECT source FROM campaign_plan WHERE id = 1", [], |row| {
-                row.get(0)
-            })
+            .query_row(
+                "SELECT source, record_hold_s FROM campaign_plan
+                 LEFT JOIN campaign_plan_recording USING (id) WHERE id = 1",
+                [],
+                |row| {
+                    Ok(StoredPlan {
+                        origin: row.get(0)?,
+                        record_hold_s: row.get(1)?,
+                    })
+                },
+            )
             .optional()
             .map_err(|e| self.sqlite(e))
     }
