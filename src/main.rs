@@ -967,6 +967,20 @@ fn dry_run(out: &mut impl Write, args: DryRunArgs) -> Result<ExitCode> {
         "  cycle compute   {compute} over {} cycles",
         compute.count()
     )?;
+    if report.stats.scheduling_watched {
+        let own = &report.stats.compute_uninterrupted;
+        writeln!(
+            out,
+            "    uninterrupted {own} over {} cycles ({} cycles the host took the core away in)",
+            own.count(),
+            report.stats.interrupted_cycles
+        )?;
+    } else {
+        writeln!(
+            out,
+            "    uninterrupted not known: the kernel does not let this thread watch its scheduling (perf events)"
+        )?;
+    }
     let planning = &report.stats.planning;
     writeln!(
         out,

@@ -256,6 +256,8 @@ fn cycle_allocates_nothing_in_any_motion(virtual_clock: bool) {
         event_producer,
     )
     .expect("the planner's thread starts");
+    // The scheduling watch's reads are in the cycle too, where the kernel allows them.
+    control.watch_scheduling();
     let limits = MotionLimits {
         force_n: 40.0,
         time_s: 60.0,

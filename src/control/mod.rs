@@ -13,6 +13,7 @@
 
 mod motion;
 mod planning;
+pub mod scheduling;
 pub mod stats;
 
 use std::sync::Arc;
@@ -324,6 +325,13 @@ pub struct ControlLoop<B: Backend> {
     /// The last plan ticket given: each request gets its own, so a stopped motion's late reply
     /// can never start another motion, whatever the supervisor's motion ids.
     plan_ticket: u64,
+    /// The loop thread's scheduling, once [`ControlLoop::run`] watches it (none where the
+    /// kernel does not allow it).
+    scheduling: Option<scheduling::SchedulingWatch>,
+    /// Its stamp when the current stretch of this cycle's own compute began.
+    compute_stamp: u32,
+    /// Whether the host took the core away during this cycle's own compute.
+    interrupted: bool,
 }
 
 impl<B: Backend> ControlLoop<B> {
@@ -354,10 +362,23 @@ impl<B: Backend> ControlLoop<B> {
             waited: Duration::ZERO,
             plan_asked: None,
             plan_ticket: 0,
+            scheduling: None,
+            compute_stamp: 0,
+            interrupted: false,
         })
     }
 
+    /// Watches the calling thread, the one that will cycle, for the host's interruptions
+    /// ([`scheduling`]); whether the kernel allows it. [`ControlLoop::run`] does it first.
+    pub fn watch_scheduling(&mut self) -> bool {
+        self.scheduling = scheduling::SchedulingWatch::open();
+        self.stats.scheduling_watched = self.scheduling.is_some();
+        self.stats.scheduling_watched
+    }
+
+    /// Cycles until shut down, on the calling thread.
     pub fn run(&mut self) {
+        self.watch_scheduling();
         while !self.shutdown {
             if self.settings.virtual_clock && self.have_state && self.active.is_none() {
                 while self.requests.is_empty() {
@@ -384,6 +405,8 @@ impl<B: Backend> ControlLoop<B> {
         let deadline = Duration::from_secs_f64(period * self.settings.receive_timeout_periods);
         let received = self.backend.receive(deadline);
         let wake = Instant::now();
+        self.interrupted = false;
+        self.compute_resumed();
         if let Some(last) = self.last_wake {
             let jitter = (wake - last).as_secs_f64() - period;
             self.stats.jitter.record(jitter.abs());
@@ -424,8 +447,35 @@ impl<B: Backend> ControlLoop<B> {
         // A lost answer costs the robot a cycle; there is nothing better to do than to try.
         let _ = self.backend.send(&self.command);
         let compute = wake.elapsed().saturating_sub(self.waited);
+        self.compute_paused();
         self.waited = Duration::ZERO;
         self.stats.compute.record(compute.as_secs_f64());
+        if self.scheduling.is_some() {
+            if self.interrupted {
+                self.stats.interrupted_cycles += 1;
+            } else {
+                self.stats
+                    .compute_uninterrupted
+                    .record(compute.as_secs_f64());
+            }
+        }
+    }
+
+    /// Ends a stretch of the cycle's own compute (at a wait on another thread, or at the
+    /// cycle's end), noting whether the host took the core away during it.
+    fn compute_paused(&mut self) {
+        if let Some(watch) = &self.scheduling
+            && watch.stamp() != self.compute_stamp
+        {
+            self.interrupted = true;
+        }
+    }
+
+    /// Begins a stretch of the cycle's own compute (at the wake-up, or after a wait).
+    fn compute_resumed(&mut self) {
+        if let Some(watch) = &self.scheduling {
+            self.compute_stamp = watch.stamp();
+        }
     }
 
     fn filter_force(&mut self) {
@@ -499,15 +549,18 @@ impl<B: Backend> ControlLoop<B> {
         self.plan_asked = Some((ticket, Instant::now()));
         if self.settings.virtual_clock {
             let began = Instant::now();
+            self.compute_paused();
             // Replies come in the order asked: earlier ones are stopped motions'.
             while let Some(reply) = self.planner.wait() {
                 let ours = reply.ticket == ticket;
                 self.deliver(reply);
                 if ours {
                     self.waited += began.elapsed();
+                    self.compute_resumed();
                     return;
                 }
             }
+            self.compute_resumed();
             self.active = None;
             self.end(id, Outcome::PlanFailed);
         }
@@ -620,7 +673,10 @@ impl<B: Backend> ControlLoop<B> {
                         self.stats.dropped_events += 1;
                         return;
                     }
-                    waiting_since.get_or_insert_with(Instant::now);
+                    if waiting_since.is_none() {
+                        self.compute_paused();
+                        waiting_since = Some(Instant::now());
+                    }
                     event = back;
                     std::thread::yield_now();
                 }
@@ -628,6 +684,7 @@ impl<B: Backend> ControlLoop<B> {
         }
         if let Some(since) = waiting_since {
             self.waited += since.elapsed();
+            self.compute_resumed();
         }
     }
 }
@@ -687,6 +744,81 @@ mod tests {
         fn period(&self) -> f64 {
             0.001
         }
+    }
+
+    /// A robot whose every tenth send leaves the core for 2 ms, as a host taking it would.
+    struct Sleeper {
+        state: RobotState,
+    }
+
+    impl Backend for Sleeper {
+        fn receive(&mut self, _deadline: Duration) -> Result<RobotState, BackendError> {
+            self.state.sequence += 1;
+            Ok(self.state)
+        }
+
+        fn send(&mut self, _command: &Command) -> Result<(), BackendError> {
+            if self.state.sequence % 10 == 0 {
+                std::thread::sleep(Duration::from_millis(2));
+            }
+            Ok(())
+        }
+
+        fn period(&self) -> f64 {
+            0.001
+        }
+    }
+
+    #[test]
+    fn cycles_the_host_interrupts_are_kept_apart_from_the_loops_own_compute() {
+        let (_requests, request_consumer) = rtrb::RingBuffer::<Request>::new(REQUEST_CAPACITY);
+        let (event_producer, _events) = rtrb::RingBuffer::new(EVENT_CAPACITY);
+        let settings = LoopSettings {
+            model: RobotModel::iiwa7_nominal(),
+            max_lost_cycles: 20,
+            receive_timeout_periods: 2.0,
+            hold_impedance: Impedance::uniform(500.0, 50.0, 0.7),
+            virtual_clock: true,
+        };
+        let robot = Sleeper {
+            state: RobotState {
+                session: SessionState::CommandingActive,
+                quality: ConnectionQuality::Excellent,
+                ..RobotState::default()
+            },
+        };
+        let mut control =
+            ControlLoop::new(robot, settings, request_consumer, event_producer).unwrap();
+        if !control.watch_scheduling() {
+            eprintln!("perf events not allowed here: interruptions are not watched");
+            for _ in 0..100 {
+                control.cycle();
+            }
+            assert_eq!(control.stats.interrupted_cycles, 0);
+            assert_eq!(control.stats.compute_uninterrupted.count(), 0);
+            return;
+        }
+        for _ in 0..200 {
+            control.cycle();
+        }
+        let stats = &control.stats;
+        assert_eq!(stats.compute.count(), 200);
+        assert!(stats.compute.max() >= 2e-3, "the sleeps are in the compute");
+        // Every sleeping cycle is interrupted; a few others may be too, on a busy host.
+        assert!(
+            (20..=60).contains(&stats.interrupted_cycles),
+            "{} interrupted",
+            stats.interrupted_cycles
+        );
+        assert_eq!(
+            stats.compute_uninterrupted.count() + stats.interrupted_cycles,
+            200
+        );
+        assert!(
+            stats.compute_uninterrupted.max() < 1e-3,
+            "no sleep among the uninterrupted: {}",
+            stats.compute_uninterrupted.max()
+        );
     }
 
     fn joint_move(id: u32, target: JointVector) -> Request {

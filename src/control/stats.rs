@@ -87,6 +87,13 @@ pub struct LoopStats {
     pub dropped_events: u64,
     /// From the state's arrival to the command's send [s].
     pub compute: Histogram,
+    /// `compute` of the cycles the host did not interrupt (the loop's own work alone), when
+    /// the loop's scheduling is watched ([`super::scheduling`]).
+    pub compute_uninterrupted: Histogram,
+    /// Cycles in whose own compute the host took the loop's core away.
+    pub interrupted_cycles: u64,
+    /// Whether the host's interruptions were watched (perf events allowed).
+    pub scheduling_watched: bool,
     /// Deviation of the time between two wake-ups from the period [s].
     pub jitter: Histogram,
     /// Joint moves' planning on the worker beside the loop, each plan's own time [s].
