@@ -58,6 +58,30 @@ impl Outcome {
     }
 }
 
+/// The dry-run of `plan` (the full grid when `None`) into `folder`, to its end.
+fn dry_run_into(
+    folder: &Path,
+    seed: u64,
+    scenario: Option<std::path::PathBuf>,
+    plan: Option<&selfcal::campaign::plan_file::SweepPlan>,
+) -> dry_run::DryRunReport {
+    let options = DryRunOptions {
+        config: Config::paper_default().unwrap(),
+        poses_per_sphere: None,
+        plan: plan.cloned(),
+        realtime: false,
+        seed: Some(seed),
+        scenario,
+        folder: folder.to_owned(),
+        opening: selfcal::run::Opening::New,
+        robot: dry_run::RobotSide::InProcess,
+    };
+    let report = dry_run::run(&options, &mut Quiet, Arc::new(AtomicBool::new(false)))
+        .unwrap_or_else(|e| panic!("{e}"));
+    assert!(!report.summary.aborted);
+    report
+}
+
 /// The full campaign in the cell of `scenario_text` (the built-in real cell when `None`) with
 /// `seed`, calibrated by ours and by the paper's method and validated by the simulated tracker.
 fn full_campaign(root: &Path, scenario_text: Option<&str>, seed: u64) -> Outcome {
@@ -67,20 +91,7 @@ fn full_campaign(root: &Path, scenario_text: Option<&str>, seed: u64) -> Outcome
         std::fs::write(&path, text).unwrap();
         path
     });
-    let options = DryRunOptions {
-        config: Config::paper_default().unwrap(),
-        poses_per_sphere: None,
-        plan: None,
-        realtime: false,
-        seed: Some(seed),
-        scenario,
-        folder: folder.clone(),
-        opening: selfcal::run::Opening::New,
-        robot: dry_run::RobotSide::InProcess,
-    };
-    let report = dry_run::run(&options, &mut Quiet, Arc::new(AtomicBool::new(false)))
-        .unwrap_or_else(|e| panic!("{e}"));
-    assert!(!report.summary.aborted);
+    let report = dry_run_into(&folder, seed, scenario, None);
     let ours = calibrate_store(&folder, None, &MethodSpec::Ours, None)
         .unwrap_or_else(|e| panic!("seed {seed}: {e}"));
     let paper = calibrate_store(
@@ -441,4 +452,74 @@ fn ideal_with(keys: &str) -> String {
     let text = common::ideal_cell_with(keys);
     Scenario::parse(&text, Path::new("ablation.toml")).unwrap();
     text
+}
+
+/// One campaign of `plan` (the full grid when `None`) with `seed`, calibrated by ours and
+/// validated by the simulated tracker: (validation mean, max, robot time, predicted time).
+fn ours_of_plan(
+    root: &Path,
+    seed: u64,
+    plan: Option<&selfcal::campaign::plan_file::SweepPlan>,
+) -> (f64, f64, f64, f64) {
+    let name = if plan.is_some() { "plan" } else { "full" };
+    let folder = root.join(format!("{name}-{seed}"));
+    let report = dry_run_into(&folder, seed, None, plan);
+    let ours = calibrate_store(&folder, None, &MethodSpec::Ours, None)
+        .unwrap_or_else(|e| panic!("seed {seed}: {e}"));
+    let (validation, _) =
+        pipeline::validate_in_simulator(&ours, None, &report.scenario, seed, 125).unwrap();
+    let row = *validation.table.get(OURS).unwrap();
+    (
+        row.mean,
+        row.max,
+        report.summary.robot_time_s,
+        report.predicted.total_s(),
+    )
+}
+
+/// Issue 24's must-show, measured: `selfcal plan spheres --factorial whole --record-hold-s
+/// 0.25` (the whole three-level factorial, each pose recorded 0.25 s) takes at most 10 minutes
+/// of robot time and calibrates to within 1.1x the full campaign's validation mean, seeds 1-5;
+/// its predicted time within 5% and its predicted accuracy within 30% (100 s on 2 cores:
+/// `cargo test --release --test real_cell ten_minute -- --ignored --nocapture`).
+#[test]
+#[ignore]
+fn the_ten_minute_plan_calibrates_as_the_full_campaign_does() {
+    let config = Config::paper_default().unwrap();
+    let plan =
+        selfcal::calib::selection::factorial(&config, selfcal::calib::selection::Fraction::Whole)
+            .unwrap()
+            .with_record_hold_s(Some(0.25))
+            .unwrap();
+    let columns = selfcal::calib::selection::design_columns(&config).unwrap();
+    let design = selfcal::calib::selection::Design::new(&config, &columns).unwrap();
+    let predicted_mean = design
+        .predicted_accuracy(&plan, selfcal::calib::selection::UNMODELLED_ERROR_MM)
+        .unwrap()
+        .mean_mm;
+    let root = tempfile::tempdir().unwrap();
+    let (mut plan_sum, mut full_sum) = (0.0, 0.0);
+    println!("| seed | plan mean | plan max | robot time | full mean | full max |");
+    for seed in 1..=5 {
+        let (mean, max, robot, predicted) = ours_of_plan(root.path(), seed, Some(&plan));
+        let (full_mean, full_max, _, _) = ours_of_plan(root.path(), seed, None);
+        println!(
+            "| {seed} | {mean:.3} | {max:.3} | {robot:.1} s | {full_mean:.3} | {full_max:.3} |"
+        );
+        assert!(robot <= 600.0, "seed {seed}: {robot} s of robot time");
+        assert!(
+            (predicted / robot - 1.0).abs() <= 0.05,
+            "{predicted} {robot}"
+        );
+        plan_sum += mean;
+        full_sum += full_mean;
+    }
+    let ratio = plan_sum / full_sum;
+    let measured = plan_sum / 5.0;
+    println!(
+        "plan mean {measured:.3} mm, {ratio:.3}x the full campaign's; predicted {predicted_mean:.3} mm ({:+.0}%)",
+        100.0 * (predicted_mean / measured - 1.0)
+    );
+    assert!(ratio <= 1.1, "{ratio}");
+    assert!((predicted_mean / measured - 1.0).abs() <= 0.3);
 }
