@@ -443,3 +443,52 @@ fn a_store_names_its_sample_format_and_one_from_a_newer_build_is_refused() {
     }
     assert_eq!(user_version(&path), record::SAMPLE_FORMAT + 1);
 }
+
+#[test]
+fn a_plans_recording_length_is_kept_and_a_store_from_before_it_reads_as_configured() {
+    use selfcal::store::{CampaignPlan, PlannedPose, PoseKey};
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("campaign.sqlite");
+    let poses = [PlannedPose {
+        key: PoseKey {
+            sphere: 0,
+            index: 0,
+        },
+        rotation: [0.0; 3],
+        arm_angle: 0.0,
+    }];
+    {
+        let mut store = Store::open(&path).unwrap();
+        let plan = CampaignPlan {
+            origin: "the plan file p.toml",
+            record_hold_s: Some(0.25),
+            poses: &poses,
+        };
+        store
+            .begin_campaign(1, None, Some(plan), "", "", &[[0.0; 3]; 3])
+            .unwrap();
+    }
+    let stored = Store::open_read_only(&path)
+        .unwrap()
+        .campaign_plan()
+        .unwrap()
+        .unwrap();
+    assert_eq!(stored.origin, "the plan file p.toml");
+    assert_eq!(stored.record_hold_s, Some(0.25));
+    // The file as an older selfcal wrote it, read by a monitor: the plan, recorded as
+    // configured.
+    rusqlite::Connection::open(&path)
+        .unwrap()
+        .execute_batch("DROP TABLE campaign_plan_recording")
+        .unwrap();
+    let stored = Store::open_read_only(&path)
+        .unwrap()
+        .campaign_plan()
+        .unwrap()
+        .unwrap();
+    assert_eq!(stored.origin, "the plan file p.toml");
+    assert_eq!(stored.record_hold_s, None);
+    // Opened to resume, it gains the table, empty.
+    let store = Store::open(&path).unwrap();
+    assert_eq!(store.campaign_plan().unwrap().unwrap().record_hold_s, None);
+}

@@ -603,18 +603,30 @@ impl Store {
     /// Where a campaign's plan came from and its recording length, when it runs one rather
     /// than the configured grid.
     pub fn campaign_plan(&self) -> Result<Option<StoredPlan>, StoreError> {
-        self.connection
+        // A store from before plans had their own recording length, opened read-only, has no
+        // table for it: its plan records as configured.
+        let has_recording: bool = self
+            .connection
             .query_row(
-                "SELECT source, record_hold_s FROM campaign_plan
-                 LEFT JOIN campaign_plan_recording USING (id) WHERE id = 1",
+                "SELECT EXISTS (SELECT 1 FROM sqlite_master
+                 WHERE type = 'table' AND name = 'campaign_plan_recording')",
                 [],
-                |row| {
-                    Ok(StoredPlan {
-                        origin: row.get(0)?,
-                        record_hold_s: row.get(1)?,
-                    })
-                },
+                |row| row.get(0),
             )
+            .map_err(|e| self.sqlite(e))?;
+        let query = if has_recording {
+            "SELECT source, record_hold_s FROM campaign_plan
+             LEFT JOIN campaign_plan_recording USING (id) WHERE id = 1"
+        } else {
+            "SELECT source, NULL FROM campaign_plan WHERE id = 1"
+        };
+        self.connection
+            .query_row(query, [], |row| {
+                Ok(StoredPlan {
+                    origin: row.get(0)?,
+                    record_hold_s: row.get(1)?,
+                })
+            })
             .optional()
             .map_err(|e| self.sqlite(e))
     }
