@@ -204,7 +204,7 @@ impl<'a, B: Backend, T: Tracker> TrackerCampaign<'a, B, T> {
         }
         // The robot holds still (on a virtual clock its time stands still) while the tracker
         // measures: the reading belongs to the recording just ended.
-        let reading = match self.tracker.measure() {
+        let reading = match self.tracker.measure(self.driver.last_state.time) {
             Ok(reading) => reading,
             Err(TrackerError::Unreachable(message)) => {
                 return Err(CampaignError::Tracker(message));

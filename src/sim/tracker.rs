@@ -77,7 +77,8 @@ impl SimulatedTracker {
 }
 
 impl Tracker for SimulatedTracker {
-    fn measure(&mut self) -> Result<TrackerReading, TrackerError> {
+    /// Reads the simulator's own clock with the TCP: the robot's time is not needed.
+    fn measure(&mut self, _robot_time_s: f64) -> Result<TrackerReading, TrackerError> {
         let (tcp, time_s) = self
             .tap
             .read()
@@ -139,13 +140,13 @@ mod tests {
         let far = Vector3::from(spec.position_mm) + Vector3::new(40_000.0, 0.0, 0.0);
         tap.publish(&far, 1.0);
         let mut tracker = SimulatedTracker::new(Arc::clone(&tap), spec, 1);
-        let error = tracker.measure().unwrap_err();
+        let error = tracker.measure(0.0).unwrap_err();
         assert!(
             error.to_string().contains("40.00 m from the tracker"),
             "{error}"
         );
         tap.publish(&Vector3::new(500.0, 0.0, 400.0), 2.0);
-        let reading = tracker.measure().unwrap();
+        let reading = tracker.measure(0.0).unwrap();
         assert!(
             (reading.position_mm - Vector3::new(500.0, 0.0, 400.0)).norm()
                 < 10.0 * reading.sigma_mm

@@ -88,11 +88,11 @@ impl GrpcTracker {
 }
 
 impl Tracker for GrpcTracker {
-    fn measure(&mut self) -> Result<TrackerReading, TrackerError> {
+    fn measure(&mut self, robot_time_s: f64) -> Result<TrackerReading, TrackerError> {
         self.sequence += 1;
         let request = MeasureRequest {
             sequence: self.sequence,
-            robot_time_s: 0.0,
+            robot_time_s,
             timeout_s: self.timeout.as_secs_f64(),
         };
         let reply = self
@@ -204,9 +204,10 @@ impl<T: Tracker + Send + 'static> proto::tracker_server::Tracker for Service<T> 
         &self,
         request: tonic::Request<MeasureRequest>,
     ) -> Result<tonic::Response<MeasureReply>, tonic::Status> {
-        let sequence = request.into_inner().sequence;
+        let request = request.into_inner();
+        let sequence = request.sequence;
         let measured = match self.tracker.lock() {
-            Ok(mut tracker) => tracker.measure(),
+            Ok(mut tracker) => tracker.measure(request.robot_time_s),
             Err(_) => Err(TrackerError::Unreachable("the tracker panicked".into())),
         };
         Ok(tonic::Response::new(reply_of(measured, sequence)))
@@ -282,11 +283,15 @@ pub fn serve<T: Tracker + Send + 'static>(
 mod tests {
     use super::*;
 
-    /// A tracker that answers from a list.
-    struct Scripted(Vec<Result<TrackerReading, TrackerError>>);
+    /// A tracker that answers from a list, and tells the robot times it was asked at.
+    struct Scripted(
+        Vec<Result<TrackerReading, TrackerError>>,
+        std::sync::mpsc::Sender<f64>,
+    );
 
     impl Tracker for Scripted {
-        fn measure(&mut self) -> Result<TrackerReading, TrackerError> {
+        fn measure(&mut self, robot_time_s: f64) -> Result<TrackerReading, TrackerError> {
+            let _ = self.1.send(robot_time_s);
             if self.0.is_empty() {
                 return Err(TrackerError::Refused("no more answers".into()));
             }
@@ -310,8 +315,9 @@ mod tests {
                 max_m: 35.0,
             }),
         ];
+        let (asked_at, robot_times) = std::sync::mpsc::channel();
         let served = serve(
-            Scripted(answers.clone()),
+            Scripted(answers.clone(), asked_at),
             "scripted",
             "127.0.0.1:0".parse().unwrap(),
         )
@@ -319,13 +325,16 @@ mod tests {
         let mut client =
             GrpcTracker::connect(&served.address.to_string(), Duration::from_secs(5)).unwrap();
         assert_eq!(client.device, "scripted");
-        assert_eq!(client.measure(), answers[0]);
-        let refused = client.measure().unwrap_err().to_string();
+        assert_eq!(client.measure(17.25), answers[0]);
+        let refused = client.measure(18.5).unwrap_err().to_string();
         assert!(refused.contains("beam broken"), "{refused}");
-        assert_eq!(client.measure(), answers[2].clone());
+        assert_eq!(client.measure(19.75), answers[2].clone());
         // Out of answers: the scripted tracker refuses, and so does the reply.
-        let refused = client.measure().unwrap_err();
+        let refused = client.measure(21.0).unwrap_err();
         assert!(matches!(refused, TrackerError::Refused(_)), "{refused}");
+        // The bridge was told the robot's clock at each request.
+        let told: Vec<f64> = robot_times.try_iter().collect();
+        assert_eq!(told, [17.25, 18.5, 19.75, 21.0]);
     }
 
     #[test]

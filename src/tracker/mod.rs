@@ -40,13 +40,14 @@ pub enum TrackerError {
 
 /// A laser tracker.
 pub trait Tracker {
-    /// Measures the target now (the robot holds still while it does).
-    fn measure(&mut self) -> Result<TrackerReading, TrackerError>;
+    /// Measures the target now (the robot holds still while it does); `robot_time_s` is the
+    /// robot's clock at the request, for the tracker's (or its bridge's) log.
+    fn measure(&mut self, robot_time_s: f64) -> Result<TrackerReading, TrackerError>;
 }
 
 impl<T: Tracker + ?Sized> Tracker for Box<T> {
-    fn measure(&mut self) -> Result<TrackerReading, TrackerError> {
-        (**self).measure()
+    fn measure(&mut self, robot_time_s: f64) -> Result<TrackerReading, TrackerError> {
+        (**self).measure(robot_time_s)
     }
 }
 
