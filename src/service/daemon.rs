@@ -419,7 +419,19 @@ impl Supervisor {
             return;
         }
         let _campaign_span = tracing::info_span!("campaign", name).entered();
-        let mut progress = StatusProgress::new(&self.shared, &plan.robot_time());
+        // The spheres this run will visit: those with a pose still to record (a resumed
+        // campaign's finished spheres, and a plan's empty ones, have no approach ahead).
+        // (Unread, every sphere counts: the estimate errs long.)
+        let with_poses_left = store.poses().map_or([true; 3], |rows| {
+            let mut left = [false; 3];
+            for row in rows {
+                if row.status == PoseStatus::Pending && row.planned.key.sphere < 3 {
+                    left[row.planned.key.sphere] = true;
+                }
+            }
+            left
+        });
+        let mut progress = StatusProgress::new(&self.shared, &plan.robot_time(), with_poses_left);
         let result = Campaign::new(
             plan,
             &mut self.control,
@@ -523,10 +535,24 @@ struct StatusProgress<'a> {
     /// ([`crate::campaign::estimate`]).
     per_pose_s: f64,
     per_sphere_s: f64,
+    /// The spheres with poses left when this run began.
+    with_poses_left: [bool; 3],
+}
+
+/// The spheres whose approach, contact and pull-off are still ahead, `current` the 1-based
+/// sphere under way (0: none yet): those after it with poses left.
+fn spheres_ahead(with_poses_left: [bool; 3], current: u32) -> u32 {
+    (1..=3u32)
+        .filter(|&sphere| sphere > current && with_poses_left[sphere as usize - 1])
+        .count() as u32
 }
 
 impl<'a> StatusProgress<'a> {
-    fn new(shared: &'a Shared, predicted: &crate::campaign::estimate::RobotTime) -> Self {
+    fn new(
+        shared: &'a Shared,
+        predicted: &crate::campaign::estimate::RobotTime,
+        with_poses_left: [bool; 3],
+    ) -> Self {
         shared
             .run_started
             .store(shared.telemetry.robot_time().to_bits(), Ordering::Relaxed);
@@ -541,6 +567,7 @@ impl<'a> StatusProgress<'a> {
             per_sphere_s: predicted
                 .per_sphere_s()
                 .unwrap_or(SPHERE_OVERHEAD_ESTIMATE_S),
+            with_poses_left,
         };
         progress.update_estimates();
         progress
@@ -552,6 +579,7 @@ impl<'a> StatusProgress<'a> {
         let wall_time = self.started_wall.elapsed().as_secs_f64();
         let (finished, own_pace) = (self.finished, self.finished >= POSES_BEFORE_OWN_PACE);
         let (per_pose_s, per_sphere_s) = (self.per_pose_s, self.per_sphere_s);
+        let with_poses_left = self.with_poses_left;
         self.shared.status.send_modify(|s| {
             let left = s.planned.saturating_sub(s.recorded + s.skipped);
             let per_pose = if own_pace {
@@ -560,7 +588,7 @@ impl<'a> StatusProgress<'a> {
                 per_pose_s
             };
             // The spheres not begun yet still have their approaches and contacts ahead.
-            let spheres_ahead = 3u32.saturating_sub(s.sphere.max(1)) + u32::from(s.sphere == 0);
+            let spheres_ahead = spheres_ahead(with_poses_left, s.sphere);
             s.remaining_robot_time = per_pose * f64::from(left)
                 + per_sphere_s * f64::from(if left > 0 { spheres_ahead } else { 0 });
             s.remaining_wall_time = if finished > 0 {
@@ -733,4 +761,23 @@ fn status_line(status: &Status, link_lost: bool) -> String {
         line.push_str("; robot link lost");
     }
     line
+}
+
+#[cfg(test)]
+mod tests {
+    use super::spheres_ahead;
+
+    #[test]
+    fn only_spheres_after_the_current_one_with_poses_left_are_ahead() {
+        // The whole grid from the start: three approaches ahead, then two, one, none.
+        assert_eq!(spheres_ahead([true; 3], 0), 3);
+        assert_eq!(spheres_ahead([true; 3], 1), 2);
+        assert_eq!(spheres_ahead([true; 3], 3), 0);
+        // A plan with no pose on sphere 2: it is never approached.
+        assert_eq!(spheres_ahead([true, false, true], 0), 2);
+        assert_eq!(spheres_ahead([true, false, true], 1), 1);
+        // A campaign resumed on sphere 3: the first two are done.
+        assert_eq!(spheres_ahead([false, false, true], 0), 1);
+        assert_eq!(spheres_ahead([false; 3], 0), 0);
+    }
 }
