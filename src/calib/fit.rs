@@ -31,8 +31,8 @@ use super::identify::{observability_of, paper_parameters};
 use super::least_squares::{Residuals, minimize};
 use super::{CalibError, PoseSet};
 use crate::model::jacobian::{
-    BASE_ROTATION_COLUMN, COMPLIANCE_COLUMN, MDH_PARAMETERS, TOOL_COLUMN, UNKNOWNS,
-    correction_term, mdh_column, parameter_name,
+    BASE_ROTATION_COLUMN, COMPLIANCE_COLUMN, GEAR_SINE_COLUMN, MDH_PARAMETERS, TOOL_COLUMN,
+    UNKNOWNS, correction_term, mdh_column, parameter_name,
 };
 use crate::model::{CorrectionTerm, JointCorrection, JointVector};
 use crate::model::{MdhChain, MdhRow, Pose, RobotModel};
@@ -828,6 +828,46 @@ fn parameter_values(problem: &Problem, x: &DVector<f64>) -> Vec<f64> {
     values
 }
 
+/// What the errors the fit leaves out add to its parameters' covariance: each gear-error
+/// coefficient not fitted (the gears' once-per-turn transmission error, as large as the prior
+/// says it may be) shifts the estimate by the fit's sensitivity to it, `(J^T J)^-1 J^T J_c`,
+/// whatever the poses' scatter (a "consider" parameter: known to exist, not estimated).
+/// Zero when every such coefficient is fitted.
+fn considered_covariance(
+    problem: &Problem,
+    x: &DVector<f64>,
+    jacobian: &DMatrix<f64>,
+    inverse: &DMatrix<f64>,
+    prior: &Prior,
+) -> DMatrix<f64> {
+    let dimension = jacobian.ncols();
+    let considered: Vec<usize> = (GEAR_SINE_COLUMN..UNKNOWNS)
+        .filter(|c| !problem.columns.contains(c))
+        .collect();
+    if considered.is_empty() {
+        return DMatrix::zeros(dimension, dimension);
+    }
+    let (k, m) = (problem.columns.len(), considered.len());
+    let mut extended = problem.clone();
+    extended.columns.extend(&considered);
+    extended.prior = None;
+    let mut at = DVector::zeros(k + m + 3);
+    at.rows_mut(0, k).copy_from(&x.rows(0, k));
+    at.rows_mut(k + m, 3).copy_from(&x.rows(k, 3));
+    let with_considered = extended.jacobian(&at);
+    // The considered columns move the data rows only (they have no prior row).
+    let data_rows = with_considered.nrows();
+    let mut moved = DMatrix::zeros(jacobian.nrows(), m);
+    moved
+        .rows_mut(0, data_rows)
+        .copy_from(&with_considered.columns(k, m));
+    let mut sensitivity = inverse * jacobian.transpose() * moved;
+    for (j, &column) in considered.iter().enumerate() {
+        sensitivity.column_mut(j).scale_mut(prior.sigma(column));
+    }
+    &sensitivity * sensitivity.transpose()
+}
+
 /// Robust scale of 3-D deviations: the median norm over the median of a chi(3) variable.
 fn robust_sigma(deviations: &[f64]) -> f64 {
     let mut sorted = deviations.to_vec();
@@ -945,10 +985,13 @@ pub fn fit(start: &RobotModel, set: &PoseSet, options: &FitOptions) -> Result<Fi
     let dof = rows.saturating_sub(problem.dimension() + 9).max(1);
     let variance = residuals.norm_squared() / dof as f64;
     let normal = jacobian.transpose() * &jacobian;
-    let covariance = normal
+    let inverse = normal
         .pseudo_inverse(1e-300)
-        .map_err(|e| CalibError::Degenerate(e.to_owned()))?
-        * variance;
+        .map_err(|e| CalibError::Degenerate(e.to_owned()))?;
+    let mut covariance = &inverse * variance;
+    if let Some(prior) = &options.prior {
+        covariance += considered_covariance(&problem, &x, &jacobian, &inverse, prior);
+    }
     let k = problem.columns.len();
     // A covariance describes the minimum: an unconverged fit has none to report.
     let std_devs = converged.then(|| (0..k).map(|i| covariance[(i, i)].max(0.0).sqrt()).collect());
@@ -1186,6 +1229,19 @@ mod tests {
         jacobian_matches_central_differences(&problem, &x);
     }
 
+    /// Each pose's joints as gears with `error` report them: the reported angle r is the one
+    /// whose correction is the true angle, r + e(r) = q.
+    fn report_through_gears(set: &mut PoseSet, error: &JointCorrection) {
+        for pose in &mut set.poses {
+            let link = pose.joints;
+            let mut reported = link;
+            for _ in 0..6 {
+                reported = link - (error.corrected(&reported, None) - reported);
+            }
+            pose.joints = reported;
+        }
+    }
+
     /// Joints reported through gears with an error once per output turn: the fit finds the
     /// error's coefficients, and the chain with them.
     #[test]
@@ -1197,15 +1253,7 @@ mod tests {
             error.gear_sine[j] = 8e-5 * (j as f64).cos();
             error.gear_cosine[j] = -6e-5 * (2.0 * j as f64).sin();
         }
-        // The reported angle r is the one whose correction is the true angle: r + e(r) = q.
-        for pose in &mut set.poses {
-            let link = pose.joints;
-            let mut reported = link;
-            for _ in 0..6 {
-                reported = link - (error.corrected(&reported, None) - reported);
-            }
-            pose.joints = reported;
-        }
+        report_through_gears(&mut set, &error);
         let start = truth.with_chain(MdhChain::iiwa7_nominal());
         let mut options = FitOptions::default();
         options
@@ -1233,5 +1281,53 @@ mod tests {
             rigid.fitness,
             fitted.fitness
         );
+    }
+
+    /// Exact joints through gears whose once-per-turn error is as large as the prior says it
+    /// may be: a fit that leaves the error out is moved by it, and its deviations say so.
+    #[test]
+    fn the_deviations_of_a_fit_without_the_gear_error_cover_what_it_moves() {
+        let truth = truth();
+        let mut set = synthetic_set(&truth, 40);
+        let prior = Prior {
+            length_mm: 0.5,
+            offset_mm: 0.1,
+            angle_rad: 0.03f64.to_radians(),
+            compliance_rad_per_nm: 2e-5,
+            gear_rad: 2.5e-5,
+        };
+        let mut error = JointCorrection::default();
+        for j in 0..7 {
+            error.gear_sine[j] = prior.gear_rad * (1.0 + j as f64).cos();
+            error.gear_cosine[j] = prior.gear_rad * (2.0 + 3.0 * j as f64).sin();
+        }
+        report_through_gears(&mut set, &error);
+        // Started at the truth, so every change is the error's doing.
+        let options = FitOptions {
+            prior: Some(prior),
+            ..FitOptions::default()
+        };
+        let fitted = fit(&truth, &set, &options).unwrap();
+        let deviations = fitted.std_devs.as_deref().unwrap();
+        let rows = truth.chain.rows().map(MdhRow::to_array);
+        let mut moved = 0;
+        for ((&column, &value), &sigma) in fitted.columns.iter().zip(&fitted.values).zip(deviations)
+        {
+            let true_value = if column < MDH_PARAMETERS {
+                rows[column / 4][column % 4]
+            } else {
+                truth.tool[column - TOOL_COLUMN]
+            };
+            let shift = (value - true_value).abs();
+            if shift > 0.5 * sigma {
+                moved += 1;
+            }
+            assert!(
+                shift <= 2.0 * sigma,
+                "{}: moved {shift:.3e}, sigma {sigma:.3e}",
+                parameter_name(column)
+            );
+        }
+        assert!(moved > 0, "the gear error moves the fit");
     }
 }
