@@ -511,12 +511,17 @@ fn calibration_settings_default_and_are_checked() {
     let config = Config::paper_default().unwrap();
     assert_eq!(config.calibration.parameters, ParameterChoice::Paper);
     assert!(config.calibration.fit_tool && config.calibration.prior.is_some());
+    assert_eq!(
+        config.calibration.gear_error_rad,
+        selfcal::config::GEAR_ERROR_CATALOGUE_RAD
+    );
     let section = "# [calibration]\n";
     let (result, ..) = load_with(
         section,
-        "[calibration]\nparameters = [\"alpha1\", \"d3\", \"theta7\"]\nprior = false\nholdout_folds = 0\n",
+        "[calibration]\nparameters = [\"alpha1\", \"d3\", \"theta7\"]\nprior = false\nholdout_folds = 0\ngear_error_rad = 0.0\n",
     );
     let loaded = result.unwrap();
+    assert_eq!(loaded.calibration.gear_error_rad, 0.0);
     assert_eq!(
         loaded.calibration.parameters,
         ParameterChoice::Listed(vec![4, 11, 26])
@@ -539,6 +544,12 @@ fn calibration_settings_default_and_are_checked() {
         ("prior_angle_deg = 5.0\n", "5.0", "at most 1 deg"),
         ("compliance_torque_span_nm = -1.0\n", "-1.0", "torque span"),
         ("prior_gear_rad = 0.5\n", "0.5", "at most 0.01 rad"),
+        (
+            "gear_error_rad = -1e-5\n",
+            "-1e-5",
+            "expected 0 to 0.01 rad",
+        ),
+        ("gear_error_rad = 0.02\n", "0.02", "expected 0 to 0.01 rad"),
     ] {
         let (result, path, text, _dir) = load_with(section, &format!("[calibration]\n{body}"));
         let key = format!("calibration.{}", body.split(' ').next().unwrap_or_default());

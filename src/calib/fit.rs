@@ -89,6 +89,9 @@ pub struct FitOptions {
     pub nelder_mead_evaluations: Option<u64>,
     /// A prior on the parameters' changes from the start (none: plain least squares).
     pub prior: Option<Prior>,
+    /// The standard deviation of each gear-error coefficient the fit leaves out, whose effect
+    /// the reported deviations include [rad] (0: none; see [`considered_covariance`]).
+    pub considered_gear_rad: f64,
 }
 
 /// How far the parameters are expected to lie from the starting model's: the manufacturing
@@ -136,6 +139,7 @@ impl Default for FitOptions {
             columns: paper_parameters(),
             nelder_mead_evaluations: None,
             prior: None,
+            considered_gear_rad: 0.0,
         }
     }
 }
@@ -829,8 +833,8 @@ fn parameter_values(problem: &Problem, x: &DVector<f64>) -> Vec<f64> {
 }
 
 /// What the errors the fit leaves out add to its parameters' covariance: each gear-error
-/// coefficient not fitted (the gears' once-per-turn transmission error, as large as the prior
-/// says it may be) shifts the estimate by the fit's sensitivity to it, `(J^T J)^-1 J^T J_c`,
+/// coefficient not fitted (the gears' once-per-turn transmission error, of standard deviation
+/// `gear_rad`) shifts the estimate by the fit's sensitivity to it, `(J^T J)^-1 J^T J_c`,
 /// whatever the poses' scatter (a "consider" parameter: known to exist, not estimated).
 /// Zero when every such coefficient is fitted.
 fn considered_covariance(
@@ -838,7 +842,7 @@ fn considered_covariance(
     x: &DVector<f64>,
     jacobian: &DMatrix<f64>,
     inverse: &DMatrix<f64>,
-    prior: &Prior,
+    gear_rad: f64,
 ) -> DMatrix<f64> {
     let dimension = jacobian.ncols();
     let considered: Vec<usize> = (GEAR_SINE_COLUMN..UNKNOWNS)
@@ -861,10 +865,7 @@ fn considered_covariance(
     moved
         .rows_mut(0, data_rows)
         .copy_from(&with_considered.columns(k, m));
-    let mut sensitivity = inverse * jacobian.transpose() * moved;
-    for (j, &column) in considered.iter().enumerate() {
-        sensitivity.column_mut(j).scale_mut(prior.sigma(column));
-    }
+    let sensitivity = inverse * jacobian.transpose() * moved * gear_rad;
     &sensitivity * sensitivity.transpose()
 }
 
@@ -989,8 +990,14 @@ pub fn fit(start: &RobotModel, set: &PoseSet, options: &FitOptions) -> Result<Fi
         .pseudo_inverse(1e-300)
         .map_err(|e| CalibError::Degenerate(e.to_owned()))?;
     let mut covariance = &inverse * variance;
-    if let Some(prior) = &options.prior {
-        covariance += considered_covariance(&problem, &x, &jacobian, &inverse, prior);
+    if options.considered_gear_rad > 0.0 {
+        covariance += considered_covariance(
+            &problem,
+            &x,
+            &jacobian,
+            &inverse,
+            options.considered_gear_rad,
+        );
     }
     let k = problem.columns.len();
     // A covariance describes the minimum: an unconverged fit has none to report.
@@ -1305,6 +1312,7 @@ mod tests {
         // Started at the truth, so every change is the error's doing.
         let options = FitOptions {
             prior: Some(prior),
+            considered_gear_rad: prior.gear_rad,
             ..FitOptions::default()
         };
         let fitted = fit(&truth, &set, &options).unwrap();

@@ -132,6 +132,7 @@ impl Method {
                     compliance_rad_per_nm: p.compliance_rad_per_nm,
                     gear_rad: p.gear_rad,
                 }),
+                considered_gear_rad: calibration.gear_error_rad,
                 ..FitOptions::default()
             },
             sample_per_sphere: None,

@@ -318,9 +318,18 @@ pub struct CalibrationConfig {
     /// The prior on the parameters' changes (a maximum a posteriori fit); `None` for plain
     /// least squares. Default on, with the standard deviations below.
     pub prior: Option<PriorConfig>,
+    /// The gears' once-per-output-turn error a fit that leaves it out still has in its data:
+    /// each sine and cosine coefficient's standard deviation [rad], whose effect on the
+    /// parameters the reported deviations include (0: none). Default
+    /// [`GEAR_ERROR_CATALOGUE_RAD`].
+    pub gear_error_rad: f64,
     /// Folds of the held-out check on the sphere data. Default 5.
     pub holdout_folds: usize,
 }
+
+/// The catalogue's transmission accuracy as an amplitude: 1 arcmin peak to peak, half of it
+/// once per output turn [rad].
+pub const GEAR_ERROR_CATALOGUE_RAD: f64 = 7.3e-5;
 
 /// Standard deviations of the parameters' changes from the nominal model.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -354,6 +363,7 @@ impl CalibrationConfig {
                 compliance_rad_per_nm: 2e-5,
                 gear_rad: 2.5e-5,
             }),
+            gear_error_rad: GEAR_ERROR_CATALOGUE_RAD,
             holdout_folds: 5,
         }
     }
@@ -1070,12 +1080,17 @@ fn resolve_calibration(raw: &RawConfig, source: &Source) -> Result<CalibrationCo
         }
         Some(value) => *value.get_ref() as usize,
     };
+    let gear_error_rad = match &c.gear_error_rad {
+        None => defaults.gear_error_rad,
+        Some(value) => source.plausible(value, "calibration.gear_error_rad", (0.0, 1e-2), "rad")?,
+    };
     Ok(CalibrationConfig {
         parameters,
         fit_tool: c.fit_tool.unwrap_or(defaults.fit_tool),
         compliance_torque_span_nm: span,
         fit_gear_error: c.fit_gear_error.unwrap_or(defaults.fit_gear_error),
         prior,
+        gear_error_rad,
         holdout_folds,
     })
 }

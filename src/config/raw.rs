@@ -59,6 +59,8 @@ pub struct RawCalibration {
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub prior_gear_rad: Option<Spanned<f64>>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub gear_error_rad: Option<Spanned<f64>>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
     pub holdout_folds: Option<Spanned<u32>>,
 }
 
