@@ -412,6 +412,16 @@ fn plan_spheres(args: &[&str], path: &std::path::Path) -> String {
     text
 }
 
+/// `selfcal plan spheres ARGS --out PATH`, which must fail: what it said on stderr.
+fn plan_spheres_refused(args: &[&str], path: &std::path::Path) -> String {
+    let mut all = vec!["plan", "spheres"];
+    all.extend_from_slice(args);
+    all.extend(["--out", path.to_str().unwrap()]);
+    let out = selfcal(&all);
+    assert!(!out.status.success(), "{args:?} accepted");
+    String::from_utf8_lossy(&out.stderr).into_owned()
+}
+
 /// The `predicted robot time N s` a plan's report gives [s].
 fn predicted_robot_time(text: &str) -> f64 {
     text.split("predicted robot time ")
@@ -438,16 +448,7 @@ fn plan_spheres_for_a_robot_time_budget_predicts_within_it() {
     let predicted = predicted_robot_time(&text);
     assert!(predicted <= 180.0 && predicted > 120.0, "{text}");
     for minutes in ["0.5", "0", "nan"] {
-        let out = selfcal(&[
-            "plan",
-            "spheres",
-            "--minutes",
-            minutes,
-            "--out",
-            path.to_str().unwrap(),
-        ]);
-        let error = String::from_utf8_lossy(&out.stderr);
-        assert!(!out.status.success(), "{minutes}");
+        let error = plan_spheres_refused(&["--minutes", minutes], &path);
         assert!(error.contains("--minutes"), "{error}");
     }
 }
@@ -568,16 +569,7 @@ fn plan_spheres_writes_its_own_recording_length_and_the_whole_factorial_fits_ten
     assert!((saved - 241.0 * 0.75).abs() < 0.2, "{saved}");
     for hold in ["0", "0.001", "-1", "nan", "601"] {
         let never = dir.path().join("never.toml");
-        let out = selfcal(&[
-            "plan",
-            "spheres",
-            "--record-hold-s",
-            hold,
-            "--out",
-            never.to_str().unwrap(),
-        ]);
-        let error = String::from_utf8_lossy(&out.stderr);
-        assert!(!out.status.success(), "{hold}");
+        let error = plan_spheres_refused(&["--record-hold-s", hold], &never);
         assert!(
             error.contains("--record-hold-s") && error.contains("give 0.01 to 600 s"),
             "{hold}: {error}"

@@ -468,11 +468,14 @@ fn a_plans_recording_length_is_kept_and_a_store_from_before_it_reads_as_configur
             .begin_campaign(1, None, Some(plan), "", "", &[[0.0; 3]; 3])
             .unwrap();
     }
-    let stored = Store::open_read_only(&path)
-        .unwrap()
-        .campaign_plan()
-        .unwrap()
-        .unwrap();
+    let read_only = || {
+        Store::open_read_only(&path)
+            .unwrap()
+            .campaign_plan()
+            .unwrap()
+            .unwrap()
+    };
+    let stored = read_only();
     assert_eq!(stored.origin, "the plan file p.toml");
     assert_eq!(stored.record_hold_s, Some(0.25));
     // The file as an older selfcal wrote it, read by a monitor: the plan, recorded as
@@ -481,11 +484,7 @@ fn a_plans_recording_length_is_kept_and_a_store_from_before_it_reads_as_configur
         .unwrap()
         .execute_batch("DROP TABLE campaign_plan_recording")
         .unwrap();
-    let stored = Store::open_read_only(&path)
-        .unwrap()
-        .campaign_plan()
-        .unwrap()
-        .unwrap();
+    let stored = read_only();
     assert_eq!(stored.origin, "the plan file p.toml");
     assert_eq!(stored.record_hold_s, None);
     // Opened to resume, it gains the table, empty.

@@ -337,7 +337,7 @@ impl Supervisor {
             if resumed { "resumed" } else { "started" },
             opened.plan.len()
         );
-        self.announce(&name, &folder, &opened);
+        let with_poses_left = self.announce(&name, &folder, &opened);
         if let Some(reply) = request.reply {
             let _ = reply.send(Ok(Started {
                 campaign: name.clone(),
@@ -346,7 +346,7 @@ impl Supervisor {
                 unreachable: opened.plan.unreachable(),
             }));
         }
-        self.run_campaign(&name, &folder, opened, &config);
+        self.run_campaign(&name, &folder, opened, &config, with_poses_left);
         // Free for the next start before saying idle: a client that reads idle may start at
         // once. (Starts queue for this thread, so the next cannot begin before this returns.)
         self.shared.release();
@@ -355,8 +355,8 @@ impl Supervisor {
     }
 
     /// Puts the opened campaign in the status (before StartCampaign answers, so a stream asked
-    /// for right after finds it).
-    fn announce(&self, name: &str, folder: &Path, opened: &OpenCampaign) {
+    /// for right after finds it); the spheres with poses left ([`PoseCounts`]).
+    fn announce(&self, name: &str, folder: &Path, opened: &OpenCampaign) -> [bool; 3] {
         let counts = PoseCounts::of(&opened.store);
         let state = if self.shared.abort.load(Ordering::SeqCst) {
             DaemonState::Aborting
@@ -376,6 +376,7 @@ impl Supervisor {
             s.last_error.clear();
             s.calibrated = folder.join(crate::calib::pipeline::MODEL_FILE).is_file();
         });
+        counts.with_poses_left
     }
 
     /// The configuration to resume campaign `name` with: the running one with the process the
@@ -411,7 +412,14 @@ impl Supervisor {
         })
     }
 
-    fn run_campaign(&mut self, name: &str, folder: &Path, opened: OpenCampaign, config: &Config) {
+    fn run_campaign(
+        &mut self,
+        name: &str,
+        folder: &Path,
+        opened: OpenCampaign,
+        config: &Config,
+        with_poses_left: [bool; 3],
+    ) {
         let OpenCampaign {
             mut store, plan, ..
         } = opened;
@@ -419,18 +427,6 @@ impl Supervisor {
             return;
         }
         let _campaign_span = tracing::info_span!("campaign", name).entered();
-        // The spheres this run will visit: those with a pose still to record (a resumed
-        // campaign's finished spheres, and a plan's empty ones, have no approach ahead).
-        // (Unread, every sphere counts: the estimate errs long.)
-        let with_poses_left = store.poses().map_or([true; 3], |rows| {
-            let mut left = [false; 3];
-            for row in rows {
-                if row.status == PoseStatus::Pending && row.planned.key.sphere < 3 {
-                    left[row.planned.key.sphere] = true;
-                }
-            }
-            left
-        });
         let mut progress = StatusProgress::new(&self.shared, &plan.robot_time(), with_poses_left);
         let result = Campaign::new(
             plan,
@@ -652,17 +648,32 @@ struct PoseCounts {
     recorded: u32,
     skipped: u32,
     last_sequence: u64,
+    /// The spheres with a pose still to record: those a run will visit (a resumed campaign's
+    /// finished spheres, and a plan's empty ones, have no approach ahead). Unread, every
+    /// sphere counts: the remaining time errs long.
+    with_poses_left: [bool; 3],
 }
 
 impl PoseCounts {
     fn of(store: &Store) -> Self {
-        let poses = store.poses().unwrap_or_default();
+        let read = store.poses();
+        let with_poses_left = read.as_ref().map_or([true; 3], |rows| {
+            let mut left = [false; 3];
+            for row in rows {
+                if row.status == PoseStatus::Pending && row.planned.key.sphere < 3 {
+                    left[row.planned.key.sphere] = true;
+                }
+            }
+            left
+        });
+        let poses = read.unwrap_or_default();
         let count = |status| poses.iter().filter(|p| p.status == status).count() as u32;
         Self {
             planned: poses.len() as u32,
             recorded: count(PoseStatus::Recorded),
             skipped: count(PoseStatus::Skipped),
             last_sequence: store.last_sequence().unwrap_or(0),
+            with_poses_left,
         }
     }
 }
