@@ -155,9 +155,14 @@ enum CtlSubcommand {
         #[arg(long)]
         poses_per_sphere: Option<u32>,
         /// Record the poses of this sphere plan file (`selfcal plan spheres` writes one),
-        /// pushed to the daemon; a new campaign only.
+        /// pushed to the daemon; a new campaign only. With --tracker, a tracker plan file
+        /// (`selfcal plan tracker`).
         #[arg(long, conflicts_with = "poses_per_sphere")]
         plan: Option<PathBuf>,
+        /// The tracker campaign (docs/TRACKER.md) with the daemon's configured tracker: the
+        /// paper's plan, or --plan's.
+        #[arg(long, conflicts_with = "poses_per_sphere")]
+        tracker: bool,
     },
     /// Abort the running campaign safely (the recorded poses stay; `start` resumes it).
     Abort,
@@ -610,10 +615,12 @@ fn ctl(out: &mut impl Write, args: CtlArgs) -> Result<ExitCode> {
             new,
             poses_per_sphere,
             plan,
+            tracker,
         } => CtlCommand::Start {
             new_campaign: new,
             poses_per_sphere,
             plan,
+            tracker,
         },
         CtlSubcommand::Abort => CtlCommand::Abort,
         CtlSubcommand::Watch => CtlCommand::Watch,

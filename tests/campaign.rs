@@ -936,3 +936,83 @@ fn a_coupled_move_is_reached_though_the_true_arm_cannot_take_the_nominal_arm_ang
     assert_eq!(report.summary.skipped, 0, "{:?}", report.summary);
     assert_eq!(report.summary.recorded, 81);
 }
+
+#[test]
+fn a_store_of_one_kind_of_campaign_is_never_opened_as_the_other() {
+    use selfcal::run::{CampaignKind, Opening, RunError, open_campaign, open_tracker_campaign};
+    let config = Config::paper_default().unwrap();
+    let dir = tempfile::tempdir().unwrap();
+    let spheres = dir.path().join("spheres");
+    let tracker = dir.path().join("tracker");
+    open_campaign(
+        &spheres,
+        &config,
+        Opening::New,
+        Some(6),
+        None,
+        Some(3),
+        None,
+    )
+    .unwrap();
+    let opened =
+        open_tracker_campaign(&tracker, &config, Opening::New, None, Some(3), None).unwrap();
+    assert_eq!(
+        opened.groups.len(),
+        8,
+        "the paper's 7 arcs and its calibration set"
+    );
+    drop(opened);
+    assert_eq!(
+        CampaignKind::stored_in(&spheres).unwrap(),
+        Some(CampaignKind::Spheres)
+    );
+    assert_eq!(
+        CampaignKind::stored_in(&tracker).unwrap(),
+        Some(CampaignKind::Tracker)
+    );
+    assert_eq!(
+        CampaignKind::stored_in(&dir.path().join("none")).unwrap(),
+        None
+    );
+    for opening in [Opening::Resume, Opening::New] {
+        let refused = open_tracker_campaign(&spheres, &config, opening, None, None, None)
+            .err()
+            .unwrap();
+        assert!(
+            matches!(
+                refused,
+                RunError::OtherKind {
+                    stored: "sphere",
+                    ..
+                }
+            ),
+            "{refused}"
+        );
+        assert!(
+            refused
+                .to_string()
+                .contains("holds a sphere campaign, not a tracker one"),
+            "{refused}"
+        );
+        let refused = open_campaign(&tracker, &config, opening, None, None, None, None)
+            .err()
+            .unwrap();
+        assert!(
+            matches!(
+                refused,
+                RunError::OtherKind {
+                    stored: "tracker",
+                    ..
+                }
+            ),
+            "{refused}"
+        );
+    }
+    // Refused before anything was written: no plan of the other kind, no resume.
+    let store = Store::open_read_only(&spheres.join(selfcal::store::STORE_FILE)).unwrap();
+    assert!(!store.has_tracker_plan().unwrap());
+    assert_eq!(store.event_count(EventKind::Resume).unwrap(), 0);
+    let store = Store::open_read_only(&tracker.join(selfcal::store::STORE_FILE)).unwrap();
+    assert!(!store.has_planned_poses().unwrap());
+    assert_eq!(store.event_count(EventKind::Resume).unwrap(), 0);
+}

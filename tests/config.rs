@@ -3,7 +3,7 @@
 
 use std::path::{Path, PathBuf};
 
-use selfcal::config::{BackendConfig, Config, ConfigError, DEFAULT_CONFIG_TOML};
+use selfcal::config::{BackendConfig, Config, ConfigError, DEFAULT_CONFIG_TOML, TrackerConfig};
 
 /// A configuration loaded from a file: the result, the file, its text, and the folder that holds it.
 type Loaded = (
@@ -679,5 +679,94 @@ fn a_kuka_fri_backend_without_its_table_is_refused() {
         "\"kuka-fri\"\n",
         "backend.kind",
         "no [backend.kuka_fri] table",
+    );
+}
+
+#[test]
+fn the_tracker_defaults_to_the_simulated_one_beside_the_simulator_and_none_beside_a_robot() {
+    let (config, ..) = load_with("[store]", "[store]");
+    assert_eq!(config.unwrap().tracker, TrackerConfig::Simulated);
+    let (config, ..) = load_with("kind = \"sim\"", "kind = \"kuka-fri\"");
+    assert_eq!(config.unwrap().tracker, TrackerConfig::None);
+    // An address alone is a bridge's; host:port without a scheme is taken as http.
+    let (config, ..) = load_with(
+        "[store]",
+        "[tracker]\naddress = \"10.0.0.5:50061\"\ntimeout_s = 2.5\n\n[store]",
+    );
+    assert_eq!(
+        config.unwrap().tracker,
+        TrackerConfig::Grpc {
+            address: "10.0.0.5:50061".into(),
+            timeout: std::time::Duration::from_secs_f64(2.5),
+        }
+    );
+    let (config, ..) = load_with("[store]", "[tracker]\nkind = \"none\"\n\n[store]");
+    assert_eq!(config.unwrap().tracker, TrackerConfig::None);
+}
+
+#[test]
+fn a_tracker_that_cannot_be_is_refused_where_it_is_written() {
+    for (tracker, at, key, says) in [
+        (
+            "kind = \"laser\"",
+            "\"laser\"\n",
+            "tracker.kind",
+            "is not a tracker: expected \"none\", \"simulated\" or \"grpc\"",
+        ),
+        (
+            "kind = \"grpc\"",
+            "\"grpc\"\n",
+            "tracker.kind",
+            "needs tracker.address",
+        ),
+        (
+            "kind = \"grpc\"\naddress = \"ftp://tracker:21\"",
+            "\"ftp://tracker:21\"\n",
+            "tracker.address",
+            "is not a bridge's address",
+        ),
+        (
+            "address = \"tracker\"",
+            "\"tracker\"\n",
+            "tracker.address",
+            "is not a bridge's address",
+        ),
+        (
+            "address = \"tracker:50061\"\ntimeout_s = 0.0",
+            "0.0\n\n[store]",
+            "tracker.timeout_s",
+            "above 0 and at most 600 s",
+        ),
+        (
+            "kind = \"none\"\naddress = \"tracker:50061\"",
+            "\"tracker:50061\"\n",
+            "tracker.address",
+            "a tracker of kind \"none\" has no address",
+        ),
+        (
+            "kind = \"simulated\"\ntimeout_s = 3.0",
+            "3.0\n\n[store]",
+            "tracker.timeout_s",
+            "has no timeout_s",
+        ),
+    ] {
+        let (result, path, text, _dir) =
+            load_with("[store]", &format!("[tracker]\n{tracker}\n\n[store]"));
+        check(result, &path, &text, at, key, says);
+    }
+    // The simulated tracker measures the simulated cell only.
+    let text = DEFAULT_CONFIG_TOML
+        .replacen("kind = \"sim\"", "kind = \"kuka-fri\"", 1)
+        .replacen("[store]", "[tracker]\nkind = \"simulated\"\n\n[store]", 1);
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("cell.toml");
+    std::fs::write(&path, &text).unwrap();
+    check(
+        Config::load(&path),
+        &path,
+        &text,
+        "\"simulated\"\n\n[store]",
+        "tracker.kind",
+        "needs backend.kind = \"sim\"",
     );
 }

@@ -10,11 +10,12 @@ use std::process::{Child, Command, ExitStatus, Stdio};
 use std::sync::mpsc;
 use std::time::{Duration, Instant};
 
+use selfcal::calib::laser::TrackerPlan;
 use selfcal::config::DEFAULT_CONFIG_TOML;
 use selfcal::service::client::{self, BearerToken, Client};
 use selfcal::service::proto::{
-    AbortCampaignRequest, GetStatusRequest, PlanPose, PoseRecord, StartCampaignRequest,
-    StreamPosesRequest,
+    AbortCampaignRequest, CampaignKind, GetStatusRequest, PlanPose, PoseRecord,
+    StartCampaignRequest, StreamPosesRequest,
 };
 use selfcal::store::{EventKind, PoseStatus, Store};
 
@@ -517,6 +518,7 @@ fn a_plan_pushed_over_the_api_records_exactly_its_poses_and_refuses_the_unreacha
                     poses_per_sphere,
                     plan: poses,
                     record_hold_s,
+                    ..Default::default()
                 })
                 .await
                 .unwrap_err();
@@ -661,13 +663,7 @@ fn a_plan_pushed_over_the_api_records_exactly_its_poses_and_refuses_the_unreacha
         let mut client = connect(&address, None).await;
         idle_with(&mut client, "complete", Duration::from_secs(120)).await;
     });
-    let store = Store::open_read_only(
-        &dir.path()
-            .join("campaigns")
-            .join(&campaign)
-            .join("campaign.sqlite"),
-    )
-    .unwrap();
+    let store = campaign_store(dir.path(), &campaign);
     assert_eq!(
         store.campaign_plan().unwrap().unwrap().record_hold_s,
         Some(0.3)
@@ -688,6 +684,399 @@ fn a_plan_pushed_over_the_api_records_exactly_its_poses_and_refuses_the_unreacha
         "{error}"
     );
     drop(daemon);
+}
+
+/// The first `arc_points` of the paper's first arc and `calibration` of its calibration set,
+/// on the default cell's nominal model.
+fn small_tracker_plan(arc_points: usize, calibration: usize) -> TrackerPlan {
+    let config = selfcal::config::Config::paper_default().unwrap();
+    let mut plan = TrackerPlan::paper(&config.nominal_model(), 7);
+    plan.arcs.truncate(1);
+    plan.arcs[0].configurations.truncate(arc_points);
+    plan.calibration.truncate(calibration);
+    plan
+}
+
+async fn start_tracker(
+    client: &mut Client,
+    new_campaign: bool,
+    plan: Option<&TrackerPlan>,
+) -> Result<selfcal::service::proto::StartCampaignReply, tonic::Status> {
+    client
+        .start_campaign(StartCampaignRequest {
+            new_campaign,
+            kind: CampaignKind::Tracker as i32,
+            tracker_plan: plan.map(client::tracker_plan_groups).unwrap_or_default(),
+            ..Default::default()
+        })
+        .await
+        .map(tonic::Response::into_inner)
+}
+
+#[test]
+fn a_tracker_campaign_over_the_api_measures_exactly_its_plan_and_resumes_as_one() {
+    let dir = tempfile::tempdir().unwrap();
+    let config = cell_config(dir.path(), "calibrate = false", "");
+    let runtime = runtime();
+    let daemon = Daemon::start(&config, &[]);
+    let address = daemon.address.clone();
+    let mut plan = small_tracker_plan(3, 24);
+    // Joint 4 beyond its limit less the margin: refused before the robot moves.
+    plan.calibration[2][3] = 119.8f64.to_radians();
+    let (campaign, refused) = runtime.block_on(async {
+        let mut client = connect(&address, None).await;
+        // Plans that are not plans, and sphere fields with a tracker campaign: refused whole.
+        let mut bad_angles = client::tracker_plan_groups(&plan);
+        bad_angles[1].configurations[4].q.pop();
+        let mut not_a_number = client::tracker_plan_groups(&plan);
+        not_a_number[0].configurations[1].q[4] = f64::NAN;
+        let mut other_joint = client::tracker_plan_groups(&plan);
+        other_joint[0].configurations[2].q[1] += 0.1;
+        for (request, why) in [
+            (
+                StartCampaignRequest {
+                    tracker_plan: bad_angles,
+                    ..Default::default()
+                },
+                "set kind TRACKER",
+            ),
+            (
+                StartCampaignRequest {
+                    kind: CampaignKind::Tracker as i32,
+                    tracker_plan: client::tracker_plan_groups(&plan)
+                        .into_iter()
+                        .map(|mut group| {
+                            if group.arc_joint == 0 {
+                                group.configurations[4].q.pop();
+                            }
+                            group
+                        })
+                        .collect(),
+                    ..Default::default()
+                },
+                "group 2 configuration 5: 6 joint angles, not 7",
+            ),
+            (
+                StartCampaignRequest {
+                    kind: CampaignKind::Tracker as i32,
+                    tracker_plan: not_a_number,
+                    ..Default::default()
+                },
+                "group 1 configuration 2: joint 5 is not a number",
+            ),
+            (
+                StartCampaignRequest {
+                    kind: CampaignKind::Tracker as i32,
+                    tracker_plan: other_joint,
+                    ..Default::default()
+                },
+                "group 1 configuration 3: joint 2 moves in joint 1's arc",
+            ),
+            (
+                StartCampaignRequest {
+                    kind: CampaignKind::Tracker as i32,
+                    poses_per_sphere: 5,
+                    ..Default::default()
+                },
+                "a tracker campaign takes no poses_per_sphere",
+            ),
+            (
+                StartCampaignRequest {
+                    kind: 9,
+                    ..Default::default()
+                },
+                "kind 9 is not a campaign kind",
+            ),
+        ] {
+            let refused = client
+                .start_campaign(StartCampaignRequest {
+                    new_campaign: true,
+                    ..request
+                })
+                .await
+                .unwrap_err();
+            assert_eq!(refused.code(), tonic::Code::InvalidArgument, "{refused}");
+            assert!(refused.message().contains(why), "{}", refused.message());
+        }
+        assert_eq!(
+            get_status(&mut client).await.campaign,
+            "",
+            "nothing started"
+        );
+
+        let first = start_tracker(&mut client, true, Some(&plan)).await.unwrap();
+        assert_eq!(first.planned, 27);
+        assert!(!first.resumed);
+        // Aborted part-way: it resumes only as a tracker campaign, and only without a plan.
+        let deadline = Instant::now() + Duration::from_secs(60);
+        loop {
+            let status = get_status(&mut client).await;
+            assert_eq!(status.kind, CampaignKind::Tracker as i32);
+            if status.recorded >= 6 {
+                break;
+            }
+            assert!(Instant::now() < deadline, "no progress: {status:?}");
+            tokio::time::sleep(Duration::from_millis(20)).await;
+        }
+        client
+            .abort_campaign(AbortCampaignRequest {})
+            .await
+            .unwrap();
+        idle_with(&mut client, "aborted", Duration::from_secs(60)).await;
+        let aborted = get_status(&mut client).await;
+        assert!(aborted.recorded + aborted.skipped < 27, "{aborted:?}");
+        let refused = client
+            .start_campaign(StartCampaignRequest::default())
+            .await
+            .unwrap_err();
+        assert_eq!(refused.code(), tonic::Code::FailedPrecondition);
+        assert!(
+            refused.message().contains(&format!(
+                "campaign {} is an unfinished tracker campaign: resume it as one",
+                first.campaign
+            )),
+            "{}",
+            refused.message()
+        );
+        let refused = start_tracker(&mut client, false, Some(&plan))
+            .await
+            .unwrap_err();
+        assert!(
+            refused
+                .message()
+                .contains("would be resumed with its own poses"),
+            "{}",
+            refused.message()
+        );
+        let resumed = start_tracker(&mut client, false, None).await.unwrap();
+        assert!(resumed.resumed);
+        assert_eq!(resumed.campaign, first.campaign);
+        idle_with(&mut client, "complete", Duration::from_secs(120)).await;
+        let status = get_status(&mut client).await;
+        assert_eq!(
+            (status.recorded, status.skipped, status.planned),
+            (26, 1, 27)
+        );
+        (first.campaign, first.refused_points)
+    });
+    // The reply named the refused configuration and why.
+    assert_eq!(refused.len(), 1, "{refused:?}");
+    assert_eq!((refused[0].group, refused[0].point), (1, 2));
+    assert!(
+        refused[0]
+            .reason
+            .contains("joint 4 at 119.80 deg is beyond its limit of 120.00 deg"),
+        "{}",
+        refused[0].reason
+    );
+    let store = campaign_store(dir.path(), &campaign);
+    let rows = store.tracker_rows().unwrap();
+    let planned: Vec<_> = plan.arcs[0]
+        .configurations
+        .iter()
+        .map(|q| (0, Some(0), *q))
+        .chain(plan.calibration.iter().map(|q| (1, None, *q)))
+        .collect();
+    assert_eq!(
+        rows.len(),
+        planned.len(),
+        "exactly the pushed configurations"
+    );
+    let mut sequences = Vec::new();
+    for (row, (group, joint, q)) in rows.iter().zip(&planned) {
+        assert_eq!(
+            (row.key.group, row.joint, row.planned),
+            (*group, *joint, *q)
+        );
+        if row.key == (selfcal::store::PointKey { group: 1, point: 2 }) {
+            assert_eq!(row.status, PoseStatus::Skipped);
+            assert_eq!(row.attempts, 0, "never tried");
+        } else {
+            assert_eq!(row.status, PoseStatus::Recorded, "{row:?}");
+            let measured = row.measured.as_ref().unwrap();
+            assert!((measured.joints - q).amax() < 1e-2, "{row:?}");
+        }
+        sequences.extend(row.sequence);
+    }
+    // Each point measured once, over the abort and the resume.
+    sequences.sort_unstable();
+    assert_eq!(sequences, (1..=27).collect::<Vec<u64>>());
+
+    // `selfcal ctl start --tracker --plan FILE` reads a tracker plan file and pushes it.
+    let file = dir.path().join("tracker-plan.toml");
+    selfcal::calib::plan_file::write_plan(&file, &small_tracker_plan(2, 2)).unwrap();
+    let out = Command::new(env!("CARGO_BIN_EXE_selfcal"))
+        .args([
+            "ctl",
+            "--address",
+            &address,
+            "start",
+            "--new",
+            "--tracker",
+            "--plan",
+        ])
+        .arg(&file)
+        .output()
+        .unwrap();
+    let text = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success() && text.contains("started: 4 configurations planned"),
+        "{text} {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    runtime.block_on(async {
+        let mut client = connect(&address, None).await;
+        idle_with(&mut client, "complete", Duration::from_secs(60)).await;
+        let status = get_status(&mut client).await;
+        assert_eq!((status.recorded, status.planned), (4, 4), "{status:?}");
+    });
+    let out = Command::new(env!("CARGO_BIN_EXE_selfcal"))
+        .args(["ctl", "--address", &address, "status"])
+        .output()
+        .unwrap();
+    let text = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        text.contains("tracker:        4 measured, 0 skipped of 4 configurations planned"),
+        "{text}"
+    );
+    drop(daemon);
+}
+
+#[test]
+fn a_completed_tracker_campaign_is_calibrated_from_its_store_and_served_as_its_model() {
+    let dir = tempfile::tempdir().unwrap();
+    let config = cell_config(dir.path(), "calibrate = true", "");
+    let runtime = runtime();
+    let daemon = Daemon::start(&config, &[]);
+    let address = daemon.address.clone();
+    // Every arc at a third of its points (its whole sweep kept), and 40 configurations for
+    // the fit: enough for the frames and the 33 unknowns, in about 20 s.
+    let full = small_tracker_plan(usize::MAX, 40);
+    let config = selfcal::config::Config::paper_default().unwrap();
+    let mut plan = TrackerPlan::paper(&config.nominal_model(), 7);
+    for arc in &mut plan.arcs {
+        arc.configurations = arc.configurations.iter().step_by(3).copied().collect();
+    }
+    plan.calibration = full.calibration;
+    let model = runtime.block_on(async {
+        let mut client = connect(&address, None).await;
+        let started = start_tracker(&mut client, true, Some(&plan)).await.unwrap();
+        idle_with(&mut client, "complete", Duration::from_secs(240)).await;
+        let status = get_status(&mut client).await;
+        assert!(status.calibrated, "{status:?}");
+        assert_eq!(status.last_error, "", "{status:?}");
+        client
+            .get_calibration(selfcal::service::proto::GetCalibrationRequest {
+                campaign: started.campaign,
+            })
+            .await
+            .unwrap()
+            .into_inner()
+            .model_toml
+    });
+    assert!(
+        model.contains("absolute positions from a laser tracker")
+            && model.contains("from the tracker's arcs"),
+        "{model}"
+    );
+    drop(daemon);
+}
+
+#[test]
+fn a_daemon_measures_through_its_bridge_and_refuses_tracker_campaigns_without_one() {
+    let dir = tempfile::tempdir().unwrap();
+    let runtime = runtime();
+    // A port nothing listens on.
+    let closed = std::net::TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap();
+    for (tracker, why) in [
+        ("kind = \"none\"", "no tracker is configured"),
+        (
+            &*format!("kind = \"grpc\"\naddress = \"http://{closed}\"\ntimeout_s = 1.0"),
+            "the tracker cannot be reached",
+        ),
+    ] {
+        let config = cell_config(dir.path(), "calibrate = false", "");
+        let mut text = std::fs::read_to_string(&config).unwrap();
+        text.push_str(&format!("\n[tracker]\n{tracker}\n"));
+        std::fs::write(&config, text).unwrap();
+        let daemon = Daemon::start(&config, &[]);
+        let address = daemon.address.clone();
+        runtime.block_on(async {
+            let mut client = connect(&address, None).await;
+            let refused = start_tracker(&mut client, true, None).await.unwrap_err();
+            assert_eq!(refused.code(), tonic::Code::FailedPrecondition, "{refused}");
+            assert!(refused.message().contains(why), "{}", refused.message());
+            // Refused before a folder exists, and the slot is free again.
+            let status = get_status(&mut client).await;
+            assert_eq!(
+                status.state,
+                selfcal::service::proto::DaemonState::Idle as i32
+            );
+            assert_eq!(status.campaign, "", "{status:?}");
+        });
+        drop(daemon);
+    }
+    // A bridge that is there: the daemon measures through it, each reading stored as sent.
+    let bridge = selfcal::tracker::grpc::serve(
+        FixedTracker(0),
+        "a test bridge",
+        "127.0.0.1:0".parse().unwrap(),
+    )
+    .unwrap();
+    let config = cell_config(dir.path(), "calibrate = false", "");
+    let mut text = std::fs::read_to_string(&config).unwrap();
+    text.push_str(&format!(
+        "\n[tracker]\nkind = \"grpc\"\naddress = \"http://{}\"\n",
+        bridge.address
+    ));
+    std::fs::write(&config, text).unwrap();
+    let daemon = Daemon::start(&config, &[]);
+    let address = daemon.address.clone();
+    let plan = small_tracker_plan(2, 1);
+    let campaign = runtime.block_on(async {
+        let mut client = connect(&address, None).await;
+        let started = start_tracker(&mut client, true, Some(&plan)).await.unwrap();
+        idle_with(&mut client, "complete", Duration::from_secs(60)).await;
+        started.campaign
+    });
+    daemon.expect_line(
+        "measured by the tracker bridge at http://",
+        Duration::from_secs(5),
+    );
+    let store = campaign_store(dir.path(), &campaign);
+    let positions: Vec<f64> = store
+        .tracker_rows()
+        .unwrap()
+        .iter()
+        .map(|row| row.measured.as_ref().unwrap().position_mm.x)
+        .collect();
+    assert_eq!(positions, [1.0, 2.0, 3.0]);
+    drop(daemon);
+}
+
+/// A tracker bridge's tracker whose n-th reading is at (n, 0, 0) mm.
+struct FixedTracker(u32);
+
+impl selfcal::tracker::Tracker for FixedTracker {
+    fn measure(
+        &mut self,
+        robot_time_s: f64,
+    ) -> Result<selfcal::tracker::TrackerReading, selfcal::tracker::TrackerError> {
+        self.0 += 1;
+        Ok(selfcal::tracker::TrackerReading {
+            position_mm: nalgebra::Vector3::new(f64::from(self.0), 0.0, 0.0),
+            time_s: robot_time_s,
+            sigma_mm: 0.01,
+        })
+    }
+}
+
+/// The store of campaign `name` of a daemon whose configuration is in `dir`, read-only.
+fn campaign_store(dir: &Path, name: &str) -> Store {
+    Store::open_read_only(&dir.join("campaigns").join(name).join("campaign.sqlite")).unwrap()
 }
 
 fn write_token(path: &Path, token: &str) {

@@ -171,9 +171,10 @@ pub fn render_laser(laser: &LaserCalibration) -> String {
     let body = toml::to_string(&table).unwrap_or_default();
     format!(
         "# Calibrated kinematic model of the KUKA LBR iiwa 7 R800 from a laser tracker's campaign,\n\
-         # written by `selfcal dry-run`. mdh: one row per joint i = 1..7, [alpha_(i-1) rad, a_(i-1)\n\
-         # mm, theta_i offset rad, d_i mm]; base and tool as the tracker's arcs measured them. Load\n\
-         # it with `robot.calibrated_model` in the cell config. [report] is for people.\n\n{body}"
+         # written by `selfcal dry-run --tracker` or the daemon. mdh: one row per joint i = 1..7,\n\
+         # [alpha_(i-1) rad, a_(i-1) mm, theta_i offset rad, d_i mm]; base and tool as the\n\
+         # tracker's arcs measured them. Load it with `robot.calibrated_model` in the cell\n\
+         # config. [report] is for people.\n\n{body}"
     )
 }
 

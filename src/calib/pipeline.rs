@@ -764,6 +764,25 @@ pub const LASER_FOLDER: &str = "laser";
 /// The laser calibration's model file, in the tracker campaign's folder.
 pub const LASER_MODEL_FILE: &str = "calibrated.laser.toml";
 
+/// The laser calibration of the tracker campaign in `folder` (its store's measurements: the
+/// frames from the arcs, the fit to the calibration set), written to its
+/// [`LASER_MODEL_FILE`]; the file's path.
+pub fn calibrate_tracker_store(folder: &Path, config: &Config) -> Result<PathBuf, CalibError> {
+    let store = Store::open_read_only(&folder.join(STORE_FILE))?;
+    store.check_integrity()?;
+    let measured = TrackerMeasurements::from_rows(&store.tracker_rows()?);
+    let seed = store.campaign_seed()?.unwrap_or_default();
+    let calibration = laser_calibration(
+        &config.nominal_model(),
+        &measured,
+        config.calibration.compliance_torque_span_nm,
+        seed,
+    )?;
+    let path = folder.join(LASER_MODEL_FILE);
+    super::model_file::write_laser(&path, &calibration)?;
+    Ok(path)
+}
+
 /// Runs the tracker campaign in `config`'s simulated cell (seed `seed`) and calibrates from it.
 pub fn laser_in_simulator(
     config: &Config,

@@ -96,35 +96,63 @@ pub fn read_plan(path: &Path) -> Result<TrackerPlan, CalibError> {
         ));
     }
     let raw: RawPlan = toml::from_str(&text).map_err(|e| refused(e.to_string()))?;
-    if raw.group.is_empty() {
-        return Err(refused("the plan has no [[group]]".into()));
+    let groups: Vec<PlanGroup> = raw
+        .group
+        .into_iter()
+        .map(|group| PlanGroup {
+            arc_joint: group.arc_joint,
+            configurations_rad: group
+                .q_deg
+                .iter()
+                .map(|q| q.iter().map(|v| v.to_radians()).collect())
+                .collect(),
+        })
+        .collect();
+    plan_from_groups(&groups).map_err(refused)
+}
+
+/// Most configurations a tracker plan may hold: the paper's campaign has 587 (303 on arcs,
+/// 284 for the calibration); a hundred times that is a mistake, not a campaign.
+pub const MAX_TRACKER_POINTS: usize = 60_000;
+
+/// One group of a tracker plan as a file or a client gives it: an arc of `arc_joint`
+/// (1-based) or, `None`, configurations for the laser calibration; joint angles in rad.
+#[derive(Clone, Debug, PartialEq)]
+pub struct PlanGroup {
+    pub arc_joint: Option<usize>,
+    pub configurations_rad: Vec<Vec<f64>>,
+}
+
+/// The plan of `groups`, checked whole: the arcs in the given order, the calibration groups
+/// joined in theirs; `Err` names the group and configuration that is not one.
+pub fn plan_from_groups(groups: &[PlanGroup]) -> Result<TrackerPlan, String> {
+    if groups.is_empty() {
+        return Err("the plan has no [[group]]".into());
+    }
+    let points: usize = groups.iter().map(|g| g.configurations_rad.len()).sum();
+    if points > MAX_TRACKER_POINTS {
+        return Err(format!(
+            "the plan has {points} configurations, more than {MAX_TRACKER_POINTS}"
+        ));
     }
     let mut plan = TrackerPlan {
         arcs: Vec::new(),
         calibration: Vec::new(),
     };
-    for (g, group) in raw.group.iter().enumerate() {
+    for (g, group) in groups.iter().enumerate() {
         let at = |k: usize| format!("group {} configuration {}", g + 1, k + 1);
-        let mut configurations = Vec::with_capacity(group.q_deg.len());
-        for (k, q) in group.q_deg.iter().enumerate() {
+        let mut configurations = Vec::with_capacity(group.configurations_rad.len());
+        for (k, q) in group.configurations_rad.iter().enumerate() {
             if q.len() != JOINTS {
-                return Err(refused(format!(
-                    "{}: {} joint angles, not {JOINTS}",
-                    at(k),
-                    q.len()
-                )));
+                return Err(format!("{}: {} joint angles, not {JOINTS}", at(k), q.len()));
             }
             if let Some(j) = q.iter().position(|v| !v.is_finite()) {
-                return Err(refused(format!(
-                    "{}: joint {} is not a number",
-                    at(k),
-                    j + 1
-                )));
+                return Err(format!("{}: joint {} is not a number", at(k), j + 1));
             }
-            configurations.push(JointVector::from_iterator(q.iter().map(|v| v.to_radians())));
+            configurations.push(JointVector::from_column_slice(q));
         }
         if configurations.is_empty() {
-            return Err(refused(format!("group {} has no configuration", g + 1)));
+            return Err(format!("group {} has no configuration", g + 1));
         }
         match group.arc_joint {
             None => plan.calibration.extend(configurations),
@@ -134,11 +162,11 @@ pub fn read_plan(path: &Path) -> Result<TrackerPlan, CalibError> {
                     if let Some(other) =
                         (0..JOINTS).find(|&j| j != joint - 1 && (q[j] - first[j]).abs() > 1e-9)
                     {
-                        return Err(refused(format!(
+                        return Err(format!(
                             "{}: joint {} moves in joint {joint}'s arc (an arc turns one joint, the others held)",
                             at(k),
                             other + 1
-                        )));
+                        ));
                     }
                 }
                 plan.arcs.push(PlannedArc {
@@ -147,10 +175,10 @@ pub fn read_plan(path: &Path) -> Result<TrackerPlan, CalibError> {
                 });
             }
             Some(joint) => {
-                return Err(refused(format!(
+                return Err(format!(
                     "group {}: arc_joint {joint} tells neither frame anything: arcs turn joints 1, 2, 5, 6 or 7",
                     g + 1
-                )));
+                ));
             }
         }
     }
@@ -252,6 +280,26 @@ mod tests {
             let message = refused(text);
             assert!(message.contains(why), "{text}: {message}");
         }
+    }
+
+    #[test]
+    fn a_pushed_plan_is_checked_as_a_file_is_and_bounded_in_size() {
+        let q = vec![0.0, 0.2, 0.0, -1.0, 0.0, 0.8, 0.0];
+        let group = |arc_joint, n: usize| PlanGroup {
+            arc_joint,
+            configurations_rad: vec![q.clone(); n],
+        };
+        let plan = plan_from_groups(&[group(Some(7), 3), group(None, 2)]).unwrap();
+        assert_eq!((plan.arcs.len(), plan.arcs[0].joint), (1, 6));
+        assert_eq!(plan.calibration.len(), 2);
+        assert!(
+            (plan.calibration[0][5] - 0.8).abs() < 1e-15,
+            "radians as given"
+        );
+        let too_many = plan_from_groups(&[group(None, MAX_TRACKER_POINTS + 1)]).unwrap_err();
+        assert!(too_many.contains("more than 60000"), "{too_many}");
+        assert!(plan_from_groups(&[group(None, MAX_TRACKER_POINTS)]).is_ok());
+        assert!(plan_from_groups(&[]).unwrap_err().contains("no [[group]]"));
     }
 
     #[test]

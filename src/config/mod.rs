@@ -73,7 +73,26 @@ pub struct Config {
     pub store: StoreConfig,
     pub service: ServiceConfig,
     pub calibration: CalibrationConfig,
+    pub tracker: TrackerConfig,
 }
+
+/// The laser tracker the daemon's tracker campaigns measure with (`[tracker]`).
+#[derive(Clone, Debug, PartialEq)]
+pub enum TrackerConfig {
+    /// No tracker: tracker campaigns are refused. The default beside a real robot.
+    None,
+    /// The simulated cell's tracker (with `backend.kind = "sim"` only; its default there).
+    Simulated,
+    /// A tracker bridge serving proto/tracker.proto at `address` ("http://host:port"),
+    /// each call given `timeout`.
+    Grpc {
+        address: String,
+        timeout: std::time::Duration,
+    },
+}
+
+/// Longest a tracker call may be given [s] (a measurement takes well under a second).
+pub const TRACKER_TIMEOUT_RANGE_S: (f64, f64) = (0.0, 600.0);
 
 #[derive(Clone, Debug)]
 pub struct RobotConfig {
@@ -499,6 +518,7 @@ impl Config {
         };
         let service = resolve_service(raw, source, base_dir)?;
         let calibration = resolve_calibration(raw, source)?;
+        let tracker = resolve_tracker(raw, source, &backend)?;
         Ok(Self {
             source: source.name.clone(),
             text: source.text.to_owned(),
@@ -511,6 +531,7 @@ impl Config {
             store,
             service,
             calibration,
+            tracker,
         })
     }
 
@@ -1093,6 +1114,107 @@ fn resolve_calibration(raw: &RawConfig, source: &Source) -> Result<CalibrationCo
         gear_error_rad,
         holdout_folds,
     })
+}
+
+fn resolve_tracker(
+    raw: &RawConfig,
+    source: &Source,
+    backend: &BackendConfig,
+) -> Result<TrackerConfig, ConfigError> {
+    let Some(tracker) = &raw.tracker else {
+        return Ok(match backend {
+            BackendConfig::Sim(_) => TrackerConfig::Simulated,
+            _ => TrackerConfig::None,
+        });
+    };
+    let simulated_backend = matches!(backend, BackendConfig::Sim(_));
+    let kind = tracker.kind.as_ref().map(|k| (k.get_ref().as_str(), k));
+    let extra = |key: &str, value: Option<std::ops::Range<usize>>, kind: &str| match value {
+        Some(span) => Err(source.invalid_at(
+            span,
+            &format!("tracker.{key}"),
+            format!("a tracker of kind \"{kind}\" has no {key}"),
+        )),
+        None => Ok(()),
+    };
+    let address_span = tracker.address.as_ref().map(Spanned::span);
+    let timeout_span = tracker.timeout_s.as_ref().map(Spanned::span);
+    match kind {
+        None if tracker.address.is_none() => {
+            extra("timeout_s", timeout_span, "simulated")?;
+            Ok(if simulated_backend {
+                TrackerConfig::Simulated
+            } else {
+                TrackerConfig::None
+            })
+        }
+        Some(("none", _)) => {
+            extra("address", address_span, "none")?;
+            extra("timeout_s", timeout_span, "none")?;
+            Ok(TrackerConfig::None)
+        }
+        Some(("simulated", value)) => {
+            extra("address", address_span, "simulated")?;
+            extra("timeout_s", timeout_span, "simulated")?;
+            if !simulated_backend {
+                return Err(source.invalid(
+                    value,
+                    "tracker.kind",
+                    "the simulated tracker measures the simulated cell: it needs backend.kind = \"sim\" (beside a real robot, \"grpc\" with the address of the tracker's bridge)",
+                ));
+            }
+            Ok(TrackerConfig::Simulated)
+        }
+        // An address alone means a bridge.
+        None | Some(("grpc", _)) => {
+            let Some(address) = &tracker.address else {
+                let message =
+                    "a \"grpc\" tracker needs tracker.address, its bridge's \"http://host:port\"";
+                return Err(match &tracker.kind {
+                    Some(value) => source.invalid(value, "tracker.kind", message),
+                    None => source.invalid_at(0..0, "tracker.address", message),
+                });
+            };
+            let text = address.get_ref().trim();
+            let rest = match text.split_once("://") {
+                Some(("http" | "https", rest)) => Some(rest),
+                Some(_) => None,
+                None => Some(text),
+            };
+            let valid = rest.is_some_and(|rest| {
+                rest.contains(':') && !rest.starts_with(':') && !rest.contains(char::is_whitespace)
+            });
+            if !valid {
+                return Err(source.invalid(
+                    address,
+                    "tracker.address",
+                    format!(
+                        "{:?} is not a bridge's address: expected \"http://host:port\" or \"host:port\"",
+                        address.get_ref()
+                    ),
+                ));
+            }
+            let timeout_s = match &tracker.timeout_s {
+                Some(value) => source.in_range(
+                    value,
+                    "tracker.timeout_s",
+                    TRACKER_TIMEOUT_RANGE_S.0,
+                    TRACKER_TIMEOUT_RANGE_S.1,
+                    "above 0 and at most 600 s",
+                )?,
+                None => crate::tracker::grpc::DEFAULT_TIMEOUT.as_secs_f64(),
+            };
+            Ok(TrackerConfig::Grpc {
+                address: text.to_owned(),
+                timeout: std::time::Duration::from_secs_f64(timeout_s),
+            })
+        }
+        Some((other, value)) => Err(source.invalid(
+            value,
+            "tracker.kind",
+            format!("{other:?} is not a tracker: expected \"none\", \"simulated\" or \"grpc\""),
+        )),
+    }
 }
 
 fn resolve_service(

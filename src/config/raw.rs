@@ -23,6 +23,21 @@ pub struct RawConfig {
     /// How `selfcal calibrate` fits a campaign; every key has a default.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub calibration: Option<RawCalibration>,
+    /// The daemon's laser tracker, for tracker campaigns; every key has a default.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub tracker: Option<RawTracker>,
+}
+
+#[derive(Debug, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct RawTracker {
+    /// "none", "simulated" or "grpc".
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub kind: Option<Spanned<String>>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub address: Option<Spanned<String>>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub timeout_s: Option<Spanned<f64>>,
 }
 
 /// The kinematic parameters a calibration fits.

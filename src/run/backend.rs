@@ -6,12 +6,16 @@ use std::time::Duration;
 
 use super::RunError;
 use super::robot_process::RobotProcess;
-use crate::config::{BackendConfig, Config};
+use crate::config::{BackendConfig, Config, TrackerConfig};
 use crate::hal::fri_udp::{FriUdpBackend, LinkStats};
 use crate::hal::kuka_fri::KukaFriBackend;
 use crate::hal::{Backend, BackendError, Command, RobotState};
 use crate::sim::fri_server::Protocol;
-use crate::sim::{Cell, CouplingState, Scenario, ScenarioError, SimBackend, Simulator};
+use crate::sim::{
+    Cell, CouplingState, Scenario, ScenarioError, SimBackend, SimulatedTracker, Simulator,
+};
+use crate::tracker::grpc::GrpcTracker;
+use crate::tracker::{Tracker, TrackerError, TrackerReading};
 
 /// The scenario in `stored` (a resumed campaign's own), else in the file at `path`, else the
 /// built-in real cell; and its text, which a new campaign stores.
@@ -174,5 +178,79 @@ pub fn backend_from_config(config: &Config) -> Result<AnyBackend, RunError> {
         )
         .map(|backend| AnyBackend::KukaFri(Box::new(backend)))
         .map_err(|e| RunError::Robot(format!("cannot bind {}: {e}", fri.local_address))),
+    }
+}
+
+/// Seeds the simulated tracker's readings (the dry-run's tracker campaign and the daemon's).
+pub const TRACKER_READINGS_STREAM: u64 = 0x1a5e_4000_0000_0003;
+
+/// Where the daemon's tracker campaigns measure, as `config.tracker` names it: the simulated
+/// cell's tracker (its readings drawn from one stream over the daemon's life) or a bridge,
+/// connected to at each campaign's start so a bridge that is down is a clear refusal.
+pub enum TrackerSource {
+    Simulated(Box<SimulatedTracker>),
+    Grpc { address: String, timeout: Duration },
+}
+
+impl TrackerSource {
+    /// The tracker of `config` beside `backend` (`None`: none configured). The simulated one
+    /// taps the simulated backend's cell, so it is made before the loop takes the backend.
+    pub fn from_config(
+        config: &Config,
+        backend: &mut AnyBackend,
+    ) -> Result<Option<Self>, RunError> {
+        match (&config.tracker, backend) {
+            (TrackerConfig::None, _) => Ok(None),
+            (TrackerConfig::Simulated, AnyBackend::Sim(sim)) => {
+                let seed = config.backend.simulator_seed() ^ TRACKER_READINGS_STREAM;
+                let simulator = sim.simulator_mut();
+                let spec = simulator.scenario().tracker.clone();
+                Ok(Some(Self::Simulated(Box::new(SimulatedTracker::new(
+                    simulator.truth_tap(),
+                    spec,
+                    seed,
+                )))))
+            }
+            (TrackerConfig::Simulated, _) => Err(RunError::Robot(
+                "the simulated tracker measures the simulated cell: it needs the sim backend"
+                    .into(),
+            )),
+            (TrackerConfig::Grpc { address, timeout }, _) => Ok(Some(Self::Grpc {
+                address: address.clone(),
+                timeout: *timeout,
+            })),
+        }
+    }
+
+    /// The tracker for one campaign: the simulated one, or a new connection to the bridge.
+    pub fn tracker(&mut self) -> Result<CellTracker<'_>, TrackerError> {
+        match self {
+            Self::Simulated(tracker) => Ok(CellTracker::Simulated(tracker)),
+            Self::Grpc { address, timeout } => GrpcTracker::connect(address, *timeout)
+                .map(|client| CellTracker::Grpc(Box::new(client))),
+        }
+    }
+
+    /// What it is, for the log.
+    pub fn describe(&self) -> String {
+        match self {
+            Self::Simulated(_) => "the simulated cell's laser tracker".to_owned(),
+            Self::Grpc { address, .. } => format!("the tracker bridge at {address}"),
+        }
+    }
+}
+
+/// One campaign's tracker ([`TrackerSource::tracker`]).
+pub enum CellTracker<'a> {
+    Simulated(&'a mut SimulatedTracker),
+    Grpc(Box<GrpcTracker>),
+}
+
+impl Tracker for CellTracker<'_> {
+    fn measure(&mut self, robot_time_s: f64) -> Result<TrackerReading, TrackerError> {
+        match self {
+            Self::Simulated(tracker) => tracker.measure(robot_time_s),
+            Self::Grpc(tracker) => tracker.measure(robot_time_s),
+        }
     }
 }

@@ -7,14 +7,15 @@ use std::sync::Arc;
 use std::sync::atomic::AtomicBool;
 use std::time::Instant;
 
-use super::backend::{child_client, sim_backend, simulator_of};
+use super::backend::{TRACKER_READINGS_STREAM, child_client, sim_backend, simulator_of};
 use super::robot_process::{LOOPBACK_MAX_MISSED, RobotProcess};
-use super::{OpenCampaign, OpenStore, Opening, RunError, loop_settings, open_campaign, open_store};
-use crate::calib::laser::{
-    FrameErrors, LaserCalibration, TrackerMeasurements, TrackerPlan, laser_calibration,
+use super::{
+    OpenCampaign, OpenTracker, Opening, RunError, loop_settings, open_campaign,
+    open_tracker_campaign,
 };
+use crate::calib::laser::{FrameErrors, LaserCalibration, TrackerMeasurements, laser_calibration};
 use crate::calib::pipeline::{self, MethodSpec, StoreCalibration, Validation};
-use crate::calib::plan_file::{read_plan, refusals};
+use crate::calib::plan_file::read_plan;
 use crate::calib::validate::{PAPER_SPHERE, read_measurements};
 use crate::calib::{CalibError, method::Method};
 use crate::campaign::plan_file::SweepPlan;
@@ -24,7 +25,6 @@ use crate::config::{CalibratedModel, Config};
 use crate::control::{self, LoopStats};
 use crate::sim::{Scenario, SimulatedTracker, Simulator};
 use crate::store::STORE_FILE;
-use crate::store::TrackerGroup;
 use crate::tracker::Tracker;
 use crate::tracker::grpc::{self, GrpcTracker};
 
@@ -285,9 +285,6 @@ pub struct TrackerDryRunReport {
     pub resumed: Option<crate::store::CampaignStatus>,
 }
 
-/// Seeds the simulated tracker's readings in a tracker campaign.
-const TRACKER_READINGS_STREAM: u64 = 0x1a5e_4000_0000_0003;
-
 /// How `dry-run --tracker` measures.
 #[derive(Clone, Debug, Default, PartialEq)]
 pub struct TrackerOptions {
@@ -315,38 +312,26 @@ pub fn run_tracker(
             "the tracker campaign runs against the in-process simulator only".into(),
         ));
     }
-    let OpenStore {
+    let plan = match &tracker_options.plan {
+        Some(path) => Some(read_plan(path).map_err(|e| RunError::Plan(Box::new(e)))?),
+        None => None,
+    };
+    let OpenTracker {
         mut store,
         store_path,
+        groups,
         seed,
         scenario,
         resumed,
         ..
-    } = open_store(
+    } = open_tracker_campaign(
         &options.folder,
         config,
         options.opening,
-        None,
-        None,
+        plan.as_ref(),
         options.seed,
         options.scenario.as_deref(),
     )?;
-    let stored = store.tracker_rows()?;
-    let groups = match &tracker_options.plan {
-        Some(path) => read_plan(path)
-            .map_err(|e| RunError::Plan(Box::new(e)))?
-            .store_groups(),
-        None if !stored.is_empty() => TrackerGroup::from_rows(&stored),
-        None => TrackerPlan::paper(&config.nominal_model(), seed ^ pipeline::LASER_PLAN_STREAM)
-            .store_groups(),
-    };
-    store.plan_tracker(&groups)?;
-    let finished = store.tracker_finished()?;
-    for (key, reason) in refusals(&groups, &config.robot.limits.position) {
-        if !finished.contains(&key) {
-            store.skip_tracker_point(key, 0, &reason)?;
-        }
-    }
     let mut simulator = simulator_of(config, scenario.clone(), seed)?;
     let simulated = SimulatedTracker::new(
         simulator.truth_tap(),

@@ -18,16 +18,20 @@ use std::path::{Path, PathBuf};
 
 use nalgebra::Vector3;
 
+use crate::calib::laser::TrackerPlan;
 use crate::campaign::plan_file::SweepPlan;
 use crate::campaign::{CampaignError, CampaignSettings, Plan};
 use crate::config::Config;
 use crate::control::LoopSettings;
 use crate::sim::{Scenario, ScenarioError, SimError};
 use crate::store::{
-    CampaignPlan, CampaignStatus, Contents, EventKind, STORE_FILE, Store, StoreError,
+    CampaignPlan, CampaignStatus, Contents, EventKind, PointKey, STORE_FILE, Store, StoreError,
+    TrackerGroup,
 };
 
-pub use backend::{AnyBackend, backend_from_config, scenario_of, simulator_of};
+pub use backend::{
+    AnyBackend, CellTracker, TrackerSource, backend_from_config, scenario_of, simulator_of,
+};
 
 /// A flag set by the first SIGINT or SIGTERM: a command that runs until stopped checks it
 /// and stops safely. A second signal exits at once with status 128 + the signal, whatever the
@@ -115,6 +119,14 @@ pub enum RunError {
     },
     #[error("cannot start the control thread: {0}")]
     Thread(std::io::Error),
+    #[error(
+        "{path} holds a {stored} campaign, not a {requested} one: resume it as it is, or start a new campaign"
+    )]
+    OtherKind {
+        path: PathBuf,
+        stored: &'static str,
+        requested: &'static str,
+    },
     #[error(
         "{path} holds a campaign of {stored} poses per sphere, not {requested}: resume it without --poses-per-sphere, or start a new one"
     )]
@@ -392,6 +404,7 @@ pub fn open_campaign(
     scenario: Option<&Path>,
 ) -> Result<OpenCampaign, RunError> {
     check_poses_per_sphere(poses_per_sphere, config)?;
+    refuse_other_kind(folder, CampaignKind::Spheres)?;
     let OpenStore {
         mut store,
         store_path,
@@ -426,6 +439,116 @@ pub fn open_campaign(
         seed,
         scenario,
         scenario_text,
+        resumed,
+    })
+}
+
+/// What a campaign measures: poses coupled to the spheres, or configurations for a tracker.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum CampaignKind {
+    Spheres,
+    Tracker,
+}
+
+impl CampaignKind {
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Spheres => "sphere",
+            Self::Tracker => "tracker",
+        }
+    }
+
+    /// The kind of campaign the store in `folder` holds: a tracker campaign once its plan
+    /// is stored; `None` when the folder holds no campaign store (what else it holds is for
+    /// the opening to say) or one with neither plan.
+    pub fn stored_in(folder: &Path) -> Result<Option<Self>, RunError> {
+        let path = folder.join(STORE_FILE);
+        if !path.is_file() || !matches!(Store::inspect(&path), Ok(Contents::Campaign(_))) {
+            return Ok(None);
+        }
+        let store = Store::open_read_only(&path)?;
+        Ok(if store.has_tracker_plan()? {
+            Some(Self::Tracker)
+        } else if store.has_planned_poses()? {
+            Some(Self::Spheres)
+        } else {
+            None
+        })
+    }
+}
+
+/// Refuses, before a byte is written, to open the campaign in `folder` as `requested` when it
+/// holds the other kind.
+fn refuse_other_kind(folder: &Path, requested: CampaignKind) -> Result<(), RunError> {
+    match CampaignKind::stored_in(folder)? {
+        Some(stored) if stored != requested => Err(RunError::OtherKind {
+            path: folder.join(STORE_FILE),
+            stored: stored.name(),
+            requested: requested.name(),
+        }),
+        _ => Ok(()),
+    }
+}
+
+/// A tracker campaign's folder opened for running: its store and its plan (each arc's
+/// configurations, then the calibration set's).
+pub struct OpenTracker {
+    pub store: Store,
+    pub store_path: PathBuf,
+    pub groups: Vec<TrackerGroup>,
+    /// The planned configurations the robot cannot take, with the reason: stored as skipped
+    /// (attempts 0) before the robot moves.
+    pub refused: Vec<(PointKey, String)>,
+    pub seed: u64,
+    pub scenario: Scenario,
+    pub resumed: Option<CampaignStatus>,
+}
+
+/// Opens the tracker campaign in `folder` ([`open_store`]'s rules) and plans it: `plan`, else
+/// (resumed) the plan its store holds, else the paper's ([`TrackerPlan::paper`] on the nominal
+/// model). A store holding a sphere campaign is refused before anything is written to it.
+pub fn open_tracker_campaign(
+    folder: &Path,
+    config: &Config,
+    opening: Opening,
+    plan: Option<&TrackerPlan>,
+    seed: Option<u64>,
+    scenario: Option<&Path>,
+) -> Result<OpenTracker, RunError> {
+    refuse_other_kind(folder, CampaignKind::Tracker)?;
+    let OpenStore {
+        mut store,
+        store_path,
+        seed,
+        scenario,
+        resumed,
+        ..
+    } = open_store(folder, config, opening, None, None, seed, scenario)?;
+    let stored = store.tracker_rows()?;
+    let groups = match plan {
+        Some(plan) => plan.store_groups(),
+        None if !stored.is_empty() => TrackerGroup::from_rows(&stored),
+        None => TrackerPlan::paper(
+            &config.nominal_model(),
+            seed ^ crate::calib::pipeline::LASER_PLAN_STREAM,
+        )
+        .store_groups(),
+    };
+    store.plan_tracker(&groups)?;
+    let finished = store.tracker_finished()?;
+    let refused = crate::calib::plan_file::refusals(&groups, &config.robot.limits.position);
+    for (key, reason) in &refused {
+        if !finished.contains(key) {
+            store.skip_tracker_point(*key, 0, reason)?;
+        }
+    }
+    Ok(OpenTracker {
+        store,
+        store_path,
+        groups,
+        refused,
+        seed,
+        scenario,
         resumed,
     })
 }

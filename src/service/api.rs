@@ -20,13 +20,15 @@ use tonic::{Request, Response, Status as RpcStatus};
 use super::notify;
 use super::proto::cell_server::{Cell, CellServer};
 use super::proto::{
-    AbortCampaignReply, AbortCampaignRequest, Calibration, GetCalibrationRequest, GetStatusRequest,
-    PlanPose, PoseRecord, RefusedPose, Sample as WireSample, StartCampaignReply,
-    StartCampaignRequest, Status, StreamPosesRequest,
+    AbortCampaignReply, AbortCampaignRequest, Calibration, CampaignKind, GetCalibrationRequest,
+    GetStatusRequest, PlanPose, PoseRecord, RefusedPoint, RefusedPose, Sample as WireSample,
+    StartCampaignReply, StartCampaignRequest, Status, StreamPosesRequest,
 };
-use super::shared::{ServiceError, Shared, StartRequest};
-use crate::calib::pipeline::{MODEL_FILE, REJECTED_MODEL_FILE};
+use super::shared::{ServiceError, Shared, StartError, StartRequest, TrackerStart};
+use crate::calib::pipeline::{LASER_MODEL_FILE, MODEL_FILE, REJECTED_MODEL_FILE};
+use crate::calib::plan_file::{PlanGroup, plan_from_groups};
 use crate::campaign::plan_file::{self, SweepPlan};
+use crate::config::TrackerConfig;
 use crate::control::Sample;
 use crate::store::STORE_FILE;
 use crate::store::{FinishedPose, MAX_SEQUENCE, Store};
@@ -219,6 +221,30 @@ fn pushed_plan(
     Ok(Some(plan))
 }
 
+/// A tracker StartCampaign request's start, checked whole: its pushed plan (`None`: the
+/// paper's, or a resumed campaign's own); the sphere campaign's fields are refused with it.
+fn tracker_start(request: &StartCampaignRequest) -> Result<TrackerStart, RpcStatus> {
+    if request.poses_per_sphere > 0 || !request.plan.is_empty() || request.record_hold_s.is_some() {
+        return Err(RpcStatus::invalid_argument(
+            "a tracker campaign takes no poses_per_sphere, plan or record_hold_s (those are the sphere campaign's): give its configurations in tracker_plan",
+        ));
+    }
+    if request.tracker_plan.is_empty() {
+        return Ok(TrackerStart { plan: None });
+    }
+    let groups: Vec<PlanGroup> = request
+        .tracker_plan
+        .iter()
+        .map(|group| PlanGroup {
+            arc_joint: (group.arc_joint > 0).then_some(group.arc_joint as usize),
+            configurations_rad: group.configurations.iter().map(|c| c.q.clone()).collect(),
+        })
+        .collect();
+    let plan = plan_from_groups(&groups)
+        .map_err(|e| RpcStatus::invalid_argument(format!("the tracker plan: {e}")))?;
+    Ok(TrackerStart { plan: Some(plan) })
+}
+
 struct Api {
     shared: Arc<Shared>,
 }
@@ -231,6 +257,28 @@ impl Cell for Api {
     ) -> Result<Response<StartCampaignReply>, RpcStatus> {
         let request = request.into_inner();
         let config = self.shared.running_config();
+        let tracker = match CampaignKind::try_from(request.kind) {
+            Ok(CampaignKind::Tracker) => Some(tracker_start(&request)?),
+            Ok(CampaignKind::Spheres | CampaignKind::Unspecified) => {
+                if !request.tracker_plan.is_empty() {
+                    return Err(RpcStatus::invalid_argument(
+                        "a tracker_plan with a sphere campaign: set kind TRACKER",
+                    ));
+                }
+                None
+            }
+            Err(_) => {
+                return Err(RpcStatus::invalid_argument(format!(
+                    "kind {} is not a campaign kind: SPHERES (1) or TRACKER (2)",
+                    request.kind
+                )));
+            }
+        };
+        if tracker.is_some() && config.tracker == TrackerConfig::None {
+            return Err(RpcStatus::failed_precondition(
+                StartError::NoTracker.to_string(),
+            ));
+        }
         let grid = config.process.sweep.len();
         let asked = request.poses_per_sphere as usize;
         if asked > grid {
@@ -271,6 +319,7 @@ impl Cell for Api {
             poses_per_sphere: (request.poses_per_sphere > 0)
                 .then_some(request.poses_per_sphere as usize),
             plan,
+            tracker,
             reply: Some(reply),
         };
         let sent = match self.shared.starts.lock() {
@@ -292,6 +341,15 @@ impl Cell for Api {
                     .map(|(key, reason)| RefusedPose {
                         sphere: key.sphere as u32 + 1,
                         pose_index: key.index as u32,
+                        reason,
+                    })
+                    .collect(),
+                refused_points: started
+                    .refused_points
+                    .into_iter()
+                    .map(|(key, reason)| RefusedPoint {
+                        group: key.group as u32,
+                        point: key.point as u32,
                         reason,
                     })
                     .collect(),
@@ -419,7 +477,13 @@ fn calibration(shared: &Shared, campaign: &str) -> Result<Calibration, RpcStatus
     let (campaign, folder) = shared
         .campaign_folder(campaign)
         .map_err(|e| RpcStatus::not_found(e.to_string()))?;
-    match std::fs::read_to_string(folder.join(MODEL_FILE)) {
+    // A tracker campaign's model is its laser calibration.
+    let model = if folder.join(LASER_MODEL_FILE).is_file() {
+        LASER_MODEL_FILE
+    } else {
+        MODEL_FILE
+    };
+    match std::fs::read_to_string(folder.join(model)) {
         Ok(model_toml) => Ok(Calibration {
             campaign,
             model_toml,

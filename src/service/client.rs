@@ -10,8 +10,9 @@ use tonic::transport::Channel;
 
 use super::proto::cell_client::CellClient;
 use super::proto::{
-    AbortCampaignRequest, DaemonState, GetCalibrationRequest, GetStatusRequest, PlanPose,
-    PoseRecord, StartCampaignRequest, Status, StreamPosesRequest,
+    AbortCampaignRequest, CampaignKind, DaemonState, GetCalibrationRequest, GetStatusRequest,
+    JointConfiguration, PlanPose, PoseRecord, StartCampaignRequest, Status, StreamPosesRequest,
+    TrackerPlanGroup,
 };
 
 impl From<tonic::Status> for ClientError {
@@ -64,6 +65,8 @@ pub enum ClientError {
     Output(std::io::Error),
     #[error(transparent)]
     Plan(#[from] crate::campaign::plan_file::PlanError),
+    #[error(transparent)]
+    TrackerPlan(#[from] crate::calib::CalibError),
 }
 
 /// Adds `authorization: Bearer <token>` to every call when there is a token.
@@ -146,6 +149,25 @@ pub fn plan_poses(plan: &crate::campaign::plan_file::SweepPlan) -> Vec<PlanPose>
         .collect()
 }
 
+/// A tracker plan as StartCampaign carries it: each arc (its joint, 1-based), then the
+/// calibration set (arc joint 0).
+pub fn tracker_plan_groups(plan: &crate::calib::laser::TrackerPlan) -> Vec<TrackerPlanGroup> {
+    let group = |arc_joint: u32, configurations: &[crate::model::JointVector]| TrackerPlanGroup {
+        arc_joint,
+        configurations: configurations
+            .iter()
+            .map(|q| JointConfiguration {
+                q: q.iter().copied().collect(),
+            })
+            .collect(),
+    };
+    plan.arcs
+        .iter()
+        .map(|arc| group(arc.joint as u32 + 1, &arc.configurations))
+        .chain((!plan.calibration.is_empty()).then(|| group(0, &plan.calibration)))
+        .collect()
+}
+
 /// Connects to the daemon at `address` (`http://host:port`, or `host:port`).
 pub async fn connect(address: &str, token: BearerToken) -> Result<Client, ClientError> {
     let failed = |message: String| ClientError::Connect {
@@ -169,8 +191,11 @@ pub enum CtlCommand {
     Start {
         new_campaign: bool,
         poses_per_sphere: Option<u32>,
-        /// A sphere plan file, read here and pushed over the API.
+        /// A sphere plan file (a tracker plan file with `tracker`), read here and pushed over
+        /// the API.
         plan: Option<std::path::PathBuf>,
+        /// The tracker campaign instead of the spheres'.
+        tracker: bool,
     },
     Abort,
     /// Print every status change until the daemon or the user ends it.
@@ -199,14 +224,22 @@ pub fn run(
         .build()
         .map_err(ClientError::Runtime)?;
     // A plan file that is not one is refused before the daemon is asked.
-    let (plan, record_hold_s) = match &command {
+    let (plan, record_hold_s, tracker_plan) = match &command {
+        CtlCommand::Start {
+            plan: Some(path),
+            tracker: true,
+            ..
+        } => {
+            let plan = crate::calib::plan_file::read_plan(path)?;
+            (Vec::new(), None, tracker_plan_groups(&plan))
+        }
         CtlCommand::Start {
             plan: Some(path), ..
         } => {
             let plan = crate::campaign::plan_file::read_plan(path)?;
-            (plan_poses(&plan), plan.record_hold_s)
+            (plan_poses(&plan), plan.record_hold_s, Vec::new())
         }
-        _ => (Vec::new(), None),
+        _ => (Vec::new(), None, Vec::new()),
     };
     runtime.block_on(async {
         let mut client = connect(address, token).await?;
@@ -220,23 +253,55 @@ pub fn run(
                 new_campaign,
                 poses_per_sphere,
                 plan: _,
+                tracker,
             } => {
+                let kind = if tracker {
+                    CampaignKind::Tracker
+                } else {
+                    CampaignKind::Spheres
+                };
                 let reply = client
                     .start_campaign(StartCampaignRequest {
                         new_campaign,
                         poses_per_sphere: poses_per_sphere.unwrap_or(0),
                         plan,
                         record_hold_s,
+                        kind: kind as i32,
+                        tracker_plan,
                     })
                     .await?
                     .into_inner();
                 let verb = if reply.resumed { "resumed" } else { "started" };
+                let what = if tracker {
+                    "tracker campaign"
+                } else {
+                    "campaign"
+                };
+                let unit = if tracker { "configurations" } else { "poses" };
                 writeln!(
                     out,
-                    "campaign {} {verb}: {} poses planned",
+                    "{what} {} {verb}: {} {unit} planned",
                     reply.campaign, reply.planned
                 )
                 .map_err(output)?;
+                if !reply.refused_points.is_empty() {
+                    writeln!(
+                        out,
+                        "{} refused before the robot moves (stored as skipped):",
+                        reply.refused_points.len()
+                    )
+                    .map_err(output)?;
+                }
+                for refused in &reply.refused_points {
+                    writeln!(
+                        out,
+                        "  group {} configuration {}: {}",
+                        refused.group + 1,
+                        refused.point + 1,
+                        refused.reason
+                    )
+                    .map_err(output)?;
+                }
                 if let Some(note) = resume_note(reply.resumed, poses_per_sphere) {
                     writeln!(out, "{note}").map_err(output)?;
                 }
@@ -353,11 +418,19 @@ fn write_status(out: &mut dyn Write, status: &Status) -> std::io::Result<()> {
     };
     writeln!(out, "state:          {}", state_name(status.state))?;
     writeln!(out, "campaign:       {}", or_none(&status.campaign))?;
-    writeln!(
-        out,
-        "poses:          {} recorded, {} skipped of {} planned (last sequence {})",
-        status.recorded, status.skipped, status.planned, status.last_sequence
-    )?;
+    if status.kind == CampaignKind::Tracker as i32 {
+        writeln!(
+            out,
+            "tracker:        {} measured, {} skipped of {} configurations planned",
+            status.recorded, status.skipped, status.planned
+        )?;
+    } else {
+        writeln!(
+            out,
+            "poses:          {} recorded, {} skipped of {} planned (last sequence {})",
+            status.recorded, status.skipped, status.planned, status.last_sequence
+        )?;
+    }
     if status.sphere > 0 {
         writeln!(out, "sphere:         {} of 3", status.sphere)?;
     }

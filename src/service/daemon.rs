@@ -14,17 +14,21 @@ use std::time::Duration;
 
 use tokio::sync::watch;
 
-use super::proto::{DaemonState, Status};
+use super::proto::{CampaignKind as ProtoKind, DaemonState, Status};
 use super::shared::{
-    ResumeError, ServiceError, Shared, StartError, StartRequest, Started, latest_campaign,
-    next_campaign_name, read_token,
+    ResumeError, ServiceError, Shared, StartError, StartRequest, Started, TrackerStart,
+    latest_campaign, next_campaign_name, read_token,
 };
 use super::{notify, realtime};
+use crate::calib::laser::TrackerPlan;
+use crate::calib::pipeline::LASER_MODEL_FILE;
+use crate::campaign::tracker::TrackerCampaign;
 use crate::campaign::{self, Campaign, CampaignError, Progress};
-use crate::config::{Autostart, Config};
+use crate::config::{Autostart, Config, TrackerConfig};
 use crate::control::{self, ControlHandle, LOOP_STALL, StallWatch};
 use crate::run::{
-    AnyBackend, OpenCampaign, Opening, backend_from_config, loop_settings, open_campaign,
+    AnyBackend, CampaignKind, OpenCampaign, OpenTracker, Opening, TrackerSource,
+    backend_from_config, loop_settings, open_campaign, open_tracker_campaign,
 };
 use crate::store::{CampaignStatus, Contents, EventKind, PoseKey, PoseStatus, STORE_FILE, Store};
 
@@ -57,8 +61,11 @@ fn serve(
     config_path: &Path,
     config: Config,
     token: Option<String>,
-    backend: AnyBackend,
+    mut backend: AnyBackend,
 ) -> Result<(), ServiceError> {
+    // The simulated tracker taps the simulated cell: made before the loop takes the backend.
+    let tracker = TrackerSource::from_config(&config, &mut backend)
+        .map_err(|e| ServiceError::Backend(e.to_string()))?;
     let settings = loop_settings(&config, false);
     let max_lost_cycles = settings.max_lost_cycles;
     let control = control::spawn(backend, settings).map_err(ServiceError::Thread)?;
@@ -108,6 +115,7 @@ fn serve(
             let mut supervisor = Supervisor {
                 config,
                 control,
+                tracker,
                 shared: supervisor_shared,
                 stall_watch: StallWatch::default(),
             };
@@ -189,6 +197,9 @@ fn serve(
     Ok(())
 }
 
+/// Where a start's answer goes.
+type StartReply = tokio::sync::oneshot::Sender<Result<Started, StartError>>;
+
 /// Runs campaigns on request and keeps the loop's event ring drained between them.
 struct Supervisor {
     config: Config,
@@ -196,19 +207,28 @@ struct Supervisor {
     shared: Arc<Shared>,
     /// The loop's heartbeat, watched between campaigns: the status says when it stalls.
     stall_watch: StallWatch,
+    /// Where tracker campaigns measure (`None`: no tracker configured when the daemon
+    /// started; a reloaded bridge address replaces it at the next tracker start).
+    tracker: Option<TrackerSource>,
 }
 
 impl Supervisor {
     fn run(&mut self, requests: Receiver<StartRequest>, autostart: Autostart) {
-        let resume = autostart != Autostart::Never
-            && latest_campaign(&self.shared.store_root)
-                .and_then(|name| self.unfinished(&name))
-                .is_some();
+        let unfinished =
+            latest_campaign(&self.shared.store_root).and_then(|name| self.unfinished(&name));
+        let resume = autostart != Autostart::Never && unfinished.is_some();
         if (resume || autostart == Autostart::Always) && self.shared.claim().is_ok() {
+            // An unfinished campaign resumes as what it is.
+            let tracker = unfinished
+                .filter(|_| resume)
+                .map(|name| self.shared.store_root.join(name))
+                .and_then(|folder| CampaignKind::stored_in(&folder).ok().flatten())
+                == Some(CampaignKind::Tracker);
             self.start(StartRequest {
                 new_campaign: false,
                 poses_per_sphere: self.config.service.poses_per_sphere,
                 plan: None,
+                tracker: tracker.then_some(TrackerStart { plan: None }),
                 reply: None,
             });
         }
@@ -272,16 +292,39 @@ impl Supervisor {
         } else {
             latest_campaign(&self.shared.store_root).and_then(|name| self.unfinished(&name))
         };
-        if let (Some(name), Some(_)) = (&resume, &request.plan) {
-            if let Some(reply) = request.reply {
-                let _ = reply.send(Err(StartError::PlanWouldResume { name: name.clone() }));
+        let pushed_plan = request.plan.is_some()
+            || request
+                .tracker
+                .as_ref()
+                .is_some_and(|tracker| tracker.plan.is_some());
+        if let (Some(name), true) = (&resume, pushed_plan) {
+            let refused = StartError::PlanWouldResume { name: name.clone() };
+            return self.refuse(request.reply, refused);
+        }
+        let requested = if request.tracker.is_some() {
+            CampaignKind::Tracker
+        } else {
+            CampaignKind::Spheres
+        };
+        if let Some(name) = &resume {
+            let stored = CampaignKind::stored_in(&self.shared.store_root.join(name));
+            if let Ok(Some(stored)) = stored
+                && stored != requested
+            {
+                let refused = StartError::OtherKind {
+                    name: name.clone(),
+                    stored: stored.name(),
+                    requested: requested.name(),
+                };
+                return self.refuse(request.reply, refused);
             }
-            self.shared.release();
-            return;
         }
         let resumed = resume.is_some();
         let name = resume.unwrap_or_else(|| next_campaign_name(&self.shared.store_root));
         let folder = self.shared.store_root.join(&name);
+        if let Some(tracker) = request.tracker {
+            return self.start_tracker(&name, &folder, resumed, tracker.plan, request.reply);
+        }
         let scenario = self.config.backend.scenario().map(Path::to_path_buf);
         let poses = if resumed {
             None
@@ -290,15 +333,7 @@ impl Supervisor {
         };
         // A resumed campaign goes on with the process it was started with, whatever has been
         // reloaded since: one campaign, one set of parameters.
-        let config = if resumed {
-            self.resume_config(&name, &folder)
-                .map_err(|source| StartError::Resume {
-                    name: name.clone(),
-                    source,
-                })
-        } else {
-            Ok(self.config.clone())
-        };
+        let config = self.campaign_config(&name, &folder, resumed);
         let opened = config.and_then(|config| {
             let opening = if resumed {
                 Opening::Resume
@@ -323,14 +358,7 @@ impl Supervisor {
         });
         let (opened, config) = match opened {
             Ok(opened) => opened,
-            Err(refused) => {
-                self.report_error(&refused.to_string());
-                if let Some(reply) = request.reply {
-                    let _ = reply.send(Err(refused));
-                }
-                self.shared.release();
-                return;
-            }
+            Err(refused) => return refuse_start(&self.shared, request.reply, refused, true),
         };
         tracing::info!(
             "campaign {name} {}: {} poses planned",
@@ -344,6 +372,7 @@ impl Supervisor {
                 resumed,
                 planned: opened.plan.len(),
                 unreachable: opened.plan.unreachable(),
+                refused_points: Vec::new(),
             }));
         }
         self.run_campaign(&name, &folder, opened, &config, with_poses_left);
@@ -352,6 +381,228 @@ impl Supervisor {
         self.shared.release();
         self.shared.set_state(DaemonState::Idle);
         self.shared.status.send_modify(|s| s.sphere = 0);
+    }
+
+    /// Answers a start that did not happen, and frees the slot.
+    fn refuse(&self, reply: Option<StartReply>, refused: StartError) {
+        refuse_start(&self.shared, reply, refused, false);
+    }
+
+    /// The configuration a campaign in `folder` runs with: a resumed one's own process, else
+    /// the running configuration.
+    fn campaign_config(
+        &self,
+        name: &str,
+        folder: &Path,
+        resumed: bool,
+    ) -> Result<Config, StartError> {
+        if resumed {
+            self.resume_config(name, folder)
+                .map_err(|source| StartError::Resume {
+                    name: name.to_owned(),
+                    source,
+                })
+        } else {
+            Ok(self.config.clone())
+        }
+    }
+
+    /// The tracker a tracker campaign measures with, as the running configuration names it.
+    fn campaign_tracker(&mut self) -> Result<&mut TrackerSource, StartError> {
+        match &self.config.tracker {
+            TrackerConfig::None => return Err(StartError::NoTracker),
+            TrackerConfig::Grpc { address, timeout } => {
+                self.tracker = Some(TrackerSource::Grpc {
+                    address: address.clone(),
+                    timeout: *timeout,
+                });
+            }
+            TrackerConfig::Simulated => {
+                if !matches!(self.tracker, Some(TrackerSource::Simulated(_))) {
+                    return Err(StartError::NoTracker);
+                }
+            }
+        }
+        self.tracker.as_mut().ok_or(StartError::NoTracker)
+    }
+
+    /// Opens (or resumes) and runs the tracker campaign `name`; the slot is released here.
+    fn start_tracker(
+        &mut self,
+        name: &str,
+        folder: &Path,
+        resumed: bool,
+        plan: Option<TrackerPlan>,
+        reply: Option<StartReply>,
+    ) {
+        let scenario = self.config.backend.scenario().map(Path::to_path_buf);
+        let opening = if resumed {
+            Opening::Resume
+        } else {
+            Opening::New
+        };
+        let config = match self.campaign_config(name, folder, resumed) {
+            Ok(config) => config,
+            Err(refused) => return refuse_start(&self.shared, reply, refused, true),
+        };
+        // The tracker first: a bridge that is down refuses the start before a folder exists.
+        let described = match self.campaign_tracker() {
+            Ok(source) => source.describe(),
+            Err(refused) => return self.refuse(reply, refused),
+        };
+        // A new campaign starts on a clean event ring (before the tracker is borrowed).
+        let loop_alive = self.drain_events().is_ok();
+        let Some(source) = self.tracker.as_mut() else {
+            return self.refuse(reply, StartError::NoTracker);
+        };
+        let mut tracker = match source.tracker() {
+            Ok(tracker) => tracker,
+            Err(source) => {
+                let refused = StartError::Tracker {
+                    name: name.to_owned(),
+                    source,
+                };
+                return refuse_start(&self.shared, reply, refused, true);
+            }
+        };
+        let opened = open_tracker_campaign(
+            folder,
+            &config,
+            opening,
+            plan.as_ref(),
+            None,
+            scenario.as_deref(),
+        );
+        let opened = match opened {
+            Ok(opened) => opened,
+            Err(source) => {
+                let refused = StartError::Open {
+                    name: name.to_owned(),
+                    source,
+                };
+                return refuse_start(&self.shared, reply, refused, true);
+            }
+        };
+        let OpenTracker {
+            mut store,
+            groups,
+            refused,
+            ..
+        } = opened;
+        let counts = PoseCounts::of_tracker(&store);
+        tracing::info!(
+            "tracker campaign {name} {}: {} configurations planned, measured by {described}",
+            if resumed { "resumed" } else { "started" },
+            counts.planned
+        );
+        let state = if self.shared.abort.load(Ordering::SeqCst) {
+            DaemonState::Aborting
+        } else {
+            DaemonState::Running
+        };
+        self.shared.set_state(state);
+        self.shared.status.send_modify(|s| {
+            s.campaign = name.to_owned();
+            s.kind = ProtoKind::Tracker as i32;
+            s.planned = counts.planned;
+            s.recorded = counts.recorded;
+            s.skipped = counts.skipped;
+            s.sphere = 0;
+            s.last_sequence = 0;
+            s.remaining_robot_time = 0.0;
+            s.remaining_wall_time = 0.0;
+            s.outcome.clear();
+            s.last_error.clear();
+            s.calibrated = folder.join(LASER_MODEL_FILE).is_file();
+        });
+        if let Some(reply) = reply {
+            let _ = reply.send(Ok(Started {
+                campaign: name.to_owned(),
+                resumed,
+                planned: counts.planned as usize,
+                unreachable: Vec::new(),
+                refused_points: refused,
+            }));
+        }
+        let result = if loop_alive {
+            let _campaign_span = tracing::info_span!("tracker campaign", name).entered();
+            let mut progress = TrackerProgress::new(&self.shared);
+            TrackerCampaign::new(
+                groups,
+                config.process.clone(),
+                &mut self.control,
+                &mut store,
+                &mut tracker,
+                &mut progress,
+                Arc::clone(&self.shared.abort),
+            )
+            .run()
+        } else {
+            Err(CampaignError::ControlLost(
+                "the control thread stopped".into(),
+            ))
+        };
+        drop(tracker);
+        let _ = store.flush();
+        drop(store);
+        match result {
+            Ok(summary) if summary.aborted => {
+                tracing::warn!(
+                    "tracker campaign {name} aborted: {} measured, {} skipped; the rest resumes on the next start",
+                    summary.recorded,
+                    summary.skipped
+                );
+                self.shared
+                    .status
+                    .send_modify(|s| s.outcome = CampaignStatus::Aborted.to_string());
+            }
+            Ok(summary) => {
+                tracing::info!(
+                    "tracker campaign {name} complete: {} measured, {} skipped",
+                    summary.recorded,
+                    summary.skipped
+                );
+                self.shared
+                    .status
+                    .send_modify(|s| s.outcome = CampaignStatus::Complete.to_string());
+                if self.config.service.calibrate && !self.shared.stopping.load(Ordering::Relaxed) {
+                    self.calibrate_tracker(name, folder, &config);
+                }
+            }
+            Err(e) => {
+                self.report_error(&format!("tracker campaign {name} failed: {e}"));
+                self.shared
+                    .status
+                    .send_modify(|s| s.outcome = OUTCOME_FAILED.to_owned());
+            }
+        }
+        self.shared
+            .run_started
+            .store(f64::NAN.to_bits(), Ordering::Relaxed);
+        self.shared.status.send_modify(|s| {
+            s.remaining_robot_time = 0.0;
+            s.remaining_wall_time = 0.0;
+        });
+        self.shared.release();
+        self.shared.set_state(DaemonState::Idle);
+    }
+
+    /// The laser calibration of a completed tracker campaign, into its folder.
+    fn calibrate_tracker(&mut self, name: &str, folder: &Path, config: &Config) {
+        self.shared
+            .status
+            .send_modify(|s| s.state = DaemonState::Calibrating as i32);
+        match crate::calib::pipeline::calibrate_tracker_store(folder, config) {
+            Ok(path) => {
+                tracing::info!("tracker campaign {name} calibrated: {}", path.display());
+                self.shared.status.send_modify(|s| s.calibrated = true);
+            }
+            Err(e) => {
+                self.report_error(&format!(
+                    "tracker campaign {name} could not be calibrated: {e}"
+                ));
+            }
+        }
     }
 
     /// Puts the opened campaign in the status (before StartCampaign answers, so a stream asked
@@ -366,6 +617,7 @@ impl Supervisor {
         self.shared.set_state(state);
         self.shared.status.send_modify(|s| {
             s.campaign = name.to_owned();
+            s.kind = ProtoKind::Spheres as i32;
             s.planned = opened.plan.len() as u32;
             s.recorded = counts.recorded;
             s.skipped = counts.skipped;
@@ -510,6 +762,21 @@ impl Supervisor {
     }
 }
 
+/// Answers a start that did not happen (with `report`, logged as an error and put in the
+/// status's last error), and frees the campaign slot.
+fn refuse_start(shared: &Shared, reply: Option<StartReply>, refused: StartError, report: bool) {
+    if report {
+        tracing::error!("{refused}");
+        shared
+            .status
+            .send_modify(|s| s.last_error = refused.to_string());
+    }
+    if let Some(reply) = reply {
+        let _ = reply.send(Err(refused));
+    }
+    shared.release();
+}
+
 /// Robot time per pose, and per sphere besides its poses (home, approach, contact, settle,
 /// pull-off), when the plan predicts none (it has no reachable pose): the full campaign's.
 const ROBOT_SECONDS_PER_POSE_ESTIMATE: f64 = 2.23;
@@ -641,6 +908,61 @@ impl Progress for StatusProgress<'_> {
     }
 }
 
+/// A tracker campaign's progress, into the status and the log: its configurations measured
+/// and skipped, and the robot time left at this run's own pace.
+struct TrackerProgress<'a> {
+    shared: &'a Shared,
+    started_wall: std::time::Instant,
+    finished: u32,
+}
+
+impl<'a> TrackerProgress<'a> {
+    fn new(shared: &'a Shared) -> Self {
+        shared
+            .run_started
+            .store(shared.telemetry.robot_time().to_bits(), Ordering::Relaxed);
+        Self {
+            shared,
+            started_wall: std::time::Instant::now(),
+            finished: 0,
+        }
+    }
+}
+
+impl Progress for TrackerProgress<'_> {
+    fn pose_finished(&mut self, key: PoseKey, recorded: bool) {
+        // The tracker campaign names its points by group and index in the pose key's fields.
+        let (group, point) = (key.sphere + 1, key.index + 1);
+        if recorded {
+            tracing::debug!("configuration {point} of group {group} measured");
+        } else {
+            tracing::warn!("configuration {point} of group {group} skipped");
+        }
+        self.finished += 1;
+        let started = f64::from_bits(self.shared.run_started.load(Ordering::Relaxed));
+        let robot_time = self.shared.telemetry.robot_time() - started;
+        let wall_time = self.started_wall.elapsed().as_secs_f64();
+        let finished = f64::from(self.finished);
+        self.shared.status.send_modify(|s| {
+            if recorded {
+                s.recorded += 1;
+            } else {
+                s.skipped += 1;
+            }
+            let left = f64::from(s.planned.saturating_sub(s.recorded + s.skipped));
+            s.remaining_robot_time = robot_time / finished * left;
+            s.remaining_wall_time = wall_time / finished * left;
+        });
+    }
+
+    fn fault(&mut self, what: &str) {
+        tracing::warn!("fault: {what}");
+        self.shared
+            .status
+            .send_modify(|s| s.last_error = what.to_owned());
+    }
+}
+
 /// What a campaign's store holds, for the status.
 #[derive(Clone, Copy, Debug, Default)]
 struct PoseCounts {
@@ -655,6 +977,19 @@ struct PoseCounts {
 }
 
 impl PoseCounts {
+    /// A tracker campaign's configurations (no spheres, no pose sequence).
+    fn of_tracker(store: &Store) -> Self {
+        let rows = store.tracker_rows().unwrap_or_default();
+        let count = |status| rows.iter().filter(|p| p.status == status).count() as u32;
+        Self {
+            planned: rows.len() as u32,
+            recorded: count(PoseStatus::Recorded),
+            skipped: count(PoseStatus::Skipped),
+            last_sequence: 0,
+            with_poses_left: [false; 3],
+        }
+    }
+
     fn of(store: &Store) -> Self {
         let read = store.poses();
         let with_poses_left = read.as_ref().map_or([true; 3], |rows| {
@@ -690,7 +1025,17 @@ fn last_campaign_status(root: &Path) -> Status {
     };
     let folder = root.join(&name);
     if let Ok(store) = Store::open_read_only(&folder.join(STORE_FILE)) {
-        let counts = PoseCounts::of(&store);
+        let tracker = store.has_tracker_plan().unwrap_or(false);
+        let counts = if tracker {
+            PoseCounts::of_tracker(&store)
+        } else {
+            PoseCounts::of(&store)
+        };
+        status.kind = if tracker {
+            ProtoKind::Tracker
+        } else {
+            ProtoKind::Spheres
+        } as i32;
         status.planned = counts.planned;
         status.recorded = counts.recorded;
         status.skipped = counts.skipped;
@@ -700,7 +1045,12 @@ fn last_campaign_status(root: &Path) -> Status {
             Ok(Some(done)) => done.to_string(),
             _ => String::new(),
         };
-        status.calibrated = folder.join(crate::calib::pipeline::MODEL_FILE).is_file();
+        let model = if tracker {
+            LASER_MODEL_FILE
+        } else {
+            crate::calib::pipeline::MODEL_FILE
+        };
+        status.calibrated = folder.join(model).is_file();
     }
     status.campaign = name;
     status
@@ -749,14 +1099,26 @@ fn start_monitor(
 /// systemd's one-line status: the state, the campaign's progress and what is wrong.
 fn status_line(status: &Status, link_lost: bool) -> String {
     let state = DaemonState::try_from(status.state).unwrap_or(DaemonState::Idle);
+    let verb = if state == DaemonState::Running {
+        "running"
+    } else {
+        "aborting"
+    };
     let mut line = match state {
+        DaemonState::Running | DaemonState::Aborting
+            if status.kind == ProtoKind::Tracker as i32 =>
+        {
+            format!(
+                "{verb} tracker campaign {}: {} of {} configurations measured, {} skipped, about {:.0} min of robot time left",
+                status.campaign,
+                status.recorded,
+                status.planned,
+                status.skipped,
+                status.remaining_robot_time / 60.0
+            )
+        }
         DaemonState::Running | DaemonState::Aborting => format!(
-            "{} campaign {}: sphere {} of 3, {} of {} poses recorded, {} skipped, about {:.0} min of robot time left",
-            if state == DaemonState::Running {
-                "running"
-            } else {
-                "aborting"
-            },
+            "{verb} campaign {}: sphere {} of 3, {} of {} poses recorded, {} skipped, about {:.0} min of robot time left",
             status.campaign,
             status.sphere,
             status.recorded,

@@ -10,12 +10,13 @@ use std::sync::{Arc, Mutex, RwLock};
 use tokio::sync::{oneshot, watch};
 
 use super::proto::{DaemonState, Status};
+use crate::calib::laser::TrackerPlan;
 use crate::campaign::plan_file::SweepPlan;
 use crate::config::{Config, ConfigError};
 use crate::control::Telemetry;
 use crate::hal::SessionState;
 use crate::run::RunError;
-use crate::store::{PoseKey, STORE_FILE, StoreError};
+use crate::store::{PointKey, PoseKey, STORE_FILE, StoreError};
 
 /// Prefix of the campaign folders the daemon creates under the store path, followed by the
 /// campaign's number (1, 2, ...; six digits).
@@ -57,6 +58,23 @@ pub enum StartError {
         "campaign {name} is unfinished and would be resumed with its own poses, not the plan: start the plan as a new campaign (new_campaign), or resume {name} without one"
     )]
     PlanWouldResume { name: String },
+    #[error(
+        "campaign {name} is an unfinished {stored} campaign: resume it as one, or start the {requested} campaign as a new one (new_campaign)"
+    )]
+    OtherKind {
+        name: String,
+        stored: &'static str,
+        requested: &'static str,
+    },
+    #[error(
+        "no tracker is configured: set [tracker] in the configuration (kind \"grpc\" and the bridge's address; docs/TRACKER.md) and reload"
+    )]
+    NoTracker,
+    #[error("cannot start tracker campaign {name}: {source}")]
+    Tracker {
+        name: String,
+        source: crate::tracker::TrackerError,
+    },
 }
 
 /// Why an unfinished campaign cannot be resumed by the daemon as it runs now.
@@ -94,6 +112,8 @@ pub(crate) struct Started {
     pub planned: usize,
     /// The planned poses the robot cannot reach, with the reason (skipped before it moves).
     pub unreachable: Vec<(PoseKey, String)>,
+    /// A tracker campaign's configurations beyond a joint limit, likewise.
+    pub refused_points: Vec<(PointKey, String)>,
 }
 
 /// A request to start (or resume) a campaign, and where to say how it went.
@@ -102,7 +122,15 @@ pub(crate) struct StartRequest {
     pub poses_per_sphere: Option<usize>,
     /// The poses to record instead of the grid's: a new campaign only.
     pub plan: Option<SweepPlan>,
+    /// A tracker campaign instead of the spheres', with its plan (`None`: the paper's, or a
+    /// resumed campaign's own).
+    pub tracker: Option<TrackerStart>,
     pub reply: Option<oneshot::Sender<Result<Started, StartError>>>,
+}
+
+/// A tracker campaign's start: its plan, when one is pushed (a new campaign only).
+pub(crate) struct TrackerStart {
+    pub plan: Option<TrackerPlan>,
 }
 
 /// What the supervisor, the API and the signal thread share.

@@ -88,9 +88,10 @@ pub(crate) fn start(
 }
 
 /// Re-reads the configuration file. The token file, the process parameters of the next new
-/// campaign, the service's poses per sphere, calibrate and the stop timeout take effect
-/// (autostart is read at start only); a file that changes anything else (robot, tool, cell, backend, store, listen
-/// address, real-time set-up) is refused whole, naming what needs a restart.
+/// campaign, the service's poses per sphere, calibrate and the stop timeout, and the tracker
+/// bridge's address take effect (autostart is read at start only); a file that changes
+/// anything else (robot, tool, cell, backend, store, listen address, real-time set-up, the
+/// simulated tracker on or off) is refused whole, naming what needs a restart.
 fn reload(config_path: &std::path::Path, shared: &Shared) -> Result<&'static str, ReloadError> {
     let new = Config::load(config_path)?;
     let old = shared.running_config();
@@ -123,6 +124,12 @@ fn reload(config_path: &std::path::Path, shared: &Shared) -> Result<&'static str
     }
     if new.service.realtime != old.service.realtime {
         restart.push("service.realtime");
+    }
+    // The simulated tracker taps the simulated cell when the daemon starts; a bridge's
+    // address is read at each tracker campaign's start.
+    let simulated = |config: &Config| config.tracker == crate::config::TrackerConfig::Simulated;
+    if simulated(&new) != simulated(&old) {
+        restart.push("tracker");
     }
     if !restart.is_empty() {
         return Err(ReloadError::NeedsRestart(restart));

@@ -698,6 +698,13 @@ impl Store {
         tx.commit().map_err(&err)
     }
 
+    /// Whether the store holds planned sphere poses: a sphere campaign's.
+    pub fn has_planned_poses(&self) -> Result<bool, StoreError> {
+        self.connection
+            .query_row("SELECT EXISTS (SELECT 1 FROM poses)", [], |row| row.get(0))
+            .map_err(|e| self.sqlite(e))
+    }
+
     /// Poses already finished (recorded or skipped): a resumed run does not repeat them.
     pub fn finished(&self) -> Result<HashSet<PoseKey>, StoreError> {
         let mut query = self

@@ -137,6 +137,27 @@ impl Store {
         })
     }
 
+    /// Whether the store holds a tracker plan: a tracker campaign's (a store written before
+    /// tracker campaigns existed holds none).
+    pub fn has_tracker_plan(&self) -> Result<bool, StoreError> {
+        let has_table: bool = self
+            .connection
+            .query_row(
+                "SELECT COUNT(*) > 0 FROM sqlite_master WHERE type = 'table' AND name = 'tracker_points'",
+                [],
+                |row| row.get(0),
+            )
+            .map_err(|e| self.sqlite(e))?;
+        if !has_table {
+            return Ok(false);
+        }
+        self.connection
+            .query_row("SELECT EXISTS (SELECT 1 FROM tracker_points)", [], |row| {
+                row.get(0)
+            })
+            .map_err(|e| self.sqlite(e))
+    }
+
     /// Points already finished (recorded or skipped).
     pub fn tracker_finished(&self) -> Result<HashSet<PointKey>, StoreError> {
         Ok(self
