@@ -523,6 +523,18 @@ fn calibration_settings_default_and_are_checked() {
     let loaded = result.unwrap();
     assert_eq!(loaded.calibration.gear_error_rad, 0.0);
     assert_eq!(
+        loaded.calibration.soft_zone_compliance_rad_per_nm,
+        selfcal::config::SOFT_ZONE_CATALOGUE_RAD_PER_NM,
+        "the catalogue's by default"
+    );
+    let (result, ..) = load_with(
+        section,
+        "[calibration]\nsoft_zone_torque_nm = [10.0, 10.0, 5.0, 5.0, 5.0, 1.5, 1.5]\nsoft_zone_compliance_rad_per_nm = [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]\n",
+    );
+    let zone = result.unwrap().calibration;
+    assert_eq!(zone.soft_zone_torque_nm[6], 1.5);
+    assert_eq!(zone.soft_zone_compliance_rad_per_nm, [0.0; 7]);
+    assert_eq!(
         loaded.calibration.parameters,
         ParameterChoice::Listed(vec![4, 11, 26])
     );
@@ -550,6 +562,16 @@ fn calibration_settings_default_and_are_checked() {
             "expected 0 to 0.01 rad",
         ),
         ("gear_error_rad = 0.02\n", "0.02", "expected 0 to 0.01 rad"),
+        (
+            "soft_zone_torque_nm = [14.0, 14.0, 0.0, 7.0, 7.0, 2.0, 2.0]\n",
+            "[14.0, 14.0, 0.0, 7.0, 7.0, 2.0, 2.0]",
+            "element 3 (0) is out of range: expected above 0 and at most 200 Nm",
+        ),
+        (
+            "soft_zone_compliance_rad_per_nm = [0.0, 0.0, 0.0, -1e-5, 0.0, 0.0, 0.0]\n",
+            "[0.0, 0.0, 0.0, -1e-5, 0.0, 0.0, 0.0]",
+            "element 4 (-0.00001) is out of range: expected 0 (not considered) to 1e-3 rad/Nm",
+        ),
     ] {
         let (result, path, text, _dir) = load_with(section, &format!("[calibration]\n{body}"));
         let key = format!("calibration.{}", body.split(' ').next().unwrap_or_default());

@@ -34,7 +34,7 @@ use crate::model::jacobian::{
     BASE_ROTATION_COLUMN, COMPLIANCE_COLUMN, GEAR_SINE_COLUMN, MDH_PARAMETERS, TOOL_COLUMN,
     UNKNOWNS, correction_term, mdh_column, parameter_name,
 };
-use crate::model::{CorrectionTerm, JointCorrection, JointVector};
+use crate::model::{CorrectionTerm, JOINTS, JointCorrection, JointVector};
 use crate::model::{MdhChain, MdhRow, Pose, RobotModel};
 use crate::store::PoseKey;
 
@@ -92,6 +92,21 @@ pub struct FitOptions {
     /// The standard deviation of each gear-error coefficient the fit leaves out, whose effect
     /// the reported deviations include [rad] (0: none; see [`considered_covariance`]).
     pub considered_gear_rad: f64,
+    /// The gears' soft zone, whose effect the reported deviations include (`None`: none).
+    pub considered_soft_zone: Option<SoftZone>,
+}
+
+/// A harmonic drive's soft zone: below its first knee `T1` the gear is softer than the linear
+/// stiffness beyond it (the catalogue's `K1` against `K2`), so a joint carrying torque `tau`
+/// twists by `(1/K1 - 1/K2) clamp(tau, -T1, T1)` more than a linear model says: an error no
+/// compliance times torque absorbs where the torques cross zero.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct SoftZone {
+    /// Each joint's first knee `T1` [Nm].
+    pub knee_nm: [f64; JOINTS],
+    /// Each joint's `1/K1 - 1/K2` [rad/Nm], the considered standard deviation of the zone's
+    /// extra compliance (0 leaves a joint's out).
+    pub compliance_rad_per_nm: [f64; JOINTS],
 }
 
 /// How far the parameters are expected to lie from the starting model's: the manufacturing
@@ -140,6 +155,7 @@ impl Default for FitOptions {
             nelder_mead_evaluations: None,
             prior: None,
             considered_gear_rad: 0.0,
+            considered_soft_zone: None,
         }
     }
 }
@@ -832,41 +848,89 @@ fn parameter_values(problem: &Problem, x: &DVector<f64>) -> Vec<f64> {
     values
 }
 
-/// What the errors the fit leaves out add to its parameters' covariance: each gear-error
-/// coefficient not fitted (the gears' once-per-turn transmission error, of standard deviation
-/// `gear_rad`) shifts the estimate by the fit's sensitivity to it, `(J^T J)^-1 J^T J_c`,
-/// whatever the poses' scatter (a "consider" parameter: known to exist, not estimated).
-/// Zero when every such coefficient is fitted.
+/// What the errors the fit leaves out add to its parameters' covariance, each "considered"
+/// (known to exist, not estimated): the gears' once-per-turn error where its coefficients are
+/// not fitted (each of standard deviation `gear_rad`), and the gears' soft zone (`soft_zone`).
+/// Each such coefficient `c` of standard deviation `sigma` shifts the estimate by the fit's
+/// sensitivity to it, `(J^T J)^-1 J^T J_c sigma`, whatever the poses' scatter; the spread of
+/// those shifts is added. Zero when nothing is considered.
 fn considered_covariance(
     problem: &Problem,
     x: &DVector<f64>,
     jacobian: &DMatrix<f64>,
     inverse: &DMatrix<f64>,
     gear_rad: f64,
+    soft_zone: Option<&SoftZone>,
 ) -> DMatrix<f64> {
     let dimension = jacobian.ncols();
-    let considered: Vec<usize> = (GEAR_SINE_COLUMN..UNKNOWNS)
-        .filter(|c| !problem.columns.contains(c))
-        .collect();
-    if considered.is_empty() {
+    // Each considered coefficient's column of data-row derivatives, times its sigma.
+    let mut moved: Vec<DVector<f64>> = Vec::new();
+    if gear_rad > 0.0 {
+        let considered: Vec<usize> = (GEAR_SINE_COLUMN..UNKNOWNS)
+            .filter(|c| !problem.columns.contains(c))
+            .collect();
+        moved.extend(considered_columns(
+            problem,
+            x,
+            &considered,
+            &[gear_rad; 2 * JOINTS],
+        ));
+    }
+    if let Some(zone) = soft_zone {
+        // The zone's term is a compliance's with the torque clamped at the knee: the
+        // compliance columns of the same poses carrying the clamped torques.
+        let mut clamped = problem.clone();
+        for torque in &mut clamped.torques {
+            for (j, t) in torque.iter_mut().enumerate() {
+                *t = t.clamp(-zone.knee_nm[j], zone.knee_nm[j]);
+            }
+        }
+        let joints: Vec<usize> = (0..JOINTS)
+            .filter(|&j| zone.compliance_rad_per_nm[j] > 0.0)
+            .collect();
+        let columns: Vec<usize> = joints.iter().map(|&j| COMPLIANCE_COLUMN + j).collect();
+        let sigmas: Vec<f64> = joints
+            .iter()
+            .map(|&j| zone.compliance_rad_per_nm[j])
+            .collect();
+        moved.extend(considered_columns(&clamped, x, &columns, &sigmas));
+    }
+    if moved.is_empty() {
         return DMatrix::zeros(dimension, dimension);
     }
-    let (k, m) = (problem.columns.len(), considered.len());
+    // The considered columns move the data rows only (they have no prior row).
+    let mut moved_rows = DMatrix::zeros(jacobian.nrows(), moved.len());
+    for (k, column) in moved.iter().enumerate() {
+        moved_rows
+            .view_mut((0, k), (column.len(), 1))
+            .copy_from(column);
+    }
+    let sensitivity = inverse * jacobian.transpose() * moved_rows;
+    &sensitivity * sensitivity.transpose()
+}
+
+/// The data rows' derivatives in `columns` (unknowns the fit has not) at the fit's solution
+/// `x` of `problem`, each times its `sigmas` entry.
+fn considered_columns(
+    problem: &Problem,
+    x: &DVector<f64>,
+    columns: &[usize],
+    sigmas: &[f64],
+) -> Vec<DVector<f64>> {
+    if columns.is_empty() {
+        return Vec::new();
+    }
+    let (k, m) = (problem.columns.len(), columns.len());
     let mut extended = problem.clone();
-    extended.columns.extend(&considered);
+    extended.columns.extend(columns);
     extended.prior = None;
     let mut at = DVector::zeros(k + m + 3);
     at.rows_mut(0, k).copy_from(&x.rows(0, k));
     at.rows_mut(k + m, 3).copy_from(&x.rows(k, 3));
     let with_considered = extended.jacobian(&at);
-    // The considered columns move the data rows only (they have no prior row).
-    let data_rows = with_considered.nrows();
-    let mut moved = DMatrix::zeros(jacobian.nrows(), m);
-    moved
-        .rows_mut(0, data_rows)
-        .copy_from(&with_considered.columns(k, m));
-    let sensitivity = inverse * jacobian.transpose() * moved * gear_rad;
-    &sensitivity * sensitivity.transpose()
+    (0..m)
+        .map(|i| with_considered.column(k + i) * sigmas[i])
+        .collect()
 }
 
 /// Robust scale of 3-D deviations: the median norm over the median of a chi(3) variable.
@@ -990,13 +1054,14 @@ pub fn fit(start: &RobotModel, set: &PoseSet, options: &FitOptions) -> Result<Fi
         .pseudo_inverse(1e-300)
         .map_err(|e| CalibError::Degenerate(e.to_owned()))?;
     let mut covariance = &inverse * variance;
-    if options.considered_gear_rad > 0.0 {
+    if options.considered_gear_rad > 0.0 || options.considered_soft_zone.is_some() {
         covariance += considered_covariance(
             &problem,
             &x,
             &jacobian,
             &inverse,
             options.considered_gear_rad,
+            options.considered_soft_zone.as_ref(),
         );
     }
     let k = problem.columns.len();
@@ -1337,5 +1402,64 @@ mod tests {
             );
         }
         assert!(moved > 0, "the gear error moves the fit");
+    }
+
+    /// Exact link angles reported through gears with the catalogue's soft zone, the joints
+    /// carrying torques that cross it: a fit that leaves the zone out is moved by it beyond
+    /// its plain deviations, and the deviations that consider the zone cover every shift.
+    #[test]
+    fn the_deviations_that_consider_the_soft_zone_cover_what_it_moves() {
+        let truth = truth();
+        let mut set = synthetic_set(&truth, 40);
+        let zone = SoftZone {
+            knee_nm: crate::config::SOFT_ZONE_CATALOGUE_TORQUE_NM,
+            compliance_rad_per_nm: crate::config::SOFT_ZONE_CATALOGUE_RAD_PER_NM,
+        };
+        for pose in &mut set.poses {
+            let q = pose.joints;
+            for j in 0..JOINTS {
+                // Torques that follow the posture, as the arm's weight's do: from well below
+                // each knee to twice it, both signs.
+                let torque = 2.0 * zone.knee_nm[j] * (q[1] + 0.5 * q[3] + 0.8 * j as f64).sin();
+                pose.torque[j] = torque;
+                // The link is the reading less the zone's extra twist.
+                pose.joints[j] +=
+                    zone.compliance_rad_per_nm[j] * torque.clamp(-zone.knee_nm[j], zone.knee_nm[j]);
+            }
+        }
+        let rows = truth.chain.rows().map(MdhRow::to_array);
+        let shifts = |fitted: &Fit| -> Vec<(String, f64)> {
+            let deviations = fitted.std_devs.as_deref().unwrap();
+            fitted
+                .columns
+                .iter()
+                .zip(&fitted.values)
+                .zip(deviations)
+                .map(|((&column, &value), &sigma)| {
+                    let true_value = if column < MDH_PARAMETERS {
+                        rows[column / 4][column % 4]
+                    } else {
+                        truth.tool[column - TOOL_COLUMN]
+                    };
+                    (parameter_name(column), (value - true_value).abs() / sigma)
+                })
+                .collect()
+        };
+        let plain = FitOptions {
+            loss: Loss::Squared,
+            ..FitOptions::default()
+        };
+        let uncovered = shifts(&fit(&truth, &set, &plain).unwrap());
+        assert!(
+            uncovered.iter().any(|(_, sigmas)| *sigmas > 2.0),
+            "the zone moves some parameter beyond its plain deviations: {uncovered:?}"
+        );
+        let considered = FitOptions {
+            considered_soft_zone: Some(zone),
+            ..plain
+        };
+        for (name, sigmas) in shifts(&fit(&truth, &set, &considered).unwrap()) {
+            assert!(sigmas <= 2.0, "{name}: moved {sigmas:.2} sigma");
+        }
     }
 }

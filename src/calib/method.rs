@@ -18,7 +18,7 @@
 
 use super::CalibError;
 use super::PoseSet;
-use super::fit::{FitOptions, Loss, Prior, Solver};
+use super::fit::{FitOptions, Loss, Prior, SoftZone, Solver};
 use super::identify::{
     halton_configurations, paper_candidates, paper_parameters, redundant_parameters,
 };
@@ -133,6 +133,14 @@ impl Method {
                     gear_rad: p.gear_rad,
                 }),
                 considered_gear_rad: calibration.gear_error_rad,
+                considered_soft_zone: calibration
+                    .soft_zone_compliance_rad_per_nm
+                    .iter()
+                    .any(|&c| c > 0.0)
+                    .then_some(SoftZone {
+                        knee_nm: calibration.soft_zone_torque_nm,
+                        compliance_rad_per_nm: calibration.soft_zone_compliance_rad_per_nm,
+                    }),
                 ..FitOptions::default()
             },
             sample_per_sphere: None,

@@ -95,8 +95,9 @@ pub fn render(fit: &Fit, base: Option<&Pose>) -> String {
          # also gains sine sin(q) + cosine cos(q), q the reported angle (the gear's error once per\n\
          # output turn).\n\
          # [report] is for people: the daemon ignores it. std_devs are one standard deviation\n\
-         # from the fit's covariance (mm, rad or rad/Nm; the unfitted gear error's possible\n\
-         # effect included, [calibration] gear_error_rad), written only for a converged fit.\n\n{body}"
+         # from the fit's covariance (mm, rad or rad/Nm; the possible effect of the unfitted gear\n\
+         # error and of the gears' soft zone included, [calibration] gear_error_rad and\n\
+         # soft_zone_*), written only for a converged fit.\n\n{body}"
     )
 }
 

@@ -78,7 +78,7 @@ pub enum MethodSpec {
     /// The paper's.
     Paper,
     /// This one.
-    Given(Method),
+    Given(Box<Method>),
 }
 
 impl MethodSpec {
@@ -86,7 +86,7 @@ impl MethodSpec {
         match self {
             Self::Ours => Method::ours(&config.calibration),
             Self::Paper => Method::paper(),
-            Self::Given(method) => method.clone(),
+            Self::Given(method) => (**method).clone(),
         }
     }
 }
@@ -423,7 +423,7 @@ pub fn calibrate_folder(
     for (k, method) in methods.iter().enumerate() {
         // Each fit leaves its own file; the first is the cell's model too.
         let calibration = recordings.calibrate(
-            &MethodSpec::Given(method.clone()),
+            &MethodSpec::Given(Box::new(method.clone())),
             Some(&model_file_name(method, false)),
         )?;
         if k == 0 {

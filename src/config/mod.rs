@@ -342,9 +342,25 @@ pub struct CalibrationConfig {
     /// parameters the reported deviations include (0: none). Default
     /// [`GEAR_ERROR_CATALOGUE_RAD`].
     pub gear_error_rad: f64,
+    /// Each joint's gear soft zone a fit still has in its data: its first knee [Nm]
+    /// ([`SOFT_ZONE_CATALOGUE_TORQUE_NM`]) ...
+    pub soft_zone_torque_nm: [f64; 7],
+    /// ... and how much softer the gear is below it than beyond, `1/K1 - 1/K2` [rad/Nm]
+    /// ([`SOFT_ZONE_CATALOGUE_RAD_PER_NM`]): the reported deviations include what it may do
+    /// to the parameters (0 for a joint: not considered).
+    pub soft_zone_compliance_rad_per_nm: [f64; 7],
     /// Folds of the held-out check on the sphere data. Default 5.
     pub holdout_folds: usize,
 }
+
+/// The first knee `T1` of the harmonic drives an iiwa 7 carries (Harmonic Drive CSF/CSG
+/// catalogue, sizes 25, 25, 20, 20, 20, 14, 14) [Nm].
+pub const SOFT_ZONE_CATALOGUE_TORQUE_NM: [f64; 7] = [14.0, 14.0, 7.0, 7.0, 7.0, 2.0, 2.0];
+/// The same gears' `1/K1 - 1/K2` (`K1` 25000, 13000, 3400 Nm/rad below `T1`; `K2` 34000,
+/// 18000, 4700 beyond) [rad/Nm].
+pub const SOFT_ZONE_CATALOGUE_RAD_PER_NM: [f64; 7] = [
+    1.059e-5, 1.059e-5, 2.137e-5, 2.137e-5, 2.137e-5, 8.135e-5, 8.135e-5,
+];
 
 /// The catalogue's transmission accuracy as an amplitude: 1 arcmin peak to peak, half of it
 /// once per output turn [rad].
@@ -383,6 +399,8 @@ impl CalibrationConfig {
                 gear_rad: 2.5e-5,
             }),
             gear_error_rad: GEAR_ERROR_CATALOGUE_RAD,
+            soft_zone_torque_nm: SOFT_ZONE_CATALOGUE_TORQUE_NM,
+            soft_zone_compliance_rad_per_nm: SOFT_ZONE_CATALOGUE_RAD_PER_NM,
             holdout_folds: 5,
         }
     }
@@ -1105,6 +1123,34 @@ fn resolve_calibration(raw: &RawConfig, source: &Source) -> Result<CalibrationCo
         None => defaults.gear_error_rad,
         Some(value) => source.plausible(value, "calibration.gear_error_rad", (0.0, 1e-2), "rad")?,
     };
+    let soft_zone_torque_nm = match &c.soft_zone_torque_nm {
+        None => defaults.soft_zone_torque_nm,
+        Some(value) => source.each_in_range(
+            value,
+            "calibration.soft_zone_torque_nm",
+            0.0,
+            200.0,
+            "above 0 and at most 200 Nm (the iiwa 7's joints carry at most 176)",
+        )?,
+    };
+    let soft_zone_compliance_rad_per_nm = match &c.soft_zone_compliance_rad_per_nm {
+        None => defaults.soft_zone_compliance_rad_per_nm,
+        Some(value) => {
+            let values = *value.get_ref();
+            if let Some(i) = values.iter().position(|x| !(0.0..=1e-3).contains(x)) {
+                return Err(source.invalid(
+                    value,
+                    "calibration.soft_zone_compliance_rad_per_nm",
+                    format!(
+                        "element {} ({}) is out of range: expected 0 (not considered) to 1e-3 rad/Nm",
+                        i + 1,
+                        values[i]
+                    ),
+                ));
+            }
+            values
+        }
+    };
     Ok(CalibrationConfig {
         parameters,
         fit_tool: c.fit_tool.unwrap_or(defaults.fit_tool),
@@ -1112,6 +1158,8 @@ fn resolve_calibration(raw: &RawConfig, source: &Source) -> Result<CalibrationCo
         fit_gear_error: c.fit_gear_error.unwrap_or(defaults.fit_gear_error),
         prior,
         gear_error_rad,
+        soft_zone_torque_nm,
+        soft_zone_compliance_rad_per_nm,
         holdout_folds,
     })
 }
