@@ -534,6 +534,8 @@ fn calibration_settings_default_and_are_checked() {
     let zone = result.unwrap().calibration;
     assert_eq!(zone.soft_zone_torque_nm[6], 1.5);
     assert_eq!(zone.soft_zone_compliance_rad_per_nm, [0.0; 7]);
+    assert_eq!(zone.gear_ratio, selfcal::config::GEAR_RATIO);
+    assert_eq!(zone.gear_wave_rad, selfcal::config::GEAR_WAVE_CATALOGUE_RAD);
     assert_eq!(
         loaded.calibration.parameters,
         ParameterChoice::Listed(vec![4, 11, 26])
@@ -571,6 +573,16 @@ fn calibration_settings_default_and_are_checked() {
             "soft_zone_compliance_rad_per_nm = [0.0, 0.0, 0.0, -1e-5, 0.0, 0.0, 0.0]\n",
             "[0.0, 0.0, 0.0, -1e-5, 0.0, 0.0, 0.0]",
             "element 4 (-0.00001) is out of range: expected 0 (not considered) to 1e-3 rad/Nm",
+        ),
+        (
+            "gear_ratio = [100.0, 100.0, 100.0, 100.0, 100.0, 100.0, 0.5]\n",
+            "[100.0, 100.0, 100.0, 100.0, 100.0, 100.0, 0.5]",
+            "element 7 (0.5) is out of range: expected above 1 and at most 1000",
+        ),
+        (
+            "gear_wave_rad = [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.5]\n",
+            "[0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.5]",
+            "element 7 (0.5) is out of range: expected 0 (not considered) to 0.01 rad",
         ),
     ] {
         let (result, path, text, _dir) = load_with(section, &format!("[calibration]\n{body}"));

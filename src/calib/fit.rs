@@ -94,6 +94,21 @@ pub struct FitOptions {
     pub considered_gear_rad: f64,
     /// The gears' soft zone, whose effect the reported deviations include (`None`: none).
     pub considered_soft_zone: Option<SoftZone>,
+    /// The gears' error twice per wave-generator turn, likewise (`None`: none).
+    pub considered_wave: Option<WaveError>,
+}
+
+/// A harmonic drive's kinematic error twice per turn of its wave generator: at `2 ratio`
+/// periods per output turn it is no smooth function a fit could take, and a joint that hardly
+/// moves over a sphere's poses carries nearly one value of it there, so it acts on each
+/// sphere as a geometric error would.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct WaveError {
+    /// Each gear's reduction ratio.
+    pub ratio: [f64; JOINTS],
+    /// Each gear's amplitude of it [rad] (0 leaves a joint's out); its phase is unknown, so
+    /// its sine and cosine coefficients are considered with `amplitude / sqrt(2)` each.
+    pub amplitude_rad: [f64; JOINTS],
 }
 
 /// A harmonic drive's soft zone: below its first knee `T1` the gear is softer than the linear
@@ -156,6 +171,7 @@ impl Default for FitOptions {
             prior: None,
             considered_gear_rad: 0.0,
             considered_soft_zone: None,
+            considered_wave: None,
         }
     }
 }
@@ -850,7 +866,8 @@ fn parameter_values(problem: &Problem, x: &DVector<f64>) -> Vec<f64> {
 
 /// What the errors the fit leaves out add to its parameters' covariance, each "considered"
 /// (known to exist, not estimated): the gears' once-per-turn error where its coefficients are
-/// not fitted (each of standard deviation `gear_rad`), and the gears' soft zone (`soft_zone`).
+/// not fitted (each of standard deviation `gear_rad`), the gears' soft zone (`soft_zone`) and
+/// their error twice per wave-generator turn (`wave`).
 /// Each such coefficient `c` of standard deviation `sigma` shifts the estimate by the fit's
 /// sensitivity to it, `(J^T J)^-1 J^T J_c sigma`, whatever the poses' scatter; the spread of
 /// those shifts is added. Zero when nothing is considered.
@@ -861,6 +878,7 @@ fn considered_covariance(
     inverse: &DMatrix<f64>,
     gear_rad: f64,
     soft_zone: Option<&SoftZone>,
+    wave: Option<&WaveError>,
 ) -> DMatrix<f64> {
     let dimension = jacobian.ncols();
     // Each considered coefficient's column of data-row derivatives, times its sigma.
@@ -894,6 +912,27 @@ fn considered_covariance(
             .map(|&j| zone.compliance_rad_per_nm[j])
             .collect();
         moved.extend(considered_columns(&clamped, x, &columns, &sigmas));
+    }
+    if let Some(wave) = wave {
+        // A term `c sin(2 ratio q + phase)` is a compliance's with that in place of the
+        // torque.
+        let joints: Vec<usize> = (0..JOINTS)
+            .filter(|&j| wave.amplitude_rad[j] > 0.0)
+            .collect();
+        let columns: Vec<usize> = joints.iter().map(|&j| COMPLIANCE_COLUMN + j).collect();
+        let sigmas: Vec<f64> = joints
+            .iter()
+            .map(|&j| wave.amplitude_rad[j] * std::f64::consts::FRAC_1_SQRT_2)
+            .collect();
+        for phase in [0.0, std::f64::consts::FRAC_PI_2] {
+            let mut waved = problem.clone();
+            for (basis, q) in waved.torques.iter_mut().zip(&problem.joints) {
+                for j in 0..JOINTS {
+                    basis[j] = (2.0 * wave.ratio[j] * q[j] + phase).sin();
+                }
+            }
+            moved.extend(considered_columns(&waved, x, &columns, &sigmas));
+        }
     }
     if moved.is_empty() {
         return DMatrix::zeros(dimension, dimension);
@@ -1054,7 +1093,10 @@ pub fn fit(start: &RobotModel, set: &PoseSet, options: &FitOptions) -> Result<Fi
         .pseudo_inverse(1e-300)
         .map_err(|e| CalibError::Degenerate(e.to_owned()))?;
     let mut covariance = &inverse * variance;
-    if options.considered_gear_rad > 0.0 || options.considered_soft_zone.is_some() {
+    if options.considered_gear_rad > 0.0
+        || options.considered_soft_zone.is_some()
+        || options.considered_wave.is_some()
+    {
         covariance += considered_covariance(
             &problem,
             &x,
@@ -1062,6 +1104,7 @@ pub fn fit(start: &RobotModel, set: &PoseSet, options: &FitOptions) -> Result<Fi
             &inverse,
             options.considered_gear_rad,
             options.considered_soft_zone.as_ref(),
+            options.considered_wave.as_ref(),
         );
     }
     let k = problem.columns.len();
@@ -1404,6 +1447,69 @@ mod tests {
         assert!(moved > 0, "the gear error moves the fit");
     }
 
+    /// Each fitted parameter's distance from `truth`'s value in its reported deviations.
+    fn shifts_in_sigmas(truth: &RobotModel, fitted: &Fit) -> Vec<(String, f64)> {
+        let rows = truth.chain.rows().map(MdhRow::to_array);
+        let deviations = fitted.std_devs.as_deref().unwrap();
+        fitted
+            .columns
+            .iter()
+            .zip(&fitted.values)
+            .zip(deviations)
+            .map(|((&column, &value), &sigma)| {
+                let true_value = if column < MDH_PARAMETERS {
+                    rows[column / 4][column % 4]
+                } else {
+                    truth.tool[column - TOOL_COLUMN]
+                };
+                (parameter_name(column), (value - true_value).abs() / sigma)
+            })
+            .collect()
+    }
+
+    /// Exact link angles reported through gears with an error twice per wave-generator turn,
+    /// at the catalogue's amplitude: the deviations that consider it cover every shift it
+    /// makes, where the plain ones do not. Over these poses every joint sweeps far, so the
+    /// error is made slow (a ratio of 1.5, three periods a turn) to be as systematic over a
+    /// sphere as a real ratio's is for the joints that hardly move there.
+    #[test]
+    fn the_deviations_that_consider_the_wave_generator_error_cover_what_it_moves() {
+        let truth = truth();
+        let mut set = synthetic_set(&truth, 40);
+        let wave = WaveError {
+            ratio: [1.5; JOINTS],
+            amplitude_rad: crate::config::GEAR_WAVE_CATALOGUE_RAD,
+        };
+        for pose in &mut set.poses {
+            let q = pose.joints;
+            for j in 0..JOINTS {
+                pose.joints[j] -=
+                    wave.amplitude_rad[j] * (2.0 * wave.ratio[j] * q[j] + j as f64).sin();
+            }
+        }
+        let worst = |fitted: &Fit| {
+            shifts_in_sigmas(&truth, fitted)
+                .into_iter()
+                .max_by(|a, b| a.1.total_cmp(&b.1))
+                .unwrap()
+        };
+        let plain = FitOptions {
+            loss: Loss::Squared,
+            ..FitOptions::default()
+        };
+        let uncovered = worst(&fit(&truth, &set, &plain).unwrap());
+        let considered = FitOptions {
+            considered_wave: Some(wave),
+            ..plain
+        };
+        let covered = worst(&fit(&truth, &set, &considered).unwrap());
+        assert!(
+            uncovered.1 > 2.0,
+            "plain deviations cover it: {uncovered:?}"
+        );
+        assert!(covered.1 <= 2.0, "{covered:?}");
+    }
+
     /// Exact link angles reported through gears with the catalogue's soft zone, the joints
     /// carrying torques that cross it: a fit that leaves the zone out is moved by it beyond
     /// its plain deviations, and the deviations that consider the zone cover every shift.
@@ -1427,24 +1533,7 @@ mod tests {
                     zone.compliance_rad_per_nm[j] * torque.clamp(-zone.knee_nm[j], zone.knee_nm[j]);
             }
         }
-        let rows = truth.chain.rows().map(MdhRow::to_array);
-        let shifts = |fitted: &Fit| -> Vec<(String, f64)> {
-            let deviations = fitted.std_devs.as_deref().unwrap();
-            fitted
-                .columns
-                .iter()
-                .zip(&fitted.values)
-                .zip(deviations)
-                .map(|((&column, &value), &sigma)| {
-                    let true_value = if column < MDH_PARAMETERS {
-                        rows[column / 4][column % 4]
-                    } else {
-                        truth.tool[column - TOOL_COLUMN]
-                    };
-                    (parameter_name(column), (value - true_value).abs() / sigma)
-                })
-                .collect()
-        };
+        let shifts = |fitted: &Fit| shifts_in_sigmas(&truth, fitted);
         let plain = FitOptions {
             loss: Loss::Squared,
             ..FitOptions::default()

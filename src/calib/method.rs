@@ -18,7 +18,7 @@
 
 use super::CalibError;
 use super::PoseSet;
-use super::fit::{FitOptions, Loss, Prior, SoftZone, Solver};
+use super::fit::{FitOptions, Loss, Prior, SoftZone, Solver, WaveError};
 use super::identify::{
     halton_configurations, paper_candidates, paper_parameters, redundant_parameters,
 };
@@ -140,6 +140,14 @@ impl Method {
                     .then_some(SoftZone {
                         knee_nm: calibration.soft_zone_torque_nm,
                         compliance_rad_per_nm: calibration.soft_zone_compliance_rad_per_nm,
+                    }),
+                considered_wave: calibration
+                    .gear_wave_rad
+                    .iter()
+                    .any(|&a| a > 0.0)
+                    .then_some(WaveError {
+                        ratio: calibration.gear_ratio,
+                        amplitude_rad: calibration.gear_wave_rad,
                     }),
                 ..FitOptions::default()
             },

@@ -96,8 +96,8 @@ pub fn render(fit: &Fit, base: Option<&Pose>) -> String {
          # output turn).\n\
          # [report] is for people: the daemon ignores it. std_devs are one standard deviation\n\
          # from the fit's covariance (mm, rad or rad/Nm; the possible effect of the unfitted gear\n\
-         # error and of the gears' soft zone included, [calibration] gear_error_rad and\n\
-         # soft_zone_*), written only for a converged fit.\n\n{body}"
+         # error, the gears' soft zone and their wave-generator error included, [calibration]\n\
+         # gear_error_rad, soft_zone_*, gear_wave_rad), written only for a converged fit.\n\n{body}"
     )
 }
 

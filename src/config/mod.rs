@@ -349,9 +349,24 @@ pub struct CalibrationConfig {
     /// ([`SOFT_ZONE_CATALOGUE_RAD_PER_NM`]): the reported deviations include what it may do
     /// to the parameters (0 for a joint: not considered).
     pub soft_zone_compliance_rad_per_nm: [f64; 7],
+    /// Each gear's reduction ratio (default [`GEAR_RATIO`]) ...
+    pub gear_ratio: [f64; 7],
+    /// ... and the amplitude of its error twice per wave-generator turn [rad]
+    /// ([`GEAR_WAVE_CATALOGUE_RAD`]): the reported deviations include what it may do to the
+    /// parameters (0 for a joint: not considered).
+    pub gear_wave_rad: [f64; 7],
     /// Folds of the held-out check on the sphere data. Default 5.
     pub holdout_folds: usize,
 }
+
+/// The reduction ratio taken for every joint's gear where the configuration gives none (the
+/// simulated cell's; an arm's own belong in `[calibration] gear_ratio`).
+pub const GEAR_RATIO: [f64; 7] = [100.0; 7];
+/// The catalogue's transmission accuracy (1 arcmin peak to peak; 1.5 for the size-14 gears of
+/// joints 6 and 7), half of it twice per wave-generator turn, as an amplitude [rad].
+pub const GEAR_WAVE_CATALOGUE_RAD: [f64; 7] = [
+    7.27e-5, 7.27e-5, 7.27e-5, 7.27e-5, 7.27e-5, 1.091e-4, 1.091e-4,
+];
 
 /// The first knee `T1` of the harmonic drives an iiwa 7 carries (Harmonic Drive CSF/CSG
 /// catalogue, sizes 25, 25, 20, 20, 20, 14, 14) [Nm].
@@ -401,6 +416,8 @@ impl CalibrationConfig {
             gear_error_rad: GEAR_ERROR_CATALOGUE_RAD,
             soft_zone_torque_nm: SOFT_ZONE_CATALOGUE_TORQUE_NM,
             soft_zone_compliance_rad_per_nm: SOFT_ZONE_CATALOGUE_RAD_PER_NM,
+            gear_ratio: GEAR_RATIO,
+            gear_wave_rad: GEAR_WAVE_CATALOGUE_RAD,
             holdout_folds: 5,
         }
     }
@@ -1151,6 +1168,34 @@ fn resolve_calibration(raw: &RawConfig, source: &Source) -> Result<CalibrationCo
             values
         }
     };
+    let gear_ratio = match &c.gear_ratio {
+        None => defaults.gear_ratio,
+        Some(value) => source.each_in_range(
+            value,
+            "calibration.gear_ratio",
+            1.0,
+            1000.0,
+            "above 1 and at most 1000 (a harmonic drive's ratio: 30 to 160)",
+        )?,
+    };
+    let gear_wave_rad = match &c.gear_wave_rad {
+        None => defaults.gear_wave_rad,
+        Some(value) => {
+            let values = *value.get_ref();
+            if let Some(i) = values.iter().position(|x| !(0.0..=1e-2).contains(x)) {
+                return Err(source.invalid(
+                    value,
+                    "calibration.gear_wave_rad",
+                    format!(
+                        "element {} ({}) is out of range: expected 0 (not considered) to 0.01 rad",
+                        i + 1,
+                        values[i]
+                    ),
+                ));
+            }
+            values
+        }
+    };
     Ok(CalibrationConfig {
         parameters,
         fit_tool: c.fit_tool.unwrap_or(defaults.fit_tool),
@@ -1160,6 +1205,8 @@ fn resolve_calibration(raw: &RawConfig, source: &Source) -> Result<CalibrationCo
         gear_error_rad,
         soft_zone_torque_nm,
         soft_zone_compliance_rad_per_nm,
+        gear_ratio,
+        gear_wave_rad,
         holdout_folds,
     })
 }

@@ -80,6 +80,10 @@ pub struct RawCalibration {
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub soft_zone_compliance_rad_per_nm: Option<Spanned<[f64; 7]>>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub gear_ratio: Option<Spanned<[f64; 7]>>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub gear_wave_rad: Option<Spanned<[f64; 7]>>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
     pub holdout_folds: Option<Spanned<u32>>,
 }
 
