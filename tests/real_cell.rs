@@ -313,9 +313,9 @@ fn five_seeds_reproduce_the_papers_rows_and_compare_ours() {
 }
 
 /// Eight seeds: how often ours' reported standard deviations cover the true parameters (the
-/// true chain warm, the true tool). Prints the share within two sigma and the worst cases;
-/// about five minutes: `cargo test --release --test real_cell coverage -- --ignored
-/// --nocapture`.
+/// true chain warm, the true tool). Prints the share within two sigma and the worst cases,
+/// and fails under 95%; about two minutes: `cargo test --release --test real_cell coverage_of
+/// -- --ignored --nocapture`.
 #[test]
 #[ignore]
 fn coverage_of_the_reported_deviations_over_eight_seeds() {
@@ -356,6 +356,12 @@ fn coverage_of_the_reported_deviations_over_eight_seeds() {
             .collect();
         println!("  {name:>8}: {}", z.join(" "));
     }
+    // Issue 22's bar: at least 95% within two deviations.
+    assert!(
+        20 * within >= 19 * all.len(),
+        "{within} of {} within 2 sigma: under 95%",
+        all.len()
+    );
 }
 
 /// Coverage with one error source at a time (three seeds each): which source leaves the
