@@ -974,39 +974,19 @@ fn a_store_of_one_kind_of_campaign_is_never_opened_as_the_other() {
         CampaignKind::stored_in(&dir.path().join("none")).unwrap(),
         None
     );
+    let other_kind = |refused: RunError, stored: &str, requested: &str| {
+        assert!(
+            matches!(&refused, RunError::OtherKind { stored: s, .. } if *s == stored),
+            "{refused}"
+        );
+        let says = format!("holds a {stored} campaign, not a {requested} one");
+        assert!(refused.to_string().contains(&says), "{refused}");
+    };
     for opening in [Opening::Resume, Opening::New] {
-        let refused = open_tracker_campaign(&spheres, &config, opening, None, None, None)
-            .err()
-            .unwrap();
-        assert!(
-            matches!(
-                refused,
-                RunError::OtherKind {
-                    stored: "sphere",
-                    ..
-                }
-            ),
-            "{refused}"
-        );
-        assert!(
-            refused
-                .to_string()
-                .contains("holds a sphere campaign, not a tracker one"),
-            "{refused}"
-        );
-        let refused = open_campaign(&tracker, &config, opening, None, None, None, None)
-            .err()
-            .unwrap();
-        assert!(
-            matches!(
-                refused,
-                RunError::OtherKind {
-                    stored: "tracker",
-                    ..
-                }
-            ),
-            "{refused}"
-        );
+        let refused = open_tracker_campaign(&spheres, &config, opening, None, None, None);
+        other_kind(refused.err().unwrap(), "sphere", "tracker");
+        let refused = open_campaign(&tracker, &config, opening, None, None, None, None);
+        other_kind(refused.err().unwrap(), "tracker", "sphere");
     }
     // Refused before anything was written: no plan of the other kind, no resume.
     let store = Store::open_read_only(&spheres.join(selfcal::store::STORE_FILE)).unwrap();

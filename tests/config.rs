@@ -20,7 +20,11 @@ fn load_with(from: &str, to: &str) -> Loaded {
         DEFAULT_CONFIG_TOML.contains(from),
         "the default config has no {from:?}"
     );
-    let text = DEFAULT_CONFIG_TOML.replacen(from, to, 1);
+    load_text(DEFAULT_CONFIG_TOML.replacen(from, to, 1))
+}
+
+/// `text` written to a file of its own and loaded.
+fn load_text(text: String) -> Loaded {
     let dir = tempfile::tempdir().expect("temporary folder");
     let path = dir.path().join("cell.toml");
     std::fs::write(&path, &text).expect("write the config");
@@ -703,11 +707,9 @@ fn a_kuka_fri_backend_without_its_table_is_refused() {
         &DEFAULT_CONFIG_TOML[end..]
     )
     .replacen("kind = \"sim\"", "kind = \"kuka-fri\"", 1);
-    let dir = tempfile::tempdir().unwrap();
-    let path = dir.path().join("cell.toml");
-    std::fs::write(&path, &text).unwrap();
+    let (result, path, text, _dir) = load_text(text);
     check(
-        Config::load(&path),
+        result,
         &path,
         &text,
         "\"kuka-fri\"\n",
@@ -789,14 +791,13 @@ fn a_tracker_that_cannot_be_is_refused_where_it_is_written() {
         check(result, &path, &text, at, key, says);
     }
     // The simulated tracker measures the simulated cell only.
-    let text = DEFAULT_CONFIG_TOML
-        .replacen("kind = \"sim\"", "kind = \"kuka-fri\"", 1)
-        .replacen("[store]", "[tracker]\nkind = \"simulated\"\n\n[store]", 1);
-    let dir = tempfile::tempdir().unwrap();
-    let path = dir.path().join("cell.toml");
-    std::fs::write(&path, &text).unwrap();
+    let (result, path, text, _dir) = load_text(
+        DEFAULT_CONFIG_TOML
+            .replacen("kind = \"sim\"", "kind = \"kuka-fri\"", 1)
+            .replacen("[store]", "[tracker]\nkind = \"simulated\"\n\n[store]", 1),
+    );
     check(
-        Config::load(&path),
+        result,
         &path,
         &text,
         "\"simulated\"\n\n[store]",

@@ -903,27 +903,14 @@ fn considered_covariance(
                 *t = t.clamp(-zone.knee_nm[j], zone.knee_nm[j]);
             }
         }
-        let joints: Vec<usize> = (0..JOINTS)
-            .filter(|&j| zone.compliance_rad_per_nm[j] > 0.0)
-            .collect();
-        let columns: Vec<usize> = joints.iter().map(|&j| COMPLIANCE_COLUMN + j).collect();
-        let sigmas: Vec<f64> = joints
-            .iter()
-            .map(|&j| zone.compliance_rad_per_nm[j])
-            .collect();
+        let (columns, sigmas) = compliance_columns(&zone.compliance_rad_per_nm, 1.0);
         moved.extend(considered_columns(&clamped, x, &columns, &sigmas));
     }
     if let Some(wave) = wave {
         // A term `c sin(2 ratio q + phase)` is a compliance's with that in place of the
         // torque.
-        let joints: Vec<usize> = (0..JOINTS)
-            .filter(|&j| wave.amplitude_rad[j] > 0.0)
-            .collect();
-        let columns: Vec<usize> = joints.iter().map(|&j| COMPLIANCE_COLUMN + j).collect();
-        let sigmas: Vec<f64> = joints
-            .iter()
-            .map(|&j| wave.amplitude_rad[j] * std::f64::consts::FRAC_1_SQRT_2)
-            .collect();
+        let (columns, sigmas) =
+            compliance_columns(&wave.amplitude_rad, std::f64::consts::FRAC_1_SQRT_2);
         for phase in [0.0, std::f64::consts::FRAC_PI_2] {
             let mut waved = problem.clone();
             for (basis, q) in waved.torques.iter_mut().zip(&problem.joints) {
@@ -946,6 +933,15 @@ fn considered_covariance(
     }
     let sensitivity = inverse * jacobian.transpose() * moved_rows;
     &sensitivity * sensitivity.transpose()
+}
+
+/// The compliance columns of the joints with a non-zero `size`, and each one's sigma: its
+/// size times `scale`.
+fn compliance_columns(size: &[f64; JOINTS], scale: f64) -> (Vec<usize>, Vec<f64>) {
+    (0..JOINTS)
+        .filter(|&j| size[j] > 0.0)
+        .map(|j| (COMPLIANCE_COLUMN + j, size[j] * scale))
+        .unzip()
 }
 
 /// The data rows' derivatives in `columns` (unknowns the fit has not) at the fit's solution

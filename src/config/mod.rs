@@ -1152,21 +1152,12 @@ fn resolve_calibration(raw: &RawConfig, source: &Source) -> Result<CalibrationCo
     };
     let soft_zone_compliance_rad_per_nm = match &c.soft_zone_compliance_rad_per_nm {
         None => defaults.soft_zone_compliance_rad_per_nm,
-        Some(value) => {
-            let values = *value.get_ref();
-            if let Some(i) = values.iter().position(|x| !(0.0..=1e-3).contains(x)) {
-                return Err(source.invalid(
-                    value,
-                    "calibration.soft_zone_compliance_rad_per_nm",
-                    format!(
-                        "element {} ({}) is out of range: expected 0 (not considered) to 1e-3 rad/Nm",
-                        i + 1,
-                        values[i]
-                    ),
-                ));
-            }
-            values
-        }
+        Some(value) => source.each_zero_to(
+            value,
+            "calibration.soft_zone_compliance_rad_per_nm",
+            1e-3,
+            "0 (not considered) to 1e-3 rad/Nm",
+        )?,
     };
     let gear_ratio = match &c.gear_ratio {
         None => defaults.gear_ratio,
@@ -1180,21 +1171,12 @@ fn resolve_calibration(raw: &RawConfig, source: &Source) -> Result<CalibrationCo
     };
     let gear_wave_rad = match &c.gear_wave_rad {
         None => defaults.gear_wave_rad,
-        Some(value) => {
-            let values = *value.get_ref();
-            if let Some(i) = values.iter().position(|x| !(0.0..=1e-2).contains(x)) {
-                return Err(source.invalid(
-                    value,
-                    "calibration.gear_wave_rad",
-                    format!(
-                        "element {} ({}) is out of range: expected 0 (not considered) to 0.01 rad",
-                        i + 1,
-                        values[i]
-                    ),
-                ));
-            }
-            values
-        }
+        Some(value) => source.each_zero_to(
+            value,
+            "calibration.gear_wave_rad",
+            1e-2,
+            "0 (not considered) to 0.01 rad",
+        )?,
     };
     Ok(CalibrationConfig {
         parameters,
@@ -1662,6 +1644,29 @@ impl<'a> Source<'a> {
                 key,
                 format!("{x} is out of range: expected {expected}"),
             ))
+        }
+    }
+
+    /// Every element in `0 <= x <= hi` (0 turning the element's joint off).
+    fn each_zero_to<const N: usize>(
+        &self,
+        value: &Spanned<[f64; N]>,
+        key: &str,
+        hi: f64,
+        expected: &str,
+    ) -> Result<[f64; N], ConfigError> {
+        let values = *value.get_ref();
+        match values.iter().position(|x| !(0.0..=hi).contains(x)) {
+            Some(i) => Err(self.invalid(
+                value,
+                key,
+                format!(
+                    "element {} ({}) is out of range: expected {expected}",
+                    i + 1,
+                    values[i]
+                ),
+            )),
+            None => Ok(values),
         }
     }
 

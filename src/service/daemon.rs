@@ -197,6 +197,54 @@ fn serve(
     Ok(())
 }
 
+/// Puts the opened campaign in the status (before StartCampaign answers, so a stream asked
+/// for right after finds it), as its store holds it (`counts`).
+fn announce(shared: &Shared, kind: CampaignKind, name: &str, folder: &Path, counts: &PoseCounts) {
+    let state = if shared.abort.load(Ordering::SeqCst) {
+        DaemonState::Aborting
+    } else {
+        DaemonState::Running
+    };
+    shared.set_state(state);
+    shared.status.send_modify(|s| {
+        s.campaign = name.to_owned();
+        s.kind = proto_kind(kind) as i32;
+        s.planned = counts.planned;
+        s.recorded = counts.recorded;
+        s.skipped = counts.skipped;
+        s.sphere = 0;
+        s.last_sequence = counts.last_sequence;
+        s.remaining_robot_time = 0.0;
+        s.remaining_wall_time = 0.0;
+        s.outcome.clear();
+        s.last_error.clear();
+        s.calibrated = folder.join(model_file(kind)).is_file();
+    });
+}
+
+/// The status's word for `kind`.
+fn proto_kind(kind: CampaignKind) -> ProtoKind {
+    match kind {
+        CampaignKind::Spheres => ProtoKind::Spheres,
+        CampaignKind::Tracker => ProtoKind::Tracker,
+    }
+}
+
+/// The model file a completed campaign of `kind` is calibrated into.
+fn model_file(kind: CampaignKind) -> &'static str {
+    match kind {
+        CampaignKind::Spheres => crate::calib::pipeline::MODEL_FILE,
+        CampaignKind::Tracker => LASER_MODEL_FILE,
+    }
+}
+
+/// How a run of a campaign ended, of either kind.
+struct RunEnd {
+    recorded: usize,
+    skipped: usize,
+    aborted: bool,
+}
+
 /// Where a start's answer goes.
 type StartReply = tokio::sync::oneshot::Sender<Result<Started, StartError>>;
 
@@ -280,11 +328,7 @@ impl Supervisor {
     /// Opens and runs a campaign; the caller has claimed the slot, released here.
     fn start(&mut self, request: StartRequest) {
         if self.shared.stopping.load(Ordering::SeqCst) {
-            if let Some(reply) = request.reply {
-                let _ = reply.send(Err(StartError::Stopping));
-            }
-            self.shared.release();
-            return;
+            return self.refuse(request.reply, StartError::Stopping);
         }
         self.config = self.shared.running_config();
         let resume = if request.new_campaign {
@@ -365,7 +409,12 @@ impl Supervisor {
             if resumed { "resumed" } else { "started" },
             opened.plan.len()
         );
-        let with_poses_left = self.announce(&name, &folder, &opened);
+        let counts = PoseCounts {
+            planned: opened.plan.len() as u32,
+            ..PoseCounts::of(&opened.store)
+        };
+        announce(&self.shared, CampaignKind::Spheres, &name, &folder, &counts);
+        let with_poses_left = counts.with_poses_left;
         if let Some(reply) = request.reply {
             let _ = reply.send(Ok(Started {
                 campaign: name.clone(),
@@ -407,25 +456,6 @@ impl Supervisor {
         }
     }
 
-    /// The tracker a tracker campaign measures with, as the running configuration names it.
-    fn campaign_tracker(&mut self) -> Result<&mut TrackerSource, StartError> {
-        match &self.config.tracker {
-            TrackerConfig::None => return Err(StartError::NoTracker),
-            TrackerConfig::Grpc { address, timeout } => {
-                self.tracker = Some(TrackerSource::Grpc {
-                    address: address.clone(),
-                    timeout: *timeout,
-                });
-            }
-            TrackerConfig::Simulated => {
-                if !matches!(self.tracker, Some(TrackerSource::Simulated(_))) {
-                    return Err(StartError::NoTracker);
-                }
-            }
-        }
-        self.tracker.as_mut().ok_or(StartError::NoTracker)
-    }
-
     /// Opens (or resumes) and runs the tracker campaign `name`; the slot is released here.
     fn start_tracker(
         &mut self,
@@ -445,16 +475,14 @@ impl Supervisor {
             Ok(config) => config,
             Err(refused) => return refuse_start(&self.shared, reply, refused, true),
         };
-        // The tracker first: a bridge that is down refuses the start before a folder exists.
-        let described = match self.campaign_tracker() {
-            Ok(source) => source.describe(),
-            Err(refused) => return self.refuse(reply, refused),
-        };
-        // A new campaign starts on a clean event ring (before the tracker is borrowed).
+        // A new campaign starts on a clean event ring.
         let loop_alive = self.drain_events().is_ok();
-        let Some(source) = self.tracker.as_mut() else {
-            return self.refuse(reply, StartError::NoTracker);
+        // The tracker first: a bridge that is down refuses the start before a folder exists.
+        let source = match campaign_tracker(&self.config.tracker, &mut self.tracker) {
+            Ok(source) => source,
+            Err(refused) => return refuse_start(&self.shared, reply, refused, false),
         };
+        let described = source.describe();
         let mut tracker = match source.tracker() {
             Ok(tracker) => tracker,
             Err(source) => {
@@ -495,26 +523,7 @@ impl Supervisor {
             if resumed { "resumed" } else { "started" },
             counts.planned
         );
-        let state = if self.shared.abort.load(Ordering::SeqCst) {
-            DaemonState::Aborting
-        } else {
-            DaemonState::Running
-        };
-        self.shared.set_state(state);
-        self.shared.status.send_modify(|s| {
-            s.campaign = name.to_owned();
-            s.kind = ProtoKind::Tracker as i32;
-            s.planned = counts.planned;
-            s.recorded = counts.recorded;
-            s.skipped = counts.skipped;
-            s.sphere = 0;
-            s.last_sequence = 0;
-            s.remaining_robot_time = 0.0;
-            s.remaining_wall_time = 0.0;
-            s.outcome.clear();
-            s.last_error.clear();
-            s.calibrated = folder.join(LASER_MODEL_FILE).is_file();
-        });
+        announce(&self.shared, CampaignKind::Tracker, name, folder, &counts);
         if let Some(reply) = reply {
             let _ = reply.send(Ok(Started {
                 campaign: name.to_owned(),
@@ -545,90 +554,14 @@ impl Supervisor {
         drop(tracker);
         let _ = store.flush();
         drop(store);
-        match result {
-            Ok(summary) if summary.aborted => {
-                tracing::warn!(
-                    "tracker campaign {name} aborted: {} measured, {} skipped; the rest resumes on the next start",
-                    summary.recorded,
-                    summary.skipped
-                );
-                self.shared
-                    .status
-                    .send_modify(|s| s.outcome = CampaignStatus::Aborted.to_string());
-            }
-            Ok(summary) => {
-                tracing::info!(
-                    "tracker campaign {name} complete: {} measured, {} skipped",
-                    summary.recorded,
-                    summary.skipped
-                );
-                self.shared
-                    .status
-                    .send_modify(|s| s.outcome = CampaignStatus::Complete.to_string());
-                if self.config.service.calibrate && !self.shared.stopping.load(Ordering::Relaxed) {
-                    self.calibrate_tracker(name, folder, &config);
-                }
-            }
-            Err(e) => {
-                self.report_error(&format!("tracker campaign {name} failed: {e}"));
-                self.shared
-                    .status
-                    .send_modify(|s| s.outcome = OUTCOME_FAILED.to_owned());
-            }
-        }
-        self.shared
-            .run_started
-            .store(f64::NAN.to_bits(), Ordering::Relaxed);
-        self.shared.status.send_modify(|s| {
-            s.remaining_robot_time = 0.0;
-            s.remaining_wall_time = 0.0;
+        let ended = result.map(|summary| RunEnd {
+            recorded: summary.recorded,
+            skipped: summary.skipped,
+            aborted: summary.aborted,
         });
+        self.finish_run(CampaignKind::Tracker, name, folder, &config, ended);
         self.shared.release();
         self.shared.set_state(DaemonState::Idle);
-    }
-
-    /// The laser calibration of a completed tracker campaign, into its folder.
-    fn calibrate_tracker(&mut self, name: &str, folder: &Path, config: &Config) {
-        self.shared
-            .status
-            .send_modify(|s| s.state = DaemonState::Calibrating as i32);
-        match crate::calib::pipeline::calibrate_tracker_store(folder, config) {
-            Ok(path) => {
-                tracing::info!("tracker campaign {name} calibrated: {}", path.display());
-                self.shared.status.send_modify(|s| s.calibrated = true);
-            }
-            Err(e) => {
-                self.report_error(&format!(
-                    "tracker campaign {name} could not be calibrated: {e}"
-                ));
-            }
-        }
-    }
-
-    /// Puts the opened campaign in the status (before StartCampaign answers, so a stream asked
-    /// for right after finds it); the spheres with poses left ([`PoseCounts`]).
-    fn announce(&self, name: &str, folder: &Path, opened: &OpenCampaign) -> [bool; 3] {
-        let counts = PoseCounts::of(&opened.store);
-        let state = if self.shared.abort.load(Ordering::SeqCst) {
-            DaemonState::Aborting
-        } else {
-            DaemonState::Running
-        };
-        self.shared.set_state(state);
-        self.shared.status.send_modify(|s| {
-            s.campaign = name.to_owned();
-            s.kind = ProtoKind::Spheres as i32;
-            s.planned = opened.plan.len() as u32;
-            s.recorded = counts.recorded;
-            s.skipped = counts.skipped;
-            s.last_sequence = counts.last_sequence;
-            s.remaining_robot_time = 0.0;
-            s.remaining_wall_time = 0.0;
-            s.outcome.clear();
-            s.last_error.clear();
-            s.calibrated = folder.join(crate::calib::pipeline::MODEL_FILE).is_file();
-        });
-        counts.with_poses_left
     }
 
     /// The configuration to resume campaign `name` with: the running one with the process the
@@ -689,32 +622,54 @@ impl Supervisor {
         )
         .run();
         let _ = store.flush();
-        match result {
-            Ok(summary) if summary.aborted => {
+        let ended = result.map(|summary| RunEnd {
+            recorded: summary.recorded,
+            skipped: summary.skipped,
+            aborted: summary.aborted,
+        });
+        self.finish_run(CampaignKind::Spheres, name, folder, config, ended);
+    }
+
+    /// Says how a run of campaign `name` ended (the log, the status's outcome), calibrates a
+    /// completed one (with `service.calibrate`), and clears the run's clock and estimates.
+    fn finish_run(
+        &mut self,
+        kind: CampaignKind,
+        name: &str,
+        folder: &Path,
+        config: &Config,
+        ended: Result<RunEnd, CampaignError>,
+    ) {
+        let (what, done) = match kind {
+            CampaignKind::Spheres => ("campaign", "recorded"),
+            CampaignKind::Tracker => ("tracker campaign", "measured"),
+        };
+        match ended {
+            Ok(run) if run.aborted => {
                 tracing::warn!(
-                    "campaign {name} aborted: {} recorded, {} skipped; the rest resumes on the next start",
-                    summary.recorded,
-                    summary.skipped
+                    "{what} {name} aborted: {} {done}, {} skipped; the rest resumes on the next start",
+                    run.recorded,
+                    run.skipped
                 );
                 self.shared
                     .status
                     .send_modify(|s| s.outcome = CampaignStatus::Aborted.to_string());
             }
-            Ok(summary) => {
+            Ok(run) => {
                 tracing::info!(
-                    "campaign {name} complete: {} recorded, {} skipped",
-                    summary.recorded,
-                    summary.skipped
+                    "{what} {name} complete: {} {done}, {} skipped",
+                    run.recorded,
+                    run.skipped
                 );
                 self.shared
                     .status
                     .send_modify(|s| s.outcome = CampaignStatus::Complete.to_string());
                 if self.config.service.calibrate && !self.shared.stopping.load(Ordering::Relaxed) {
-                    self.calibrate(name, folder, config);
+                    self.calibrate(kind, name, folder, config);
                 }
             }
             Err(e) => {
-                self.report_error(&format!("campaign {name} failed: {e}"));
+                self.report_error(&format!("{what} {name} failed: {e}"));
                 self.shared
                     .status
                     .send_modify(|s| s.outcome = OUTCOME_FAILED.to_owned());
@@ -737,29 +692,61 @@ impl Supervisor {
             .send_modify(|s| s.last_error = message.to_owned());
     }
 
-    fn calibrate(&mut self, name: &str, folder: &Path, config: &Config) {
+    /// Calibrates the completed campaign `name` into its folder: ours from a sphere
+    /// campaign's store, the laser calibration from a tracker campaign's.
+    fn calibrate(&mut self, kind: CampaignKind, name: &str, folder: &Path, config: &Config) {
         self.shared
             .status
             .send_modify(|s| s.state = DaemonState::Calibrating as i32);
-        let fitted = crate::calib::pipeline::calibrate_store(
-            folder,
-            Some(config.clone()),
-            &crate::calib::pipeline::MethodSpec::Ours,
-            None,
-        );
+        let (what, fitted) = match kind {
+            CampaignKind::Spheres => (
+                "campaign",
+                crate::calib::pipeline::calibrate_store(
+                    folder,
+                    Some(config.clone()),
+                    &crate::calib::pipeline::MethodSpec::Ours,
+                    None,
+                )
+                .map(|calibration| calibration.model_path),
+            ),
+            CampaignKind::Tracker => (
+                "tracker campaign",
+                crate::calib::pipeline::calibrate_tracker_store(folder, config),
+            ),
+        };
         match fitted {
-            Ok(calibration) => {
-                tracing::info!(
-                    "campaign {name} calibrated: {}",
-                    calibration.model_path.display()
-                );
+            Ok(path) => {
+                tracing::info!("{what} {name} calibrated: {}", path.display());
                 self.shared.status.send_modify(|s| s.calibrated = true);
             }
             Err(e) => {
-                self.report_error(&format!("campaign {name} could not be calibrated: {e}"));
+                self.report_error(&format!("{what} {name} could not be calibrated: {e}"));
             }
         }
     }
+}
+
+/// The tracker a tracker campaign measures with, as the running configuration (`configured`)
+/// names it: a bridge's address as reloaded, or the simulated tracker the daemon started with.
+fn campaign_tracker<'a>(
+    configured: &TrackerConfig,
+    tracker: &'a mut Option<TrackerSource>,
+) -> Result<&'a mut TrackerSource, StartError> {
+    match configured {
+        TrackerConfig::None => return Err(StartError::NoTracker),
+        TrackerConfig::Grpc { address, timeout } => {
+            *tracker = Some(TrackerSource::Grpc {
+                address: address.clone(),
+                timeout: *timeout,
+            });
+        }
+        TrackerConfig::Simulated => {
+            if !matches!(tracker, Some(TrackerSource::Simulated(_))) {
+                return Err(StartError::NoTracker);
+            }
+        }
+    }
+    tracker.as_mut().ok_or(StartError::NoTracker)
 }
 
 /// Answers a start that did not happen (with `report`, logged as an error and put in the
@@ -1031,11 +1018,12 @@ fn last_campaign_status(root: &Path) -> Status {
         } else {
             PoseCounts::of(&store)
         };
-        status.kind = if tracker {
-            ProtoKind::Tracker
+        let kind = if tracker {
+            CampaignKind::Tracker
         } else {
-            ProtoKind::Spheres
-        } as i32;
+            CampaignKind::Spheres
+        };
+        status.kind = proto_kind(kind) as i32;
         status.planned = counts.planned;
         status.recorded = counts.recorded;
         status.skipped = counts.skipped;
@@ -1045,12 +1033,7 @@ fn last_campaign_status(root: &Path) -> Status {
             Ok(Some(done)) => done.to_string(),
             _ => String::new(),
         };
-        let model = if tracker {
-            LASER_MODEL_FILE
-        } else {
-            crate::calib::pipeline::MODEL_FILE
-        };
-        status.calibrated = folder.join(model).is_file();
+        status.calibrated = folder.join(model_file(kind)).is_file();
     }
     status.campaign = name;
     status
