@@ -1595,6 +1595,19 @@ fn print_fit(out: &mut impl Write, calibration: &pipeline::StoreCalibration) -> 
         fit.distance_errors[1] * 1e3,
         fit.distance_errors[2] * 1e3
     )?;
+    if let Some(considered) = fit.considered {
+        writeln!(
+            out,
+            "  considered      gear and soft-zone errors estimated beside the parameters: {:.2} of the plain fit's {:.2} um (per axis) left, {}",
+            considered.explained_mm * 1e3,
+            considered.plain_mm * 1e3,
+            if considered.kept {
+                "the estimate kept (the sphere distances are read with it)"
+            } else {
+                "too much: the plain fit kept"
+            }
+        )?;
+    }
     if let Some(h) = &calibration.holdout {
         writeln!(
             out,

@@ -540,6 +540,15 @@ fn calibration_settings_default_and_are_checked() {
     assert_eq!(zone.soft_zone_compliance_rad_per_nm, [0.0; 7]);
     assert_eq!(zone.gear_ratio, selfcal::config::GEAR_RATIO);
     assert_eq!(zone.gear_wave_rad, selfcal::config::GEAR_WAVE_CATALOGUE_RAD);
+    assert!(zone.estimate_considered, "estimated by default");
+    assert_eq!(zone.white_scatter_mm, selfcal::config::WHITE_SCATTER_MM);
+    let (result, ..) = load_with(
+        section,
+        "[calibration]\nestimate_considered = false\nwhite_scatter_mm = 0.02\n",
+    );
+    let plain = result.unwrap().calibration;
+    assert!(!plain.estimate_considered);
+    assert_eq!(plain.white_scatter_mm, 0.02);
     assert_eq!(
         loaded.calibration.parameters,
         ParameterChoice::Listed(vec![4, 11, 26])
@@ -583,6 +592,7 @@ fn calibration_settings_default_and_are_checked() {
             "[100.0, 100.0, 100.0, 100.0, 100.0, 100.0, 0.5]",
             "element 7 (0.5) is out of range: expected above 1 and at most 1000",
         ),
+        ("white_scatter_mm = 0.0\n", "0.0", "expected 0.0001 to 1 mm"),
         (
             "gear_wave_rad = [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.5]\n",
             "[0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.5]",

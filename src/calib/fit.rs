@@ -96,6 +96,22 @@ pub struct FitOptions {
     pub considered_soft_zone: Option<SoftZone>,
     /// The gears' error twice per wave-generator turn, likewise (`None`: none).
     pub considered_wave: Option<WaveError>,
+    /// Estimate the considered errors' coefficients beside the parameters (generalised least
+    /// squares; see [`estimate_considered`]) instead of leaving them in the residuals, with
+    /// this per-axis scatter [mm] left for what nothing modelled explains (`None`: leave them).
+    pub estimate_considered: Option<f64>,
+}
+
+/// What estimating the considered errors did (see [`FitOptions::estimate_considered`]).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct ConsideredOutcome {
+    /// The poses' per-axis scatter about their spheres after the plain fit [mm].
+    pub plain_mm: f64,
+    /// What the considered errors, estimated, leave of it [mm].
+    pub explained_mm: f64,
+    /// Whether the estimate was kept: it explains enough of the scatter
+    /// ([`CONSIDERED_KEPT_SCATTER`]); otherwise the fit is the plain one.
+    pub kept: bool,
 }
 
 /// A harmonic drive's kinematic error twice per turn of its wave generator: at `2 ratio`
@@ -172,6 +188,7 @@ impl Default for FitOptions {
             considered_gear_rad: 0.0,
             considered_soft_zone: None,
             considered_wave: None,
+            estimate_considered: None,
         }
     }
 }
@@ -244,6 +261,9 @@ pub struct Fit {
     /// Per sphere pair (1-2, 1-3, 2-3): fitted minus true distance [mm].
     pub distance_errors: [f64; 3],
     pub outliers: Vec<Outlier>,
+    /// What estimating the considered errors did, when the options asked for it and the
+    /// fit considers any.
+    pub considered: Option<ConsideredOutcome>,
     /// Rank and condition number of the identification Jacobian at the solution.
     pub rank: usize,
     pub condition: f64,
@@ -553,6 +573,30 @@ impl Problem {
             r.fixed_rows_mut::<3>(3 * n + 3 * k).copy_from(&row);
         }
         r
+    }
+
+    /// Each pose's deviation from its sphere's centre in residual rows [mm] (their squared norm
+    /// is the pose's weight times the total weight times the deviation's).
+    fn deviations_in(&self, rows: &DVector<f64>) -> Vec<f64> {
+        let total: f64 = self.weights.iter().sum();
+        self.weights
+            .iter()
+            .enumerate()
+            .map(|(i, &w)| rows.fixed_rows::<3>(3 * i).norm() / (total * w).sqrt().max(1e-300))
+            .collect()
+    }
+
+    /// Per sphere pair, the fitted minus the true distance in residual rows [mm]: each pair's
+    /// rows are `sqrt(w_a w_b) (D_ab - R (c_a - c_b))`.
+    fn distance_errors_in(&self, rows: &DVector<f64>) -> [f64; 3] {
+        let n = self.joints.len();
+        let sums = self.weight_sums(&self.weights);
+        std::array::from_fn(|p| {
+            let (a, b) = SPHERE_PAIRS[p];
+            let known = self.spheres[a] - self.spheres[b];
+            let scale = (sums[a] * sums[b]).sqrt().max(1e-300);
+            (known - rows.fixed_rows::<3>(3 * n + 3 * p) / scale).norm() - known.norm()
+        })
     }
 
     /// Eq. 11 over all pairs of the set's poses, unweighted, through the centroid split [mm^2].
@@ -881,6 +925,25 @@ fn considered_covariance(
     wave: Option<&WaveError>,
 ) -> DMatrix<f64> {
     let dimension = jacobian.ncols();
+    let Some(moved_rows) = considered_rows(problem, x, jacobian.nrows(), gear_rad, soft_zone, wave)
+    else {
+        return DMatrix::zeros(dimension, dimension);
+    };
+    let sensitivity = inverse * jacobian.transpose() * moved_rows;
+    &sensitivity * sensitivity.transpose()
+}
+
+/// The considered coefficients' columns of derivatives of the residual rows (`rows` of them,
+/// the prior's included, which the coefficients do not move), each times its sigma; `None`
+/// when nothing is considered.
+fn considered_rows(
+    problem: &Problem,
+    x: &DVector<f64>,
+    rows: usize,
+    gear_rad: f64,
+    soft_zone: Option<&SoftZone>,
+    wave: Option<&WaveError>,
+) -> Option<DMatrix<f64>> {
     // Each considered coefficient's column of data-row derivatives, times its sigma.
     let mut moved: Vec<DVector<f64>> = Vec::new();
     if gear_rad > 0.0 {
@@ -922,18 +985,113 @@ fn considered_covariance(
         }
     }
     if moved.is_empty() {
-        return DMatrix::zeros(dimension, dimension);
+        return None;
     }
     // The considered columns move the data rows only (they have no prior row).
-    let mut moved_rows = DMatrix::zeros(jacobian.nrows(), moved.len());
+    let mut moved_rows = DMatrix::zeros(rows, moved.len());
     for (k, column) in moved.iter().enumerate() {
         moved_rows
             .view_mut((0, k), (column.len(), 1))
             .copy_from(column);
     }
-    let sensitivity = inverse * jacobian.transpose() * moved_rows;
-    &sensitivity * sensitivity.transpose()
+    Some(moved_rows)
 }
+
+/// The considered errors' coefficients as the fit estimated them, each in units of its sigma,
+/// and what they move the residual rows by.
+struct ConsideredEstimate {
+    /// The residual rows' derivatives in the coefficients ([`considered_rows`]).
+    moved: DMatrix<f64>,
+    coefficients: DVector<f64>,
+    /// The weight of a coefficient's prior row: the rows' white scatter per unit of sigma.
+    weight: f64,
+}
+
+impl ConsideredEstimate {
+    /// What the coefficients move the residual rows by.
+    fn shift(&self) -> DVector<f64> {
+        &self.moved * &self.coefficients
+    }
+
+    /// The coefficients' prior rows.
+    fn coefficient_rows(&self) -> DVector<f64> {
+        &self.coefficients * self.weight
+    }
+
+    /// The Jacobian of the residual and prior rows in the unknowns and the coefficients.
+    fn augmented(&self, jacobian: &DMatrix<f64>) -> DMatrix<f64> {
+        let (rows, unknowns) = jacobian.shape();
+        let m = self.moved.ncols();
+        let mut augmented = DMatrix::zeros(rows + m, unknowns + m);
+        augmented
+            .view_mut((0, 0), (rows, unknowns))
+            .copy_from(jacobian);
+        augmented
+            .view_mut((0, unknowns), (rows, m))
+            .copy_from(&self.moved);
+        for i in 0..m {
+            augmented[(rows + i, unknowns + i)] = self.weight;
+        }
+        augmented
+    }
+}
+
+/// Gauss-Newton steps from a converged fit that estimate the considered errors' coefficients
+/// beside the unknowns, each with a prior of its sigma: generalised least squares with the
+/// covariance the considered errors give the residuals. A plain fit reads the part of a gear
+/// or soft-zone error that the poses of a sphere share as a change of the geometry, a
+/// distortion that shows wherever the arm leaves the spheres; here the poses' own pattern
+/// decides how much of it is the geometry's. `white_mm` is the per-axis scatter nothing
+/// modelled explains, which weighs the coefficients' priors against the poses. `None` when the
+/// system is singular.
+fn estimate_considered(
+    problem: &Problem,
+    x: &DVector<f64>,
+    moved: DMatrix<f64>,
+    white_mm: f64,
+) -> Option<(DVector<f64>, ConsideredEstimate)> {
+    let total: f64 = problem.weights.iter().sum();
+    let mut estimate = ConsideredEstimate {
+        coefficients: DVector::zeros(moved.ncols()),
+        weight: total.sqrt() * white_mm,
+        moved,
+    };
+    let mut x = x.clone();
+    for _ in 0..CONSIDERED_STEPS {
+        let jacobian = problem.jacobian(&x);
+        let augmented = estimate.augmented(&jacobian);
+        let mut rows =
+            (problem.residuals(&x) + estimate.shift()).resize_vertically(augmented.nrows(), 0.0);
+        let m = estimate.coefficients.len();
+        rows.rows_mut(augmented.nrows() - m, m)
+            .copy_from(&estimate.coefficient_rows());
+        let step = (augmented.transpose() * &augmented)
+            .cholesky()?
+            .solve(&(augmented.transpose() * -rows));
+        let unknowns = jacobian.ncols();
+        x += step.rows(0, unknowns);
+        estimate.coefficients += step.rows(unknowns, m);
+    }
+    x.iter().all(|v| v.is_finite()).then_some((x, estimate))
+}
+
+/// The per-axis RMS of the poses' deviations in residual rows [mm].
+fn pose_scatter(problem: &Problem, rows: &DVector<f64>) -> f64 {
+    let total: f64 = problem.weights.iter().sum();
+    let pose_rows = 3 * problem.joints.len();
+    (rows.rows(0, pose_rows).norm_squared() / (3.0 * total * total)).sqrt()
+}
+
+/// The largest share of a plain fit's scatter the considered errors may leave for their
+/// estimate to be kept: errors that explain less of it are not this cell's (a wrong gear
+/// ratio puts the wave generator's error at another period), and estimating them distorts
+/// the geometry instead. On the simulated real cell they leave 6% of it; with the ratios 20%
+/// off, or the wave generator's error left out, 95-98%.
+pub const CONSIDERED_KEPT_SCATTER: f64 = 0.5;
+
+/// Gauss-Newton steps of [`estimate_considered`]: the problem is nearly linear about a
+/// converged fit, so the first does most of the work and the rest settle the scatter.
+const CONSIDERED_STEPS: usize = 4;
 
 /// The compliance columns of the joints with a non-zero `size`, and each one's sigma: its
 /// size times `scale`.
@@ -1026,18 +1184,9 @@ pub fn fit(start: &RobotModel, set: &PoseSet, options: &FitOptions) -> Result<Fi
         termination = next.termination;
         converged = next.converged;
     }
-    let deviations_at = |problem: &Problem, x: &DVector<f64>| {
-        let positions = problem.positions(&problem.estimate(x));
-        let centres = problem.weighted_centroids(&positions, &problem.weights);
-        positions
-            .iter()
-            .zip(&problem.spheres_of)
-            .map(|(p, &s)| (p - centres[s]).norm())
-            .collect::<Vec<f64>>()
-    };
     if options.loss == Loss::Huber {
         for _ in 0..MAX_REWEIGHTS {
-            let deviations = deviations_at(&problem, &x);
+            let deviations = problem.deviations_in(&problem.residuals(&x));
             let sigma = robust_sigma(&deviations);
             if sigma <= 0.0 {
                 break;
@@ -1063,7 +1212,47 @@ pub fn fit(start: &RobotModel, set: &PoseSet, options: &FitOptions) -> Result<Fi
             converged = next.converged;
         }
     }
-    let deviations = deviations_at(&problem, &x);
+    // The considered errors estimated beside the parameters: what they move is then no
+    // longer read as a parameter's change.
+    let mut considered = None;
+    let mut estimated = None;
+    if let Some(white_mm) = options.estimate_considered {
+        let plain_rows = problem.residuals(&x);
+        let moved = considered_rows(
+            &problem,
+            &x,
+            plain_rows.len(),
+            options.considered_gear_rad,
+            options.considered_soft_zone.as_ref(),
+            options.considered_wave.as_ref(),
+        );
+        if let Some((at, estimate)) =
+            moved.and_then(|moved| estimate_considered(&problem, &x, moved, white_mm))
+        {
+            let plain_mm = pose_scatter(&problem, &plain_rows);
+            let explained_mm = pose_scatter(&problem, &(problem.residuals(&at) + estimate.shift()));
+            let kept = explained_mm <= CONSIDERED_KEPT_SCATTER * plain_mm;
+            considered = Some(ConsideredOutcome {
+                plain_mm,
+                explained_mm,
+                kept,
+            });
+            if kept {
+                x = at;
+                estimated = Some(estimate);
+            }
+        }
+    }
+    // The poses' deviations are the model's own (what it predicts at them); the residual
+    // rows as the fit explains them, the estimated considered errors' moves included, are
+    // what the sphere distances and the covariance are read from (the same rows when none
+    // are estimated).
+    let model_rows = problem.residuals(&x);
+    let deviations = problem.deviations_in(&model_rows);
+    let explained = match &estimated {
+        Some(estimated) => model_rows + estimated.shift(),
+        None => model_rows,
+    };
     let sigma = robust_sigma(&deviations);
     let outliers = problem
         .keys
@@ -1080,19 +1269,46 @@ pub fn fit(start: &RobotModel, set: &PoseSet, options: &FitOptions) -> Result<Fi
     // Covariance: s^2 (J^T J)^-1, with s^2 from the residuals over the degrees of freedom
     // (rows less unknowns less the three centroids each sphere's rows determine).
     let jacobian = problem.jacobian(&x);
-    let residuals = problem.residuals(&x);
-    let rows = residuals.len();
-    let dof = rows.saturating_sub(problem.dimension() + 9).max(1);
-    let variance = residuals.norm_squared() / dof as f64;
-    let normal = jacobian.transpose() * &jacobian;
-    let inverse = normal
-        .pseudo_inverse(1e-300)
-        .map_err(|e| CalibError::Degenerate(e.to_owned()))?;
-    let mut covariance = &inverse * variance;
-    if options.considered_gear_rad > 0.0
-        || options.considered_soft_zone.is_some()
-        || options.considered_wave.is_some()
+    let rows = explained.len();
+    let dimension = problem.dimension();
+    let mut covariance = match &estimated {
+        // The coefficients are unknowns too: the parameters' covariance is their block of
+        // the whole problem's, which is wider by what the coefficients could also explain.
+        Some(estimated) => {
+            let augmented = estimated.augmented(&jacobian);
+            let unknowns = augmented.ncols();
+            let dof = rows.saturating_sub(unknowns + 9).max(1);
+            // The rows' scatter is taken as the plain fit's: what little the estimate
+            // leaves is no measure of the errors it could not tell apart (on the simulated
+            // real cell the deviations from its own scatter covered 69% of the true
+            // parameters within 2 sigma, with the plain fit's all 184 of 8 seeds).
+            let shown = (explained.norm_squared() + estimated.coefficient_rows().norm_squared())
+                / dof as f64;
+            let total: f64 = problem.weights.iter().sum();
+            let plain = considered.map_or(0.0, |c| c.plain_mm * c.plain_mm * total);
+            let variance = shown.max(plain);
+            let inverse = (augmented.transpose() * &augmented)
+                .pseudo_inverse(1e-300)
+                .map_err(|e| CalibError::Degenerate(e.to_owned()))?;
+            inverse.view((0, 0), (dimension, dimension)) * variance
+        }
+        None => {
+            let dof = rows.saturating_sub(dimension + 9).max(1);
+            let variance = explained.norm_squared() / dof as f64;
+            let inverse = (jacobian.transpose() * &jacobian)
+                .pseudo_inverse(1e-300)
+                .map_err(|e| CalibError::Degenerate(e.to_owned()))?;
+            &inverse * variance
+        }
+    };
+    if estimated.is_none()
+        && (options.considered_gear_rad > 0.0
+            || options.considered_soft_zone.is_some()
+            || options.considered_wave.is_some())
     {
+        let inverse = (jacobian.transpose() * &jacobian)
+            .pseudo_inverse(1e-300)
+            .map_err(|e| CalibError::Degenerate(e.to_owned()))?;
         covariance += considered_covariance(
             &problem,
             &x,
@@ -1112,9 +1328,7 @@ pub fn fit(start: &RobotModel, set: &PoseSet, options: &FitOptions) -> Result<Fi
     let positions = problem.positions(&estimate);
     let centres_base = problem.weighted_centroids(&positions, &problem.weights);
     let rotation = problem.rotation(&x);
-    let distance_errors = SPHERE_PAIRS.map(|(a, b)| {
-        (centres_base[a] - centres_base[b]).norm() - (set.spheres[a] - set.spheres[b]).norm()
-    });
+    let distance_errors = problem.distance_errors_in(&explained);
     let values = parameter_values(&problem, &x)[..k].to_vec();
     Ok(Fit {
         solver: options.solver,
@@ -1131,6 +1345,7 @@ pub fn fit(start: &RobotModel, set: &PoseSet, options: &FitOptions) -> Result<Fi
         deviations: problem.keys.iter().copied().zip(deviations).collect(),
         distance_errors,
         outliers,
+        considered,
         rank: solution_report.rank,
         condition: solution_report.condition,
         weakest: solution_report
@@ -1463,15 +1678,10 @@ mod tests {
             .collect()
     }
 
-    /// Exact link angles reported through gears with an error twice per wave-generator turn,
-    /// at the catalogue's amplitude: the deviations that consider it cover every shift it
-    /// makes, where the plain ones do not. Over these poses every joint sweeps far, so the
-    /// error is made slow (a ratio of 1.5, three periods a turn) to be as systematic over a
-    /// sphere as a real ratio's is for the joints that hardly move there.
-    #[test]
-    fn the_deviations_that_consider_the_wave_generator_error_cover_what_it_moves() {
-        let truth = truth();
-        let mut set = synthetic_set(&truth, 40);
+    /// The synthetic set read through gears with a slow wave-generator error (a ratio of 1.5)
+    /// at the catalogue's amplitude, a phase of its own per joint; and that error.
+    fn slow_wave_set(truth: &RobotModel) -> (PoseSet, WaveError) {
+        let mut set = synthetic_set(truth, 40);
         let wave = WaveError {
             ratio: [1.5; JOINTS],
             amplitude_rad: crate::config::GEAR_WAVE_CATALOGUE_RAD,
@@ -1483,6 +1693,18 @@ mod tests {
                     wave.amplitude_rad[j] * (2.0 * wave.ratio[j] * q[j] + j as f64).sin();
             }
         }
+        (set, wave)
+    }
+
+    /// Exact link angles reported through gears with an error twice per wave-generator turn,
+    /// at the catalogue's amplitude: the deviations that consider it cover every shift it
+    /// makes, where the plain ones do not. Over these poses every joint sweeps far, so the
+    /// error is made slow (a ratio of 1.5, three periods a turn) to be as systematic over a
+    /// sphere as a real ratio's is for the joints that hardly move there.
+    #[test]
+    fn the_deviations_that_consider_the_wave_generator_error_cover_what_it_moves() {
+        let truth = truth();
+        let (set, wave) = slow_wave_set(&truth);
         let worst = |fitted: &Fit| {
             shifts_in_sigmas(&truth, fitted)
                 .into_iter()
@@ -1504,6 +1726,70 @@ mod tests {
             "plain deviations cover it: {uncovered:?}"
         );
         assert!(covered.1 <= 2.0, "{covered:?}");
+    }
+
+    /// The wave-generator error of the test above, estimated beside the parameters with the
+    /// gears' ratio: the fitted chain's TCP lands three times closer to the true one over the
+    /// workspace than the plain fit's, and the estimate explains the poses' scatter. With
+    /// another ratio it explains little, and the plain fit is kept.
+    #[test]
+    fn estimating_the_wave_generator_error_keeps_it_out_of_the_geometry() {
+        let truth = truth();
+        let (set, wave) = slow_wave_set(&truth);
+        let configurations = crate::calib::validate::validation_configurations(&truth, 100, 7);
+        let error_rms = |fitted: &Fit| {
+            let model = fitted.model(&truth);
+            let sum: f64 = configurations
+                .iter()
+                .map(|q| (model.tcp_position(q) - truth.tcp_position(q)).norm_squared())
+                .sum();
+            (sum / configurations.len() as f64).sqrt()
+        };
+        let plain = FitOptions {
+            loss: Loss::Squared,
+            considered_wave: Some(wave),
+            ..FitOptions::default()
+        };
+        let plain_fit = fit(&truth, &set, &plain).unwrap();
+        assert_eq!(plain_fit.considered, None);
+        let estimating = FitOptions {
+            estimate_considered: Some(crate::config::WHITE_SCATTER_MM),
+            ..plain.clone()
+        };
+        let estimated = fit(&truth, &set, &estimating).unwrap();
+        let outcome = estimated.considered.unwrap();
+        assert!(outcome.kept, "{outcome:?}");
+        assert!(outcome.explained_mm < 0.2 * outcome.plain_mm, "{outcome:?}");
+        let (plain_error, estimated_error) = (error_rms(&plain_fit), error_rms(&estimated));
+        assert!(
+            estimated_error < 0.4 * plain_error,
+            "plain {plain_error:.4} mm, estimated {estimated_error:.4} mm"
+        );
+        // The sphere distances are read with the estimate: they stay at Table 1's.
+        assert!(estimated.distance_errors.iter().all(|e| e.abs() < 1e-3));
+        let deviations = estimated.std_devs.as_deref().unwrap();
+        assert!(deviations.iter().all(|d| d.is_finite() && *d > 0.0));
+
+        let wrong = FitOptions {
+            considered_wave: Some(WaveError {
+                ratio: [40.0; JOINTS],
+                ..wave
+            }),
+            ..estimating
+        };
+        let refused = fit(&truth, &set, &wrong).unwrap();
+        let outcome = refused.considered.unwrap();
+        assert!(!outcome.kept, "{outcome:?}");
+        let unestimated = fit(
+            &truth,
+            &set,
+            &FitOptions {
+                estimate_considered: None,
+                ..wrong
+            },
+        )
+        .unwrap();
+        assert_eq!(refused.values, unestimated.values);
     }
 
     /// Exact link angles reported through gears with the catalogue's soft zone, the joints

@@ -5,9 +5,10 @@
 //!   (squared), Nelder-Mead from the nominal model on 100 poses a sphere;
 //! - **ours** (the configuration's `[calibration]`): the same relative distances over every
 //!   recorded pose by Levenberg-Marquardt with a robust loss, the tool's translation where the
-//!   data identifies it, the compliance of every joint whose recorded torques show it, and a
+//!   data identifies it, the compliance of every joint whose recorded torques show it, a
 //!   prior that keeps each parameter within its manufacturing tolerance unless the poses say
-//!   otherwise (a maximum a posteriori fit).
+//!   otherwise (a maximum a posteriori fit), and the gears' errors estimated beside the
+//!   parameters where they explain the poses' scatter (see `fit::estimate_considered`).
 //!
 //! Why a prior: three spheres constrain the arm only around them, so a few directions of the
 //! parameters are poorly determined (condition numbers of 2e4), and a real cell's errors
@@ -149,6 +150,9 @@ impl Method {
                         ratio: calibration.gear_ratio,
                         amplitude_rad: calibration.gear_wave_rad,
                     }),
+                estimate_considered: calibration
+                    .estimate_considered
+                    .then_some(calibration.white_scatter_mm),
                 ..FitOptions::default()
             },
             sample_per_sphere: None,

@@ -355,9 +355,22 @@ pub struct CalibrationConfig {
     /// ([`GEAR_WAVE_CATALOGUE_RAD`]): the reported deviations include what it may do to the
     /// parameters (0 for a joint: not considered).
     pub gear_wave_rad: [f64; 7],
+    /// Estimate the considered errors (the gears' once-per-turn error, soft zone and
+    /// wave-generator error) beside the parameters, a generalised least-squares fit, and keep
+    /// the estimate where it explains most of the poses' scatter. Default true.
+    pub estimate_considered: bool,
+    /// The per-axis scatter of the poses that nothing modelled explains [mm], which weighs the
+    /// considered errors' priors against the poses. Default [`WHITE_SCATTER_MM`].
+    pub white_scatter_mm: f64,
     /// Folds of the held-out check on the sphere data. Default 5.
     pub holdout_folds: usize,
 }
+
+/// The poses' scatter no modelled error explains, per axis [mm]: the coupling's repeatability
+/// and the encoders' leave 1-4 um on the simulated real cell; 10 um leaves room for a real
+/// cell's unmodelled rest, so that the considered errors keep their priors' weight (on the
+/// simulated cell 5 and 10 um validate alike, 20 um 10% worse; docs/CALIBRATION.md).
+pub const WHITE_SCATTER_MM: f64 = 0.01;
 
 /// The reduction ratio taken for every joint's gear where the configuration gives none (the
 /// simulated cell's; an arm's own belong in `[calibration] gear_ratio`).
@@ -418,6 +431,8 @@ impl CalibrationConfig {
             soft_zone_compliance_rad_per_nm: SOFT_ZONE_CATALOGUE_RAD_PER_NM,
             gear_ratio: GEAR_RATIO,
             gear_wave_rad: GEAR_WAVE_CATALOGUE_RAD,
+            estimate_considered: true,
+            white_scatter_mm: WHITE_SCATTER_MM,
             holdout_folds: 5,
         }
     }
@@ -1178,6 +1193,12 @@ fn resolve_calibration(raw: &RawConfig, source: &Source) -> Result<CalibrationCo
             "0 (not considered) to 0.01 rad",
         )?,
     };
+    let white_scatter_mm = match &c.white_scatter_mm {
+        None => defaults.white_scatter_mm,
+        Some(value) => {
+            source.plausible(value, "calibration.white_scatter_mm", (1e-4, 1.0), "mm")?
+        }
+    };
     Ok(CalibrationConfig {
         parameters,
         fit_tool: c.fit_tool.unwrap_or(defaults.fit_tool),
@@ -1189,6 +1210,10 @@ fn resolve_calibration(raw: &RawConfig, source: &Source) -> Result<CalibrationCo
         soft_zone_compliance_rad_per_nm,
         gear_ratio,
         gear_wave_rad,
+        estimate_considered: c
+            .estimate_considered
+            .unwrap_or(defaults.estimate_considered),
+        white_scatter_mm,
         holdout_folds,
     })
 }

@@ -84,6 +84,10 @@ pub struct RawCalibration {
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub gear_wave_rad: Option<Spanned<[f64; 7]>>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub estimate_considered: Option<bool>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub white_scatter_mm: Option<Spanned<f64>>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
     pub holdout_folds: Option<Spanned<u32>>,
 }
 
