@@ -378,6 +378,47 @@ fn bad_input_gets_a_clear_error() {
         error.contains("gears.toml:10:") && error.contains("no harmonic drive"),
         "{error}"
     );
+    // The estimated wave-generator errors and soft zones load with their cycles and knees,
+    // and are refused without them.
+    std::fs::write(
+        &path,
+        format!(
+            "{rows}wave_cycles = [200.0, 200.0, 200.0, 200.0, 200.0, 200.0, 240.0]
+wave_sine_rad = [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 4e-5]
+wave_cosine_rad = [1e-5, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]
+soft_zone_knee_nm = [14.0, 14.0, 7.0, 7.0, 7.0, 2.0, 2.0]
+soft_zone_compliance_rad_per_nm = [0.0, 5e-6, 0.0, 0.0, 0.0, 0.0, 0.0]
+"
+        ),
+    )
+    .unwrap();
+    let correction = CalibratedModel::load(&path).unwrap().correction.unwrap();
+    assert_eq!(correction.wave_cycles[6], 240.0);
+    assert_eq!(correction.wave_sine[6], 4e-5);
+    assert_eq!(correction.wave_cosine[0], 1e-5);
+    assert_eq!(correction.soft_zone_knee_nm[1], 14.0);
+    assert_eq!(correction.soft_zone_compliance[1], 5e-6);
+    for (body, says) in [
+        (
+            "wave_sine_rad = [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 4e-5]\n",
+            "needs its wave_cycles",
+        ),
+        (
+            "soft_zone_compliance_rad_per_nm = [0.0, 5e-6, 0.0, 0.0, 0.0, 0.0, 0.0]\n",
+            "needs its soft_zone_knee_nm",
+        ),
+        (
+            "wave_cycles = [200.0, 200.0, 200.0, 200.0, 200.0, 200.0, 1e6]\n",
+            "no harmonic drive",
+        ),
+    ] {
+        std::fs::write(&path, format!("{rows}{body}")).unwrap();
+        let error = CalibratedModel::load(&path).unwrap_err().to_string();
+        assert!(
+            error.contains("gears.toml:10:") && error.contains(says),
+            "{error}"
+        );
+    }
 }
 
 #[test]

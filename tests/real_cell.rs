@@ -286,9 +286,11 @@ fn five_seeds_reproduce_the_papers_rows_and_compare_ours() {
     );
     assert!(outcomes.iter().all(|(_, o)| o.paper_converged));
     // Issue 22's figures: ours at most half the paper's mean (0.677) and at most 0.5 mm max,
-    // on average over the seeds (0.198 and 0.409 on 2026-12-25; seed 5's max alone 0.529).
+    // on average over the seeds, and on each (0.142 and 0.269 on average on 2026-12-25, every
+    // seed at most 0.237 / 0.401).
     assert!(average(&|o| o.ours.mean) <= 0.34);
     assert!(average(&|o| o.ours.max) <= 0.5);
+    assert!(outcomes.iter().all(|(_, o)| o.ours.max <= 0.5));
     println!("\nIn the frames from the tracker's arcs:");
     println!(
         "| seed | laser mean | laser max | laser, the paper's parameters, mean | max | ours (spheres) mean | max |"

@@ -925,7 +925,8 @@ fn considered_covariance(
     wave: Option<&WaveError>,
 ) -> DMatrix<f64> {
     let dimension = jacobian.ncols();
-    let Some(moved_rows) = considered_rows(problem, x, jacobian.nrows(), gear_rad, soft_zone, wave)
+    let Some((moved_rows, _)) =
+        considered_rows(problem, x, jacobian.nrows(), gear_rad, soft_zone, wave)
     else {
         return DMatrix::zeros(dimension, dimension);
     };
@@ -943,19 +944,17 @@ fn considered_rows(
     gear_rad: f64,
     soft_zone: Option<&SoftZone>,
     wave: Option<&WaveError>,
-) -> Option<DMatrix<f64>> {
+) -> Option<(DMatrix<f64>, Vec<ConsideredTerm>)> {
     // Each considered coefficient's column of data-row derivatives, times its sigma.
     let mut moved: Vec<DVector<f64>> = Vec::new();
+    let mut terms = Vec::new();
     if gear_rad > 0.0 {
         let considered: Vec<usize> = (GEAR_SINE_COLUMN..UNKNOWNS)
             .filter(|c| !problem.columns.contains(c))
             .collect();
-        moved.extend(considered_columns(
-            problem,
-            x,
-            &considered,
-            &[gear_rad; 2 * JOINTS],
-        ));
+        let sigmas = vec![gear_rad; considered.len()];
+        moved.extend(considered_columns(problem, x, &considered, &sigmas));
+        terms.extend(considered.iter().map(|&c| (Term::Gear(c), gear_rad)));
     }
     if let Some(zone) = soft_zone {
         // The zone's term is a compliance's with the torque clamped at the knee: the
@@ -968,13 +967,19 @@ fn considered_rows(
         }
         let (columns, sigmas) = compliance_columns(&zone.compliance_rad_per_nm, 1.0);
         moved.extend(considered_columns(&clamped, x, &columns, &sigmas));
+        terms.extend(
+            columns
+                .iter()
+                .zip(&sigmas)
+                .map(|(&c, &sigma)| (Term::SoftZone(c - COMPLIANCE_COLUMN), sigma)),
+        );
     }
     if let Some(wave) = wave {
         // A term `c sin(2 ratio q + phase)` is a compliance's with that in place of the
         // torque.
         let (columns, sigmas) =
             compliance_columns(&wave.amplitude_rad, std::f64::consts::FRAC_1_SQRT_2);
-        for phase in [0.0, std::f64::consts::FRAC_PI_2] {
+        for (phase, sine) in [(0.0, true), (std::f64::consts::FRAC_PI_2, false)] {
             let mut waved = problem.clone();
             for (basis, q) in waved.torques.iter_mut().zip(&problem.joints) {
                 for j in 0..JOINTS {
@@ -982,6 +987,15 @@ fn considered_rows(
                 }
             }
             moved.extend(considered_columns(&waved, x, &columns, &sigmas));
+            terms.extend(columns.iter().zip(&sigmas).map(|(&c, &sigma)| {
+                let joint = c - COMPLIANCE_COLUMN;
+                let term = if sine {
+                    Term::WaveSine(joint)
+                } else {
+                    Term::WaveCosine(joint)
+                };
+                (term, sigma)
+            }));
         }
     }
     if moved.is_empty() {
@@ -994,20 +1008,66 @@ fn considered_rows(
             .view_mut((0, k), (column.len(), 1))
             .copy_from(column);
     }
-    Some(moved_rows)
+    Some((moved_rows, terms))
 }
+
+/// What a considered coefficient stands for: a gear-error column, or a joint's soft zone or
+/// wave-generator sine or cosine.
+#[derive(Clone, Copy, Debug, PartialEq)]
+enum Term {
+    Gear(usize),
+    SoftZone(usize),
+    WaveSine(usize),
+    WaveCosine(usize),
+}
+
+/// A considered coefficient and its sigma.
+type ConsideredTerm = (Term, f64);
 
 /// The considered errors' coefficients as the fit estimated them, each in units of its sigma,
 /// and what they move the residual rows by.
 struct ConsideredEstimate {
     /// The residual rows' derivatives in the coefficients ([`considered_rows`]).
     moved: DMatrix<f64>,
+    terms: Vec<ConsideredTerm>,
     coefficients: DVector<f64>,
     /// The weight of a coefficient's prior row: the rows' white scatter per unit of sigma.
     weight: f64,
 }
 
 impl ConsideredEstimate {
+    /// `correction` with the estimated errors added: the gear errors' coefficients, each
+    /// joint's soft zone at its knee and its wave-generator error at its cycles.
+    fn add_to(
+        &self,
+        correction: &mut JointCorrection,
+        zone: Option<&SoftZone>,
+        wave: Option<&WaveError>,
+    ) {
+        for (&(term, sigma), &coefficient) in self.terms.iter().zip(self.coefficients.iter()) {
+            let value = coefficient * sigma;
+            match term {
+                Term::Gear(column) => {
+                    if let Some((kind, joint)) = correction_term(column) {
+                        correction.coefficients_mut(kind)[joint] += value;
+                    }
+                }
+                Term::SoftZone(joint) => {
+                    correction.soft_zone_compliance[joint] += value;
+                    correction.soft_zone_knee_nm[joint] = zone.map_or(0.0, |z| z.knee_nm[joint]);
+                }
+                Term::WaveSine(joint) => {
+                    correction.wave_sine[joint] += value;
+                    correction.wave_cycles[joint] = wave.map_or(0.0, |w| 2.0 * w.ratio[joint]);
+                }
+                Term::WaveCosine(joint) => {
+                    correction.wave_cosine[joint] += value;
+                    correction.wave_cycles[joint] = wave.map_or(0.0, |w| 2.0 * w.ratio[joint]);
+                }
+            }
+        }
+    }
+
     /// What the coefficients move the residual rows by.
     fn shift(&self) -> DVector<f64> {
         &self.moved * &self.coefficients
@@ -1047,7 +1107,7 @@ impl ConsideredEstimate {
 fn estimate_considered(
     problem: &Problem,
     x: &DVector<f64>,
-    moved: DMatrix<f64>,
+    (moved, terms): (DMatrix<f64>, Vec<ConsideredTerm>),
     white_mm: f64,
 ) -> Option<(DVector<f64>, ConsideredEstimate)> {
     let total: f64 = problem.weights.iter().sum();
@@ -1055,6 +1115,7 @@ fn estimate_considered(
         coefficients: DVector::zeros(moved.ncols()),
         weight: total.sqrt() * white_mm,
         moved,
+        terms,
     };
     let mut x = x.clone();
     for _ in 0..CONSIDERED_STEPS {
@@ -1243,17 +1304,32 @@ pub fn fit(start: &RobotModel, set: &PoseSet, options: &FitOptions) -> Result<Fi
             }
         }
     }
-    // The poses' deviations are the model's own (what it predicts at them); the residual
-    // rows as the fit explains them, the estimated considered errors' moves included, are
-    // what the sphere distances and the covariance are read from (the same rows when none
-    // are estimated).
-    let model_rows = problem.residuals(&x);
-    let deviations = problem.deviations_in(&model_rows);
-    let explained = match &estimated {
-        Some(estimated) => model_rows + estimated.shift(),
-        None => model_rows,
+    // The model as it is written: the fitted columns, and the considered errors where they
+    // were estimated. Its rows give the poses' deviations, the spheres' centres and their
+    // distances; the covariance reads the linearised rows the estimate solved.
+    let estimate = problem.estimate(&x);
+    let mut correction = estimate.correction;
+    if let Some(estimated) = &estimated {
+        estimated.add_to(
+            &mut correction,
+            options.considered_soft_zone.as_ref(),
+            options.considered_wave.as_ref(),
+        );
+    }
+    let model = Estimate {
+        correction,
+        ..estimate
     };
-    let sigma = robust_sigma(&deviations);
+    let positions = problem.positions(&model);
+    let model_rows = problem.residuals_at(&positions, &problem.rotation(&x), &problem.weights);
+    let deviations = problem.deviations_in(&model_rows);
+    let mut explained = problem.residuals(&x);
+    if let Some(estimated) = &estimated {
+        explained += estimated.shift();
+    }
+    // A pose is an outlier beyond the noise the fit assumed too: with the considered errors
+    // estimated the rows keep a few micrometres, and 6 of those is no slipped coupling.
+    let sigma = robust_sigma(&deviations).max(options.estimate_considered.unwrap_or(0.0));
     let outliers = problem
         .keys
         .iter()
@@ -1324,19 +1400,17 @@ pub fn fit(start: &RobotModel, set: &PoseSet, options: &FitOptions) -> Result<Fi
     let std_devs = converged.then(|| (0..k).map(|i| covariance[(i, i)].max(0.0).sqrt()).collect());
     let solution_report = observability_of(&jacobian, set.poses.len(), &unknowns);
 
-    let estimate = problem.estimate(&x);
-    let positions = problem.positions(&estimate);
     let centres_base = problem.weighted_centroids(&positions, &problem.weights);
     let rotation = problem.rotation(&x);
-    let distance_errors = problem.distance_errors_in(&explained);
+    let distance_errors = problem.distance_errors_in(&model_rows);
     let values = parameter_values(&problem, &x)[..k].to_vec();
     Ok(Fit {
         solver: options.solver,
         fitness: problem.fitness(&x),
         initial_fitness,
-        chain: estimate.chain,
-        tool: estimate.tool,
-        correction: estimate.correction,
+        chain: model.chain,
+        tool: model.tool,
+        correction: model.correction,
         columns: problem.columns.clone(),
         values,
         std_devs,
@@ -1767,6 +1841,31 @@ mod tests {
         );
         // The sphere distances are read with the estimate: they stay at Table 1's.
         assert!(estimated.distance_errors.iter().all(|e| e.abs() < 1e-3));
+        // The model carries the estimated error at its cycles, and so does its file.
+        assert!(estimated.correction.has_wave_error());
+        assert!(estimated.correction.wave_cycles.iter().all(|&c| c == 3.0));
+        // The estimated coefficients are the injected error's: `A sin(3 q + j)` is
+        // `A cos j` times the sine and `A sin j` times the cosine.
+        let (mut off, mut size) = (0.0, 0.0);
+        for j in 0..JOINTS {
+            let amplitude = wave.amplitude_rad[j];
+            let (sine, cosine) = (amplitude * (j as f64).cos(), amplitude * (j as f64).sin());
+            off += (estimated.correction.wave_sine[j] - sine).powi(2)
+                + (estimated.correction.wave_cosine[j] - cosine).powi(2);
+            size += sine * sine + cosine * cosine;
+        }
+        assert!(
+            off.sqrt() < 0.5 * size.sqrt(),
+            "off by {:.2e} rad of {:.2e}: {:?}",
+            off.sqrt(),
+            size.sqrt(),
+            estimated.correction
+        );
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("estimated.toml");
+        crate::calib::model_file::write(&path, &estimated, None).unwrap();
+        let loaded = crate::config::CalibratedModel::load(&path).unwrap();
+        assert_eq!(loaded.correction, Some(estimated.correction));
         let deviations = estimated.std_devs.as_deref().unwrap();
         assert!(deviations.iter().all(|d| d.is_finite() && *d > 0.0));
 

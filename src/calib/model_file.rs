@@ -35,12 +35,28 @@ fn model_table(
         "tool_translation_mm".into(),
         floats(&mut tool.iter().copied()),
     );
-    for (key, values) in [
-        ("compliance_rad_per_nm", &correction.compliance),
-        ("gear_sine_rad", &correction.gear_sine),
-        ("gear_cosine_rad", &correction.gear_cosine),
+    let waves = correction.has_wave_error();
+    let zones = correction.soft_zone_compliance.iter().any(|&c| c != 0.0);
+    for (key, values, written) in [
+        ("compliance_rad_per_nm", &correction.compliance, None),
+        ("gear_sine_rad", &correction.gear_sine, None),
+        ("gear_cosine_rad", &correction.gear_cosine, None),
+        ("wave_cycles", &correction.wave_cycles, Some(waves)),
+        ("wave_sine_rad", &correction.wave_sine, Some(waves)),
+        ("wave_cosine_rad", &correction.wave_cosine, Some(waves)),
+        (
+            "soft_zone_knee_nm",
+            &correction.soft_zone_knee_nm,
+            Some(zones),
+        ),
+        (
+            "soft_zone_compliance_rad_per_nm",
+            &correction.soft_zone_compliance,
+            Some(zones),
+        ),
     ] {
-        if values.iter().any(|&c| c != 0.0) {
+        // A term's cycles or knees go with its coefficients, whatever their own values.
+        if written.unwrap_or_else(|| values.iter().any(|&c| c != 0.0)) {
             table.insert(key.into(), floats(&mut values.iter().copied()));
         }
     }
@@ -93,7 +109,10 @@ pub fn render(fit: &Fit, base: Option<&Pose>) -> String {
          # compliance_rad_per_nm (when fitted): joint i's corrected angle is the reported one plus\n\
          # compliance times its measured torque; gear_sine_rad and gear_cosine_rad (when fitted): it\n\
          # also gains sine sin(q) + cosine cos(q), q the reported angle (the gear's error once per\n\
-         # output turn).\n\
+         # output turn); wave_sine_rad and wave_cosine_rad (when estimated): sine sin(c q) + cosine\n\
+         # cos(c q), c = wave_cycles (the gear's error twice per wave-generator turn);\n\
+         # soft_zone_compliance_rad_per_nm (when estimated): compliance times the torque clamped at\n\
+         # soft_zone_knee_nm (the gear's soft zone).\n\
          # [report] is for people: the daemon ignores it. std_devs are one standard deviation\n\
          # from the fit's covariance (mm, rad or rad/Nm; the possible effect of the unfitted gear\n\
          # error, the gears' soft zone and their wave-generator error included, [calibration]\n\

@@ -111,7 +111,7 @@ pub struct Design {
 /// The validation error no parameter of the fit explains [mm], which no plan changes: on the
 /// simulated real cell, the full grid's validation mean (0.337 mm over seeds 1-5, 0.341 over
 /// 6-10) less its parameters' share (0.14 mm), measured with the gears' errors left in the
-/// residuals (`estimate_considered = false`; estimated, the full grid validates at 0.198, so
+/// residuals (`estimate_considered = false`; estimated, the full grid validates at 0.142, so
 /// this is conservative for the default fit). A cell's own is measured once, by a full
 /// campaign validated with a tracker (`plan spheres --unmodelled-error-mm`).
 pub const UNMODELLED_ERROR_MM: f64 = 0.30;

@@ -737,12 +737,68 @@ impl CalibratedModel {
         let gear_limit = "a gear error above 0.01 rad (34 arcmin) is no harmonic drive";
         let gear_sine = joints("gear_sine_rad", &raw.gear_sine_rad, 1e-2, gear_limit)?;
         let gear_cosine = joints("gear_cosine_rad", &raw.gear_cosine_rad, 1e-2, gear_limit)?;
-        let correction = (compliance.is_some() || gear_sine.is_some() || gear_cosine.is_some())
-            .then(|| JointCorrection {
-                compliance: compliance.unwrap_or_default(),
-                gear_sine: gear_sine.unwrap_or_default(),
-                gear_cosine: gear_cosine.unwrap_or_default(),
-            });
+        let wave_cycles = joints(
+            "wave_cycles",
+            &raw.wave_cycles,
+            2000.0,
+            "more than 2000 cycles a radian is no harmonic drive's wave generator (twice a ratio of at most 1000)",
+        )?;
+        let wave_sine = joints("wave_sine_rad", &raw.wave_sine_rad, 1e-2, gear_limit)?;
+        let wave_cosine = joints("wave_cosine_rad", &raw.wave_cosine_rad, 1e-2, gear_limit)?;
+        if (wave_sine.is_some() || wave_cosine.is_some()) && wave_cycles.is_none() {
+            let key = if raw.wave_sine_rad.is_some() {
+                "wave_sine_rad"
+            } else {
+                "wave_cosine_rad"
+            };
+            let value = raw.wave_sine_rad.as_ref().or(raw.wave_cosine_rad.as_ref());
+            if let Some(value) = value {
+                return Err(model_source.invalid(
+                    value,
+                    key,
+                    "a wave-generator error needs its wave_cycles (twice each gear's ratio)",
+                ));
+            }
+        }
+        let soft_zone_knee_nm = joints(
+            "soft_zone_knee_nm",
+            &raw.soft_zone_knee_nm,
+            200.0,
+            "a soft-zone knee above 200 Nm is beyond any torque an iiwa 7 joint carries",
+        )?;
+        let soft_zone_compliance = joints(
+            "soft_zone_compliance_rad_per_nm",
+            &raw.soft_zone_compliance_rad_per_nm,
+            1e-2,
+            "a compliance above 0.01 rad/Nm is no iiwa joint",
+        )?;
+        if let (Some(value), None) = (&raw.soft_zone_compliance_rad_per_nm, &soft_zone_knee_nm) {
+            return Err(model_source.invalid(
+                value,
+                "soft_zone_compliance_rad_per_nm",
+                "a soft zone needs its soft_zone_knee_nm",
+            ));
+        }
+        let parts = [
+            compliance,
+            gear_sine,
+            gear_cosine,
+            wave_cycles,
+            wave_sine,
+            wave_cosine,
+            soft_zone_knee_nm,
+            soft_zone_compliance,
+        ];
+        let correction = parts.iter().any(Option::is_some).then(|| JointCorrection {
+            compliance: compliance.unwrap_or_default(),
+            gear_sine: gear_sine.unwrap_or_default(),
+            gear_cosine: gear_cosine.unwrap_or_default(),
+            wave_cycles: wave_cycles.unwrap_or_default(),
+            wave_sine: wave_sine.unwrap_or_default(),
+            wave_cosine: wave_cosine.unwrap_or_default(),
+            soft_zone_knee_nm: soft_zone_knee_nm.unwrap_or_default(),
+            soft_zone_compliance: soft_zone_compliance.unwrap_or_default(),
+        });
         Ok(CalibratedModel {
             source: file.to_owned(),
             chain,

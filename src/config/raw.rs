@@ -291,6 +291,20 @@ pub struct RawCalibratedModel {
     pub gear_sine_rad: Option<Spanned<[f64; 7]>>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub gear_cosine_rad: Option<Spanned<[f64; 7]>>,
+    /// Estimated gear errors twice per wave-generator turn: cycles per radian of the output
+    /// (twice the ratio), sine and cosine coefficients [rad].
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub wave_cycles: Option<Spanned<[f64; 7]>>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub wave_sine_rad: Option<Spanned<[f64; 7]>>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub wave_cosine_rad: Option<Spanned<[f64; 7]>>,
+    /// Estimated soft zones: each gear's first knee [Nm] and extra compliance below it
+    /// [rad/Nm].
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub soft_zone_knee_nm: Option<Spanned<[f64; 7]>>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub soft_zone_compliance_rad_per_nm: Option<Spanned<[f64; 7]>>,
     /// Free-form facts about the fit (solver, residuals, standard deviations): read by people,
     /// not by the daemon.
     #[serde(default, skip_serializing_if = "Option::is_none")]

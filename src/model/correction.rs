@@ -1,8 +1,10 @@
 //! What a calibration adds to the joint angles a robot reports before its kinematics see them:
 //! each joint's compliance (the gear's twist under the torque it carries, beyond what the
-//! controller's own stiffness model takes off) and its gear's kinematic error once per output
+//! controller's own stiffness model takes off), its gear's kinematic error once per output
 //! turn (a harmonic drive's transmission error has a component at the output's own period,
-//! smooth in the joint angle, so neighbouring poses share it and no noise model covers it).
+//! smooth in the joint angle, so neighbouring poses share it and no noise model covers it)
+//! and twice per wave-generator turn (the teeth's engagement), and its soft zone (softer
+//! below its first knee than the controller's linear stiffness).
 
 use super::JointVector;
 
@@ -39,6 +41,16 @@ pub struct JointCorrection {
     /// [rad]: the corrected angle gains `sine sin q + cosine cos q`, `q` the reported angle.
     pub gear_sine: JointVector,
     pub gear_cosine: JointVector,
+    /// Per joint, the gear error twice per wave-generator turn: the corrected angle gains
+    /// `wave_sine sin(wave_cycles q) + wave_cosine cos(wave_cycles q)` [rad], `wave_cycles`
+    /// being twice the gear's ratio (cycles per radian of the output).
+    pub wave_cycles: JointVector,
+    pub wave_sine: JointVector,
+    pub wave_cosine: JointVector,
+    /// Per joint, the gear's soft zone: the corrected angle gains `soft_zone_compliance
+    /// clamp(torque, -soft_zone_knee_nm, soft_zone_knee_nm)` [rad/Nm, Nm].
+    pub soft_zone_knee_nm: JointVector,
+    pub soft_zone_compliance: JointVector,
 }
 
 impl JointCorrection {
@@ -73,17 +85,37 @@ impl JointCorrection {
             .any(|&c| c != 0.0)
     }
 
+    /// Whether any wave-generator error is set.
+    pub fn has_wave_error(&self) -> bool {
+        self.wave_sine
+            .iter()
+            .chain(self.wave_cosine.iter())
+            .any(|&c| c != 0.0)
+    }
+
     /// The corrected joint angles at reported angles `q` carrying `torque` [Nm]; without
-    /// torques (a measurement that has none) the compliances are left out.
+    /// torques (a measurement that has none) the compliances and soft zones are left out.
     pub fn corrected(&self, q: &JointVector, torque: Option<&JointVector>) -> JointVector {
         let mut corrected = *q;
         if let Some(torque) = torque {
             corrected += self.compliance.component_mul(torque);
+            for i in 0..q.len() {
+                if self.soft_zone_compliance[i] != 0.0 {
+                    let knee = self.soft_zone_knee_nm[i].abs();
+                    corrected[i] += self.soft_zone_compliance[i] * torque[i].clamp(-knee, knee);
+                }
+            }
         }
         if self.has_gear_error() {
             for i in 0..q.len() {
                 let (sine, cosine) = q[i].sin_cos();
                 corrected[i] += self.gear_sine[i] * sine + self.gear_cosine[i] * cosine;
+            }
+        }
+        if self.has_wave_error() {
+            for i in 0..q.len() {
+                let (sine, cosine) = (self.wave_cycles[i] * q[i]).sin_cos();
+                corrected[i] += self.wave_sine[i] * sine + self.wave_cosine[i] * cosine;
             }
         }
         corrected
@@ -115,5 +147,21 @@ mod tests {
         for i in [0, 1, 3, 5, 6] {
             assert_eq!(corrected[i], q[i]);
         }
+        // The soft zone clamps the torque at its knee; the wave error runs at its own cycles.
+        correction.soft_zone_knee_nm[0] = 4.0;
+        correction.soft_zone_compliance[0] = 3e-5;
+        correction.wave_cycles[6] = 200.0;
+        correction.wave_sine[6] = 5e-5;
+        correction.wave_cosine[6] = -2e-5;
+        let corrected = correction.corrected(&q, Some(&torque));
+        assert!(
+            (corrected[0] - q[0] - 3e-5 * 4.0).abs() < 1e-15,
+            "torque 10 Nm, knee 4"
+        );
+        let wave = 5e-5 * (200.0 * q[6]).sin() - 2e-5 * (200.0 * q[6]).cos();
+        assert!((corrected[6] - q[6] - wave).abs() < 1e-15);
+        let untorqued = correction.corrected(&q, None);
+        assert_eq!(untorqued[0], q[0]);
+        assert!((untorqued[6] - q[6] - wave).abs() < 1e-15);
     }
 }
