@@ -1048,7 +1048,7 @@ fn dry_run(out: &mut impl Write, args: DryRunArgs) -> Result<ExitCode> {
         if let Some(predicted) = design.predicted_accuracy(&plan, unmodelled) {
             writeln!(
                 out,
-                "  predicted fit   validation mean {:.3} mm for these poses before the robot moved (the fit's parameters {:.3} mm beside an unmodelled {unmodelled:.2} mm)",
+                "  predicted fit   validation mean {:.3} mm for these poses before the robot moved (the fit's parameters {:.3} mm beside an unmodelled {unmodelled:.2} mm; a plain fit's: with the gears' errors estimated the simulated cell validates at about half)",
                 predicted.mean_mm, predicted.parameters_mm
             )?;
         }
@@ -1599,7 +1599,7 @@ fn print_fit(out: &mut impl Write, calibration: &pipeline::StoreCalibration) -> 
         writeln!(
             out,
             "  considered      gear and soft-zone errors estimated beside the parameters: {:.2} of the plain fit's {:.2} um (per axis) left, {}",
-            considered.explained_mm * 1e3,
+            considered.left_mm * 1e3,
             considered.plain_mm * 1e3,
             if considered.kept {
                 "the estimate kept (the sphere distances are read with it)"

@@ -108,7 +108,7 @@ pub struct ConsideredOutcome {
     /// The poses' per-axis scatter about their spheres after the plain fit [mm].
     pub plain_mm: f64,
     /// What the considered errors, estimated, leave of it [mm].
-    pub explained_mm: f64,
+    pub left_mm: f64,
     /// Whether the estimate was kept: it explains enough of the scatter
     /// ([`CONSIDERED_KEPT_SCATTER`]); otherwise the fit is the plain one.
     pub kept: bool,
@@ -1102,8 +1102,9 @@ impl ConsideredEstimate {
 /// or soft-zone error that the poses of a sphere share as a change of the geometry, a
 /// distortion that shows wherever the arm leaves the spheres; here the poses' own pattern
 /// decides how much of it is the geometry's. `white_mm` is the per-axis scatter nothing
-/// modelled explains, which weighs the coefficients' priors against the poses. `None` when the
-/// system is singular.
+/// modelled explains, which weighs the coefficients' priors against the poses. The estimated
+/// coefficients become joint corrections of the model ([`ConsideredEstimate::add_to`]). `None`
+/// when the system is singular.
 fn estimate_considered(
     problem: &Problem,
     x: &DVector<f64>,
@@ -1291,11 +1292,11 @@ pub fn fit(start: &RobotModel, set: &PoseSet, options: &FitOptions) -> Result<Fi
             moved.and_then(|moved| estimate_considered(&problem, &x, moved, white_mm))
         {
             let plain_mm = pose_scatter(&problem, &plain_rows);
-            let explained_mm = pose_scatter(&problem, &(problem.residuals(&at) + estimate.shift()));
-            let kept = explained_mm <= CONSIDERED_KEPT_SCATTER * plain_mm;
+            let left_mm = pose_scatter(&problem, &(problem.residuals(&at) + estimate.shift()));
+            let kept = left_mm <= CONSIDERED_KEPT_SCATTER * plain_mm;
             considered = Some(ConsideredOutcome {
                 plain_mm,
-                explained_mm,
+                left_mm,
                 kept,
             });
             if kept {
@@ -1833,7 +1834,7 @@ mod tests {
         let estimated = fit(&truth, &set, &estimating).unwrap();
         let outcome = estimated.considered.unwrap();
         assert!(outcome.kept, "{outcome:?}");
-        assert!(outcome.explained_mm < 0.2 * outcome.plain_mm, "{outcome:?}");
+        assert!(outcome.left_mm < 0.2 * outcome.plain_mm, "{outcome:?}");
         let (plain_error, estimated_error) = (error_rms(&plain_fit), error_rms(&estimated));
         assert!(
             estimated_error < 0.4 * plain_error,

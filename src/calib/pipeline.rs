@@ -294,7 +294,7 @@ impl Recordings {
         if let Some(considered) = fit.considered.filter(|c| !c.kept) {
             warnings.push(format!(
                 "the considered gear and soft-zone errors, estimated, leave {:.1} of the poses' {:.1} um scatter: they are not this cell's (check [calibration] gear_ratio against the arm's gears), so the plain fit was kept",
-                considered.explained_mm * 1e3,
+                considered.left_mm * 1e3,
                 considered.plain_mm * 1e3
             ));
         }

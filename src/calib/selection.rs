@@ -29,7 +29,10 @@
 //!
 //! [`Design::predicted_accuracy`] is what a plan is expected to validate at: the fit's
 //! covariance propagated to configurations spread like Table 4, beside the cell's unmodelled
-//! error, which no plan changes.
+//! error, which no plan changes. Both are a plain fit's (the gears' errors left in the
+//! residuals, `estimate_considered = false`): estimating them validates the simulated cell's
+//! full grid at 0.142 mm where this predicts 0.33, an upper figure until the design models
+//! the estimate.
 
 use nalgebra::{DMatrix, Matrix3, Vector3};
 
