@@ -253,7 +253,8 @@ pub struct Fit {
     pub world_rotation: Rotation3<f64>,
     /// Fitted sphere centres in the base frame: the centroid of each sphere's TCP positions.
     pub centres_base: [Vector3<f64>; 3],
-    /// Eq. 11 over all pairs of the poses used, at the start and at the end [mm^2].
+    /// Eq. 11 over all pairs of the poses used, at the start and at the end (the model as
+    /// written, any estimated errors included) [mm^2].
     pub initial_fitness: f64,
     pub fitness: f64,
     /// Per pose: distance of its TCP from its sphere's centre [mm], in the set's order.
@@ -1323,6 +1324,14 @@ pub fn fit(start: &RobotModel, set: &PoseSet, options: &FitOptions) -> Result<Fi
     };
     let positions = problem.positions(&model);
     let model_rows = problem.residuals_at(&positions, &problem.rotation(&x), &problem.weights);
+    // Eq. 11 of the model as written, unweighted (the estimated errors included).
+    let fitness = problem
+        .residuals_at(
+            &positions,
+            &problem.rotation(&x),
+            &vec![1.0; positions.len()],
+        )
+        .norm_squared();
     let deviations = problem.deviations_in(&model_rows);
     let mut explained = problem.residuals(&x);
     if let Some(estimated) = &estimated {
@@ -1407,7 +1416,7 @@ pub fn fit(start: &RobotModel, set: &PoseSet, options: &FitOptions) -> Result<Fi
     let values = parameter_values(&problem, &x)[..k].to_vec();
     Ok(Fit {
         solver: options.solver,
-        fitness: problem.fitness(&x),
+        fitness,
         initial_fitness,
         chain: model.chain,
         tool: model.tool,
@@ -1840,6 +1849,8 @@ mod tests {
             estimated_error < 0.4 * plain_error,
             "plain {plain_error:.4} mm, estimated {estimated_error:.4} mm"
         );
+        // The model's Eq. 11 counts the estimate: below the plain fit's.
+        assert!(estimated.fitness < plain_fit.fitness);
         // The sphere distances are read with the estimate: they stay at Table 1's.
         assert!(estimated.distance_errors.iter().all(|e| e.abs() < 1e-3));
         // The model carries the estimated error at its cycles, and so does its file.
