@@ -1323,14 +1323,11 @@ pub fn fit(start: &RobotModel, set: &PoseSet, options: &FitOptions) -> Result<Fi
         ..estimate
     };
     let positions = problem.positions(&model);
-    let model_rows = problem.residuals_at(&positions, &problem.rotation(&x), &problem.weights);
+    let rotation = problem.rotation(&x);
+    let model_rows = problem.residuals_at(&positions, &rotation, &problem.weights);
     // Eq. 11 of the model as written, unweighted (the estimated errors included).
     let fitness = problem
-        .residuals_at(
-            &positions,
-            &problem.rotation(&x),
-            &vec![1.0; positions.len()],
-        )
+        .residuals_at(&positions, &rotation, &vec![1.0; positions.len()])
         .norm_squared();
     let deviations = problem.deviations_in(&model_rows);
     let mut explained = problem.residuals(&x);
@@ -1357,7 +1354,7 @@ pub fn fit(start: &RobotModel, set: &PoseSet, options: &FitOptions) -> Result<Fi
     let jacobian = problem.jacobian(&x);
     let rows = explained.len();
     let dimension = problem.dimension();
-    let mut covariance = match &estimated {
+    let covariance = match &estimated {
         // The coefficients are unknowns too: the parameters' covariance is their block of
         // the whole problem's, which is wider by what the coefficients could also explain.
         Some(estimated) => {
@@ -1384,34 +1381,25 @@ pub fn fit(start: &RobotModel, set: &PoseSet, options: &FitOptions) -> Result<Fi
             let inverse = (jacobian.transpose() * &jacobian)
                 .pseudo_inverse(1e-300)
                 .map_err(|e| CalibError::Degenerate(e.to_owned()))?;
+            // What the errors left in the residuals may do to the parameters.
             &inverse * variance
+                + considered_covariance(
+                    &problem,
+                    &x,
+                    &jacobian,
+                    &inverse,
+                    options.considered_gear_rad,
+                    options.considered_soft_zone.as_ref(),
+                    options.considered_wave.as_ref(),
+                )
         }
     };
-    if estimated.is_none()
-        && (options.considered_gear_rad > 0.0
-            || options.considered_soft_zone.is_some()
-            || options.considered_wave.is_some())
-    {
-        let inverse = (jacobian.transpose() * &jacobian)
-            .pseudo_inverse(1e-300)
-            .map_err(|e| CalibError::Degenerate(e.to_owned()))?;
-        covariance += considered_covariance(
-            &problem,
-            &x,
-            &jacobian,
-            &inverse,
-            options.considered_gear_rad,
-            options.considered_soft_zone.as_ref(),
-            options.considered_wave.as_ref(),
-        );
-    }
     let k = problem.columns.len();
     // A covariance describes the minimum: an unconverged fit has none to report.
     let std_devs = converged.then(|| (0..k).map(|i| covariance[(i, i)].max(0.0).sqrt()).collect());
     let solution_report = observability_of(&jacobian, set.poses.len(), &unknowns);
 
     let centres_base = problem.weighted_centroids(&positions, &problem.weights);
-    let rotation = problem.rotation(&x);
     let distance_errors = problem.distance_errors_in(&model_rows);
     let values = parameter_values(&problem, &x)[..k].to_vec();
     Ok(Fit {

@@ -35,28 +35,39 @@ fn model_table(
         "tool_translation_mm".into(),
         floats(&mut tool.iter().copied()),
     );
-    let waves = correction.has_wave_error();
-    let zones = correction.soft_zone_compliance.iter().any(|&c| c != 0.0);
+    let set = |values: &crate::model::JointVector| values.iter().any(|&c| c != 0.0);
+    // A term's cycles or knees go with its coefficients, whatever their own values.
+    let (waves, zones) = (
+        correction.has_wave_error(),
+        set(&correction.soft_zone_compliance),
+    );
     for (key, values, written) in [
-        ("compliance_rad_per_nm", &correction.compliance, None),
-        ("gear_sine_rad", &correction.gear_sine, None),
-        ("gear_cosine_rad", &correction.gear_cosine, None),
-        ("wave_cycles", &correction.wave_cycles, Some(waves)),
-        ("wave_sine_rad", &correction.wave_sine, Some(waves)),
-        ("wave_cosine_rad", &correction.wave_cosine, Some(waves)),
         (
-            "soft_zone_knee_nm",
-            &correction.soft_zone_knee_nm,
-            Some(zones),
+            "compliance_rad_per_nm",
+            &correction.compliance,
+            set(&correction.compliance),
         ),
+        (
+            "gear_sine_rad",
+            &correction.gear_sine,
+            set(&correction.gear_sine),
+        ),
+        (
+            "gear_cosine_rad",
+            &correction.gear_cosine,
+            set(&correction.gear_cosine),
+        ),
+        ("wave_cycles", &correction.wave_cycles, waves),
+        ("wave_sine_rad", &correction.wave_sine, waves),
+        ("wave_cosine_rad", &correction.wave_cosine, waves),
+        ("soft_zone_knee_nm", &correction.soft_zone_knee_nm, zones),
         (
             "soft_zone_compliance_rad_per_nm",
             &correction.soft_zone_compliance,
-            Some(zones),
+            zones,
         ),
     ] {
-        // A term's cycles or knees go with its coefficients, whatever their own values.
-        if written.unwrap_or_else(|| values.iter().any(|&c| c != 0.0)) {
+        if written {
             table.insert(key.into(), floats(&mut values.iter().copied()));
         }
     }

@@ -745,20 +745,21 @@ impl CalibratedModel {
         )?;
         let wave_sine = joints("wave_sine_rad", &raw.wave_sine_rad, 1e-2, gear_limit)?;
         let wave_cosine = joints("wave_cosine_rad", &raw.wave_cosine_rad, 1e-2, gear_limit)?;
-        if (wave_sine.is_some() || wave_cosine.is_some()) && wave_cycles.is_none() {
-            let key = if raw.wave_sine_rad.is_some() {
-                "wave_sine_rad"
-            } else {
-                "wave_cosine_rad"
-            };
-            let value = raw.wave_sine_rad.as_ref().or(raw.wave_cosine_rad.as_ref());
-            if let Some(value) = value {
-                return Err(model_source.invalid(
-                    value,
-                    key,
-                    "a wave-generator error needs its wave_cycles (twice each gear's ratio)",
-                ));
-            }
+        let coefficients = [
+            ("wave_sine_rad", &raw.wave_sine_rad),
+            ("wave_cosine_rad", &raw.wave_cosine_rad),
+        ];
+        if let (None, Some((key, value))) = (
+            wave_cycles,
+            coefficients
+                .into_iter()
+                .find_map(|(key, value)| value.as_ref().map(|v| (key, v))),
+        ) {
+            return Err(model_source.invalid(
+                value,
+                key,
+                "a wave-generator error needs its wave_cycles (twice each gear's ratio)",
+            ));
         }
         let soft_zone_knee_nm = joints(
             "soft_zone_knee_nm",
@@ -1736,8 +1737,31 @@ impl<'a> Source<'a> {
         hi: f64,
         expected: &str,
     ) -> Result<[f64; N], ConfigError> {
+        self.each_where(value, key, |x| (0.0..=hi).contains(&x), expected)
+    }
+
+    /// Every element in `lo < x <= hi`.
+    fn each_in_range<const N: usize>(
+        &self,
+        value: &Spanned<[f64; N]>,
+        key: &str,
+        lo: f64,
+        hi: f64,
+        expected: &str,
+    ) -> Result<[f64; N], ConfigError> {
+        self.each_where(value, key, |x| x > lo && x <= hi, expected)
+    }
+
+    /// Every element `accepted`; the first that is not is named with `expected`.
+    fn each_where<const N: usize>(
+        &self,
+        value: &Spanned<[f64; N]>,
+        key: &str,
+        accepted: impl Fn(f64) -> bool,
+        expected: &str,
+    ) -> Result<[f64; N], ConfigError> {
         let values = *value.get_ref();
-        match values.iter().position(|x| !(0.0..=hi).contains(x)) {
+        match values.iter().position(|&x| !accepted(x)) {
             Some(i) => Err(self.invalid(
                 value,
                 key,
@@ -1749,29 +1773,6 @@ impl<'a> Source<'a> {
             )),
             None => Ok(values),
         }
-    }
-
-    fn each_in_range<const N: usize>(
-        &self,
-        value: &Spanned<[f64; N]>,
-        key: &str,
-        lo: f64,
-        hi: f64,
-        expected: &str,
-    ) -> Result<[f64; N], ConfigError> {
-        let values = *value.get_ref();
-        if let Some(i) = values.iter().position(|&x| !(x > lo && x <= hi)) {
-            return Err(self.invalid(
-                value,
-                key,
-                format!(
-                    "element {} ({}) is out of range: expected {expected}",
-                    i + 1,
-                    values[i]
-                ),
-            ));
-        }
-        Ok(values)
     }
 
     fn finite_array<const N: usize>(
